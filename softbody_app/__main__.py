@@ -1,0 +1,3 @@
+from softbody_app.cli.main import main
+
+raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""The ``softbody`` command line: one module per subcommand."""

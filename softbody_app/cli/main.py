@@ -1,0 +1,45 @@
+"""``softbody``: one console script with subcommands simulate, render, gui and bench."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# subcommand -> module under softbody_app.cli with add_parser(subparsers) and run(args) -> int
+SUBCOMMANDS = {
+    "simulate": "simulate_command",
+    "render": "render_command",
+    "gui": "gui_command",
+    "bench": "bench_command",
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line and exit code 2, never a traceback
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="softbody", description="Soft-body jelly cube simulator.")
+    from softbody_app import __version__
+    parser.add_argument("--version", action="version", version=f"softbody {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for name, module in SUBCOMMANDS.items():
+        try:
+            mod = importlib.import_module(f"softbody_app.cli.{module}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"softbody_app.cli.{module}":
+                raise
+            continue  # that subcommand is not built yet
+        mod.add_parser(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.run(args) or 0)
+    except KeyboardInterrupt:
+        print("softbody: interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,112 @@
+"""Scene flags shared by ``simulate``, ``render`` and ``bench``: flags override the scene."""
+from __future__ import annotations
+
+import argparse
+
+from ..core.scene import INTEGRATOR_NAMES, TERRAIN_NAMES, load_preset, load_scene
+from ..core.errors import SceneError
+
+# flag -> (dotted scene key, parser, help)
+_FLOAT = float
+
+
+def _vector(text):
+    parts = text.split(",")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be three numbers X,Y,Z (got {text!r})") from None
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"must be three numbers X,Y,Z (got {text!r})")
+    return values
+
+
+def _number(text):
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number (got {text!r})") from None
+
+
+def _integer(text):
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer (got {text!r})") from None
+
+
+SCENE_FLAGS = {
+    "integrator": ("solver.integrator", str, f"time integrator: {', '.join(INTEGRATOR_NAMES)}"),
+    "dt": ("solver.dt", _number, "time step, s"),
+    "duration": ("solver.duration", _number, "simulated time, s"),
+    "n": ("body.n", _integer, "particles per edge (>= 2)"),
+    "size": ("body.size", _number, "cube edge length, m"),
+    "mass": ("body.mass", _number, "mass per particle, kg"),
+    "spring_k": (None, _number, "spring coefficient K of every spring type, N/m"),
+    "damper_k": (None, _number, "damper coefficient D of every spring type, N s/m"),
+    "gravity": ("world.gravity", _vector, "gravity X,Y,Z, m/s^2"),
+    "center": ("body.center", _vector, "cube centre X,Y,Z, m"),
+    "rotation": ("body.rotation", _number, "initial rotation about the rotation axis, degrees"),
+    "rotation_axis": ("body.rotation_axis", _vector, "rotation axis X,Y,Z"),
+    "velocity": ("body.velocity", _vector, "initial velocity X,Y,Z, m/s"),
+    "angular_velocity": ("body.angular_velocity", _vector, "initial angular velocity X,Y,Z, rad/s"),
+    "restitution": ("contact.restitution", _number, "coefficient of restitution in [0, 1]"),
+    "friction": ("contact.friction", _number, "Coulomb friction coefficient (>= 0)"),
+    "newton_tolerance": ("solver.newton_tolerance", _number, "implicit: Newton stop, m/s"),
+    "linearized": ("solver.linearized", None, "implicit: one Newton iteration (Baraff & Witkin)"),
+}
+
+
+def add_scene_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("scene")
+    source = group.add_mutually_exclusive_group()
+    source.add_argument("--scene", metavar="FILE", help="scene TOML file")
+    source.add_argument("--preset", metavar="NAME",
+                        help="preset scene: plane, tilted-plane, sphere, bowl, free (default plane)")
+    group.add_argument("--terrain", metavar="NAMES",
+                       help=f"replace the colliders: none or a comma list of {', '.join(TERRAIN_NAMES)}")
+    for name, (_key, kind, text) in SCENE_FLAGS.items():
+        flag = "--" + name.replace("_", "-")
+        if kind is None:
+            group.add_argument(flag, action="store_true", default=None, help=text)
+        else:
+            group.add_argument(flag, type=kind, default=None, help=text,
+                               metavar=name.split("_")[-1].upper() if kind is not _vector else "X,Y,Z")
+
+
+def scene_from_args(args):
+    """The scene named by ``--scene``/``--preset`` with the flags applied; ``SceneError`` if bad."""
+    scene = load_scene(args.scene) if args.scene else load_preset(args.preset or "plane")
+    values = {}
+    for name, (key, _kind, _text) in SCENE_FLAGS.items():
+        value = getattr(args, name, None)
+        if value is None or key is None:
+            continue
+        values[key] = value
+    for name, field in (("spring_k", "stiffness"), ("damper_k", "damping")):
+        value = getattr(args, name, None)
+        if value is not None:
+            for kind in ("structural", "shear", "bending"):
+                values[f"springs.{kind}.{field}"] = value
+    if getattr(args, "terrain", None) is not None:
+        names = [t.strip() for t in args.terrain.split(",") if t.strip()]
+        values["colliders"] = [] if names == ["none"] else [{"type": t} for t in names]
+    try:
+        return scene.with_values(values)
+    except SceneError as exc:
+        raise SceneError(_with_flag(str(exc))) from None
+
+
+def _with_flag(message: str) -> str:
+    """Name the command-line flag next to the scene key an error is about."""
+    key = message.split(":", 1)[0]
+    for name, (dotted, _kind, _text) in SCENE_FLAGS.items():
+        if dotted == key:
+            return f"--{name.replace('_', '-')}: {message}"
+    if key.startswith("springs.") and key.endswith(".stiffness"):
+        return f"--spring-k: {message}"
+    if key.startswith("springs.") and key.endswith(".damping"):
+        return f"--damper-k: {message}"
+    if key.startswith("colliders"):
+        return f"--terrain: {message}"
+    return message

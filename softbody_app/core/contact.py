@@ -1,0 +1,79 @@
+"""Contact response shared by every integrator: no penetration, restitution, Coulomb friction.
+
+The response works on velocities at the end of a step, per particle and per collider:
+
+* the approaching normal velocity ``v_n < 0`` is reflected to ``-e v_n`` when the
+  approach is faster than ``restitution_threshold`` and removed otherwise (so a resting
+  particle, which gains only ``g dt`` of approach per step, stays put instead of chattering);
+* the normal velocity change ``dv_n`` is the normal impulse per unit mass, and the
+  tangential velocity is reduced by at most ``mu dv_n`` (Coulomb): a particle sticks
+  when that is enough to stop it;
+* a contacting particle's position follows its corrected velocity, ``x = x0 + dt v``,
+  so a sticking particle does not creep, and is then lifted out of any penetration.
+
+Explicit integrators call ``resolve_contacts`` after their update.  Implicit Euler
+resolves the normal direction inside its Newton solve (see ``implicit_euler``) and
+shares ``coulomb_restitution`` for the velocity-level part.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def coulomb_restitution(normal, v, approach, contact):
+    """Velocities (k, 3) after restitution and Coulomb friction.
+
+    normal: (k, 3) unit normals into free space.  v: (k, 3) velocities with the
+    normal part already made non-approaching (inelastic).  approach: (k,) normal
+    velocity before any contact impulse (m/s, negative when approaching).
+    """
+    vn = np.einsum("ij,ij->i", v, normal)
+    bouncing = -approach > contact.restitution_threshold
+    vn_new = np.where(bouncing, np.maximum(vn, -contact.restitution * approach), vn)
+    impulse = np.maximum(vn_new - approach, 0.0)  # normal impulse per unit mass, m/s
+    tangential = v - vn[:, None] * normal
+    speed = np.linalg.norm(tangential, axis=1)
+    # Coulomb: the tangential impulse is at most mu times the normal impulse
+    keep = np.where(speed > 0.0, np.maximum(0.0, 1.0 - contact.friction * impulse /
+                                            np.maximum(speed, 1e-300)), 0.0)
+    return tangential * keep[:, None] + vn_new[:, None] * normal
+
+
+def resolve_contacts(model, x0, x, v, dt):
+    """Apply contact in place to the end-of-step positions ``x`` and velocities ``v``.
+
+    A particle is in contact with a collider when it ends the step within the
+    tolerance of it while approaching it, or inside it.
+    """
+    contact = model.contact
+    for collider in model.colliders:
+        phi = collider.signed_distance(x)
+        near = phi < contact.tolerance
+        if not near.any():
+            continue
+        idx = np.flatnonzero(near)
+        normal = collider.normals(x[idx])
+        approach = np.einsum("ij,ij->i", v[idx], normal)
+        hit = (approach < 0.0) | (phi[idx] < 0.0)
+        if not hit.any():
+            continue
+        idx, normal, approach = idx[hit], normal[hit], approach[hit]
+        inelastic = v[idx] - np.minimum(approach, 0.0)[:, None] * normal
+        v_new = coulomb_restitution(normal, inelastic, np.minimum(approach, 0.0), contact)
+        x_new = x0[idx] + dt * v_new
+        depth = collider.signed_distance(x_new)
+        inside = depth < 0.0
+        if inside.any():
+            x_new[inside] -= depth[inside, None] * collider.normals(x_new[inside])
+        x[idx] = x_new
+        v[idx] = v_new
+
+
+def max_penetration(model, x) -> float:
+    """Deepest penetration (m) of any particle into any collider, 0 if none."""
+    deepest = 0.0
+    for collider in model.colliders:
+        phi = collider.signed_distance(x)
+        if phi.size:
+            deepest = max(deepest, float(-np.min(phi)))
+    return deepest

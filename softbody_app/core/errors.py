@@ -1,0 +1,24 @@
+"""Errors a user can cause (bad scene input) or meet (a diverging simulation)."""
+from __future__ import annotations
+
+
+class SceneError(ValueError):
+    """Bad scene input; the message is one line naming the key and what is allowed."""
+
+
+class SimulationDiverged(RuntimeError):
+    """The state stopped being finite or a speed exceeded the bound.
+
+    ``suggested_dt`` (s) is a time step predicted stable from the model's fastest mode.
+    """
+
+    def __init__(self, integrator: str, dt: float, time: float, reason: str, suggested_dt: float):
+        self.integrator = integrator
+        self.dt = dt
+        self.time = time
+        self.reason = reason
+        self.suggested_dt = suggested_dt
+        super().__init__(
+            f"simulation diverged: {integrator} with dt={dt:g} s at t={time:.4f} s ({reason}); "
+            f"try dt={suggested_dt:.3g} s or smaller, or the implicit-euler integrator"
+        )

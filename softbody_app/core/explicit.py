@@ -1,0 +1,98 @@
+"""The classical explicit methods on the full state y = (x, v), y' = (v, a(x, v)).
+
+Each takes a state to the next with the forces of the model and then applies the
+shared contact response (``contact.resolve_contacts``) to the end of the step.
+Contact is not seen by the intermediate stages, so near a contact every method is
+first order; away from contact they keep their classical orders 1, 2 and 4.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .contact import resolve_contacts
+from .model import State
+from .spring_forces import add_spring_forces
+
+
+class Accelerations:
+    """a(x, v) = f(x, v) / m + g in m/s^2, with the force buffer allocated once."""
+
+    def __init__(self, model):
+        self.model = model
+        self.inv_mass = (1.0 / model.mass)[:, None]
+        self.force = np.zeros((model.num_particles, 3))
+        self.evaluations = 0
+
+    def __call__(self, x, v):
+        m = self.model
+        self.force[:] = 0.0
+        add_spring_forces(x, v, m.spring_ends, m.rest_length, m.spring_stiffness,
+                          m.spring_damping, self.force)
+        self.evaluations += 1
+        return self.force * self.inv_mass + m.gravity
+
+
+class ExplicitEuler:
+    """x1 = x0 + h v0, v1 = v0 + h a(x0, v0).  Order 1."""
+
+    name = "explicit-euler"
+    order = 1
+
+    def __init__(self, model):
+        self.model = model
+        self.accel = Accelerations(model)
+
+    def step(self, state: State, dt: float) -> State:
+        a = self.accel(state.x, state.v)
+        x = state.x + dt * state.v
+        v = state.v + dt * a
+        resolve_contacts(self.model, state.x, x, v, dt)
+        return State(x, v, state.t + dt)
+
+
+class Midpoint:
+    """Explicit midpoint: evaluate the slope at the half step.  Order 2."""
+
+    name = "midpoint"
+    order = 2
+
+    def __init__(self, model):
+        self.model = model
+        self.accel = Accelerations(model)
+
+    def step(self, state: State, dt: float) -> State:
+        half = 0.5 * dt
+        a0 = self.accel(state.x, state.v)
+        xm = state.x + half * state.v
+        vm = state.v + half * a0
+        am = self.accel(xm, vm)
+        x = state.x + dt * vm
+        v = state.v + dt * am
+        resolve_contacts(self.model, state.x, x, v, dt)
+        return State(x, v, state.t + dt)
+
+
+class RK4:
+    """Classical fourth-order Runge-Kutta.  Order 4."""
+
+    name = "rk4"
+    order = 4
+
+    def __init__(self, model):
+        self.model = model
+        self.accel = Accelerations(model)
+
+    def step(self, state: State, dt: float) -> State:
+        h = dt
+        x0, v0 = state.x, state.v
+        k1x, k1v = v0, self.accel(x0, v0)
+        k2x = v0 + 0.5 * h * k1v
+        k2v = self.accel(x0 + 0.5 * h * k1x, k2x)
+        k3x = v0 + 0.5 * h * k2v
+        k3v = self.accel(x0 + 0.5 * h * k2x, k3x)
+        k4x = v0 + h * k3v
+        k4v = self.accel(x0 + h * k3x, k4x)
+        x = x0 + (h / 6.0) * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
+        v = v0 + (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+        resolve_contacts(self.model, x0, x, v, dt)
+        return State(x, v, state.t + dt)

@@ -1,0 +1,362 @@
+"""Scene description: what to simulate, loaded from and saved to TOML, validated.
+
+A scene is plain data (nested frozen dataclasses); ``build_model`` turns it into a
+``Model``.  Every user-facing key is validated here with a one-line ``SceneError``
+naming the key and what is allowed.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+try:  # Python 3.11+
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+from .errors import SceneError
+
+INTEGRATOR_NAMES = ("explicit-euler", "midpoint", "rk4", "implicit-euler")
+TERRAIN_NAMES = ("plane", "tilted-plane", "sphere", "bowl")
+SPRING_TYPE_NAMES = ("structural", "shear", "bending")
+
+
+def _vec(*values):
+    return tuple(float(v) for v in values)
+
+
+# --- field metadata: how each key is checked -------------------------------------------
+def _num(default, *, low=None, high=None, low_open=False, unit="", doc=""):
+    return field(default=default, metadata=dict(kind="float", low=low, high=high,
+                                                low_open=low_open, unit=unit, doc=doc))
+
+
+def _int(default, *, low=None, doc=""):
+    return field(default=default, metadata=dict(kind="int", low=low, doc=doc))
+
+
+def _vec3(default, *, nonzero=False, unit="", doc=""):
+    return field(default=default, metadata=dict(kind="vec3", nonzero=nonzero, unit=unit, doc=doc))
+
+
+def _choice(default, choices, doc=""):
+    return field(default=default, metadata=dict(kind="choice", choices=choices, doc=doc))
+
+
+def _bool(default, doc=""):
+    return field(default=default, metadata=dict(kind="bool", doc=doc))
+
+
+@dataclass(frozen=True)
+class Body:
+    """The jelly cube."""
+    n: int = _int(10, low=2, doc="particles per edge")
+    size: float = _num(4.0, low=0.0, low_open=True, unit="m", doc="edge length")
+    mass: float = _num(1.0, low=0.0, low_open=True, unit="kg", doc="mass of each particle")
+    center: tuple = _vec3(_vec(0, 9, 0), unit="m", doc="centre of the cube")
+    rotation: float = _num(0.0, unit="deg", doc="initial rotation about rotation_axis")
+    rotation_axis: tuple = _vec3(_vec(1, 0, 1), nonzero=True, doc="rotation axis (normalised)")
+    velocity: tuple = _vec3(_vec(0, 0, 0), unit="m/s", doc="initial linear velocity")
+    angular_velocity: tuple = _vec3(_vec(0, 0, 0), unit="rad/s", doc="initial angular velocity about the centre")
+
+
+@dataclass(frozen=True)
+class SpringType:
+    """Coefficients of one spring type; a type with both zero is not built."""
+    stiffness: float = _num(2000.0, low=0.0, unit="N/m", doc="spring coefficient K")
+    damping: float = _num(60.0, low=0.0, unit="N s/m", doc="damper coefficient D")
+
+
+@dataclass(frozen=True)
+class Springs:
+    structural: SpringType = field(default_factory=SpringType)
+    shear: SpringType = field(default_factory=SpringType)
+    bending: SpringType = field(default_factory=SpringType)
+
+
+@dataclass(frozen=True)
+class Collider:
+    """One static collider: a reference terrain, optionally moved or resized."""
+    type: str = _choice("plane", TERRAIN_NAMES, doc="terrain kind")
+    point: tuple | None = _vec3(None, unit="m", doc="a point of the plane")
+    normal: tuple | None = _vec3(None, nonzero=True, doc="plane normal (normalised)")
+    center: tuple | None = _vec3(None, unit="m", doc="sphere or bowl centre")
+    radius: float | None = _num(None, low=0.0, low_open=True, unit="m", doc="sphere or bowl radius")
+
+
+_COLLIDER_KEYS = {"plane": ("point", "normal"), "tilted-plane": ("point", "normal"),
+                  "sphere": ("center", "radius"), "bowl": ("center", "radius")}
+
+
+@dataclass(frozen=True)
+class Solver:
+    integrator: str = _choice("explicit-euler", INTEGRATOR_NAMES, doc="time integrator")
+    dt: float = _num(0.001, low=0.0, low_open=True, unit="s", doc="time step")
+    duration: float = _num(5.0, low=0.0, unit="s", doc="simulated time")
+    newton_tolerance: float = _num(1e-4, low=0.0, low_open=True, unit="m/s",
+                                   doc="implicit: stop Newton when the largest velocity update is below this")
+    max_newton_iterations: int = _int(50, low=1, doc="implicit: Newton iteration cap per step")
+    cg_tolerance: float = _num(1e-3, low=0.0, low_open=True,
+                               doc="implicit: relative residual at which each CG solve stops")
+    linearized: bool = _bool(False, doc="implicit: one Newton iteration, Baraff & Witkin's linearised step")
+
+
+@dataclass(frozen=True)
+class Contact:
+    restitution: float = _num(0.8, low=0.0, high=1.0, doc="normal coefficient of restitution e")
+    friction: float = _num(0.3, low=0.0, doc="Coulomb friction coefficient mu")
+    tolerance: float = _num(0.01, low=0.0, low_open=True, unit="m",
+                            doc="contact distance and allowed penetration")
+    restitution_threshold: float = _num(0.5, low=0.0, unit="m/s",
+                                        doc="approach speed below which contact is inelastic (quiet resting)")
+
+
+@dataclass(frozen=True)
+class World:
+    gravity: tuple = _vec3(_vec(0, -9.8, 0), unit="m/s^2", doc="gravitational acceleration")
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Optional view for rendering; unset fields are chosen to frame the scene."""
+    position: tuple | None = _vec3(None, unit="m", doc="camera position")
+    focal_point: tuple | None = _vec3(None, unit="m", doc="point looked at")
+    view_up: tuple | None = _vec3(None, nonzero=True, doc="up direction on screen")
+
+
+@dataclass(frozen=True)
+class Scene:
+    title: str = field(default="", metadata=dict(kind="str", doc="a short name"))
+    body: Body = field(default_factory=Body)
+    springs: Springs = field(default_factory=Springs)
+    colliders: tuple = field(default=(), metadata=dict(kind="colliders"))
+    solver: Solver = field(default_factory=Solver)
+    contact: Contact = field(default_factory=Contact)
+    world: World = field(default_factory=World)
+    camera: Camera = field(default_factory=Camera)
+
+    @property
+    def terrain(self) -> str:
+        """The terrain name when the scene has at most one collider, else ``"custom"``."""
+        if not self.colliders:
+            return "none"
+        if len(self.colliders) == 1:
+            return self.colliders[0].type
+        return "custom"
+
+    def replace(self, **sections) -> "Scene":
+        """A copy with whole sections or top-level fields replaced."""
+        return dataclasses.replace(self, **sections)
+
+    def with_values(self, values: dict) -> "Scene":
+        """A validated copy with dotted keys changed, e.g. ``{"solver.dt": 0.002}``."""
+        data = scene_to_dict(self)
+        for dotted, value in values.items():
+            target = data
+            *parents, leaf = dotted.split(".")
+            for key in parents:
+                target = target.setdefault(key, {})
+            target[leaf] = value
+        return scene_from_dict(data)
+
+
+# --- validation --------------------------------------------------------------------------
+def _allowed_range(meta) -> str:
+    low, high = meta.get("low"), meta.get("high")
+    if low is not None and high is not None:
+        return f"a number in [{low:g}, {high:g}]"
+    if low is not None:
+        return f"a number {'>' if meta.get('low_open') else '>='} {low:g}"
+    return "a number"
+
+
+def _check_value(path: str, value, meta):
+    kind = meta["kind"]
+    if kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise SceneError(f"{path}: must be {_allowed_range(meta)} (got {value!r})")
+        value = float(value)
+        low, high = meta.get("low"), meta.get("high")
+        bad = not math.isfinite(value)
+        if low is not None and (value < low or (meta.get("low_open") and value == low)):
+            bad = True
+        if high is not None and value > high:
+            bad = True
+        if bad:
+            unit = f" {meta['unit']}" if meta.get("unit") else ""
+            raise SceneError(f"{path}: must be {_allowed_range(meta)}{unit} (got {value:g})")
+        return value
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SceneError(f"{path}: must be an integer >= {meta['low']} (got {value!r})")
+        if meta.get("low") is not None and value < meta["low"]:
+            raise SceneError(f"{path}: must be an integer >= {meta['low']} (got {value})")
+        return int(value)
+    if kind == "vec3":
+        ok = (isinstance(value, (list, tuple)) and len(value) == 3
+              and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in value))
+        if not ok or not all(math.isfinite(float(c)) for c in value):
+            raise SceneError(f"{path}: must be a list of 3 finite numbers [x, y, z] (got {value!r})")
+        if meta.get("nonzero") and not any(float(c) != 0.0 for c in value):
+            raise SceneError(f"{path}: must be a non-zero vector (got {list(value)!r})")
+        return _vec(*value)
+    if kind == "choice":
+        if value not in meta["choices"]:
+            raise SceneError(f"{path}: must be one of {', '.join(meta['choices'])} (got {value!r})")
+        return value
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise SceneError(f"{path}: must be true or false (got {value!r})")
+        return value
+    if kind == "str":
+        if not isinstance(value, str):
+            raise SceneError(f"{path}: must be a string (got {value!r})")
+        return value
+    raise AssertionError(kind)
+
+
+def _build(cls, data, path: str):
+    if not isinstance(data, dict):
+        raise SceneError(f"{path or 'scene'}: must be a table (got {data!r})")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        where = f"{path}." if path else ""
+        raise SceneError(f"{where}{unknown[0]}: unknown key (allowed: {', '.join(fields)})")
+    values = {}
+    for name, value in data.items():
+        f = fields[name]
+        key = f"{path}.{name}" if path else name
+        if f.default_factory is not dataclasses.MISSING and dataclasses.is_dataclass(f.default_factory):
+            values[name] = _build(f.default_factory, value, key)
+        elif f.metadata.get("kind") == "colliders":
+            values[name] = _build_colliders(value, key)
+        else:
+            values[name] = _check_value(key, value, f.metadata)
+    return cls(**values)
+
+
+def _build_colliders(value, path):
+    if isinstance(value, (str, dict)):
+        value = [value]
+    if not isinstance(value, (list, tuple)):
+        raise SceneError(f"{path}: must be a list of collider tables (got {value!r})")
+    colliders = []
+    for i, item in enumerate(value):
+        if isinstance(item, str):
+            item = {"type": item}
+        key = f"{path}[{i}]"
+        if isinstance(item, dict) and "type" not in item:
+            raise SceneError(f"{key}.type: missing (allowed: {', '.join(TERRAIN_NAMES)})")
+        collider = _build(Collider, item, key)
+        allowed = _COLLIDER_KEYS[collider.type]
+        for extra in ("point", "normal", "center", "radius"):
+            if extra in item and extra not in allowed:
+                raise SceneError(f"{key}.{extra}: not a key of a {collider.type} "
+                                 f"(allowed: type, {', '.join(allowed)})")
+        colliders.append(collider)
+    return tuple(colliders)
+
+
+def scene_from_dict(data: dict) -> Scene:
+    """A validated ``Scene`` from nested plain data (as TOML gives)."""
+    return _build(Scene, data, "")
+
+
+def scene_to_dict(scene) -> dict:
+    """Nested plain data of a scene section, leaving out unset (None) values."""
+    out = {}
+    for f in dataclasses.fields(scene):
+        value = getattr(scene, f.name)
+        if dataclasses.is_dataclass(value):
+            out[f.name] = scene_to_dict(value)
+        elif f.name == "colliders":
+            out[f.name] = [scene_to_dict(c) for c in value]
+        elif value is not None:
+            out[f.name] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+# --- TOML --------------------------------------------------------------------------------
+def load_scene(path) -> Scene:
+    """Read and validate a scene TOML file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise SceneError(f"scene file {path}: cannot be read ({exc.strerror or exc})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"scene file {path}: not valid TOML ({exc})") from None
+    try:
+        return scene_from_dict(data)
+    except SceneError as exc:
+        raise SceneError(f"{path.name}: {exc}") from None
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(value)
+
+
+def scene_to_toml(scene: Scene) -> str:
+    """TOML text that ``load_scene`` reads back to an equal scene."""
+    data = scene_to_dict(scene)
+    lines = []
+    if data["title"]:
+        lines.append(f"title = {_toml_value(data['title'])}")
+    if not data["colliders"]:
+        lines.append("colliders = []")
+
+    def table(name, values):
+        simple = {k: v for k, v in values.items() if not isinstance(v, dict)}
+        nested = {k: v for k, v in values.items() if isinstance(v, dict)}
+        if simple or not nested:
+            lines.append("")
+            lines.append(f"[{name}]")
+            lines.extend(f"{k} = {_toml_value(v)}" for k, v in simple.items())
+        for k, v in nested.items():
+            table(f"{name}.{k}", v)
+
+    for key, value in data.items():
+        if isinstance(value, dict):
+            table(key, value)
+    for collider in data["colliders"]:
+        lines.append("")
+        lines.append("[[colliders]]")
+        lines.extend(f"{k} = {_toml_value(v)}" for k, v in collider.items())
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def save_scene(scene: Scene, path) -> None:
+    Path(path).write_text(scene_to_toml(scene), encoding="utf-8")
+
+
+# --- presets -----------------------------------------------------------------------------
+def preset_dir() -> Path:
+    """Where the preset scenes live: inside the installed package, else the source tree."""
+    packaged = Path(__file__).resolve().parent.parent / "presets"
+    if packaged.is_dir():
+        return packaged
+    return Path(__file__).resolve().parents[2] / "assets" / "scenes"
+
+
+def preset_names() -> tuple:
+    return tuple(sorted(p.stem for p in preset_dir().glob("*.toml")))
+
+
+def load_preset(name: str) -> Scene:
+    names = preset_names()
+    if name not in names:
+        raise SceneError(f"preset: must be one of {', '.join(names)} (got {name!r})")
+    return load_scene(preset_dir() / f"{name}.toml")

@@ -1,0 +1,70 @@
+"""Spring and damper forces and the spring potential energy (the seed's formulas).
+
+For spring s joining a and b, with d = x_a - x_b, l = |d|, u = d / l:
+  spring on a:  -K (l - r) u             (energy  K (l - r)^2 / 2)
+  damper on a:  -D ((v_a - v_b) . u) u
+and b gets the opposite, so internal forces sum to zero.  Coincident ends (l = 0) have
+no direction; they get u = 0 and hence no force rather than a NaN.
+
+The loops are compiled with numba (approved for hot kernels, issue 6): a numpy version
+with gathers and ``np.add.at`` costs well over 1 ms per evaluation on the default cube.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def add_spring_forces(x, v, ends, rest_length, stiffness, damping, force):
+    """Add every spring's and damper's force (N) to ``force`` (N, 3) in place."""
+    for s in range(ends.shape[0]):
+        a = ends[s, 0]
+        b = ends[s, 1]
+        dx = x[a, 0] - x[b, 0]
+        dy = x[a, 1] - x[b, 1]
+        dz = x[a, 2] - x[b, 2]
+        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        inv = 1.0 / length if length > 0.0 else 0.0
+        ux = dx * inv
+        uy = dy * inv
+        uz = dz * inv
+        closing = (v[a, 0] - v[b, 0]) * ux + (v[a, 1] - v[b, 1]) * uy + (v[a, 2] - v[b, 2]) * uz
+        magnitude = -stiffness[s] * (length - rest_length[s]) - damping[s] * closing
+        fx = magnitude * ux
+        fy = magnitude * uy
+        fz = magnitude * uz
+        force[a, 0] += fx
+        force[a, 1] += fy
+        force[a, 2] += fz
+        force[b, 0] -= fx
+        force[b, 1] -= fy
+        force[b, 2] -= fz
+
+
+@njit(cache=True, nogil=True)
+def spring_energy(x, ends, rest_length, stiffness):
+    """Spring potential energy (J): sum of K (l - r)^2 / 2."""
+    total = 0.0
+    for s in range(ends.shape[0]):
+        a = ends[s, 0]
+        b = ends[s, 1]
+        dx = x[a, 0] - x[b, 0]
+        dy = x[a, 1] - x[b, 1]
+        dz = x[a, 2] - x[b, 2]
+        stretch = math.sqrt(dx * dx + dy * dy + dz * dz) - rest_length[s]
+        total += 0.5 * stiffness[s] * stretch * stretch
+    return total
+
+
+def internal_forces(model, x, v, out=None):
+    """Spring plus damper forces (N, 3) in N on every particle."""
+    if out is None:
+        out = np.zeros_like(x)
+    else:
+        out[:] = 0.0
+    add_spring_forces(x, v, model.spring_ends, model.rest_length,
+                      model.spring_stiffness, model.spring_damping, out)
+    return out
