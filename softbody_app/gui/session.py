@@ -1,0 +1,232 @@
+"""The GUI's controller: scene, simulation and run state, with no Qt (napari-style).
+
+Widgets only call these methods and read these attributes, so everything the window
+does to the physics is unit-testable without a display.  The session holds no physics
+either: it calls ``Simulation`` (step, dt, set_integrator, energies, suggested_dt).
+"""
+from __future__ import annotations
+
+import collections
+import math
+import time
+
+from ..core import Simulation, SimulationDiverged
+from .energy_history import EnergyHistory
+
+#: scene sections whose values are baked into the constant ``Model``: changing one
+#: needs a new model and restarts the run; solver and camera values apply at once.
+MODEL_SECTIONS = ("body", "springs", "colliders", "contact", "world")
+#: implicit-solver options ``Simulation.set_integrator`` accepts
+IMPLICIT_KEYS = ("newton_tolerance", "max_newton_iterations", "cg_tolerance", "linearized")
+
+#: longest wall gap (s) one real-time frame catches up; a stall (dialog, drag) is not replayed
+MAX_CATCH_UP = 0.1
+
+
+class Session:
+    """One running experiment: the current ``Scene``, its ``Simulation`` and how to drive it.
+
+    ``advance_frame`` is called once per displayed frame.  In real-time mode it takes as
+    many steps as the wall time since the last frame asks for, at most as many as fit in
+    ``step_budget`` seconds of compute (measured), so the window keeps its frame rate and
+    the real-time factor drops below 1 instead.  Otherwise it takes ``steps_per_frame``.
+    """
+
+    def __init__(self, scene, *, frame_interval: float = 1 / 60, step_budget: float = 0.010,
+                 history_capacity: int = 3000, clock=time.perf_counter):
+        self.clock = clock
+        self.frame_interval = frame_interval   # s of wall time per displayed frame
+        self.step_budget = step_budget         # s of compute per frame for stepping
+        self.realtime = True
+        self.steps_per_frame = 8               # the template's 8 steps at 60 Hz
+        self.running = False
+        self.divergence: SimulationDiverged | None = None
+        self.history = EnergyHistory(history_capacity)
+        self.seconds_per_step = None           # s, running mean of measured step cost
+        self._debt = 0.0                       # s of simulated time owed to real time
+        self._last_frame_wall = None
+        self._rate_window = collections.deque(maxlen=120)  # (wall s, simulated s)
+        self._build(scene)
+
+    # --- scene and model ------------------------------------------------------------
+    def _build(self, scene) -> None:
+        self.scene = scene
+        self.sim = Simulation.from_scene(scene)
+        self.model = self.sim.model
+        self.seconds_per_step = None
+        self._restart()
+
+    def _restart(self) -> None:
+        self.divergence = None
+        self.history.clear()
+        self._debt = 0.0
+        self._rate_window.clear()
+        self._sample_energy()
+
+    def load(self, scene) -> str:
+        """Replace the whole scene (a loaded file or preset): new model, run restarted."""
+        self._build(scene)
+        return f"loaded {scene.title or 'scene'}: new model, run reset to t = 0"
+
+    def change(self, values: dict) -> str:
+        """Apply dotted scene values (``{"solver.dt": 0.002}``); a message for the status bar.
+
+        Raises ``SceneError`` (validated by the core) and leaves everything unchanged then.
+        """
+        scene = self.scene.with_values(values)
+        sections = {key.split(".", 1)[0] for key in values}
+        if sections & set(MODEL_SECTIONS):
+            self._build(scene)
+            return f"{_describe(values)}: new model, run reset to t = 0"
+        self.scene = scene
+        solver = scene.solver
+        if "solver.dt" in values:
+            self.sim.dt = solver.dt
+        options = {k: getattr(solver, k) for k in IMPLICIT_KEYS if f"solver.{k}" in values}
+        if "solver.integrator" in values or options:
+            self.sim.set_integrator(solver.integrator, **options)
+        if sections & {"solver"}:
+            self.divergence = None  # a new dt or integrator may run on from the kept state
+            self._debt = 0.0
+        return f"{_describe(values)}: applied at t = {self.sim.time:.3f} s"
+
+    def set_terrain(self, name: str) -> str:
+        return self.change({"colliders": [] if name == "none" else [{"type": name}]})
+
+    def set_all_springs(self, stiffness: float | None = None, damping: float | None = None) -> str:
+        """One K (N/m) and/or D (N s/m) for every spring type, as the template's panel did."""
+        values = {}
+        for kind in ("structural", "shear", "bending"):
+            if stiffness is not None:
+                values[f"springs.{kind}.stiffness"] = float(stiffness)
+            if damping is not None:
+                values[f"springs.{kind}.damping"] = float(damping)
+        return self.change(values)
+
+    # --- run control ----------------------------------------------------------------
+    def play(self) -> None:
+        if self.divergence is None:
+            self.running = True
+            self._last_frame_wall = None
+
+    def pause(self) -> None:
+        self.running = False
+        self._rate_window.clear()
+
+    def toggle(self) -> bool:
+        self.pause() if self.running else self.play()
+        return self.running
+
+    def reset(self) -> None:
+        """Back to the scene's initial state at t = 0 (same model)."""
+        self.sim.reset()
+        self._restart()
+
+    def apply_suggested_dt(self) -> str:
+        """Take the core's suggested stable dt after a divergence, restart and run."""
+        if self.divergence is None:
+            dt = self.sim.suggested_dt()
+        else:
+            dt = self.divergence.suggested_dt
+        self.change({"solver.dt": float(dt)})
+        self.reset()
+        self.play()
+        return f"dt = {dt:.4g} s (suggested stable step): run reset to t = 0 and playing"
+
+    def frame_steps(self, wall_elapsed: float | None = None) -> int:
+        """How many steps the next frame takes (see the class docstring)."""
+        if not self.realtime:
+            return max(1, int(self.steps_per_frame))
+        elapsed = self.frame_interval if wall_elapsed is None else wall_elapsed
+        self._debt += min(max(elapsed, 0.0), MAX_CATCH_UP)
+        dt = self.sim.dt
+        steps = int(math.floor(self._debt / dt + 1e-9))
+        cap = self.max_steps_in_budget()
+        if steps > cap:
+            steps, self._debt = cap, 0.0  # behind real time: drop the debt, do not snowball
+        else:
+            self._debt -= steps * dt
+        return steps
+
+    def max_steps_in_budget(self) -> int:
+        if self.seconds_per_step is None:
+            return 1  # first frame: measure one step before trusting a budget
+        if self.seconds_per_step <= 0.0:
+            return 1_000_000  # below the clock's resolution
+        return max(1, int(self.step_budget / self.seconds_per_step))
+
+    def advance_frame(self) -> int:
+        """One displayed frame while playing: step and sample energy; the steps taken."""
+        if not self.running:
+            return 0
+        now = self.clock()
+        elapsed = None if self._last_frame_wall is None else now - self._last_frame_wall
+        self._last_frame_wall = now
+        return self._run(self.frame_steps(elapsed))
+
+    def step_frame(self) -> int:
+        """One frame's worth of steps while paused (the step button): the steps taken."""
+        self.pause()
+        steps = self.steps_per_frame if not self.realtime else max(
+            1, int(round(self.frame_interval / self.sim.dt)))
+        return self._run(int(steps))
+
+    def _run(self, steps: int) -> int:
+        if steps <= 0 or self.divergence is not None:
+            return 0
+        before = self.sim.steps
+        start = self.clock()
+        try:
+            self.sim.step(steps)
+        except SimulationDiverged as exc:
+            self.divergence = exc  # the core kept the last finite state: show that one
+            self.running = False
+        done = self.sim.steps - before
+        wall = self.clock() - start
+        if done:
+            per_step = wall / done
+            self.seconds_per_step = per_step if self.seconds_per_step is None else (
+                0.8 * self.seconds_per_step + 0.2 * per_step)
+        self._rate_window.append((self.clock(), self.sim.time))
+        self._sample_energy()
+        return done
+
+    def _sample_energy(self) -> None:
+        self.history.append(self.sim.time, self.sim.energies())
+
+    # --- read-outs --------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        return self.sim.time
+
+    @property
+    def state(self):
+        return self.sim.state
+
+    def realtime_factor(self) -> float | None:
+        """Simulated seconds per wall second over the last frames (None when idle)."""
+        if not self.running or len(self._rate_window) < 2:
+            return None
+        (w0, t0), (w1, t1) = self._rate_window[0], self._rate_window[-1]
+        return (t1 - t0) / (w1 - w0) if w1 > w0 else None
+
+    def stable_dt_limit(self) -> float:
+        return self.sim.stable_dt_limit()
+
+    def suggested_dt(self) -> float:
+        return self.sim.suggested_dt()
+
+
+def _describe(values: dict) -> str:
+    parts = []
+    for key, value in values.items():
+        if key == "colliders":
+            names = [c["type"] for c in value] or ["none"]
+            parts.append(f"terrain {', '.join(names)}")
+        elif isinstance(value, float):
+            parts.append(f"{key} = {value:g}")
+        else:
+            parts.append(f"{key} = {value}")
+    if len(parts) > 3:
+        parts = parts[:2] + [f"... ({len(values)} values)"]
+    return "; ".join(parts)
