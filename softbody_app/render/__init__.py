@@ -1,0 +1,4 @@
+"""Drawing of a scene with PyVista (VTK); shared by ``softbody render`` and the GUI.  Never imports Qt."""
+from .view import DisplayOptions, SceneView, info_text, make_plotter
+
+__all__ = ["DisplayOptions", "SceneView", "info_text", "make_plotter"]

@@ -1,0 +1,36 @@
+"""The product's look: colours, materials, lights and background, applied to any plotter."""
+from __future__ import annotations
+
+import pyvista as pv
+
+BACKGROUND_BOTTOM = "#f7f8fa"   # light, so the jelly and shadows of the lighting read clearly
+BACKGROUND_TOP = "#c9d6e6"
+TEXT_COLOR = "#2b2f36"
+
+JELLY = dict(color="#e0474c", specular=0.6, specular_power=40.0, ambient=0.15, diffuse=0.85)
+PLANE = dict(color="#d9dde3", ambient=0.25, diffuse=0.75, specular=0.0)
+PLANE_GRID = dict(color="#b4bbc5", line_width=1.0)
+SPHERE = dict(color="#7fa7c9", specular=0.3, specular_power=20.0, ambient=0.2, diffuse=0.8)
+BOWL = dict(color="#9cc3a4", specular=0.2, specular_power=15.0, ambient=0.3, diffuse=0.7)
+BOWL_RIM = dict(color="#4f7a58", line_width=2.0)
+SPRING_COLORS = {"structural": "#1f5fbf", "shear": "#e08a00", "bending": "#2e9e4a"}
+PARTICLES = dict(color="#222222", point_size=5.0)
+COLORMAP = {"strain": "plasma", "speed": "viridis"}
+
+
+def apply_style(plotter) -> None:
+    """Background, lights and anti-aliasing; idempotent, so calling it twice changes nothing."""
+    plotter.set_background(BACKGROUND_BOTTOM, top=BACKGROUND_TOP)
+    plotter.remove_all_lights()
+    # a warm key light from the upper front right, a cool fill from the left, a rim light from behind
+    plotter.add_light(pv.Light(position=(1.0, 1.6, 1.2), focal_point=(0, 0, 0), intensity=0.75,
+                               light_type="camera light"))
+    plotter.add_light(pv.Light(position=(-1.2, 0.5, 0.8), focal_point=(0, 0, 0), intensity=0.35,
+                               color="#e8f0ff", light_type="camera light"))
+    plotter.add_light(pv.Light(position=(0.0, 1.0, -1.5), focal_point=(0, 0, 0), intensity=0.25,
+                               light_type="camera light"))
+    plotter.add_light(pv.Light(light_type="headlight", intensity=0.2))
+    try:
+        plotter.enable_anti_aliasing("fxaa")
+    except Exception:  # some OpenGL contexts lack FXAA; the picture is still correct without it
+        pass

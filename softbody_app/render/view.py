@@ -1,0 +1,255 @@
+"""One scene drawn in one PyVista plotter, updated in place every frame (pyvista only, never Qt).
+
+The offscreen renderer (``softbody render``) and the GUI (a pyvistaqt ``QtInteractor``) both
+draw through ``SceneView`` so that they show exactly the same picture.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+import pyvista as pv
+
+from ..core.colliders import Bowl, Plane, Sphere
+from ..core.lattice import SPRING_TYPES
+from . import style
+from .body_fields import STRAIN_RANGE, BodyFields, speed_range
+from .collider_meshes import bowl_rim, collider_bounds, collider_mesh
+
+COLOR_MODES = ("none", "strain", "speed")
+#: scalar-bar titles, also the point-data array names on the surface mesh
+_COLOR_TITLES = {"strain": "strain |l-r|/r", "speed": "speed |v| (m/s)"}
+#: default viewing direction (from the focal point towards the camera) when a scene sets none
+_DEFAULT_DIRECTION = np.array([0.55, 0.42, 1.0])
+
+
+@dataclass
+class DisplayOptions:
+    surface: bool = True                 #: the cube's surface mesh
+    springs: frozenset = frozenset()     #: subset of {"structural", "shear", "bending"}
+    particles: bool = False              #: particles as points
+    color: str = "none"                  #: "none" | "strain" | "speed"
+    show_text: bool = True               #: integrator, dt and simulated time overlay
+
+    def __post_init__(self):
+        self.springs = frozenset(self.springs)
+        unknown = sorted(self.springs - set(SPRING_TYPES))
+        if unknown:
+            raise ValueError(f"springs: unknown type(s) {', '.join(unknown)}; "
+                             f"allowed: {', '.join(SPRING_TYPES)}")
+        if self.color not in COLOR_MODES:
+            raise ValueError(f"color: must be one of {', '.join(COLOR_MODES)} (got {self.color!r})")
+
+
+def info_text(sim) -> str:
+    """The overlay line, e.g. ``"rk4  dt=0.002 s  t=1.234 s"``."""
+    return f"{sim.integrator_name}  dt={sim.dt:g} s  t={sim.time:.3f} s"
+
+
+def make_plotter(size=(1280, 720)) -> pv.Plotter:
+    """An offscreen plotter of ``size`` (width, height) pixels with the product's look."""
+    plotter = pv.Plotter(off_screen=True, window_size=[int(size[0]), int(size[1])])
+    style.apply_style(plotter)
+    return plotter
+
+
+def _line_cells(ends: np.ndarray) -> np.ndarray:
+    """VTK line connectivity ``[2, a, b, 2, a, b, ...]`` for spring end pairs (S, 2)."""
+    cells = np.empty((len(ends), 3), dtype=np.int64)
+    cells[:, 0] = 2
+    cells[:, 1:] = ends
+    return cells.ravel()
+
+
+class SceneView:
+    """Colliders, the cube surface and optional overlays of one model in ``plotter``.
+
+    Every actor is added once here (or on a colour-mode change, which replaces the surface
+    actor); ``update`` only writes new points and scalars into the existing meshes.
+    """
+
+    def __init__(self, plotter, model, options: DisplayOptions | None = None, camera=None, info=None):
+        self.plotter = plotter
+        self.model = model
+        self.camera = camera
+        self.options = dataclasses.replace(options) if options is not None else DisplayOptions()
+        self.fields = BodyFields(model)
+        self.speed_range = speed_range(model)
+        self._state = model.initial_state()
+        self._text = info if info is not None else ""
+        self._actors = []          # everything this view added, for remove()
+        self._scalar_bar = None
+        style.apply_style(plotter)
+
+        self._add_colliders()
+        x = self._state.x
+        points = self.fields.surface_points(x)
+        faces = np.hstack([np.full((len(self.fields.quads), 1), 4), self.fields.quads]).ravel()
+        self.surface = pv.PolyData(points.copy(), faces=faces)
+        self.surface.point_data["Normals"] = self.fields.vertex_normals(points)
+        self.surface.point_data.active_normals_name = "Normals"
+        for name in _COLOR_TITLES.values():
+            self.surface.point_data[name] = np.zeros(len(points))
+        self._surface_actor = None
+        self._add_surface_actor()
+
+        self.springs = {}
+        self._spring_actors = {}
+        for kind in SPRING_TYPES:
+            ends = model.springs_of_type(kind)
+            mesh = pv.PolyData(x.copy(), lines=_line_cells(ends)) if len(ends) else pv.PolyData(x.copy())
+            self.springs[kind] = mesh
+            actor = plotter.add_mesh(mesh, color=style.SPRING_COLORS[kind], line_width=1.5,
+                                     lighting=False, reset_camera=False, name=f"softbody-{kind}-{id(self)}")
+            self._spring_actors[kind] = actor
+            self._actors.append(actor)
+
+        self.particles = pv.PolyData(x.copy())
+        self._particle_actor = plotter.add_mesh(self.particles, render_points_as_spheres=True,
+                                                reset_camera=False, name=f"softbody-particles-{id(self)}",
+                                                **style.PARTICLES)
+        self._actors.append(self._particle_actor)
+
+        font = max(8, int(round(plotter.window_size[1] / 45)))
+        self._text_actor = plotter.add_text(self._text, position="upper_left", font_size=font,
+                                            color=style.TEXT_COLOR, name=f"softbody-info-{id(self)}")
+        self._actors.append(self._text_actor)
+
+        self.set_options(self.options)
+        self.update(self._state, self._text)
+        self.reset_camera()
+
+    # --- building ---------------------------------------------------------------------
+    def _add_colliders(self):
+        for i, collider in enumerate(self.model.colliders):
+            mesh = collider_mesh(collider)
+            name = f"softbody-collider{i}-{id(self)}"
+            if isinstance(collider, Plane):
+                actors = [self.plotter.add_mesh(mesh, reset_camera=False, name=name, **style.PLANE),
+                          self.plotter.add_mesh(mesh.extract_all_edges(), reset_camera=False,
+                                                name=name + "-grid", lighting=False, **style.PLANE_GRID)]
+                # the grid sits on the plane; polygon offset keeps it from z-fighting the faces
+                actors[0].mapper.SetResolveCoincidentTopologyToPolygonOffset()
+            elif isinstance(collider, Sphere):
+                actors = [self.plotter.add_mesh(mesh, reset_camera=False, name=name, smooth_shading=True,
+                                                **style.SPHERE)]
+            elif isinstance(collider, Bowl):
+                # front faces are the outside of the near wall: culling them opens a window onto
+                # the cube inside from any viewpoint, while the far wall's inside stays drawn
+                actors = [self.plotter.add_mesh(mesh, reset_camera=False, name=name, smooth_shading=True,
+                                                culling="front", **style.BOWL),
+                          self.plotter.add_mesh(bowl_rim(collider), reset_camera=False, name=name + "-rim",
+                                                lighting=False, **style.BOWL_RIM)]
+            else:
+                raise TypeError(f"cannot draw collider {collider!r}")
+            self._actors.extend(actors)
+
+    def _add_surface_actor(self):
+        """(Re)create the surface actor for the current colour mode."""
+        if self._surface_actor is not None:
+            self._discard(self._surface_actor)
+        if self._scalar_bar is not None:
+            self.plotter.remove_scalar_bar(self._scalar_bar)
+            self._scalar_bar = None
+        mode = self.options.color
+        name = f"softbody-surface-{id(self)}"
+        if mode == "none":
+            actor = self.plotter.add_mesh(self.surface, reset_camera=False, name=name, **style.JELLY)
+        else:
+            title = _COLOR_TITLES[mode]
+            clim = STRAIN_RANGE if mode == "strain" else self.speed_range
+            material = {k: v for k, v in style.JELLY.items() if k != "color"}
+            bar_args = dict(title=title, color=style.TEXT_COLOR, vertical=True, position_x=0.86,
+                            position_y=0.15, width=0.06, height=0.7, fmt="%.2g",
+                            title_font_size=max(8, int(self.plotter.window_size[1] / 50)),
+                            label_font_size=max(8, int(self.plotter.window_size[1] / 55)))
+            actor = self.plotter.add_mesh(self.surface, scalars=title, clim=clim, cmap=style.COLORMAP[mode],
+                                          reset_camera=False, name=name, scalar_bar_args=bar_args,
+                                          **material)
+            self._scalar_bar = title
+        actor.prop.interpolation = "phong"  # uses our per-vertex normals: smooth jelly
+        self._surface_actor = actor
+        self._actors.append(actor)
+        actor.SetVisibility(self.options.surface)
+
+    def _discard(self, actor):
+        self.plotter.remove_actor(actor, reset_camera=False, render=False)
+        self._actors.remove(actor)
+
+    # --- per frame --------------------------------------------------------------------
+    def update(self, state, text: str | None = None):
+        """Write ``state`` (positions m, velocities m/s) into the meshes in place."""
+        self._state = state
+        x = state.x
+        o = self.options
+        if o.surface:
+            points = self.fields.surface_points(x)
+            self.surface.points[:] = points
+            self.surface.point_data["Normals"][:] = self.fields.vertex_normals(points)
+            if o.color == "strain":
+                self.surface.point_data[_COLOR_TITLES["strain"]][:] = self.fields.strain(x)[self.fields.surface_ids]
+            elif o.color == "speed":
+                self.surface.point_data[_COLOR_TITLES["speed"]][:] = self.fields.speed(state.v)[self.fields.surface_ids]
+            self.surface.Modified()
+        for kind in o.springs:
+            self.springs[kind].points[:] = x
+            self.springs[kind].Modified()
+        if o.particles:
+            self.particles.points[:] = x
+            self.particles.Modified()
+        if text is not None:
+            self._text = text
+            self._text_actor.set_text("upper_left", text)
+        # the cube moves: keep it inside the near/far clipping planes without moving the camera
+        self.plotter.renderer.ResetCameraClippingRange()
+
+    def set_options(self, options: DisplayOptions):
+        """Show/hide overlays and switch colour mode; the actor set stays the same size."""
+        options = dataclasses.replace(options)  # validates, and later edits by the caller don't leak in
+        recolor = options.color != self.options.color
+        self.options = options
+        if recolor:
+            self._add_surface_actor()
+        self._surface_actor.SetVisibility(options.surface)
+        for kind, actor in self._spring_actors.items():
+            actor.SetVisibility(kind in options.springs)
+        self._particle_actor.SetVisibility(options.particles)
+        self._text_actor.SetVisibility(options.show_text)
+        self.update(self._state)  # newly shown parts get the current state
+
+    def reset_camera(self):
+        """Use the scene's camera fields where set; frame the action for the rest."""
+        bounds = self.action_bounds()
+        center = bounds.mean(axis=0)
+        cam = self.camera
+        focal = np.asarray(cam.focal_point, float) if cam is not None and cam.focal_point is not None else center
+        g = np.asarray(self.model.gravity, float)
+        default_up = -g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else np.array([0.0, 1.0, 0.0])
+        up = np.asarray(cam.view_up, float) if cam is not None and cam.view_up is not None else default_up
+        if cam is not None and cam.position is not None:
+            position = np.asarray(cam.position, float)
+        else:
+            radius = 0.5 * np.linalg.norm(bounds[1] - bounds[0]) + np.linalg.norm(focal - center)
+            half_angle = np.radians(self.plotter.camera.view_angle / 2.0)
+            direction = _DEFAULT_DIRECTION / np.linalg.norm(_DEFAULT_DIRECTION)
+            position = focal + direction * (1.1 * radius / np.sin(half_angle))
+        self.plotter.camera_position = [tuple(position), tuple(focal), tuple(up)]
+        self.plotter.renderer.ResetCameraClippingRange()
+
+    def action_bounds(self) -> np.ndarray:
+        """Box (2, 3) m holding the cube at rest and the collider parts it will meet."""
+        x = np.asarray(self.model.rest_positions)
+        boxes = [np.array([x.min(axis=0), x.max(axis=0)])]
+        boxes += [collider_bounds(c, x) for c in self.model.colliders]
+        boxes = np.array(boxes)
+        return np.array([boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0)])
+
+    def remove(self):
+        """Remove every actor this view added (the GUI calls this before swapping models)."""
+        if self._scalar_bar is not None:
+            self.plotter.remove_scalar_bar(self._scalar_bar)
+            self._scalar_bar = None
+        for actor in list(self._actors):
+            self._discard(actor)
+        self._surface_actor = None
