@@ -30,7 +30,5 @@ def apply_style(plotter) -> None:
     plotter.add_light(pv.Light(position=(0.0, 1.0, -1.5), focal_point=(0, 0, 0), intensity=0.25,
                                light_type="camera light"))
     plotter.add_light(pv.Light(light_type="headlight", intensity=0.2))
-    try:
-        plotter.enable_anti_aliasing("fxaa")
-    except Exception:  # some OpenGL contexts lack FXAA; the picture is still correct without it
-        pass
+    # MSAA: FXAA is not supported by VTK's EGL/OSMesa builds and SSAA costs ~5x a plain frame
+    plotter.enable_anti_aliasing("msaa", multi_samples=4)
