@@ -12,12 +12,22 @@ The response works on velocities at the end of a step, per particle and per coll
   so a sticking particle does not creep, and is then lifted out of any penetration.
 
 Explicit integrators call ``resolve_contacts`` after their update.  Implicit Euler
-resolves the normal direction inside its Newton solve (see ``implicit_euler``) and
-shares ``coulomb_restitution`` for the velocity-level part.
+resolves non-penetration and Coulomb friction inside its Newton solve, with the same
+rules as constraints (see ``implicit_euler``), and shares ``restitution_velocity``.
 """
 from __future__ import annotations
 
 import numpy as np
+
+
+def restitution_velocity(vn, approach, contact):
+    """Normal velocity (m/s) after restitution: at least ``-e * approach`` for a fast approach.
+
+    vn: normal velocity after an inelastic contact (>= 0 or whatever the springs give).
+    approach: normal velocity before any contact impulse (negative when approaching).
+    """
+    bouncing = -approach > contact.restitution_threshold
+    return np.where(bouncing, np.maximum(vn, -contact.restitution * approach), vn)
 
 
 def coulomb_restitution(normal, v, approach, contact):
@@ -28,8 +38,7 @@ def coulomb_restitution(normal, v, approach, contact):
     velocity before any contact impulse (m/s, negative when approaching).
     """
     vn = np.einsum("ij,ij->i", v, normal)
-    bouncing = -approach > contact.restitution_threshold
-    vn_new = np.where(bouncing, np.maximum(vn, -contact.restitution * approach), vn)
+    vn_new = restitution_velocity(vn, approach, contact)
     impulse = np.maximum(vn_new - approach, 0.0)  # normal impulse per unit mass, m/s
     tangential = v - vn[:, None] * normal
     speed = np.linalg.norm(tangential, axis=1)

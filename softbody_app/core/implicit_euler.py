@@ -1,0 +1,315 @@
+"""Backward (implicit) Euler by Newton's method on the incremental potential.
+
+One step solves  min_x E(x)  subject to contact (see ``implicit_terms`` for E):
+Newton directions come from the Baraff & Witkin system, assembled as a SciPy BSR
+matrix with a per-model pattern and solved by filtered PCG (``pcg``); a backtracking
+line search makes every Newton iteration decrease E.
+
+Where contact is resolved, and why: inside the solve.  Projecting particles out
+after a large step compresses the springs above them with nothing to balance them
+and pumps energy into the body; correcting friction after the solve does the same
+sideways.  So each contacting particle is a constraint of the solve, in one of two
+modes, with the rules the explicit methods apply after their step:
+
+* sliding: its normal position lies on the surface (a filtered degree of freedom)
+  and kinetic friction, mu times the normal impulse against the sliding direction,
+  enters E as a linear term (lagged over active-set rounds);
+* sticking: it stays where it was tangentially (all three degrees filtered).
+
+The active set starts from the free-flight prediction x0 + h v0 + h^2 g and is
+revised after each converged solve: particles that still end inside are added,
+those whose contact force pulls (Lagrange multiplier n . dE/dx_i < 0) are released,
+sticking ones whose friction force would leave the Coulomb cone start sliding, and
+sliding ones that reverse stick.  The multiplier is h times the contact impulse.
+After the solve, restitution sets the normal velocity of fast impacts to
+``-e v_approach``, with the particle's own free-flight approach velocity; it changes no
+position, so it cannot load a spring.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .contact import restitution_velocity
+from .implicit_terms import assemble_hessian, potential, potential_and_gradient, spring_directions
+from .model import State
+from .pcg import filtered_pcg
+from .sparsity import hessian_pattern
+
+FREE, SLIDE, STICK = 0, 1, 2
+_ARMIJO = 1e-4             # sufficient-decrease constant of the line search
+_MAX_BACKTRACKS = 30
+_MAX_CONTACT_ROUNDS = 8    # active-set revisions per step
+_MAX_CG_ITERATIONS = 1000
+_STICK_SPEED = 1e-3        # m/s: a new contact slower than this tangentially starts sticking
+_FRICTION_RELATIVE_CHANGE = 0.05  # re-solve when a lagged friction force moved more than this
+
+
+class ImplicitEuler:
+    """Backward Euler, order 1, unconditionally stable for the linearised springs.
+
+    newton_tolerance: m/s; Newton stops when the largest position update divided by
+    dt falls below it.  max_newton_iterations caps the iterations per step.
+    cg_tolerance: relative (preconditioned) residual of each linear solve.
+    linearized: a single Newton iteration per active-set round; without contact this
+    is exactly Baraff & Witkin's linearised step.
+    """
+
+    name = "implicit-euler"
+    order = 1
+
+    def __init__(self, model, newton_tolerance: float = 1e-4, max_newton_iterations: int = 50,
+                 cg_tolerance: float = 1e-3, linearized: bool = False):
+        self.model = model
+        self.newton_tolerance = newton_tolerance
+        self.max_newton_iterations = max_newton_iterations
+        self.cg_tolerance = cg_tolerance
+        self.linearized = linearized
+        self.pattern = hessian_pattern(model.num_particles, model.spring_ends)
+        n, s = model.num_particles, model.num_springs
+        self._u0 = np.zeros((s, 3))
+        self._grad = np.zeros((n, 3))
+        self._direction = np.zeros((n, 3))
+        self._mode = np.zeros(n, dtype=np.int8)
+        self._normal = np.zeros((n, 3))
+        self._anchor = np.zeros((n, 3))
+        self._friction = np.zeros((n, 3))  # h mu J_n t: gradient of the kinetic friction term
+        self._collider = np.full(n, -1, dtype=np.int64)
+        self.counters = {"newton_iterations": 0, "cg_iterations": 0, "line_search_backtracks": 0,
+                         "contact_rounds": 0}
+        self.last_step = {}
+
+    # --- E and its derivatives -------------------------------------------------------
+    def _args(self):
+        m = self.model
+        return m.mass, m.spring_ends, m.rest_length, m.spring_stiffness, m.spring_damping
+
+    def _objective(self, x, x0, xhat, h, grad):
+        mass, ends, rest, k, d = self._args()
+        energy = potential_and_gradient(x, x0, xhat, mass, ends, rest, k, d, self._u0, h, grad)
+        grad += self._friction
+        return energy + float(np.vdot(self._friction, x))
+
+    def _objective_value(self, x, x0, xhat, h):
+        mass, ends, rest, k, d = self._args()
+        return (potential(x, x0, xhat, mass, ends, rest, k, d, self._u0, h)
+                + float(np.vdot(self._friction, x)))
+
+    def hessian(self, x, h, clamp=True):
+        """The (3N, 3N) SciPy BSR Hessian of E at x (values written into the shared pattern)."""
+        mass, ends, rest, k, d = self._args()
+        p = self.pattern
+        assemble_hessian(x, mass, ends, rest, k, d, self._u0, h, clamp,
+                         p.diag_slot, p.ab_slot, p.ba_slot, p.matrix.data)
+        return p.matrix
+
+    # --- contact active set ----------------------------------------------------------
+    def _distances(self, x):
+        """Per particle the smallest signed distance over colliders, and which collider."""
+        phi = np.full(len(x), np.inf)
+        which = np.full(len(x), -1, dtype=np.int64)
+        for c, collider in enumerate(self.model.colliders):
+            d = collider.signed_distance(x)
+            closer = d < phi
+            phi[closer] = d[closer]
+            which[closer] = c
+        return phi, which
+
+    def _add_contacts(self, idx, which, x0, velocity, h):
+        """Make particles ``idx`` contacts: sticking if barely moving sideways, else sliding."""
+        m = self.model
+        for c, collider in enumerate(m.colliders):
+            sel = idx[which == c]
+            if not sel.size:
+                continue
+            normal = collider.normals(x0[sel])
+            vn = np.einsum("ij,ij->i", velocity[sel], normal)
+            tangential = velocity[sel] - vn[:, None] * normal
+            speed = np.linalg.norm(tangential, axis=1)
+            self._collider[sel] = c
+            self._normal[sel] = normal
+            self._anchor[sel] = collider.closest_point(x0[sel])
+            sticking = speed < _STICK_SPEED
+            self._mode[sel] = np.where(sticking, STICK, SLIDE)
+            # first guess of the normal impulse per step: stop the approach and carry the weight
+            gn = -h * (normal @ m.gravity)
+            impulse = m.mass[sel] * np.maximum(0.0, -vn + gn)
+            direction = tangential / np.maximum(speed, 1e-300)[:, None]
+            self._friction[sel] = np.where(sticking[:, None], 0.0,
+                                           (h * m.contact.friction * impulse)[:, None] * direction)
+
+    def _project(self, x):
+        """Sliding contacts onto their surface, sticking ones onto their anchor."""
+        sticking = self._mode == STICK
+        x[sticking] = self._anchor[sticking]
+        idx = np.flatnonzero(self._mode == SLIDE)
+        for c, collider in enumerate(self.model.colliders):
+            sel = idx[self._collider[idx] == c]
+            if sel.size:
+                x[sel] = collider.closest_point(x[sel])
+                self._normal[sel] = collider.normals(x[sel])
+
+    def _revise_contacts(self, x, x0, grad, h) -> bool:
+        """One active-set revision after a converged solve; True when anything changed."""
+        m = self.model
+        mu = m.contact.friction
+        changed = False
+        active = self._mode != FREE
+        idx = np.flatnonzero(active)
+        if idx.size:
+            normal = self._normal[idx]
+            impulse = grad[idx] - self._friction[idx]       # h J: contact impulse times h
+            jn = np.einsum("ij,ij->i", impulse, normal)
+            jt = impulse - jn[:, None] * normal
+            jt_norm = np.linalg.norm(jt, axis=1)
+            release = jn < 0.0
+            mode = self._mode[idx]
+            # a sticking contact whose friction would leave the Coulomb cone starts to slide
+            slip = (mode == STICK) & ~release & (jt_norm > mu * jn * (1 + 1e-9) + 1e-12)
+            velocity = (x[idx] - x0[idx]) / h
+            vt = velocity - np.einsum("ij,ij->i", velocity, normal)[:, None] * normal
+            reverse = (mode == SLIDE) & ~release & (np.einsum("ij,ij->i", vt, self._friction[idx]) <= 0.0)
+            if release.any():
+                rel = idx[release]
+                self._mode[rel] = FREE
+                self._friction[rel] = 0.0
+                changed = True
+            if slip.any():
+                s = idx[slip]
+                self._mode[s] = SLIDE
+                # it slides the way the constraint was holding it back from
+                self._friction[s] = mu * jn[slip, None] * (-jt[slip] / jt_norm[slip, None])
+                changed = True
+            if reverse.any():
+                r = idx[reverse]
+                self._mode[r] = STICK
+                self._anchor[r] = x[r] - h * vt[reverse]
+                self._friction[r] = 0.0
+                changed = True
+            sliding = (mode == SLIDE) & ~release & ~reverse
+            if sliding.any():
+                s = idx[sliding]
+                speed = np.linalg.norm(vt[sliding], axis=1)
+                moving = speed > 0.0
+                new = mu * jn[sliding, None] * vt[sliding] / np.maximum(speed, 1e-300)[:, None]
+                new[~moving] = self._friction[s][~moving]
+                old = self._friction[s]
+                moved = np.linalg.norm(new - old, axis=1) > _FRICTION_RELATIVE_CHANGE * (
+                    np.linalg.norm(old, axis=1) + 1e-9 * h * h)
+                self._friction[s] = new
+                changed |= bool(moved.any())
+        phi, which = self._distances(x)
+        new = (self._mode == FREE) & (phi < 0.0)
+        if new.any():
+            ids = np.flatnonzero(new)
+            self._add_contacts(ids, which[ids], x0, (x - x0) / h, h)
+            changed = True
+        return changed
+
+    # --- the step ----------------------------------------------------------------------
+    def step(self, state: State, dt: float) -> State:
+        m = self.model
+        h = dt
+        x0, v0 = state.x, state.v
+        spring_directions(x0, m.spring_ends, self._u0)
+        xhat = x0 + h * v0 + (h * h) * m.gravity
+        self._mode[:] = FREE
+        self._friction[:] = 0.0
+        if m.colliders:
+            phi, which = self._distances(xhat)
+            hit = np.flatnonzero(phi < 0.0)
+            if hit.size:
+                self._add_contacts(hit, which[hit], x0, v0, h)
+
+        x = x0.copy()
+        grad = self._grad
+        direction = self._direction
+        direction[:] = h * v0  # warm start: the last step's displacement
+        newton = cg = backtracks = rounds = 0
+        converged = False
+        while True:
+            if self._mode.any():
+                self._project(x)
+            energy = self._objective(x, x0, xhat, h, grad)
+            while newton < self.max_newton_iterations:
+                direction, iterations = self._newton_direction(x, h, grad, direction)
+                cg += iterations
+                newton += 1
+                slope = float(np.vdot(grad, direction))
+                alpha = 1.0
+                accepted = False
+                if slope < 0.0:
+                    for _ in range(_MAX_BACKTRACKS):
+                        trial = x + alpha * direction
+                        if self._objective_value(trial, x0, xhat, h) <= energy + _ARMIJO * alpha * slope:
+                            accepted = True
+                            break
+                        alpha *= 0.5
+                        backtracks += 1
+                step_size = alpha * float(np.max(np.abs(direction), initial=0.0)) / h
+                if accepted:
+                    x = trial
+                    if self._curved_sliding():
+                        self._project(x)  # back onto the curved surface the step left tangentially
+                    energy = self._objective(x, x0, xhat, h, grad)
+                converged = (step_size < self.newton_tolerance
+                             or self._residual_speed(grad, h) < self.newton_tolerance)
+                if not accepted or converged or self.linearized:
+                    break
+                direction *= alpha  # warm start the next solve from the last step taken
+            rounds += 1
+            if (not m.colliders or rounds >= _MAX_CONTACT_ROUNDS
+                    or not self._revise_contacts(x, x0, grad, h)):
+                break
+            direction[:] = 0.0
+
+        if m.colliders:
+            # an active-set round cap can leave a late contact slightly inside: lift it out
+            phi, which = self._distances(x)
+            for c, collider in enumerate(m.colliders):
+                inside = np.flatnonzero((phi < 0.0) & (which == c) & (self._mode == FREE))
+                if inside.size:
+                    x[inside] = collider.closest_point(x[inside])
+        v = (x - x0) / h
+        contacts = np.flatnonzero(self._mode != FREE)
+        if contacts.size:
+            # the approach speed is the particle's own free-flight one; the impulse of the
+            # solve also carries the momentum of the body behind it, which must not bounce
+            normal = self._normal[contacts]
+            approach = np.minimum(np.einsum("ij,ij->i", xhat[contacts] - x0[contacts], normal) / h, 0.0)
+            vn = np.einsum("ij,ij->i", v[contacts], normal)
+            vn_new = restitution_velocity(vn, approach, m.contact)
+            v[contacts] += (vn_new - vn)[:, None] * normal
+
+        self.counters["newton_iterations"] += newton
+        self.counters["cg_iterations"] += cg
+        self.counters["line_search_backtracks"] += backtracks
+        self.counters["contact_rounds"] += rounds
+        self.last_step = {"newton_iterations": newton, "cg_iterations": cg, "converged": converged,
+                          "contacts": int(contacts.size), "rounds": rounds}
+        return State(x, v, state.t + dt)
+
+    def _newton_direction(self, x, h, grad, guess):
+        """Solve H d = -grad by filtered PCG: exact Hessian, clamped where it is indefinite."""
+        diag = self.pattern.diag_slot
+        for clamp in (False, True):
+            A = self.hessian(x, h, clamp=clamp)
+            direction = guess.copy()
+            iterations = filtered_pcg(A.indptr, A.indices, A.data, diag, -grad, direction,
+                                      self._mode, self._normal, self.cg_tolerance, _MAX_CG_ITERATIONS)
+            if iterations >= 0 and float(np.vdot(grad, direction)) < 0.0:
+                return direction, iterations
+            iterations = abs(iterations)
+            self.counters["clamped_solves"] = self.counters.get("clamped_solves", 0) + 1
+        return direction, iterations
+
+    def _residual_speed(self, grad, h) -> float:
+        """Largest unbalanced momentum per mass (m/s) over the unconstrained directions."""
+        r = grad / self.model.mass[:, None]
+        sliding = self._mode == SLIDE
+        r[sliding] -= np.einsum("ij,ij->i", r[sliding], self._normal[sliding])[:, None] * self._normal[sliding]
+        r[self._mode == STICK] = 0.0
+        return float(np.max(np.abs(r), initial=0.0)) / h
+
+    def _curved_sliding(self) -> bool:
+        return bool((self._mode == SLIDE).any()) and any(
+            c.kind != "plane" for c in self.model.colliders)

@@ -1,0 +1,118 @@
+"""Filtered preconditioned conjugate gradients on a BSR matrix (Baraff & Witkin 1998).
+
+Contact constrains some particles' motion.  The filter S removes the constrained
+components: S_i = I for a free particle (mode 0), I - n_i n_i^T for one sliding on a
+surface (mode 1, normal motion prescribed) and 0 for one sticking (mode 2); CG then
+solves S A S y = S b within the filtered subspace, so the constraints hold exactly at
+every iterate.  The preconditioner is block Jacobi: the inverse of each particle's
+3x3 diagonal block, filtered on both sides, which is symmetric positive definite on
+the subspace and so keeps CG's guarantees.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def _filter(v, constrained, normal):
+    for i in range(v.shape[0]):
+        if constrained[i] == 2:
+            v[i, 0] = 0.0
+            v[i, 1] = 0.0
+            v[i, 2] = 0.0
+        elif constrained[i] == 1:
+            dot = v[i, 0] * normal[i, 0] + v[i, 1] * normal[i, 1] + v[i, 2] * normal[i, 2]
+            for c in range(3):
+                v[i, c] -= dot * normal[i, c]
+
+
+@njit(cache=True, nogil=True)
+def _matvec(indptr, indices, data, p, out):
+    for i in range(out.shape[0]):
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            j = indices[k]
+            p0 = p[j, 0]
+            p1 = p[j, 1]
+            p2 = p[j, 2]
+            s0 += data[k, 0, 0] * p0 + data[k, 0, 1] * p1 + data[k, 0, 2] * p2
+            s1 += data[k, 1, 0] * p0 + data[k, 1, 1] * p1 + data[k, 1, 2] * p2
+            s2 += data[k, 2, 0] * p0 + data[k, 2, 1] * p1 + data[k, 2, 2] * p2
+        out[i, 0] = s0
+        out[i, 1] = s1
+        out[i, 2] = s2
+
+
+@njit(cache=True, nogil=True)
+def _precondition(inv_diag, r, out, constrained, normal):
+    for i in range(r.shape[0]):
+        for p in range(3):
+            out[i, p] = inv_diag[i, p, 0] * r[i, 0] + inv_diag[i, p, 1] * r[i, 1] + inv_diag[i, p, 2] * r[i, 2]
+    _filter(out, constrained, normal)
+
+
+@njit(cache=True, nogil=True)
+def _dot(a, b):
+    total = 0.0
+    for i in range(a.shape[0]):
+        total += a[i, 0] * b[i, 0] + a[i, 1] * b[i, 1] + a[i, 2] * b[i, 2]
+    return total
+
+
+@njit(cache=True, nogil=True)
+def filtered_pcg(indptr, indices, data, diag_slot, b, y, constrained, normal, rtol, max_iterations):
+    """Solve S A S y = S b for y in the filtered subspace, starting from ``y`` (in place).
+
+    Stops when the preconditioned residual norm falls below ``rtol`` times that of
+    the right-hand side.  Returns the number of iterations, negated when CG met a
+    direction of non-positive curvature (the matrix is not positive definite there;
+    ``y`` then holds the iterate reached before it).
+    """
+    n = b.shape[0]
+    inv_diag = np.empty((n, 3, 3))
+    for i in range(n):
+        inv_diag[i] = np.linalg.inv(data[diag_slot[i]])
+    _filter(y, constrained, normal)
+    r = np.empty((n, 3))
+    q = np.empty((n, 3))
+    s = np.empty((n, 3))
+    c = np.empty((n, 3))
+    rb = b.copy()
+    _filter(rb, constrained, normal)
+    _precondition(inv_diag, rb, s, constrained, normal)
+    reference = _dot(rb, s)
+    if reference <= 0.0:
+        y[:] = 0.0
+        return 0
+    _matvec(indptr, indices, data, y, q)
+    for i in range(n):
+        for k in range(3):
+            r[i, k] = b[i, k] - q[i, k]
+    _filter(r, constrained, normal)
+    _precondition(inv_diag, r, c, constrained, normal)
+    delta = _dot(r, c)
+    target = rtol * rtol * reference
+    it = 0
+    while delta > target and it < max_iterations:
+        _matvec(indptr, indices, data, c, q)
+        _filter(q, constrained, normal)
+        curvature = _dot(c, q)
+        if curvature <= 0.0:
+            return -(it + 1)
+        alpha = delta / curvature
+        for i in range(n):
+            for k in range(3):
+                y[i, k] += alpha * c[i, k]
+                r[i, k] -= alpha * q[i, k]
+        _precondition(inv_diag, r, s, constrained, normal)
+        new_delta = _dot(r, s)
+        beta = new_delta / delta
+        delta = new_delta
+        for i in range(n):
+            for k in range(3):
+                c[i, k] = s[i, k] + beta * c[i, k]
+        it += 1
+    return it
