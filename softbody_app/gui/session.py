@@ -185,8 +185,11 @@ class Session:
         wall = self.clock() - start
         if done:
             per_step = wall / done
-            self.seconds_per_step = per_step if self.seconds_per_step is None else (
-                0.8 * self.seconds_per_step + 0.2 * per_step)
+            previous = self.seconds_per_step
+            # falls at once (the first step pays for loading compiled kernels), rises halfway
+            # per frame (a switch to an implicit integrator costs one slow frame, not a stall)
+            self.seconds_per_step = per_step if previous is None or per_step < previous else (
+                0.5 * (previous + per_step))
         self._rate_window.append((self.clock(), self.sim.time))
         self._sample_energy()
         return done

@@ -1,0 +1,54 @@
+"""Start the desktop app: ``run_gui(scene)``, optionally for a timed screenshot and exit."""
+from __future__ import annotations
+
+import sys
+import traceback
+
+from . import __name__ as _gui  # noqa: F401 - sets QT_API before pyvistaqt is imported
+
+
+def run_gui(scene, screenshot=None, quit_after=None, size=(1440, 900)) -> int:
+    """Open the window; with ``screenshot`` play for ``quit_after`` s, save, exit. Exit code."""
+    from PySide6.QtCore import QTimer
+    from PySide6.QtWidgets import QApplication
+
+    from .main_window import MainWindow
+
+    app = QApplication.instance() or QApplication([sys.argv[0], "-name", "softbody"])
+    app.setApplicationName("softbody")
+    window = MainWindow(scene)
+    window.resize(*size)
+    window.show()
+    outcome = {"code": 0}
+
+    previous_hook = sys.excepthook
+
+    def show_uncaught(kind, value, tb):  # anything not caught in a slot: show it, never abort
+        traceback.print_exception(kind, value, tb)
+        try:
+            window.show_error("unexpected error", str(value) or kind.__name__)
+        except Exception:  # noqa: BLE001 - the window may already be gone
+            pass
+        if screenshot is not None:
+            outcome["code"] = 1
+
+    sys.excepthook = show_uncaught
+    if screenshot is not None:
+        def finish():
+            try:
+                window.save_window_image(screenshot)
+                print(f"softbody gui: saved {screenshot} at t = {window.session.time:.3f} s")
+            except Exception as exc:  # noqa: BLE001
+                print(f"softbody gui: --screenshot: {exc}", file=sys.stderr)
+                outcome["code"] = 1
+            window.close()
+            app.quit()
+
+        window.session.play()
+        window._sync_play()
+        QTimer.singleShot(int(1000 * (quit_after or 0.0)), finish)
+    try:
+        app.exec()
+    finally:
+        sys.excepthook = previous_hook
+    return outcome["code"]

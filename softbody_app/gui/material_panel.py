@@ -1,0 +1,78 @@
+"""Material panel: spring K and damper D (for all types and per type), mass, contact."""
+from __future__ import annotations
+
+from PySide6.QtCore import Signal
+from PySide6.QtWidgets import QFormLayout, QGridLayout, QGroupBox, QLabel, QWidget
+
+from ..core.lattice import SPRING_TYPES
+from .fields import number_field, set_quietly
+
+K_RANGE = (0.0, 100000.0)   # N/m
+D_RANGE = (0.0, 2000.0)     # N s/m
+
+
+class MaterialPanel(QGroupBox):
+    edited = Signal(dict)   # dotted scene values; all are model constants (new model)
+
+    def __init__(self, scene, parent=None):
+        super().__init__("Material", parent)
+        form = QFormLayout(self)
+        springs = scene.springs
+        self.k_all = number_field(springs.structural.stiffness, *K_RANGE, unit="N/m", decimals=0,
+                                  step=100, tip="Spring coefficient K of every spring type")
+        self.d_all = number_field(springs.structural.damping, *D_RANGE, unit="N s/m", decimals=1,
+                                  step=5, tip="Damper coefficient D of every spring type")
+        self.k_all.valueChanged.connect(lambda v: self.edited.emit(_all("stiffness", v)))
+        self.d_all.valueChanged.connect(lambda v: self.edited.emit(_all("damping", v)))
+        form.addRow("K, all types", self.k_all)
+        form.addRow("D, all types", self.d_all)
+
+        grid_box = QWidget()
+        grid = QGridLayout(grid_box)
+        grid.setContentsMargins(0, 0, 0, 0)
+        grid.addWidget(QLabel("type"), 0, 0)
+        grid.addWidget(QLabel("K"), 0, 1)
+        grid.addWidget(QLabel("D"), 0, 2)
+        self.k, self.d = {}, {}
+        for row, kind in enumerate(SPRING_TYPES, start=1):
+            grid.addWidget(QLabel(kind), row, 0)
+            k = number_field(0.0, *K_RANGE, unit="N/m", decimals=0, step=100,
+                             tip=f"Spring coefficient of the {kind} springs (0 and D = 0: none)")
+            d = number_field(0.0, *D_RANGE, unit="N s/m", decimals=1, step=5,
+                             tip=f"Damper coefficient of the {kind} springs")
+            k.valueChanged.connect(lambda v, t=kind: self.edited.emit({f"springs.{t}.stiffness": v}))
+            d.valueChanged.connect(lambda v, t=kind: self.edited.emit({f"springs.{t}.damping": v}))
+            grid.addWidget(k, row, 1)
+            grid.addWidget(d, row, 2)
+            self.k[kind], self.d[kind] = k, d
+        form.addRow(grid_box)
+
+        self.mass = number_field(scene.body.mass, 0.001, 100.0, unit="kg", decimals=3, step=0.1,
+                                 tip="Mass of each particle")
+        self.mass.valueChanged.connect(lambda v: self.edited.emit({"body.mass": float(v)}))
+        form.addRow("Particle mass", self.mass)
+        self.restitution = number_field(scene.contact.restitution, 0.0, 1.0, decimals=2, step=0.05,
+                                        tip="Normal coefficient of restitution e")
+        self.restitution.valueChanged.connect(
+            lambda v: self.edited.emit({"contact.restitution": float(v)}))
+        form.addRow("Restitution", self.restitution)
+        self.friction = number_field(scene.contact.friction, 0.0, 2.0, decimals=2, step=0.05,
+                                     tip="Coulomb friction coefficient mu")
+        self.friction.valueChanged.connect(lambda v: self.edited.emit({"contact.friction": float(v)}))
+        form.addRow("Friction μ", self.friction)
+        self.refresh(scene)
+
+    def refresh(self, scene) -> None:
+        for kind in SPRING_TYPES:
+            params = getattr(scene.springs, kind)
+            set_quietly(self.k[kind], params.stiffness)
+            set_quietly(self.d[kind], params.damping)
+        set_quietly(self.k_all, scene.springs.structural.stiffness)
+        set_quietly(self.d_all, scene.springs.structural.damping)
+        set_quietly(self.mass, scene.body.mass)
+        set_quietly(self.restitution, scene.contact.restitution)
+        set_quietly(self.friction, scene.contact.friction)
+
+
+def _all(field: str, value: float) -> dict:
+    return {f"springs.{kind}.{field}": float(value) for kind in SPRING_TYPES}

@@ -1,0 +1,91 @@
+"""Scene panel: preset, terrain, scene files, particles per edge, cube placement."""
+from __future__ import annotations
+
+from PySide6.QtCore import Signal
+from PySide6.QtWidgets import (QComboBox, QFormLayout, QGroupBox, QHBoxLayout, QPushButton,
+                               QWidget)
+
+from ..core import preset_names
+from .fields import integer_field, number_field, set_quietly
+
+#: terrain choices as (scene terrain name, label)
+TERRAIN_CHOICES = (("plane", "Plane"), ("tilted-plane", "Tilted plane"), ("sphere", "Sphere"),
+                   ("bowl", "Bowl"), ("none", "None (free fall)"))
+
+
+class ScenePanel(QGroupBox):
+    edited = Signal(dict)          # dotted scene values that need a new model
+    preset_chosen = Signal(str)
+    load_requested = Signal()
+    save_requested = Signal()
+
+    def __init__(self, scene, parent=None):
+        super().__init__("Scene", parent)
+        form = QFormLayout(self)
+        self.preset = QComboBox()
+        self.preset.addItem("(current)", "")
+        for name in preset_names():
+            self.preset.addItem(name, name)
+        self.preset.setToolTip("Load a preset scene (resets the run)")
+        self.preset.activated.connect(self._preset)
+        form.addRow("Preset", self.preset)
+
+        self.terrain = QComboBox()
+        for name, label in TERRAIN_CHOICES:
+            self.terrain.addItem(label, name)
+        self.terrain.setToolTip("The static collider (a new model: resets the run)")
+        self.terrain.activated.connect(
+            lambda _i: self.edited.emit({"colliders": _colliders(self.terrain.currentData())}))
+        form.addRow("Terrain", self.terrain)
+
+        files = QWidget()
+        row = QHBoxLayout(files)
+        row.setContentsMargins(0, 0, 0, 0)
+        load, save = QPushButton("Load…"), QPushButton("Save…")
+        load.setToolTip("Open a scene TOML file")
+        save.setToolTip("Save the current settings as a scene TOML file")
+        load.clicked.connect(self.load_requested)
+        save.clicked.connect(self.save_requested)
+        row.addWidget(load)
+        row.addWidget(save)
+        form.addRow("Scene file", files)
+
+        body = scene.body
+        self.n = integer_field(body.n, 2, 16, tip="Particles per cube edge; n^3 particles")
+        self.n.valueChanged.connect(lambda v: self.edited.emit({"body.n": int(v)}))
+        form.addRow("Particles / edge", self.n)
+        self.size = number_field(body.size, 0.5, 10.0, unit="m", decimals=2, step=0.25,
+                                 tip="Cube edge length")
+        self.size.valueChanged.connect(lambda v: self.edited.emit({"body.size": float(v)}))
+        form.addRow("Edge length", self.size)
+        self.height = number_field(body.center[1], -5.0, 40.0, unit="m", decimals=2, step=0.5,
+                                   tip="Height y of the cube centre at t = 0")
+        self.height.valueChanged.connect(self._height)
+        form.addRow("Cube height", self.height)
+        self.rotation = number_field(body.rotation, -180.0, 180.0, unit="°", decimals=1, step=5.0,
+                                     tip="Initial rotation about the rotation axis")
+        self.rotation.valueChanged.connect(lambda v: self.edited.emit({"body.rotation": float(v)}))
+        form.addRow("Rotation", self.rotation)
+        self._scene = scene
+        self.refresh(scene)
+
+    def _preset(self, _index):
+        name = self.preset.currentData()
+        if name:
+            self.preset_chosen.emit(name)
+
+    def _height(self, value):
+        cx, _cy, cz = self._scene.body.center
+        self.edited.emit({"body.center": [cx, float(value), cz]})
+
+    def refresh(self, scene) -> None:
+        self._scene = scene
+        set_quietly(self.terrain, scene.terrain if scene.terrain != "custom" else "plane")
+        set_quietly(self.n, scene.body.n)
+        set_quietly(self.size, scene.body.size)
+        set_quietly(self.height, scene.body.center[1])
+        set_quietly(self.rotation, scene.body.rotation)
+
+
+def _colliders(name: str) -> list:
+    return [] if name == "none" else [{"type": name}]

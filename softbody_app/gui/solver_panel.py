@@ -1,0 +1,98 @@
+"""Solver panel: integrator, time step with the core's stable limit, steps per frame."""
+from __future__ import annotations
+
+import math
+
+from PySide6.QtCore import Signal
+from PySide6.QtWidgets import (QCheckBox, QComboBox, QFormLayout, QGroupBox, QHBoxLayout, QLabel,
+                               QPushButton, QWidget)
+
+from ..core import INTEGRATOR_NAMES
+from .fields import integer_field, number_field, set_quietly
+
+INTEGRATOR_LABELS = {"explicit-euler": "Explicit Euler", "midpoint": "Midpoint (RK2)",
+                     "rk4": "Runge-Kutta 4", "implicit-euler": "Implicit Euler (backward)"}
+
+
+class SolverPanel(QGroupBox):
+    edited = Signal(dict)            # dotted solver values (apply live)
+    realtime_changed = Signal(bool)
+    steps_changed = Signal(int)
+    use_suggested = Signal()
+
+    def __init__(self, scene, parent=None):
+        super().__init__("Solver", parent)
+        form = QFormLayout(self)
+        self.integrator = QComboBox()
+        for name in INTEGRATOR_NAMES:
+            self.integrator.addItem(INTEGRATOR_LABELS.get(name, name), name)
+        self.integrator.setToolTip("Time integrator (applies at once, the run continues)")
+        self.integrator.activated.connect(
+            lambda _i: self.edited.emit({"solver.integrator": self.integrator.currentData()}))
+        form.addRow("Integrator", self.integrator)
+
+        # dt is shown in ms: the interesting range (0.1 to 10 ms) reads without exponents
+        self.dt = number_field(scene.solver.dt * 1e3, 0.01, 50.0, unit="ms", decimals=3, step=0.1,
+                               tip="Time step (applies at once)")
+        self.dt.valueChanged.connect(lambda v: self.edited.emit({"solver.dt": float(v) * 1e-3}))
+        form.addRow("Time step dt", self.dt)
+        limit_row = QWidget()
+        row = QHBoxLayout(limit_row)
+        row.setContentsMargins(0, 0, 0, 0)
+        self.limit = QLabel("")
+        self.limit.setToolTip("Linear stability limit of this integrator on this model, from the "
+                              "fastest mode of the rest-pose linearisation (core.stability)")
+        self.use = QPushButton("Use")
+        self.use.setToolTip("Set dt to the suggested stable step (0.8 x the limit)")
+        self.use.clicked.connect(self.use_suggested)
+        row.addWidget(self.limit, 1)
+        row.addWidget(self.use)
+        form.addRow("Stable dt", limit_row)
+
+        self.realtime = QCheckBox("real time (steps chosen per frame)")
+        self.realtime.setChecked(True)
+        self.realtime.setToolTip("Take as many steps per frame as keep simulated time equal to wall "
+                                 "time, within a compute budget per frame")
+        self.realtime.toggled.connect(self._realtime)
+        form.addRow("Pacing", self.realtime)
+        self.steps = integer_field(8, 1, 1000, unit="steps", tip="Steps per displayed frame")
+        self.steps.valueChanged.connect(lambda v: self.steps_changed.emit(int(v)))
+        self.steps.setEnabled(False)
+        form.addRow("Steps / frame", self.steps)
+
+        self.newton = number_field(scene.solver.newton_tolerance, 1e-6, 1.0, unit="m/s", decimals=6,
+                                   step=1e-4, tip="Implicit Euler: Newton stops when the largest "
+                                                  "velocity update is below this")
+        self.newton.valueChanged.connect(
+            lambda v: self.edited.emit({"solver.newton_tolerance": float(v)}))
+        form.addRow("Newton tolerance", self.newton)
+        self.linearized = QCheckBox("one Newton iteration (Baraff & Witkin)")
+        self.linearized.toggled.connect(lambda on: self.edited.emit({"solver.linearized": bool(on)}))
+        form.addRow("Implicit", self.linearized)
+        self.refresh(scene)
+
+    def _realtime(self, on: bool):
+        self.steps.setEnabled(not on)
+        self.realtime_changed.emit(bool(on))
+
+    def refresh(self, scene) -> None:
+        solver = scene.solver
+        set_quietly(self.integrator, solver.integrator)
+        set_quietly(self.dt, solver.dt * 1e3)
+        set_quietly(self.newton, solver.newton_tolerance)
+        set_quietly(self.linearized, solver.linearized)
+        implicit = solver.integrator == "implicit-euler"
+        self.newton.setEnabled(implicit)
+        self.linearized.setEnabled(implicit)
+
+    def show_limits(self, limit: float, suggested: float, dt: float) -> None:
+        """Stable limit and suggestion (s), coloured red when dt is above the limit."""
+        if not math.isfinite(limit):
+            self.limit.setText("no explicit limit (implicit)")
+            self.limit.setStyleSheet("")
+            self.use.setEnabled(False)
+            return
+        above = dt > limit
+        self.limit.setText(f"≤ {limit * 1e3:.3g} ms · use {suggested * 1e3:.3g} ms")
+        self.limit.setStyleSheet("color: #c62828; font-weight: bold" if above else "color: #2e7d32")
+        self.use.setEnabled(True)

@@ -1,0 +1,234 @@
+"""The desktop window under Xvfb (pytest-qt): panels, run control, picture, divergence, closing."""
+import numpy as np
+import pytest
+
+from softbody_app.core import INTEGRATOR_NAMES, load_preset
+from softbody_app.core.scene import Camera
+
+pytestmark = pytest.mark.gui
+
+SIZE = (800, 600)  # fits pytest-xvfb's default 800 x 600 screen
+
+
+def small_scene(**values):
+    """The plane preset with a 4^3 body and the view's own framing (whole cube in view)."""
+    scene = load_preset("plane").with_values({"body.n": 4, **values})
+    return scene.replace(camera=Camera())
+
+
+@pytest.fixture
+def make_window(qtbot):
+    from softbody_app.gui.main_window import MainWindow
+
+    def make(scene):
+        window = MainWindow(scene)
+        qtbot.addWidget(window)
+        window.resize(*SIZE)
+        window.show()
+        qtbot.waitExposed(window)
+        # Xvfb has no window manager to activate windows; shortcuts need an active window
+        window.windowHandle().requestActivate()
+        qtbot.waitUntil(window.isActiveWindow, timeout=5000)
+        return window
+
+    return make
+
+
+def view_only(window, qtbot):
+    """Hide the docks so the 3D view gets the whole small test screen."""
+    for dock in (window.controls_dock, window.material_dock, window.energy_dock):
+        dock.hide()
+    qtbot.wait(30)
+    return window.view_image().astype(float)
+
+
+def jelly_mask(image):
+    """Pixels of the cube's red jelly (#e0474c shaded): red well above green and blue."""
+    r, g, b = image[..., 0], image[..., 1], image[..., 2]
+    return (r > 60) & (r > g + 40) & (r > b + 40)
+
+
+def test_window_opens_with_the_default_scene_and_every_panel(make_window):
+    window = make_window(load_preset("plane"))
+    session = window.session
+    assert session.model.num_particles == 1000 and session.model.num_springs == 12876
+    for panel in (window.scene_panel, window.solver_panel, window.material_panel,
+                  window.display_panel, window.energy_plot):
+        assert panel.isVisible()
+    assert window.scene_panel.terrain.currentData() == "plane"
+    assert window.solver_panel.integrator.currentData() == "explicit-euler"
+    assert window.solver_panel.dt.value() == pytest.approx(1.0)      # ms
+    assert window.solver_panel.dt.suffix() == " ms"
+    assert window.material_panel.k_all.value() == 2000.0
+    assert window.material_panel.k_all.suffix() == " N/m"
+    # the stable limit printed next to dt is the core's (2.05 ms for the reference scene)
+    limit_ms = session.sim.stable_dt_limit() * 1e3
+    assert 1.9 < limit_ms < 2.2
+    assert f"{limit_ms:.3g} ms" in window.solver_panel.limit.text()
+    total = session.sim.energies()["total"]
+    assert window.status_labels["energy"].text() == f"E = {total / 1e3:.3f} kJ"
+
+
+def test_each_terrain_builds_a_new_running_model(make_window):
+    window = make_window(small_scene())
+    combo = window.scene_panel.terrain
+    expected = {"plane": ("plane",), "tilted-plane": ("plane",), "sphere": ("sphere",),
+                "bowl": ("bowl",), "none": ()}
+    seen = []
+    for index in range(combo.count()):
+        window.step()
+        model = window.session.model
+        combo.setCurrentIndex(index)
+        combo.activated.emit(index)
+        name = combo.itemData(index)
+        assert window.session.model is not model
+        assert window.view.model is window.session.model
+        assert tuple(c.kind for c in window.session.model.colliders) == expected[name]
+        assert window.session.time == 0.0 and window.session.scene.terrain == name
+        seen.append(name)
+    assert sorted(seen) == sorted(expected)
+    # the tilted plane's normal is (1, 1, 0)/sqrt(2): a different model from the flat plane
+    combo.setCurrentIndex(combo.findData("tilted-plane"))
+    combo.activated.emit(combo.currentIndex())
+    np.testing.assert_allclose(window.session.model.colliders[0].normal, [0.5 ** 0.5, 0.5 ** 0.5, 0])
+
+
+def test_each_integrator_applies_at_once_and_runs(make_window):
+    window = make_window(small_scene())
+    combo = window.solver_panel.integrator
+    assert [combo.itemData(i) for i in range(combo.count())] == list(INTEGRATOR_NAMES)
+    model = window.session.model
+    finals = {}
+    for index, name in enumerate(INTEGRATOR_NAMES):
+        window.reset()
+        combo.setCurrentIndex(index)
+        combo.activated.emit(index)
+        sim = window.session.sim
+        assert sim.integrator_name == name and window.session.model is model
+        steps = window.session.step_frame()
+        window.step()
+        assert sim.steps == 2 * steps
+        assert window.session.time == pytest.approx(2 * steps * sim.dt, rel=1e-12)
+        finals[name] = window.session.state.x.copy()
+    # four different update rules give four different states after the same steps
+    names = list(finals)
+    for i in range(len(names)):
+        for j in range(i + 1, len(names)):
+            assert not np.array_equal(finals[names[i]], finals[names[j]]), (names[i], names[j])
+
+
+def test_play_pause_step_and_reset_from_the_keyboard(make_window, qtbot):
+    from PySide6.QtCore import Qt
+
+    window = make_window(small_scene())
+    session = window.session
+    window.solver_panel.realtime.setChecked(False)
+    window.solver_panel.steps.setValue(5)
+    assert not session.realtime and session.steps_per_frame == 5
+    window.plotter.interactor.setFocus()
+    qtbot.keyClick(window.plotter.interactor, Qt.Key_Space)
+    assert session.running
+    qtbot.waitUntil(lambda: session.time > 0.05, timeout=10000)
+    qtbot.keyClick(window.plotter.interactor, Qt.Key_Space)
+    assert not session.running
+    held = session.time
+    qtbot.wait(150)  # about nine frame-timer periods
+    assert session.time == held
+    steps = session.sim.steps
+    qtbot.keyClick(window.plotter.interactor, Qt.Key_S)
+    assert session.sim.steps == steps + 5
+    assert session.time == pytest.approx(held + 5 * session.sim.dt, rel=1e-9)
+    qtbot.keyClick(window.plotter.interactor, Qt.Key_Right)
+    assert session.sim.steps == steps + 10
+    assert not np.array_equal(session.state.x, session.model.rest_positions)
+    qtbot.keyClick(window.plotter.interactor, Qt.Key_R)
+    assert session.time == 0.0
+    np.testing.assert_array_equal(session.state.x, session.model.rest_positions)
+    np.testing.assert_array_equal(session.state.v, session.model.initial_velocities)
+
+
+def test_view_shows_the_cube_where_it_projects(make_window, qtbot):
+    window = make_window(small_scene())
+    image = view_only(window, qtbot)
+    assert image.std() > 10.0  # not a blank (single-colour) frame
+    mask = jelly_mask(image)
+    assert mask.mean() > 0.01  # the cube covers more than 1 % of the view
+    # the cube's centre, projected by the view's camera, lies inside the red blob
+    renderer = window.plotter.renderer
+    renderer.SetWorldPoint(*window.session.state.x.mean(axis=0), 1.0)
+    renderer.WorldToDisplay()
+    cx, cy, _ = renderer.GetDisplayPoint()
+    height, width = mask.shape
+    scale = width / window.plotter.interactor.width()  # display points vs image pixels
+    col, row = int(cx * scale), int(height - 1 - cy * scale)
+    rows, cols = np.nonzero(mask)
+    assert rows.min() <= row <= rows.max() and cols.min() <= col <= cols.max()
+    assert mask[row - 3:row + 4, col - 3:col + 4].mean() > 0.5
+
+
+def test_toggling_springs_changes_the_picture(make_window, qtbot):
+    window = make_window(small_scene())
+    before = view_only(window, qtbot)
+    window.display_panel.surface.setChecked(False)
+    window.display_panel.springs["structural"].setChecked(True)
+    springs = window.view_image().astype(float)
+    changed = (np.abs(springs - before).max(axis=2) > 30).mean()
+    assert changed > 0.01  # more than 1 % of the pixels differ
+    assert jelly_mask(springs).mean() < 0.2 * jelly_mask(before).mean()  # surface gone
+    window.display_panel.springs["structural"].setChecked(False)
+    window.display_panel.surface.setChecked(True)
+    again = window.view_image().astype(float)
+    assert (np.abs(again - before).max(axis=2) > 30).mean() < 0.001  # same picture back
+
+
+def test_divergence_shows_the_banner_and_the_suggested_dt_runs(make_window, qtbot):
+    window = make_window(small_scene(**{"solver.dt": 0.01}))
+    session = window.session
+    limit = session.sim.stable_dt_limit()
+    assert 0.01 > 2 * limit
+    window.solver_panel.realtime.setChecked(False)
+    window.solver_panel.steps.setValue(20)
+    window.toggle_play()
+    qtbot.waitUntil(lambda: window.banner.isVisible(), timeout=10000)
+    assert window.banner.kind == "divergence" and not session.running
+    assert "explicit-euler" in window.banner.message.text()
+    assert "10 ms" in window.banner.message.text()
+    assert window.play_action.text() == "Play"
+    # the view keeps the last finite state: no NaN reaches the drawing
+    assert np.isfinite(session.state.x).all()
+    assert np.isfinite(np.asarray(window.view.surface.points)).all()
+    suggested = session.divergence.suggested_dt
+    assert suggested < limit
+    assert f"{suggested * 1e3:.3g} ms" in window.banner.suggest.text()
+    qtbot.mouseClick(window.banner.suggest, __import__("PySide6.QtCore").QtCore.Qt.LeftButton)
+    assert session.sim.dt == suggested and session.running and not window.banner.isVisible()
+    assert window.solver_panel.dt.value() == pytest.approx(suggested * 1e3, abs=1e-3)
+    qtbot.waitUntil(lambda: session.time > 1.0, timeout=20000)
+    assert session.divergence is None and np.isfinite(session.state.x).all()
+
+
+def test_errors_are_shown_in_the_banner_not_raised(make_window, tmp_path):
+    window = make_window(small_scene())
+    model = window.session.model
+    window.apply_values({"body.n": 1})  # the core rejects n < 2
+    assert window.banner.kind == "error" and "body.n" in window.banner.message.text()
+    assert window.session.model is model and window.scene_panel.n.value() == 4
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[body]\nn = 'ten'\n")
+    window.open_scene_file(str(bad))
+    assert window.banner.kind == "error" and "body.n" in window.banner.message.text()
+    assert window.session.model is model
+
+
+def test_window_closes_cleanly(make_window, qtbot):
+    from PySide6.QtCore import QTimer
+
+    window = make_window(small_scene())
+    window.toggle_play()
+    qtbot.waitUntil(lambda: window.session.time > 0.01, timeout=10000)
+    plotter = window.plotter
+    window.close()
+    assert not window.session.running
+    assert [t for t in window.findChildren(QTimer) if t.isActive()] == []
+    assert plotter._closed
+    assert not plotter.render_timer.isActive()
