@@ -1,0 +1,270 @@
+"""Implicit Euler: its derivatives, its equations, its stability and its contact."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from softbody_app.core import Simulation, build_model, load_preset
+from softbody_app.core.implicit_euler import ImplicitEuler
+from softbody_app.core.implicit_terms import potential_and_gradient, spring_directions
+from softbody_app.core.scene import Scene
+from softbody_app.core.spring_forces import internal_forces
+
+SPRING_KINDS = ("structural", "shear", "bending")
+
+
+def _scene(**values):
+    base = Scene().with_values({"colliders": [], "body.center": [0.0, 0.0, 0.0]})
+    return base.with_values(values)
+
+
+def _springs(k, d):
+    out = {}
+    for kind in SPRING_KINDS:
+        out[f"springs.{kind}.stiffness"] = k
+        out[f"springs.{kind}.damping"] = d
+    return out
+
+
+def _perturbed(model, scale, seed=0):
+    rng = np.random.default_rng(seed)
+    x = model.rest_positions + scale * rng.standard_normal(model.rest_positions.shape)
+    v = rng.standard_normal(x.shape)
+    return x, v
+
+
+def _fd_jacobian(fun, z, eps=1e-6):
+    """Central finite-difference Jacobian of fun: (N, 3) -> (N, 3), as a dense (3N, 3N) array."""
+    base = z.copy()
+    cols = []
+    for k in range(base.size):
+        plus, minus = base.copy(), base.copy()
+        plus.flat[k] += eps
+        minus.flat[k] -= eps
+        cols.append(((fun(plus) - fun(minus)) / (2 * eps)).ravel())
+    return np.array(cols).T
+
+
+def test_hessian_is_minus_force_jacobians_by_finite_differences():
+    """H = M + h^2 (-df/dx) + h (-df/dv) with the analytic spring and damper Jacobians.
+
+    df/dx is the spring part (at rest velocities the damper force and its x-derivative
+    vanish); the damper's direction is frozen at the step start, so H has no x-derivative
+    of the damper, as in Baraff & Witkin.
+    """
+    model = build_model(_scene(**{"body.n": 3}, **_springs(2000.0, 60.0)))
+    x, v = _perturbed(model, 0.08)
+    h = 0.01
+    solver = ImplicitEuler(model)
+    spring_directions(x, model.spring_ends, solver._u0)  # damper direction frozen at x
+    H = solver.hessian(x, h, clamp=False).toarray()
+    dfdx = _fd_jacobian(lambda y: internal_forces(model, y, np.zeros_like(v)), x)
+    dfdv = _fd_jacobian(lambda w: internal_forces(model, x, w), v)
+    M = np.diag(np.repeat(model.mass, 3))
+    expected = M - h * h * dfdx - h * dfdv
+    assert np.abs(H - expected).max() < 1e-5 * np.abs(expected).max()
+    assert np.abs(H - H.T).max() < 1e-12 * np.abs(H).max()
+
+
+def test_gradient_of_incremental_potential_by_finite_differences():
+    model = build_model(_scene(**{"body.n": 3}, **_springs(500.0, 30.0)))
+    x0, v0 = _perturbed(model, 0.05, seed=1)
+    x = x0 + 0.01 * np.random.default_rng(2).standard_normal(x0.shape)
+    h = 1 / 60
+    u0 = np.zeros((model.num_springs, 3))
+    spring_directions(x0, model.spring_ends, u0)
+    xhat = x0 + h * v0 + h * h * model.gravity
+    args = (x0, xhat, model.mass, model.spring_ends, model.rest_length,
+            model.spring_stiffness, model.spring_damping, u0, h)
+    grad = np.zeros_like(x)
+    potential_and_gradient(x, *args, grad)
+
+    def energy(y):
+        return potential_and_gradient(y, *args, np.zeros_like(y))
+
+    fd = np.zeros(x.size)
+    for k in range(x.size):
+        p, m = x.copy(), x.copy()
+        p.flat[k] += 1e-6
+        m.flat[k] -= 1e-6
+        fd[k] = (energy(p) - energy(m)) / 2e-6
+    assert np.abs(fd - grad.ravel()).max() < 1e-6 * np.abs(grad).max()
+
+
+def test_clamped_hessian_stays_positive_definite_under_compression():
+    """Squeezed to 70 %, the exact Hessian is indefinite at a large step; the clamped one is not."""
+    model = build_model(_scene(**{"body.n": 3}, **_springs(2000.0, 0.0)))
+    x = 0.7 * model.rest_positions
+    solver = ImplicitEuler(model)
+    h = 0.1
+    exact = np.linalg.eigvalsh(solver.hessian(x, h, clamp=False).toarray())
+    clamped = np.linalg.eigvalsh(solver.hessian(x, h, clamp=True).toarray())
+    assert exact.min() < 0.0
+    assert clamped.min() >= model.mass.min() * (1 - 1e-9)
+
+
+def test_linearized_step_is_baraff_witkin():
+    """One iteration solves (M - h df/dv - h^2 df/dx) dv = h (f0 + h df/dx v0)."""
+    model = build_model(_scene(**{"body.n": 3}, **_springs(2000.0, 60.0)))
+    x0, v0 = _perturbed(model, 0.03, seed=3)
+    h = 1 / 60
+    sim = Simulation(model, "implicit-euler", h, linearized=True, cg_tolerance=1e-12)
+    sim.reset()
+    sim.state.x[:] = x0
+    sim.state.v[:] = v0
+    new = sim.step()
+    f0 = internal_forces(model, x0, v0) + model.mass[:, None] * model.gravity
+    dfdx = _fd_jacobian(lambda y: internal_forces(model, y, np.zeros_like(v0)), x0)
+    dfdv = _fd_jacobian(lambda w: internal_forces(model, x0, w), v0)
+    M = np.diag(np.repeat(model.mass, 3))
+    A = M - h * dfdv - h * h * dfdx
+    b = h * (f0.ravel() + h * dfdx @ v0.ravel())
+    dv = np.linalg.solve(A, b).reshape(-1, 3)
+    assert np.abs(new.v - (v0 + dv)).max() < 1e-6 * np.abs(dv).max()
+    assert np.abs(new.x - (x0 + h * (v0 + dv))).max() < 1e-8 + 1e-6 * h * np.abs(dv).max()
+
+
+def test_converged_step_satisfies_backward_euler():
+    """Without dampers: M (v1 - v0) = h (f(x1) + M g) with x1 = x0 + h v1, to the tolerance."""
+    model = build_model(_scene(**{"body.n": 4}, **_springs(2000.0, 0.0)))
+    x0, v0 = _perturbed(model, 0.05, seed=4)
+    h = 1 / 30
+    sim = Simulation(model, "implicit-euler", h, newton_tolerance=1e-9, cg_tolerance=1e-10)
+    sim.state.x[:] = x0
+    sim.state.v[:] = v0
+    new = sim.step()
+    residual = model.mass[:, None] * (new.v - v0) - h * (
+        internal_forces(model, new.x, new.v) + model.mass[:, None] * model.gravity)
+    assert np.allclose(new.x, x0 + h * new.v, atol=1e-12)
+    impulse_scale = h * np.abs(internal_forces(model, new.x, new.v)).max()
+    assert np.abs(residual).max() < 1e-6 * impulse_scale
+
+
+def test_implicit_euler_converges_with_order_one():
+    scene = load_preset("free").with_values({"body.n": 3, "solver.duration": 0.5})
+    model = build_model(scene)
+    ref = Simulation(model, "rk4", 1e-4)
+    ref.advance(0.5)
+    errors = []
+    dts = [0.01, 0.005, 0.0025, 0.00125]
+    for dt in dts:
+        sim = Simulation(model, "implicit-euler", dt, newton_tolerance=1e-10, cg_tolerance=1e-10)
+        sim.advance(0.5)
+        errors.append(np.sqrt(np.mean(np.sum((sim.state.x - ref.state.x) ** 2, axis=1))))
+    order = np.polyfit(np.log(dts), np.log(errors), 1)[0]
+    assert 0.85 < order < 1.2, (order, errors)
+
+
+def test_backward_euler_dissipates_energy_without_dampers():
+    """No dampers, no contact, no gravity: the total energy falls every step (numerical damping)."""
+    sim = Simulation.from_scene(load_preset("free").with_values({
+        "body.n": 5, "solver.integrator": "implicit-euler", "solver.dt": 1 / 30}))
+    energy = [sim.energies()["total"]]
+    for _ in range(45):
+        sim.step()
+        energy.append(sim.energies()["total"])
+    energy = np.array(energy)
+    assert np.all(np.diff(energy) <= 1e-9 * energy[0])
+    assert energy[-1] < 0.9 * energy[0]
+
+
+def _run_checked(sim, duration):
+    """Step to ``duration``; return the largest total energy and penetration seen."""
+    top = sim.energies()["total"]
+    deepest = 0.0
+    while sim.time < duration - 1e-9:
+        sim.step()
+        top = max(top, sim.energies()["total"])
+        deepest = max(deepest, sim.max_penetration())
+        assert np.isfinite(sim.state.x).all()
+    return top, deepest
+
+
+@pytest.mark.parametrize("dt, stiffness", [(1 / 60, 2000.0), (1 / 30, 1e5), (0.05, 1e5)])
+def test_large_steps_stay_finite_on_the_plane_and_never_gain_energy(dt, stiffness):
+    scene = load_preset("plane").with_values({
+        "solver.integrator": "implicit-euler", "solver.dt": dt, **{
+            f"springs.{k}.stiffness": stiffness for k in SPRING_KINDS}})
+    sim = Simulation.from_scene(scene)
+    start = sim.energies()["total"]
+    top, deepest = _run_checked(sim, 2.5)
+    assert top <= start + 1e-9 * abs(start)
+    assert deepest <= sim.model.contact.tolerance
+    plane_y = -1.0
+    assert sim.state.x[:, 1].min() > plane_y - sim.model.contact.tolerance
+    # it has landed: the lowest particles sit on the plane
+    assert sim.state.x[:, 1].min() < plane_y + 0.05
+
+
+@pytest.mark.parametrize("terrain", ["plane", "sphere"])
+def test_50_metre_per_second_impact_does_not_tunnel(terrain):
+    scene = load_preset("plane").with_values({
+        "body.n": 6, "body.center": [0.3, 4.5, 0.2], "body.velocity": [0.0, -50.0, 0.0],
+        "colliders": [{"type": terrain}], "solver.integrator": "implicit-euler", "solver.dt": 1 / 60})
+    sim = Simulation.from_scene(scene)
+    collider = sim.model.colliders[0]
+    for _ in range(30):
+        sim.step()
+        assert collider.signed_distance(sim.state.x).min() > -sim.model.contact.tolerance
+    # the body was stopped on the near side: its centre is above the collider's top
+    top = -1.0 if terrain == "plane" else 2.0
+    assert sim.state.x[:, 1].mean() > top
+
+
+def test_restitution_rebounds_free_particles_with_e():
+    """Springs off: each particle is a ball dropped on the plane, bouncing back at e v."""
+    scene = load_preset("plane").with_values({
+        "body.n": 3, "body.rotation": 0.0, "body.center": [0.0, 3.0, 0.0], **_springs(0.0, 0.0),
+        "solver.integrator": "implicit-euler", "solver.dt": 1e-3})
+    sim = Simulation.from_scene(scene)
+    bottom = sim.state.x[:, 1] < sim.state.x[:, 1].min() + 1e-9
+    impact = None
+    for _ in range(2000):
+        before = sim.state.v[bottom, 1].copy()
+        sim.step()
+        after = sim.state.v[bottom, 1]
+        if impact is None and np.all(after > 0):
+            impact = -(before + sim.dt * sim.model.gravity[1])
+            rebound = after.copy()
+            break
+    assert impact is not None
+    assert np.allclose(rebound, 0.8 * impact, rtol=0.01)
+
+
+def test_coulomb_friction_sliding_acceleration():
+    """Gravity tilted by 30 degrees, mu = 0.3: the settled cube slides at g (sin - mu cos)."""
+    g = 9.8
+    angle = np.deg2rad(30.0)
+    scene = load_preset("plane").with_values({
+        "body.n": 4, "body.rotation": 0.0, "body.center": [0.0, 1.02, 0.0],
+        "world.gravity": [g * np.sin(angle), -g * np.cos(angle), 0.0], "contact.friction": 0.3,
+        "solver.integrator": "implicit-euler", "solver.dt": 1 / 200})
+    sim = Simulation.from_scene(scene)
+    sim.advance(0.6)  # settle onto the plane
+    times, speeds = [], []
+    for _ in range(60):
+        sim.step(2)
+        times.append(sim.time)
+        speeds.append(sim.state.v[:, 0].mean())
+    acceleration = np.polyfit(times, speeds, 1)[0]
+    expected = g * (np.sin(angle) - 0.3 * np.cos(angle))
+    assert acceleration == pytest.approx(expected, rel=0.05)
+
+
+def test_coulomb_friction_sticks_when_mu_is_large():
+    g = 9.8
+    angle = np.deg2rad(30.0)
+    scene = load_preset("plane").with_values({
+        "body.n": 4, "body.rotation": 0.0, "body.center": [0.0, 1.02, 0.0],
+        "world.gravity": [g * np.sin(angle), -g * np.cos(angle), 0.0], "contact.friction": 1.5,
+        "solver.integrator": "implicit-euler", "solver.dt": 1 / 60})
+    sim = Simulation.from_scene(scene)
+    sim.advance(1.0)
+    layer = sim.state.x[:, 1] < -1.0 + 0.05
+    start = sim.state.x[layer].copy()
+    sim.advance(2.0)
+    moved = np.linalg.norm(sim.state.x[layer] - start, axis=1).max()
+    assert layer.sum() == 16
+    assert moved < 0.01
