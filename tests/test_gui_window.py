@@ -232,3 +232,27 @@ def test_window_closes_cleanly(make_window, qtbot):
     assert [t for t in window.findChildren(QTimer) if t.isActive()] == []
     assert plotter._closed
     assert not plotter.render_timer.isActive()
+
+
+def test_recording_writes_the_video_while_the_window_keeps_running(make_window, qtbot, tmp_path):
+    import imageio.v2 as imageio
+
+    window = make_window(small_scene())
+    window.solver_panel.realtime.setChecked(False)
+    window.toggle_play()  # the live run goes on while recording
+    path = tmp_path / "run.mp4"
+    job = window.start_recording(str(path), duration=1.0, fps=12, size=(320, 240))
+    assert job is not None and job.total == 12
+    live_start = window.session.time
+    qtbot.waitUntil(lambda: window.recorder is None, timeout=60000)
+    assert job.frames_written == 12 and "recorded 12 frames" in window.last_recording_message
+    # the event loop kept turning: the live simulation advanced during the recording
+    assert window.session.time > live_start
+    # the recorded run is a fresh one from t = 0: frame 11 at t = 11/12 s
+    assert job.sim.time == pytest.approx(11 / 12, abs=job.sim.dt)
+    reader = imageio.get_reader(str(path))
+    frames = [frame for frame in reader]
+    reader.close()
+    assert len(frames) == 12 and frames[0].shape == (240, 320, 3)
+    assert jelly_mask(frames[0].astype(float)).mean() > 0.005  # the cube is in the video
+    assert job.plotter._closed  # the offscreen plotter is released

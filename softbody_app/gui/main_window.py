@@ -13,8 +13,9 @@ from . import __name__ as _gui  # noqa: F401 - sets QT_API before pyvistaqt is i
 import numpy as np
 from PySide6.QtCore import QPoint, Qt, QTimer
 from PySide6.QtGui import QAction, QImage, QKeySequence, QPainter
-from PySide6.QtWidgets import (QDockWidget, QFileDialog, QLabel, QMainWindow, QMessageBox,
-                               QScrollArea, QStyle, QVBoxLayout, QWidget)
+from PySide6.QtWidgets import (QDockWidget, QFileDialog, QInputDialog, QLabel, QMainWindow,
+                               QMessageBox, QProgressBar, QScrollArea, QStyle, QVBoxLayout,
+                               QWidget)
 from pyvistaqt import QtInteractor
 
 from ..core import SceneError, load_preset, load_scene, save_scene
@@ -55,7 +56,8 @@ class MainWindow(QMainWindow):
         self._fps_clock = time.perf_counter()
         self._last_steps = 0
         self._readout_count = 0
-        self.recorder = None
+        self.recorder = None          # the RecordingJob in progress
+        self.last_recording_message = ""
 
         # centre: banner over the 3D view
         centre = QWidget()
@@ -214,6 +216,11 @@ class MainWindow(QMainWindow):
             label.setMinimumWidth(90)
             bar.addPermanentWidget(label)
             self.status_labels[key] = label
+        self.record_progress = QProgressBar()
+        self.record_progress.setMaximumWidth(260)
+        self.record_progress.setTextVisible(True)
+        self.record_progress.hide()
+        bar.addWidget(self.record_progress)
 
     # --- helpers ------------------------------------------------------------------------
     def _display_options(self) -> DisplayOptions:
@@ -442,8 +449,51 @@ class MainWindow(QMainWindow):
         if not self.window_image().save(str(path)):
             raise OSError(f"cannot write {path}")
 
+    @guarded
     def _record_dialog(self):
-        self.show_error("record", "not available yet")
+        if self.recorder is not None:
+            self.recorder.cancel()
+            return
+        path, _ = QFileDialog.getSaveFileName(self, "Record video", "softbody.mp4",
+                                              "MP4 video (*.mp4);;GIF animation (*.gif)")
+        if not path:
+            return
+        if not path.lower().endswith((".mp4", ".gif")):
+            path += ".mp4"
+        duration, ok = QInputDialog.getDouble(
+            self, "Record video", "Simulated seconds to record (from t = 0, 30 fps, 1280 × 720):",
+            self.session.scene.solver.duration, 0.1, 120.0, 1)
+        if ok:
+            self.start_recording(path, duration)
+
+    @guarded
+    def start_recording(self, path, duration: float, fps: float = 30.0, size=(1280, 720)):
+        """Record a fresh run of the current settings to ``path`` without blocking the window."""
+        from .recording_job import RecordingJob
+
+        job = RecordingJob(self.session.scene, self._display_options(), self.plotter.camera_position,
+                           path, duration, fps, size, parent=self)
+        job.progress.connect(self._record_progress)
+        job.finished.connect(self._record_finished)
+        self.recorder = job
+        self.record_progress.setRange(0, job.total)
+        self.record_progress.setValue(0)
+        self.record_progress.show()
+        self.record_action.setText("Stop recording")
+        self.statusBar().showMessage(f"recording {job.total} frames to {path}…")
+        job.start()
+        return job
+
+    def _record_progress(self, done: int, total: int, sim_time: float):
+        self.record_progress.setValue(done)
+        self.record_progress.setFormat(f"recording %p%  (t = {sim_time:.2f} s)")
+
+    def _record_finished(self, message: str):
+        self.recorder = None
+        self.record_progress.hide()
+        self.record_action.setText("Record MP4")
+        self.statusBar().showMessage(message, 15000)
+        self.last_recording_message = message
 
     @guarded
     def _show_keys(self):
