@@ -1,0 +1,78 @@
+"""How big and how long each bench section runs: ``full``, ``quick`` and ``tiny`` (tests)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+SECTIONS = ("work-precision", "stability", "scaling")
+OUR_INTEGRATORS = ("explicit-euler", "midpoint", "rk4", "implicit-euler")
+SCIPY_METHODS = ("RK45", "DOP853", "Radau", "BDF", "LSODA")
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    name: str
+    # work-precision, smooth case (the free preset)
+    wp_n: int = 10                      #: particles per edge
+    wp_duration: float = 1.0            #: simulated time, s
+    wp_halvings: int = 7                #: dt sweep: this many halvings below the start
+    wp_implicit_start_dt: float = 0.02  #: implicit Euler has no limit: start here, s
+    wp_tolerances: tuple = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)  #: solve_ivp rtol
+    max_steps: int = 200_000            #: no run of ours takes more steps than this
+    run_budget: float = 45.0            #: wall s; a solve_ivp run over it is abandoned
+    repeats: int = 3                    #: timing repeats (median) for runs shorter than 1 s
+    # contact case: observed order on plane and bowl
+    contact_presets: tuple = ("plane", "bowl")
+    contact_n: int = 10
+    contact_duration: float = 2.0
+    contact_halvings: int = 2           #: points: start dt and this many halvings
+    contact_reference_factor: int = 16  #: reference dt = smallest dt / this
+    contact_implicit_start_dt: float = 0.004
+    #: implicit Euler's steps cost ~10x an explicit one: a smaller reference ratio (the
+    #: fitted slope does not depend on it, only the error's constant does)
+    contact_reference_factor_implicit: int = 4
+    # stability
+    stab_presets: tuple = ("plane", "tilted-plane", "sphere", "bowl", "free")
+    stab_n: int = 10
+    stab_duration: float = 2.0
+    stab_max_steps: int = 60_000        #: bisection stops below dt = duration / this
+    stab_precision: float = 0.05        #: bisection stops at hi/lo <= 1 + this
+    hard_n: int = 5
+    hard_stiffness: tuple = (2e3, 2e4, 2e5)
+    hard_damping: tuple = (0.0, 60.0, 200.0)
+    implicit_ladder: tuple = (0.001, 0.004, 0.016, 0.05)  #: implicit Euler dts tried, s
+    damping_n: int = 10
+    damping_duration: float = 2.0
+    damping_dts: tuple = (0.001, 0.004, 0.016, 0.05)
+    energy_tolerance: float = 0.01      #: relative energy gain allowed
+    # scaling
+    scaling_n: tuple = (5, 8, 10, 15, 20, 30)
+    scaling_seconds: float = 1.0        #: wall time per (n, integrator) timing
+    integrators: tuple = OUR_INTEGRATORS
+    scipy_methods: tuple = SCIPY_METHODS
+    sections: tuple = field(default=SECTIONS)
+
+    def only(self, sections) -> "BenchConfig":
+        return replace(self, sections=tuple(s for s in SECTIONS if s in sections))
+
+
+FULL = BenchConfig("full")
+
+QUICK = BenchConfig(
+    "quick", wp_n=6, wp_halvings=4, wp_tolerances=(1e-3, 1e-5, 1e-7, 1e-9), max_steps=60_000,
+    run_budget=10.0, repeats=1, contact_n=5, contact_halvings=2, contact_reference_factor=8,
+    contact_reference_factor_implicit=4,
+    stab_presets=("plane", "bowl", "free"), stab_n=5, stab_max_steps=20_000, stab_precision=0.1,
+    hard_n=4, implicit_ladder=(0.002, 0.016, 0.05), damping_n=5, damping_duration=1.0,
+    damping_dts=(0.002, 0.008, 0.032), scaling_n=(5, 8, 10, 15), scaling_seconds=0.3)
+
+#: for the tests: a 3x3x3 body and short runs (well under a minute in all)
+TINY = BenchConfig(
+    "tiny", wp_n=3, wp_duration=0.5, wp_halvings=4, wp_tolerances=(1e-4, 1e-7),
+    max_steps=20_000, run_budget=5.0, repeats=1, contact_presets=("plane",), contact_n=3,
+    contact_duration=2.0, contact_halvings=2, contact_reference_factor=8,
+    stab_presets=("plane",), stab_n=3, stab_duration=1.0, stab_max_steps=10_000,
+    stab_precision=0.1, hard_n=3, hard_stiffness=(2e3, 2e5), hard_damping=(0.0, 60.0),
+    implicit_ladder=(0.004, 0.05), damping_n=3, damping_duration=0.5, damping_dts=(0.004, 0.05),
+    scaling_n=(3, 4), scaling_seconds=0.05, scipy_methods=("DOP853", "Radau"))
+
+CONFIGS = {"full": FULL, "quick": QUICK, "tiny": TINY}

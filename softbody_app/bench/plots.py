@@ -1,0 +1,142 @@
+"""The bench's PNG figures (matplotlib with the Agg backend: no display, no Qt)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+STYLE = {"explicit-euler": "o-", "midpoint": "s-", "rk4": "^-", "implicit-euler": "D-",
+         "RK45": "o--", "DOP853": "^--", "Radau": "s--", "BDF": "v--", "LSODA": "x--"}
+
+
+def work_precision_plot(rows, path, title):
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7.5, 5.5))
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    for m in methods:
+        pts = sorted((r["cost_s_per_s"], r["error"]) for r in rows if r["method"] == m
+                     and r["status"] == "ok" and np.isfinite(r["error"]) and r["error"] > 0)
+        if not pts:
+            continue
+        family = next(r["family"] for r in rows if r["method"] == m)
+        label = m if family == "ours" else f"solve_ivp {m}"
+        ax.loglog([p[0] for p in pts], [p[1] for p in pts], STYLE.get(m, "o-"), label=label,
+                  ms=4, lw=1.4 if family == "ours" else 1.0)
+    ax.set_xlabel("cost: wall seconds per simulated second (one core)")
+    ax.set_ylabel("RMS position error at final time / edge length")
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def contact_order_plot(rows, orders, path):
+    plt = _pyplot()
+    presets = list(dict.fromkeys(r["preset"] for r in rows))
+    fig, axes = plt.subplots(1, len(presets), figsize=(5.5 * len(presets), 4.5), squeeze=False)
+    for ax, preset in zip(axes[0], presets):
+        for m in dict.fromkeys(r["method"] for r in rows if r["preset"] == preset):
+            pts = sorted((r["dt"], r["error"]) for r in rows if r["preset"] == preset and
+                         r["method"] == m and np.isfinite(r["error"]) and r["error"] > 0)
+            if pts:
+                p = orders.get((preset, m), float("nan"))
+                ax.loglog([q[0] for q in pts], [q[1] for q in pts], STYLE.get(m, "o-"), ms=4,
+                          label=f"{m} (observed order {p:.2f})")
+        ax.set_title(f"{preset}: error against the same method at a much smaller dt", fontsize=9)
+        ax.set_xlabel("dt, s")
+        ax.set_ylabel("RMS position error at 2 s / edge length")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def stability_heatmap(rows, path, n):
+    plt = _pyplot()
+    names = list(dict.fromkeys(r["integrator"] for r in rows))
+    ks = sorted(set(r["stiffness"] for r in rows))
+    ds = sorted(set(r["damping"] for r in rows))
+    fig, axes = plt.subplots(1, len(names), figsize=(3.6 * len(names), 3.8), squeeze=False)
+    values = [r["measured"] for r in rows if np.isfinite(r["measured"]) and r["measured"] > 0]
+    vmin, vmax = (math.log10(min(values)), math.log10(max(values))) if values else (-5, -1)
+    image = None
+    for ax, name in zip(axes[0], names):
+        grid = np.full((len(ks), len(ds)), np.nan)
+        for r in rows:
+            if r["integrator"] == name and r["measured"] > 0:
+                grid[ks.index(r["stiffness"]), ds.index(r["damping"])] = math.log10(r["measured"])
+        image = ax.imshow(grid, origin="lower", cmap="viridis", vmin=vmin, vmax=vmax, aspect="auto")
+        for r in rows:
+            if r["integrator"] != name:
+                continue
+            i, j = ks.index(r["stiffness"]), ds.index(r["damping"])
+            pred = r["predicted"]
+            text = f"{r['bound']}{r['measured']:.2g}"
+            text += "\npred " + (f"{pred:.2g}" if np.isfinite(pred) else "none")
+            ax.text(j, i, text, ha="center", va="center", fontsize=7, color="white")
+        ax.set_xticks(range(len(ds)), [f"{d:g}" for d in ds])
+        ax.set_yticks(range(len(ks)), [f"{k:g}" for k in ks])
+        ax.set_xlabel("D, N s/m")
+        ax.set_ylabel("K, N/m")
+        ax.set_title(name, fontsize=9)
+    if image is not None:
+        fig.colorbar(image, ax=axes[0].tolist(), label="log10 largest stable dt (s)", shrink=0.8)
+    fig.suptitle(f"Largest stable dt, plane preset with n = {n} (measured / predicted)", fontsize=10)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+
+def implicit_damping_plot(curves, path, n):
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for c in curves:
+        e0 = c["energy"][0]
+        label = f"{c['integrator']} dt = {c['dt']:g} s"
+        if c["status"] != "ok":
+            label += " (diverged)"
+        ax.plot(c["t"], c["energy"] / e0, "-" if c["integrator"] == "implicit-euler" else "k:",
+                label=label)
+    ax.set_xlabel("t, s")
+    ax.set_ylabel("total energy / initial")
+    ax.set_title(f"Implicit Euler's numerical damping: free preset, D = 0, n = {n}", fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def scaling_plot(rows, exponents, path):
+    plt = _pyplot()
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.5))
+    for name in dict.fromkeys(r["integrator"] for r in rows):
+        mine = sorted((r["particles"], r["ms_per_step"], r["peak_memory_mb"]) for r in rows
+                      if r["integrator"] == name)
+        ax.loglog([m[0] for m in mine], [m[1] for m in mine], STYLE.get(name, "o-"), ms=4,
+                  label=f"{name}: ~N^{exponents.get(name, float('nan')):.2f}")
+        bx.loglog([m[0] for m in mine], [m[2] for m in mine], STYLE.get(name, "o-"), ms=4, label=name)
+    ax.set_xlabel("particles N")
+    ax.set_ylabel("ms per step (dt = 1 ms, plane preset)")
+    ax.set_title("Cost per step (exponent fitted on N >= 500)", fontsize=10)
+    bx.set_xlabel("particles N")
+    bx.set_ylabel("peak traced memory, MB")
+    bx.set_title("Peak memory: model + simulation + 2 steps (tracemalloc)", fontsize=10)
+    for a in (ax, bx):
+        a.grid(True, which="both", alpha=0.3)
+        a.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,216 @@
+"""CSV files and report.md from the bench results (plain data in, files out)."""
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+ERROR_LEVELS = (1e-2, 1e-4, 1e-6)
+EXPECTED_ORDER = {"explicit-euler": 1, "midpoint": 2, "rk4": 4, "implicit-euler": 1}
+
+
+def write_csv(path: Path, rows: list[dict]):
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: _plain(v) for k, v in r.items()})
+
+
+def _plain(v):
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    return v
+
+
+def fmt(x, digits=3) -> str:
+    if x is None or x == "" or (isinstance(x, float) and not math.isfinite(x)):
+        return "—"
+    return f"{x:.{digits}g}"
+
+
+def cheapest(rows, level, family=None):
+    """The cheapest measured run (row) with error <= level, or None."""
+    ok = [r for r in rows if r["status"] == "ok" and np.isfinite(r["error"]) and r["error"] <= level
+          and (family is None or r["family"] == family)]
+    return min(ok, key=lambda r: r["cost_s_per_s"]) if ok else None
+
+
+def level_table(rows) -> list[str]:
+    out = ["| error level | cheapest run | its cost (s per s) | our best | SciPy's best | ours / SciPy cost |",
+           "|---|---|---|---|---|---|"]
+    for level in ERROR_LEVELS:
+        best = cheapest(rows, level)
+        ours = cheapest(rows, level, "ours")
+        scipy = cheapest(rows, level, "scipy")
+
+        def name(r):
+            if r is None:
+                return "none reached it"
+            p = f"dt {r['parameter']:.3g} s" if r["family"] == "ours" else f"rtol {r['parameter']:.0e}"
+            prefix = "" if r["family"] == "ours" else "solve_ivp "
+            return f"{prefix}{r['method']} ({p})"
+
+        ratio = (ours["cost_s_per_s"] / scipy["cost_s_per_s"]) if ours and scipy else float("nan")
+        out.append(f"| {level:.0e} | {name(best)} | {fmt(best['cost_s_per_s']) if best else '—'} | "
+                   f"{name(ours)}{', ' + fmt(ours['cost_s_per_s']) if ours else ''} | "
+                   f"{name(scipy)}{', ' + fmt(scipy['cost_s_per_s']) if scipy else ''} | {fmt(ratio)} |")
+    return out
+
+
+def stability_preset_table(rows) -> list[str]:
+    out = ["| preset | integrator | predicted limit (s) | measured largest stable dt (s) | first unstable dt tried (s) | measured / predicted | why that failed |",
+           "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['preset']} | {r['integrator']} | {fmt(r['predicted'])} | "
+                   f"{r['bound']}{fmt(r['measured'])} | {fmt(r['unstable_at'])} | {fmt(r['ratio'])} | {r['failure'] or '—'} |")
+    return out
+
+
+def hard_case_table(rows) -> list[str]:
+    names = list(dict.fromkeys(r["integrator"] for r in rows))
+    out = ["| K (N/m) | D (N s/m) | fastest mode λ (1/s) | " +
+           " | ".join(f"{n} measured / predicted (s)" for n in names) + " |",
+           "|---|---|---|" + "---|" * len(names)]
+    keys = list(dict.fromkeys((r["stiffness"], r["damping"]) for r in rows))
+    for k, d in keys:
+        cells = []
+        lam = ""
+        for n in names:
+            r = next(x for x in rows if x["stiffness"] == k and x["damping"] == d and x["integrator"] == n)
+            lam = complex(r["eigenvalue_re"], r["eigenvalue_im"])
+            cells.append(f"{r['bound']}{fmt(r['measured'], 2)} / {fmt(r['predicted'], 2)}")
+        lam_text = f"{lam.real:.4g} {'+' if lam.imag >= 0 else '-'} {abs(lam.imag):.4g}i"
+        out.append(f"| {k:g} | {d:g} | {lam_text} | " + " | ".join(cells) + " |")
+    return out
+
+
+def write_report(out_dir: Path, results: dict, config, machine: dict, command: str) -> Path:
+    out_dir = Path(out_dir)
+    lines = [f"# softbody bench report ({config.name} run)", "",
+             f"Command: `{command}`  ", f"Date: {machine['date']}  ",
+             f"Total wall time: {results['wall_seconds'] / 60:.1f} min", ""]
+    lines += ["## Machine", "",
+              f"- CPU: {machine['cpu']}, {machine['cores']} cores ({machine['usable_cores_at_start']} usable)",
+              f"- Python {machine['python']}, numpy {machine['numpy']}, scipy {machine['scipy']}, "
+              f"numba {machine['numba']}; BLAS: {machine['blas']}",
+              f"- Platform: {machine['platform']}",
+              f"- Timing: {results['pinning']}",
+              f"- Load average (1, 5, 15 min) at start: {machine['load_average']}; at end: "
+              f"{results['load_average_end']}"]
+    if results.get("shared_machine"):
+        lines.append("- **The machine was shared**: other work ran alongside this bench (load above "
+                     "one core), so absolute costs are noisier and somewhat pessimistic; "
+                     "ratios between methods measured close together in time are more reliable.")
+    lines.append("")
+
+    wp = results.get("work_precision")
+    if wp:
+        scene = wp["scene"]
+        ref = wp["reference"]
+        lines += ["## Work-precision (smooth case)", "",
+                  f"The `free` preset (no terrain, no gravity, undamped, spinning) with n = {scene.body.n} "
+                  f"({scene.body.n ** 3} particles), {config.wp_duration:g} s. Reference: "
+                  f"`solve_ivp(DOP853, rtol=1e-11, atol=1e-12)` on the same right-hand side "
+                  f"({ref['nfev']} evaluations, {ref['wall_seconds']:.1f} s; "
+                  f"{'read from the cache' if ref['cached'] else 'computed and cached'} at `{ref['file']}`). "
+                  "Error: RMS particle position error at the final time divided by the edge length. "
+                  "Cost: wall seconds per simulated second on one core, the median of up to "
+                  f"{config.repeats} repeats for runs under 1 s. Our dt sweeps start at each method's "
+                  "predicted stability limit and halve (explicit Euler's limit on this undamped body is "
+                  "a growth bound far below any affordable dt, so its sweep is shifted up to fit "
+                  f"{config.max_steps} steps); implicit Euler starts at {config.wp_implicit_start_dt:g} s. "
+                  "solve_ivp: rtol as listed, atol = rtol/100; Radau and BDF get the analytic sparse "
+                  "Jacobian; LSODA takes no sparse Jacobian (it runs non-stiff Adams here). "
+                  f"A solve_ivp run over {config.run_budget:g} s is abandoned.", "",
+                  "![work-precision](work_precision.png)", ""]
+        lines += level_table(wp["rows"])
+        lines += ["", "Observed order in the smooth case (slope of log error against log dt over the "
+                  "three smallest dts above the reference's accuracy):", "",
+                  "| integrator | observed order | classical order |", "|---|---|---|"]
+        for name, p in wp["orders"].items():
+            lines.append(f"| {name} | {fmt(p)} | {EXPECTED_ORDER.get(name, '?')} |")
+        lines += ["", "All runs: `work_precision.csv` (rhs evaluations, Newton and CG iterations, "
+                  "Jacobian evaluations and LU decompositions per run).", ""]
+    ct = results.get("contact")
+    if ct:
+        lines += ["## Contact case: observed order", "",
+                  f"Presets {', '.join(config.contact_presets)} with n = {config.contact_n}, "
+                  f"{config.contact_duration:g} s; error against the same integrator at "
+                  f"dt / {config.contact_reference_factor} (implicit Euler dt / "
+                  f"{config.contact_reference_factor_implicit}; capped at {config.max_steps} steps). "
+                  "Contact is applied at the end of each step and is not smooth, so every method "
+                  "drops towards first order (or below: impacts that land a step earlier or later "
+                  "shift the whole trajectory).", "",
+                  "![contact order](contact_order.png)", "",
+                  "| preset | integrator | observed order | errors (largest dt first) |", "|---|---|---|---|"]
+        for (preset, name), p in ct["orders"].items():
+            errs = [r["error"] for r in sorted(ct["rows"], key=lambda r: -r["dt"])
+                    if r["preset"] == preset and r["method"] == name]
+            lines.append(f"| {preset} | {name} | {fmt(p)} | {', '.join(fmt(e, 2) for e in errs)} |")
+        lines.append("")
+    st = results.get("stability")
+    if st:
+        lines += ["## Stability", "",
+                  f"A run of {config.stab_duration:g} s is stable when it stays finite, its total "
+                  f"energy never exceeds the initial total by more than {config.energy_tolerance:g} "
+                  "of the energy scale (max of |E|, kinetic + spring, M |g| L), and no particle "
+                  "penetrates deeper than the contact tolerance. Bisection from the predicted limit "
+                  f"to a relative precision of {config.stab_precision:g}, never below dt = "
+                  f"{config.stab_duration / config.stab_max_steps:.2g} s ('<' means even that failed, "
+                  "'>=' that the largest dt tried was stable). Implicit Euler has no limit: it is run at "
+                  f"dt = {', '.join(f'{d:g}' for d in config.implicit_ladder)} s. Predicted = the core's "
+                  "`stable_dt_limit` from the fastest mode of the rest-pose linearisation (for an "
+                  "undamped mode under explicit Euler or midpoint it is a growth bound).", "",
+                  f"### Presets (n = {config.stab_n})", ""]
+        lines += stability_preset_table(st["presets"])
+        lines += ["", f"### Hard cases: plane preset, n = {config.hard_n} (a smaller body, for speed)", "",
+                  "![stability heat map](stability_heatmap.png)", ""]
+        lines += hard_case_table(st["hard"])
+        if st.get("implicit_ok") is not None:
+            lines += ["", f"Implicit Euler stable at every dt tried: **{'yes' if st['implicit_ok'] else 'no'}**."]
+        lines.append("")
+        if st.get("damping"):
+            lines += ["### Implicit Euler's numerical damping", "",
+                      f"The free preset (D = 0, no contact, no gravity) with n = {config.damping_n}, "
+                      f"{config.damping_duration:g} s: the exact solution keeps its energy; implicit "
+                      "Euler buys its stability with lost energy, more the larger dt.", "",
+                      "![implicit damping](implicit_damping.png)", "",
+                      "| integrator | dt (s) | energy at end / initial |", "|---|---|---|"]
+            for c in st["damping"]:
+                lines.append(f"| {c['integrator']} | {c['dt']:g} | {fmt(c['energy'][-1] / c['energy'][0], 4)}"
+                             f"{'' if c['status'] == 'ok' else ' (diverged)'} |")
+            lines.append("")
+    sc = results.get("scaling")
+    if sc:
+        names = list(dict.fromkeys(r["integrator"] for r in sc["rows"]))
+        lines += ["## Scaling", "",
+                  "Plane preset at dt = 1 ms, median ms per step over about "
+                  f"{config.scaling_seconds:g} s of stepping; peak memory = tracemalloc peak (Python "
+                  "and numpy allocations, not numba's or SuperLU's internals) of building the model "
+                  "and taking two steps. Exponent: least-squares slope of log(ms) on log(N) for N >= 500.", "",
+                  "![scaling](scaling.png)", "",
+                  "| n | particles | springs | " + " | ".join(f"{n} ms/step (MB)" for n in names) + " |",
+                  "|---|---|---|" + "---|" * len(names)]
+        for n in dict.fromkeys(r["n"] for r in sc["rows"]):
+            mine = {r["integrator"]: r for r in sc["rows"] if r["n"] == n}
+            first = next(iter(mine.values()))
+            lines.append(f"| {n} | {first['particles']} | {first['springs']} | " +
+                         " | ".join(f"{fmt(mine[x]['ms_per_step'])} ({fmt(mine[x]['peak_memory_mb'])})"
+                                    if x in mine else "—" for x in names) + " |")
+        lines += ["", "Fitted exponent (ms per step ∝ N^p): " +
+                  ", ".join(f"{n} p = {fmt(sc['exponents'][n])}" for n in names), ""]
+    if results.get("skipped"):
+        lines += ["## Not run", ""] + [f"- {s}" for s in results["skipped"]] + [""]
+    path = out_dir / "report.md"
+    path.write_text("\n".join(lines))
+    if st:
+        table = ["# Stability (from report.md)", ""] + stability_preset_table(st["presets"]) + [""] + \
+            hard_case_table(st["hard"])
+        (out_dir / "stability.md").write_text("\n".join(table) + "\n")
+    (out_dir / "machine.json").write_text(json.dumps(machine, indent=2))
+    return path

@@ -1,0 +1,88 @@
+"""ms per step and peak memory against particle count, with a fitted power law."""
+from __future__ import annotations
+
+import statistics
+import time
+import tracemalloc
+
+import numpy as np
+
+from ..core import Simulation, SimulationDiverged, build_model, load_preset
+from .timing import implicit_options
+
+SCALING_DT = 0.001  #: s; stable for every integrator on the plane preset (K = 2000, D = 60)
+FIT_FROM_PARTICLES = 500  #: fit the exponent on N >= this: smaller bodies are call-overhead bound
+
+
+def scaling_scene(n):
+    return load_preset("plane").with_values({"body.n": n})
+
+
+def time_steps(model, integrator, options, seconds) -> dict:
+    """Median ms per step over chunks of steps filling about ``seconds`` of wall time."""
+    sim = Simulation(model, integrator, SCALING_DT, **options)
+    sim.step(1)  # warm: first-call costs (pattern build, caches) are not per-step costs
+    start = time.perf_counter()
+    sim.step(1)
+    one = max(time.perf_counter() - start, 1e-6)
+    chunk = max(1, int(seconds / 5 / one))
+    per_step = [one]
+    spent = one
+    try:
+        while spent < seconds or len(per_step) < 3:
+            start = time.perf_counter()
+            sim.step(chunk)
+            wall = time.perf_counter() - start
+            spent += wall
+            per_step.append(wall / chunk)
+    except SimulationDiverged:
+        pass
+    return {"ms_per_step": 1e3 * statistics.median(per_step), "steps_timed": sim.steps - 1}
+
+
+def peak_memory(scene, integrator, options) -> float:
+    """MB: tracemalloc peak (Python and numpy allocations) of building the model and 2 steps."""
+    tracemalloc.start()
+    try:
+        model = build_model(scene)
+        sim = Simulation(model, integrator, SCALING_DT, **options)
+        sim.step(2)
+        _current, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    return peak / 2 ** 20
+
+
+def fit_exponent(particles, ms) -> float:
+    """Slope of log(ms per step) against log(N) on bodies of at least FIT_FROM_PARTICLES."""
+    pts = [(p, m) for p, m in zip(particles, ms) if p >= FIT_FROM_PARTICLES and m > 0]
+    if len(pts) < 2:
+        pts = [(p, m) for p, m in zip(particles, ms) if m > 0]
+    if len(pts) < 2:
+        return float("nan")
+    return float(np.polyfit(np.log([p for p, _ in pts]), np.log([m for _, m in pts]), 1)[0])
+
+
+def run_scaling(config, integrators, progress):
+    rows = []
+    for n in config.scaling_n:
+        scene = scaling_scene(n)
+        model = build_model(scene)
+        options = implicit_options(scene)
+        for name in integrators:
+            progress.show(f"scaling: n={n} ({model.num_particles} particles) {name}")
+            t = time_steps(model, name, options, config.scaling_seconds)
+            mem = peak_memory(scene, name, options)
+            rows.append({"n": n, "particles": model.num_particles, "springs": model.num_springs,
+                         "integrator": name, "ms_per_step": t["ms_per_step"],
+                         "steps_timed": t["steps_timed"], "peak_memory_mb": mem})
+            progress.advance()
+    exponents = {}
+    for name in integrators:
+        mine = [r for r in rows if r["integrator"] == name]
+        exponents[name] = fit_exponent([r["particles"] for r in mine], [r["ms_per_step"] for r in mine])
+    return {"rows": rows, "exponents": exponents}
+
+
+def scaling_task_count(config, integrators):
+    return len(config.scaling_n) * len(integrators)

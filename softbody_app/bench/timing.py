@@ -1,0 +1,57 @@
+"""Timed runs of our integrators: wall time as the median of repeats, work counters kept."""
+from __future__ import annotations
+
+import statistics
+import time
+
+from ..core import Simulation, SimulationDiverged
+
+#: runs shorter than this (s) are repeated to take a median; longer ones are timed once
+REPEAT_BELOW_SECONDS = 1.0
+
+
+def implicit_options(scene) -> dict:
+    s = scene.solver
+    return {"newton_tolerance": s.newton_tolerance, "max_newton_iterations": s.max_newton_iterations,
+            "cg_tolerance": s.cg_tolerance, "linearized": s.linearized}
+
+
+def available_integrators(names) -> tuple:
+    """The integrators the core has now (implicit Euler may not be built yet)."""
+    out = []
+    for name in names:
+        if name == "implicit-euler":
+            try:
+                from ..core import implicit_euler  # noqa: F401
+            except ImportError:
+                continue
+        out.append(name)
+    return tuple(out)
+
+
+def run_steps(model, integrator: str, dt: float, steps: int, options: dict, repeats: int = 1) -> dict:
+    """Run ``steps`` steps from the initial state; median wall time (s) of up to ``repeats``.
+
+    Returns wall, the final state x, v, the counters of one run (``sim.stats``) and
+    ``diverged`` (the SimulationDiverged message, or "").
+    """
+    walls = []
+    result = {}
+    for attempt in range(max(1, repeats)):
+        sim = Simulation(model, integrator, dt, **options)
+        start = time.perf_counter()
+        diverged = ""
+        try:
+            sim.step(steps)
+        except SimulationDiverged as exc:
+            diverged = str(exc)
+        wall = time.perf_counter() - start
+        walls.append(wall)
+        if attempt == 0:
+            result = {"x": sim.state.x.copy(), "v": sim.state.v.copy(), "stats": dict(sim.stats),
+                      "diverged": diverged, "steps_done": sim.steps}
+        if diverged or wall >= REPEAT_BELOW_SECONDS:
+            break
+    result["wall"] = statistics.median(walls)
+    result["repeats"] = len(walls)
+    return result

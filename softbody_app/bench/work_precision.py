@@ -1,0 +1,197 @@
+"""Error against cost: our integrators over dt sweeps, ``solve_ivp`` over tolerance sweeps.
+
+Smooth case: the ``free`` preset (no contact, no gravity, undamped spinning cube) against
+a DOP853 reference at rtol 1e-11.  Contact case: the ``plane`` and ``bowl`` presets, each
+integrator against itself at a much smaller dt, to measure the observed order.
+Cost is wall seconds per simulated second on one core.
+"""
+from __future__ import annotations
+
+import math
+import statistics
+import time
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from ..core import build_model, load_preset
+from ..core.stability import fastest_mode, stable_dt_limit
+from .ode_system import BudgetExceeded, FlatSystem
+from .reference import position_error, reference_final_state
+from .timing import REPEAT_BELOW_SECONDS, implicit_options, run_steps
+
+#: errors below this are at the reference's own accuracy and are left out of order fits
+ERROR_FLOOR = 1e-10
+
+
+def start_steps(integrator: str, eigenvalue, duration: float, implicit_start_dt: float) -> int:
+    """Steps of the largest dt in a sweep: the predicted stability limit (or the implicit start)."""
+    limit = stable_dt_limit(integrator, eigenvalue)
+    dt0 = implicit_start_dt if not math.isfinite(limit) else limit
+    return max(1, math.ceil(duration / dt0 - 1e-9))
+
+
+def observed_order(dts, errors, points: int = 3) -> float:
+    """Slope of log(error) against log(dt) over the ``points`` smallest dts above the floor."""
+    pairs = sorted((d, e) for d, e in zip(dts, errors) if np.isfinite(e) and e > ERROR_FLOOR)
+    pairs = pairs[:points]
+    if len(pairs) < 2:
+        return float("nan")
+    d, e = np.log([p[0] for p in pairs]), np.log([p[1] for p in pairs])
+    return float(np.polyfit(d, e, 1)[0])
+
+
+def _row(method, family, parameter, steps, wall, duration, error, status, **counts):
+    row = {"method": method, "family": family, "parameter": parameter, "steps": steps,
+           "cost_s_per_s": wall / duration if wall is not None else float("nan"),
+           "wall_s": wall, "error": error, "status": status}
+    for key in ("rhs_evaluations", "newton_iterations", "cg_iterations", "jacobian_evaluations",
+                "lu_decompositions", "repeats"):
+        row[key] = counts.get(key, "")
+    return row
+
+
+def sweep_ours(scene, config, integrators, progress, x_ref):
+    """One row per (integrator, dt) on ``scene`` against the final reference positions."""
+    model = build_model(scene)
+    options = implicit_options(scene)
+    lam = fastest_mode(model)
+    duration = config.wp_duration
+    rows = []
+    for name in integrators:
+        steps0 = start_steps(name, lam, duration, config.wp_implicit_start_dt)
+        if steps0 * 2 ** config.wp_halvings > config.max_steps:
+            # the limit is too small to sweep within the step budget (explicit Euler on an
+            # undamped body is never strictly stable): shift the sweep up to fit it, so its
+            # larger dts lie above the limit and show what happens there
+            steps0 = max(1, config.max_steps // 2 ** config.wp_halvings)
+        for k in range(config.wp_halvings + 1):
+            steps = steps0 * 2 ** k
+            dt = duration / steps
+            progress.advance(f"work-precision: {name} dt={dt:.3g} s")
+            if steps > config.max_steps:
+                rows.append(_row(name, "ours", dt, steps, None, duration, float("nan"),
+                                 f"skipped: over {config.max_steps} steps"))
+                continue
+            r = run_steps(model, name, dt, steps, options, config.repeats)
+            error = float("nan") if r["diverged"] else position_error(r["x"], x_ref, model.size)
+            st = r["stats"]
+            rows.append(_row(name, "ours", dt, steps, r["wall"], duration, error,
+                             "diverged" if r["diverged"] else "ok",
+                             rhs_evaluations=st.get("force_evaluations", ""),
+                             newton_iterations=st.get("newton_iterations", ""),
+                             cg_iterations=st.get("cg_iterations", ""), repeats=r["repeats"]))
+    return rows
+
+
+def _solve(system, method, rtol, duration):
+    kwargs = {}
+    if method in ("Radau", "BDF"):
+        kwargs["jac"] = system.jacobian  # analytic, sparse: what a careful user would pass
+    system.start_clock()
+    return solve_ivp(system.rhs, (0.0, duration), system.initial_y(), method=method, rtol=rtol,
+                     atol=rtol * 1e-2, t_eval=[duration], **kwargs)
+
+
+def sweep_scipy(scene, config, progress, x_ref):
+    """One row per (solve_ivp method, rtol); atol = rtol / 100. A run over budget ends the sweep."""
+    model = build_model(scene)
+    duration = config.wp_duration
+    n = model.num_particles
+    rows = []
+    for method in config.scipy_methods:
+        over = False
+        for rtol in config.wp_tolerances:
+            progress.advance(f"work-precision: solve_ivp {method} rtol={rtol:.0e}")
+            if over:
+                rows.append(_row(method, "scipy", rtol, "", None, duration, float("nan"),
+                                 "skipped: a looser tolerance went over budget"))
+                continue
+            walls, sol, error, status = [], None, float("nan"), "ok"
+            for attempt in range(max(1, config.repeats)):
+                system = FlatSystem(model, budget_seconds=config.run_budget)
+                start = time.perf_counter()
+                try:
+                    sol = _solve(system, method, rtol, duration)
+                except BudgetExceeded:
+                    status, over = f"over budget ({config.run_budget:g} s)", True
+                    break
+                walls.append(time.perf_counter() - start)
+                if walls[-1] >= REPEAT_BELOW_SECONDS:
+                    break
+            if status == "ok" and not sol.success:
+                status = f"failed: {sol.message}"
+            if status == "ok":
+                error = position_error(sol.y[:3 * n, -1].reshape(n, 3), x_ref, model.size)
+            wall = statistics.median(walls) if walls and status == "ok" else None
+            rows.append(_row(method, "scipy", rtol, "", wall, duration, error, status,
+                             rhs_evaluations=getattr(sol, "nfev", "") if sol is not None else "",
+                             jacobian_evaluations=getattr(sol, "njev", "") if sol is not None else "",
+                             lu_decompositions=getattr(sol, "nlu", "") if sol is not None else "",
+                             repeats=len(walls)))
+    return rows
+
+
+def smooth_scene(config):
+    return load_preset("free").with_values({"body.n": config.wp_n})
+
+
+def run_smooth(config, integrators, progress, cache_dir):
+    """All work-precision rows of the smooth case, the reference info and per-method orders."""
+    scene = smooth_scene(config)
+    progress.show("work-precision: reference solution (DOP853, rtol 1e-11)")
+    x_ref, _v_ref, info = reference_final_state(scene, config.wp_duration, cache_dir)
+    rows = sweep_ours(scene, config, integrators, progress, x_ref)
+    rows += sweep_scipy(scene, config, progress, x_ref)
+    orders = {}
+    for name in integrators:
+        mine = [r for r in rows if r["method"] == name]
+        orders[name] = observed_order([r["parameter"] for r in mine], [r["error"] for r in mine])
+    return {"rows": rows, "reference": info, "orders": orders, "scene": scene}
+
+
+def smooth_task_count(config, integrators) -> int:
+    return len(integrators) * (config.wp_halvings + 1) + len(config.scipy_methods) * len(config.wp_tolerances)
+
+
+# --- contact case -----------------------------------------------------------------------
+def run_contact(config, integrators, progress):
+    """Error against the same integrator at dt / ``contact_reference_factor``; observed orders."""
+    rows, orders = [], {}
+    duration = config.contact_duration
+    for preset in config.contact_presets:
+        scene = load_preset(preset).with_values({"body.n": config.contact_n})
+        model = build_model(scene)
+        options = implicit_options(scene)
+        lam = fastest_mode(model)
+        for name in integrators:
+            # start at half the predicted limit so that every point runs stably
+            steps0 = 2 * start_steps(name, lam, duration, 2 * config.contact_implicit_start_dt)
+            steps_list = [steps0 * 2 ** k for k in range(config.contact_halvings + 1)]
+            factor = (config.contact_reference_factor_implicit if name == "implicit-euler"
+                      else config.contact_reference_factor)
+            ref_steps = steps_list[-1] * factor
+            progress.advance(f"contact order: {preset} {name} reference dt={duration / ref_steps:.3g} s")
+            if ref_steps > config.max_steps:
+                ref_steps = config.max_steps
+            ref = run_steps(model, name, duration / ref_steps, ref_steps, options)
+            dts, errors = [], []
+            for steps in steps_list:
+                dt = duration / steps
+                progress.advance(f"contact order: {preset} {name} dt={dt:.3g} s")
+                r = run_steps(model, name, dt, steps, options)
+                bad = r["diverged"] or ref["diverged"]
+                error = float("nan") if bad else position_error(r["x"], ref["x"], model.size)
+                dts.append(dt)
+                errors.append(error)
+                rows.append({"preset": preset, "method": name, "dt": dt, "steps": steps,
+                             "reference_dt": duration / ref_steps, "error": error,
+                             "status": "diverged" if bad else "ok",
+                             "cost_s_per_s": r["wall"] / duration})
+            # all points: contact makes the error non-smooth, so fit the whole sweep
+            orders[(preset, name)] = observed_order(dts, errors, points=len(dts))
+    return {"rows": rows, "orders": orders}
+
+
+def contact_task_count(config, integrators) -> int:
+    return len(config.contact_presets) * len(integrators) * (config.contact_halvings + 2)

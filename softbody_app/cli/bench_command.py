@@ -1,0 +1,70 @@
+"""``softbody bench``: work-precision diagrams, stability limits and scaling, with SciPy alongside."""
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+
+SECTION_NAMES = ("work-precision", "stability", "scaling")
+
+
+def add_parser(subparsers):
+    parser = subparsers.add_parser(
+        "bench", help="measure error against cost, stability limits and scaling",
+        description="Work-precision diagrams against scipy.integrate.solve_ivp, stable dt by "
+                    "bisection against the predicted limit, and ms per step against body size. "
+                    "Writes report.md, PNG plots and CSVs into --out.")
+    parser.add_argument("--quick", action="store_true",
+                        help="fewer points, smaller bodies, shorter runs (about 5 minutes)")
+    parser.add_argument("--only", metavar="SECTIONS",
+                        help=f"comma list of sections to run: {', '.join(SECTION_NAMES)} (default all)")
+    parser.add_argument("--out", metavar="DIR", default="bench-results",
+                        help="output folder (default ./bench-results)")
+    parser.add_argument("--cache", metavar="DIR", default=None,
+                        help="reference-solution cache (default ~/.cache/softbody_app/bench)")
+    parser.add_argument("--no-progress", action="store_true", help="do not show the progress bar")
+    parser.set_defaults(run=run)
+    return parser
+
+
+def _fail(message: str) -> int:
+    print(f"softbody bench: {message}", file=sys.stderr)
+    return 2
+
+
+def run(args) -> int:
+    sections = SECTION_NAMES
+    if args.only is not None:
+        sections = tuple(s.strip() for s in args.only.split(",") if s.strip())
+        bad = [s for s in sections if s not in SECTION_NAMES]
+        if bad or not sections:
+            return _fail(f"--only: must be a comma list of {', '.join(SECTION_NAMES)} "
+                         f"(got {args.only!r})")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        return _fail(f"--out: {args.out!r} exists and is not a directory")
+    if not out.parent.exists():
+        return _fail(f"--out: parent directory {str(out.parent)!r} does not exist")
+
+    from ..bench.config import FULL, QUICK
+    from ..bench.runner import run_bench
+
+    config = (QUICK if args.quick else FULL).only(sections)
+    command = "softbody bench " + " ".join(shlex.quote(a) for a in _argv_of(args))
+    results = run_bench(config, out, cache_dir=args.cache, show_progress=not args.no_progress,
+                        command=command.strip())
+    print(f"wrote {results['report']} and its plots and CSVs into {out}/ "
+          f"({results['wall_seconds'] / 60:.1f} min)")
+    return 0
+
+
+def _argv_of(args) -> list[str]:
+    argv = []
+    if args.quick:
+        argv.append("--quick")
+    if args.only:
+        argv += ["--only", args.only]
+    argv += ["--out", args.out]
+    if args.cache:
+        argv += ["--cache", args.cache]
+    return argv

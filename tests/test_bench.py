@@ -1,0 +1,112 @@
+"""The bench on a tiny body: its measured orders and limits must agree with theory.
+
+One tiny run (n = 3, runs of 0.5-2 s) is shared by the tests in this module.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from softbody_app.bench.config import TINY
+from softbody_app.bench.runner import run_bench
+from softbody_app.bench.timing import available_integrators
+
+HAS_IMPLICIT = "implicit-euler" in available_integrators(("implicit-euler",))
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    results = run_bench(TINY, out, cache_dir=out / "cache", show_progress=False, pin=False)
+    return out, results
+
+
+def test_report_files_are_written(tiny):
+    out, _ = tiny
+    for name in ("report.md", "stability.md", "work_precision.csv", "contact_order.csv",
+                 "stability_presets.csv", "stability_hard_cases.csv", "scaling.csv"):
+        assert (out / name).stat().st_size > 0, name
+    for name in ("work_precision.png", "contact_order.png", "stability_heatmap.png", "scaling.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    text = (out / "report.md").read_text()
+    for heading in ("## Machine", "## Work-precision", "## Stability", "## Scaling", "numpy", "scipy"):
+        assert heading in text
+
+
+def test_smooth_case_orders_match_the_classical_orders(tiny):
+    orders = tiny[1]["work_precision"]["orders"]
+    assert 0.8 <= orders["explicit-euler"] <= 1.3
+    assert 1.7 <= orders["midpoint"] <= 2.3
+    assert 3.3 <= orders["rk4"] <= 4.7
+    if HAS_IMPLICIT:
+        assert 0.8 <= orders["implicit-euler"] <= 1.3
+
+
+def test_errors_shrink_as_dt_halves_and_scipy_meets_its_tolerance(tiny):
+    rows = tiny[1]["work_precision"]["rows"]
+    rk4 = sorted((r["parameter"], r["error"]) for r in rows if r["method"] == "rk4")
+    errors = [e for _dt, e in rk4]
+    assert all(a < b for a, b in zip(errors, errors[1:]))  # smaller dt, smaller error
+    dop = [r for r in rows if r["method"] == "DOP853" and r["status"] == "ok"]
+    assert dop and all(r["error"] < 100 * r["parameter"] for r in dop)
+
+
+def test_rk4_stable_dt_is_larger_than_explicit_eulers(tiny):
+    rows = {r["integrator"]: r for r in tiny[1]["stability"]["presets"] if r["preset"] == "plane"}
+    assert rows["rk4"]["measured"] > 1.2 * rows["explicit-euler"]["measured"]
+
+
+def test_damped_limits_agree_with_the_fastest_mode_prediction(tiny):
+    # with D = 60 the top mode is real and negative: the linear limit is the real one
+    for r in tiny[1]["stability"]["hard"]:
+        if r["damping"] == 60.0 and r["integrator"] != "implicit-euler":
+            assert 0.8 <= r["measured"] / r["predicted"] <= 1.25, r
+
+
+def test_rk4_limit_over_euler_limit_is_the_stability_interval_ratio(tiny):
+    # real negative eigenvalue: RK4 is stable to h|lambda| = 2.785, Euler to 2
+    hard = tiny[1]["stability"]["hard"]
+    for k in TINY.hard_stiffness:
+        cell = {r["integrator"]: r for r in hard if r["stiffness"] == k and r["damping"] == 60.0}
+        lam = complex(cell["rk4"]["eigenvalue_re"], cell["rk4"]["eigenvalue_im"])
+        if abs(lam.imag) < 1e-6 * abs(lam.real):
+            ratio = cell["rk4"]["measured"] / cell["explicit-euler"]["measured"]
+            assert ratio == pytest.approx(2.785 / 2.0, rel=0.15)
+
+
+@pytest.mark.skipif(not HAS_IMPLICIT, reason="implicit Euler not in the core yet")
+def test_implicit_euler_is_stable_at_every_dt_tried(tiny):
+    st = tiny[1]["stability"]
+    implicit = [r for r in st["presets"] + st["hard"] if r["integrator"] == "implicit-euler"]
+    assert implicit and st["implicit_ok"]
+    for r in implicit:
+        assert set(r["ladder"]) == set(TINY.implicit_ladder)
+        assert all(why == "" for why in r["ladder"].values()), r["failure"]
+
+
+@pytest.mark.skipif(not HAS_IMPLICIT, reason="implicit Euler not in the core yet")
+def test_implicit_euler_loses_more_energy_at_larger_dt(tiny):
+    curves = tiny[1]["stability"]["damping"]
+    implicit = sorted((c["dt"], c["energy"][-1] / c["energy"][0]) for c in curves
+                      if c["integrator"] == "implicit-euler")
+    kept = [k for _dt, k in implicit]
+    assert all(k < 1.0 for k in kept)
+    assert all(a > b for a, b in zip(kept, kept[1:]))  # larger dt keeps less
+    rk4 = next(c for c in curves if c["integrator"] == "rk4")
+    assert rk4["energy"][-1] / rk4["energy"][0] == pytest.approx(1.0, abs=1e-3)
+
+
+def test_contact_drops_midpoint_and_rk4_to_about_first_order(tiny):
+    # contact is applied at step ends and is not smooth: the classical orders 2 and 4
+    # are lost; what remains is about first order (below it when impacts shift a step)
+    orders = tiny[1]["contact"]["orders"]
+    for name in ("explicit-euler", "midpoint", "rk4"):
+        p = orders[("plane", name)]
+        assert 0.3 < p < 1.5, (name, p)
+
+
+def test_scaling_cost_grows_with_body_size(tiny):
+    rows = tiny[1]["scaling"]["rows"]
+    for name in {r["integrator"] for r in rows}:
+        mine = sorted((r["particles"], r["peak_memory_mb"]) for r in rows if r["integrator"] == name)
+        assert mine[-1][1] > mine[0][1]  # 64 particles need more memory than 27

@@ -1,0 +1,73 @@
+"""Bench building blocks on exact data: Jacobian, order and exponent fits, cache, CLI errors."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from softbody_app.bench.ode_system import FlatSystem
+from softbody_app.bench.reference import position_error, reference_final_state
+from softbody_app.bench.report import cheapest
+from softbody_app.bench.scaling import fit_exponent
+from softbody_app.bench.work_precision import observed_order
+from softbody_app.cli.main import main
+from softbody_app.core import build_model, load_preset
+
+
+def test_analytic_jacobian_matches_central_differences():
+    model = build_model(load_preset("plane").with_values({"body.n": 3}))
+    system = FlatSystem(model)
+    rng = np.random.default_rng(3)
+    y = system.initial_y() + 0.05 * rng.standard_normal(6 * model.num_particles)
+    J = system.jacobian(0.0, y).toarray()
+    eps = 1e-6
+    numeric = np.empty_like(J)
+    for j in range(y.size):
+        e = np.zeros_like(y)
+        e[j] = eps
+        numeric[:, j] = (system.rhs(0.0, y + e) - system.rhs(0.0, y - e)) / (2 * eps)
+    assert np.abs(J - numeric).max() < 1e-6 * np.abs(J).max()
+    pattern = system.sparsity().toarray()
+    assert not ((np.abs(numeric) > 1e-9) & (pattern == 0)).any()  # the pattern covers J
+
+
+def test_observed_order_recovers_a_power_law_and_ignores_the_floor():
+    dts = [0.01, 0.005, 0.0025, 0.00125, 0.000625]
+    errors = [3.0 * d ** 4 for d in dts]
+    errors[-1] = 1e-13  # at the reference's accuracy: must be left out
+    assert observed_order(dts, errors) == pytest.approx(4.0, abs=1e-9)
+
+
+def test_fit_exponent_recovers_a_power_law():
+    particles = [125, 512, 1000, 3375, 8000]
+    ms = [0.002 * p ** 1.3 for p in particles]
+    assert fit_exponent(particles, ms) == pytest.approx(1.3, abs=1e-9)
+
+
+def test_cheapest_run_below_an_error_level():
+    rows = [{"method": "a", "family": "ours", "cost_s_per_s": 1.0, "error": 1e-3, "status": "ok"},
+            {"method": "b", "family": "scipy", "cost_s_per_s": 0.5, "error": 1e-2, "status": "ok"},
+            {"method": "c", "family": "scipy", "cost_s_per_s": 0.1, "error": 1e-5, "status": "diverged"}]
+    assert cheapest(rows, 1e-2)["method"] == "b"
+    assert cheapest(rows, 1e-3)["method"] == "a"
+    assert cheapest(rows, 1e-4) is None
+
+
+def test_reference_is_cached_with_its_parameters(tmp_path):
+    scene = load_preset("free").with_values({"body.n": 2})
+    x1, _v1, info1 = reference_final_state(scene, 0.1, tmp_path)
+    x2, _v2, info2 = reference_final_state(scene, 0.1, tmp_path)
+    assert not info1["cached"] and info2["cached"] and info1["file"] == info2["file"]
+    np.testing.assert_array_equal(x1, x2)
+    other = scene.with_values({"springs.structural.stiffness": 4000.0})
+    _x3, _v3, info3 = reference_final_state(other, 0.1, tmp_path)
+    assert not info3["cached"] and info3["file"] != info1["file"]
+    # a spinning body moved: the reference is not just the initial state
+    assert position_error(build_model(scene).rest_positions, x1, scene.body.size) > 1e-3
+
+
+@pytest.mark.parametrize("argv, flag", [(["bench", "--only", "speed"], "--only"),
+                                        (["bench", "--out", "/nonexistent/dir/x"], "--out")])
+def test_bad_flags_exit_2_with_one_line(argv, flag, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("softbody bench: " + flag) and "\n" not in err
