@@ -24,8 +24,10 @@ def work_precision_plot(rows, path, title):
     fig, ax = plt.subplots(figsize=(7.5, 5.5))
     methods = list(dict.fromkeys(r["method"] for r in rows))
     for m in methods:
-        pts = sorted((r["cost_s_per_s"], r["error"]) for r in rows if r["method"] == m
-                     and r["status"] == "ok" and np.isfinite(r["error"]) and r["error"] > 0)
+        # in sweep order (largest dt or rtol first), so a line follows its sweep
+        pts = [(r["cost_s_per_s"], r["error"]) for r in
+               sorted(rows, key=lambda r: -float(r["parameter"])) if r["method"] == m
+               and r["status"] == "ok" and np.isfinite(r["error"]) and r["error"] > 0]
         if not pts:
             continue
         family = next(r["family"] for r in rows if r["method"] == m)
@@ -69,7 +71,8 @@ def stability_heatmap(rows, path, n):
     names = list(dict.fromkeys(r["integrator"] for r in rows))
     ks = sorted(set(r["stiffness"] for r in rows))
     ds = sorted(set(r["damping"] for r in rows))
-    fig, axes = plt.subplots(1, len(names), figsize=(3.6 * len(names), 3.8), squeeze=False)
+    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 4.0), squeeze=False,
+                             sharey=True)
     values = [r["measured"] for r in rows if np.isfinite(r["measured"]) and r["measured"] > 0]
     vmin, vmax = (math.log10(min(values)), math.log10(max(values))) if values else (-5, -1)
     image = None
@@ -84,14 +87,16 @@ def stability_heatmap(rows, path, n):
                 continue
             i, j = ks.index(r["stiffness"]), ds.index(r["damping"])
             pred = r["predicted"]
-            text = f"{r['bound']}{r['measured']:.2g}"
+            measured = r["measured"]
+            text = f"{r['bound']}{measured:.2g}" if measured == measured else "none stable"
             text += "\npred " + (f"{pred:.2g}" if np.isfinite(pred) else "none")
-            ax.text(j, i, text, ha="center", va="center", fontsize=7, color="white")
+            ax.text(j, i, text, ha="center", va="center", fontsize=7,
+                    color="white" if measured == measured else "black")
         ax.set_xticks(range(len(ds)), [f"{d:g}" for d in ds])
-        ax.set_yticks(range(len(ks)), [f"{k:g}" for k in ks])
+        ax.set_yticks(range(len(ks)), [f"{k:.0e}" for k in ks])
         ax.set_xlabel("D, N s/m")
-        ax.set_ylabel("K, N/m")
         ax.set_title(name, fontsize=9)
+    axes[0][0].set_ylabel("K, N/m")
     if image is not None:
         fig.colorbar(image, ax=axes[0].tolist(), label="log10 largest stable dt (s)", shrink=0.8)
     fig.suptitle(f"Largest stable dt, plane preset with n = {n} (measured / predicted)", fontsize=10)
