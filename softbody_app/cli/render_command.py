@@ -140,10 +140,10 @@ def _validate(args, scene) -> str | None:
 class _Progress:
     """Frames done, simulated time and estimated wall time left, on stderr."""
 
-    def __init__(self, stream=sys.stderr):
-        self.stream = stream
+    def __init__(self, stream=None):
+        self.stream = stream if stream is not None else sys.stderr
         self.start = time.perf_counter()
-        self.tty = stream.isatty()
+        self.tty = self.stream.isatty()
         self.last_tenth = -1
 
     def __call__(self, done, total, sim_time):

@@ -122,8 +122,11 @@ class SceneView:
 
     # --- building ---------------------------------------------------------------------
     def _add_colliders(self):
+        self.collider_meshes = []  # (physics collider, drawn mesh) pairs
+        self.collider_actors = []  # every actor drawing a collider (faces, grid lines, rim)
         for i, collider in enumerate(self.model.colliders):
             mesh = collider_mesh(collider)
+            self.collider_meshes.append((collider, mesh))
             name = f"softbody-collider{i}-{id(self)}"
             if isinstance(collider, Plane):
                 actors = [self.plotter.add_mesh(mesh, reset_camera=False, name=name, **style.PLANE),
@@ -144,6 +147,7 @@ class SceneView:
             else:
                 raise TypeError(f"cannot draw collider {collider!r}")
             self._actors.extend(actors)
+            self.collider_actors.extend(actors)
 
     def _add_surface_actor(self):
         """(Re)create the surface actor for the current colour mode."""
