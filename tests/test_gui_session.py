@@ -56,9 +56,14 @@ def test_realtime_steps_are_capped_by_the_compute_budget(scene):
     session = Session(scene, step_budget=0.010)
     session.seconds_per_step = 0.002  # a slow machine: 2 ms per step
     assert session.max_steps_in_budget() == 5
-    # a 0.1 s wall gap asks for 100 steps of 1 ms; only 5 fit, and the debt is dropped
-    assert session.frame_steps(0.1) == 5
+    # a 60 Hz frame asks for 16 steps of 1 ms; 5 fit in the 10 ms budget, the debt is dropped
+    assert session.frame_steps(1 / 60) == 5
     assert session.frame_steps(0.0) == 0
+    # a slow 0.1 s frame (slow drawing) may spend half its period, 50 ms: 25 of 100 steps
+    assert session.frame_steps(0.1) == 25
+    # a 5 s stall is not replayed: it owes at most MAX_CATCH_UP = 0.25 s (250 steps) and may
+    # spend at most 0.25 s of compute on them: 125 steps
+    assert session.frame_steps(5.0) == 125
 
 
 def test_dt_and_integrator_apply_live_without_a_new_model(scene):
@@ -149,3 +154,16 @@ def test_energy_history_records_total_energy_of_the_run(scene):
     np.testing.assert_allclose(data["total"], data["kinetic"] + data["spring"] + data["gravity"])
     # explicit Euler at 1 ms in free fall: total energy drifts by well under 1 %
     assert abs(data["total"][-1] - data["total"][0]) < 0.01 * abs(data["total"][0])
+
+
+def test_a_long_frame_is_sampled_every_10_ms_and_matches_free_fall(scene):
+    session = Session(scene.with_values({"colliders": [], "body.rotation": 0.0}))
+    session.realtime = False
+    session.steps_per_frame = 100  # 0.1 s in one frame
+    session.step_frame()
+    data = session.history.arrays()
+    np.testing.assert_allclose(data["time"], np.arange(11) * 0.01, atol=1e-12)
+    # rigid free fall from rest (springs stay at rest length): v = g t for every particle,
+    # exactly under explicit Euler, so kinetic energy = 1/2 M (g t)^2 with M = 64 kg
+    np.testing.assert_allclose(data["kinetic"], 0.5 * 64 * (9.8 * data["time"]) ** 2, rtol=1e-9,
+                               atol=1e-9)

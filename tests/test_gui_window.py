@@ -256,3 +256,16 @@ def test_recording_writes_the_video_while_the_window_keeps_running(make_window, 
     assert len(frames) == 12 and frames[0].shape == (240, 320, 3)
     assert jelly_mask(frames[0].astype(float)).mean() > 0.005  # the cube is in the video
     assert job.plotter._closed  # the offscreen plotter is released
+
+
+def test_vtk_character_keys_do_not_change_the_view(make_window, qtbot):
+    from PySide6.QtCore import Qt
+
+    window = make_window(small_scene())
+    before = view_only(window, qtbot)
+    window.plotter.interactor.setFocus()
+    for key in (Qt.Key_W, Qt.Key_3, Qt.Key_Q, Qt.Key_E, Qt.Key_F, Qt.Key_P):  # VTK's defaults
+        qtbot.keyClick(window.plotter.interactor, key)
+    after = window.view_image().astype(float)
+    assert not window.plotter._closed
+    assert (np.abs(after - before).max(axis=2) > 30).mean() < 0.001

@@ -37,7 +37,9 @@ def run_gui(scene, screenshot=None, quit_after=None, size=(1440, 900)) -> int:
         def finish():
             try:
                 window.save_window_image(screenshot)
-                print(f"softbody gui: saved {screenshot} at t = {window.session.time:.3f} s")
+                labels = window.status_labels
+                print(f"softbody gui: saved {screenshot} at t = {window.session.time:.3f} s "
+                      f"({labels['rate'].text()}, {labels['step'].text()}, {labels['fps'].text()})")
             except Exception as exc:  # noqa: BLE001
                 print(f"softbody gui: --screenshot: {exc}", file=sys.stderr)
                 outcome["code"] = 1

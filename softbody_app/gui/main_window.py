@@ -74,6 +74,7 @@ class MainWindow(QMainWindow):
         # viewer; in the app the keys are the window's
         if self.plotter.iren is not None:
             self.plotter.iren.clear_key_event_callbacks()
+            self._silence_vtk_keys()
         column.addWidget(self.plotter.interactor, 1)
         self.setCentralWidget(centre)
 
@@ -146,9 +147,8 @@ class MainWindow(QMainWindow):
         self.energy_dock = QDockWidget("Energy", self)
         self.energy_dock.setObjectName("energy")
         self.energy_dock.setWidget(self.energy_plot)
-        # the side docks own the bottom corners, so the plot spans only under the view
-        self.setCorner(Qt.BottomLeftCorner, Qt.LeftDockWidgetArea)
-        self.setCorner(Qt.BottomRightCorner, Qt.RightDockWidgetArea)
+        # the plot spans the window's width under the view and both side docks: time reads
+        # best wide, and the panels fit above it on a 900-pixel-high screen
         self.addDockWidget(Qt.BottomDockWidgetArea, self.energy_dock)
         self.view_menu.addAction(self.controls_dock.toggleViewAction())
         self.view_menu.addAction(self.material_dock.toggleViewAction())
@@ -221,6 +221,15 @@ class MainWindow(QMainWindow):
         self.record_progress.setTextVisible(True)
         self.record_progress.hide()
         bar.addWidget(self.record_progress)
+
+    def _silence_vtk_keys(self):
+        """Stop VTK's built-in character keys (w wireframe, 3 stereo, e/q exit, ...).
+
+        A vtkInteractorStyle skips its own OnChar when an observer handles CharEvent.
+        """
+        style = self.plotter.iren.interactor.GetInteractorStyle()
+        if style is not None:
+            style.AddObserver("CharEvent", lambda _obj, _event: None)
 
     # --- helpers ------------------------------------------------------------------------
     def _display_options(self) -> DisplayOptions:

@@ -20,7 +20,9 @@ MODEL_SECTIONS = ("body", "springs", "colliders", "contact", "world")
 IMPLICIT_KEYS = ("newton_tolerance", "max_newton_iterations", "cg_tolerance", "linearized")
 
 #: longest wall gap (s) one real-time frame catches up; a stall (dialog, drag) is not replayed
-MAX_CATCH_UP = 0.1
+MAX_CATCH_UP = 0.25
+#: s of simulated time between energy samples within one frame
+ENERGY_INTERVAL = 0.01
 
 
 class Session:
@@ -33,7 +35,7 @@ class Session:
     """
 
     def __init__(self, scene, *, frame_interval: float = 1 / 60, step_budget: float = 0.010,
-                 history_capacity: int = 3000, clock=time.perf_counter):
+                 history_capacity: int = 6000, clock=time.perf_counter):
         self.clock = clock
         self.frame_interval = frame_interval   # s of wall time per displayed frame
         self.step_budget = step_budget         # s of compute per frame for stepping
@@ -141,19 +143,24 @@ class Session:
         self._debt += min(max(elapsed, 0.0), MAX_CATCH_UP)
         dt = self.sim.dt
         steps = int(math.floor(self._debt / dt + 1e-9))
-        cap = self.max_steps_in_budget()
+        # when drawing is slow (software OpenGL), stepping may use up to half of the
+        # measured frame period: the real-time factor holds up and the frame rate stays bounded
+        budget = max(self.step_budget, min(0.5 * elapsed, MAX_CATCH_UP))
+        cap = self.max_steps_in_budget(budget)
         if steps > cap:
             steps, self._debt = cap, 0.0  # behind real time: drop the debt, do not snowball
         else:
             self._debt -= steps * dt
         return steps
 
-    def max_steps_in_budget(self) -> int:
+    def max_steps_in_budget(self, budget: float | None = None) -> int:
+        """Steps whose measured cost fits in ``budget`` s (default ``step_budget``)."""
+        budget = self.step_budget if budget is None else budget
         if self.seconds_per_step is None:
             return 1  # first frame: measure one step before trusting a budget
         if self.seconds_per_step <= 0.0:
             return 1_000_000  # below the clock's resolution
-        return max(1, int(self.step_budget / self.seconds_per_step))
+        return max(1, int(budget / self.seconds_per_step))
 
     def advance_frame(self) -> int:
         """One displayed frame while playing: step and sample energy; the steps taken."""
@@ -176,8 +183,17 @@ class Session:
             return 0
         before = self.sim.steps
         start = self.clock()
+        # step in chunks of about ENERGY_INTERVAL so the energy curve is resolved even when a
+        # slow frame takes hundreds of steps (one sample costs ~0.1 ms)
+        chunk = max(1, int(round(ENERGY_INTERVAL / self.sim.dt)))
         try:
-            self.sim.step(steps)
+            remaining = steps
+            while remaining > 0:
+                n = min(chunk, remaining)
+                self.sim.step(n)
+                remaining -= n
+                if remaining > 0:
+                    self._sample_energy()
         except SimulationDiverged as exc:
             self.divergence = exc  # the core kept the last finite state: show that one
             self.running = False
