@@ -38,10 +38,11 @@ from .sparsity import hessian_pattern
 FREE, SLIDE, STICK = 0, 1, 2
 _ARMIJO = 1e-4             # sufficient-decrease constant of the line search
 _MAX_BACKTRACKS = 30
-_MAX_CONTACT_ROUNDS = 8    # active-set revisions per step
+_MAX_CONTACT_ROUNDS = 4    # active-set revisions per step
 _MAX_CG_ITERATIONS = 1000
 _STICK_SPEED = 1e-3        # m/s: a new contact slower than this tangentially starts sticking
-_FRICTION_RELATIVE_CHANGE = 0.05  # re-solve when a lagged friction force moved more than this
+_FRICTION_SPEED_FACTOR = 10.0  # re-solve when a lagged friction change moves a particle
+                               # by more than this times newton_tolerance (m/s)
 
 
 class ImplicitEuler:
@@ -74,6 +75,9 @@ class ImplicitEuler:
         self._anchor = np.zeros((n, 3))
         self._friction = np.zeros((n, 3))  # h mu J_n t: gradient of the kinetic friction term
         self._collider = np.full(n, -1, dtype=np.int64)
+        self._last_dt = None
+        self._last_output = None
+        self._stuck_again = np.zeros(n, dtype=np.bool_)
         self.counters = {"newton_iterations": 0, "cg_iterations": 0, "line_search_backtracks": 0,
                          "contact_rounds": 0}
         self.last_step = {}
@@ -137,6 +141,45 @@ class ImplicitEuler:
             self._friction[sel] = np.where(sticking[:, None], 0.0,
                                            (h * m.contact.friction * impulse)[:, None] * direction)
 
+    def _seed_contacts(self, x0, v0, xhat, h):
+        """Start from last step's contacts (same mode and friction) plus the predicted new ones."""
+        m = self.model
+        previous = self._mode != FREE
+        if previous.any() and self._last_dt is not None:
+            keep = np.flatnonzero(previous)
+            phi = np.full(len(keep), np.inf)
+            vn = np.zeros(len(keep))
+            for c, collider in enumerate(m.colliders):
+                sel = self._collider[keep] == c
+                if sel.any():
+                    xs = x0[keep[sel]]
+                    phi[sel] = collider.signed_distance(xs)
+                    vn[sel] = np.einsum("ij,ij->i", v0[keep[sel]], collider.normals(xs))
+            # only particles still touching their collider, and not leaving it, carry over
+            gone = keep[(phi > m.contact.tolerance) | (vn > 1e-6)]
+            self._mode[gone] = FREE
+            self._friction[gone] = 0.0
+            stick = np.flatnonzero(self._mode == STICK)
+            for c, collider in enumerate(m.colliders):
+                sel = stick[self._collider[stick] == c]
+                if sel.size:
+                    self._anchor[sel] = collider.closest_point(x0[sel])
+            self._friction *= (h / self._last_dt) ** 2  # h mu J_n with a resting J_n ~ h
+        else:
+            self._mode[:] = FREE
+            self._friction[:] = 0.0
+        self._last_dt = h
+        phi, which = self._distances(xhat)
+        hit = np.flatnonzero((phi < 0.0) & (self._mode == FREE))
+        if hit.size:
+            self._add_contacts(hit, which[hit], x0, v0, h)
+
+    def reset_contacts(self):
+        """Forget the carried-over contact set (call when the state is replaced)."""
+        self._mode[:] = FREE
+        self._friction[:] = 0.0
+        self._last_dt = None
+
     def _project(self, x):
         """Sliding contacts onto their surface, sticking ones onto their anchor."""
         sticking = self._mode == STICK
@@ -163,11 +206,15 @@ class ImplicitEuler:
             jt_norm = np.linalg.norm(jt, axis=1)
             release = jn < 0.0
             mode = self._mode[idx]
-            # a sticking contact whose friction would leave the Coulomb cone starts to slide
-            slip = (mode == STICK) & ~release & (jt_norm > mu * jn * (1 + 1e-9) + 1e-12)
+            # a sticking contact whose friction would leave the Coulomb cone starts to slide,
+            # once per step: one that slid and stopped stays stuck (at the cone's edge)
+            slip = ((mode == STICK) & ~release & ~self._stuck_again[idx]
+                    & (jt_norm > mu * jn * (1 + 1e-9) + 1e-12))
             velocity = (x[idx] - x0[idx]) / h
             vt = velocity - np.einsum("ij,ij->i", velocity, normal)[:, None] * normal
-            reverse = (mode == SLIDE) & ~release & (np.einsum("ij,ij->i", vt, self._friction[idx]) <= 0.0)
+            slow = np.linalg.norm(vt, axis=1) < _STICK_SPEED
+            reverse = (mode == SLIDE) & ~release & (
+                slow | (np.einsum("ij,ij->i", vt, self._friction[idx]) <= 0.0))
             if release.any():
                 rel = idx[release]
                 self._mode[rel] = FREE
@@ -182,6 +229,7 @@ class ImplicitEuler:
             if reverse.any():
                 r = idx[reverse]
                 self._mode[r] = STICK
+                self._stuck_again[r] = True
                 self._anchor[r] = x[r] - h * vt[reverse]
                 self._friction[r] = 0.0
                 changed = True
@@ -193,8 +241,9 @@ class ImplicitEuler:
                 new = mu * jn[sliding, None] * vt[sliding] / np.maximum(speed, 1e-300)[:, None]
                 new[~moving] = self._friction[s][~moving]
                 old = self._friction[s]
-                moved = np.linalg.norm(new - old, axis=1) > _FRICTION_RELATIVE_CHANGE * (
-                    np.linalg.norm(old, axis=1) + 1e-9 * h * h)
+                # a change dL of the friction term shifts the particle by about dL / m
+                shift_speed = np.linalg.norm(new - old, axis=1) / (m.mass[s] * h)
+                moved = shift_speed > _FRICTION_SPEED_FACTOR * self.newton_tolerance
                 self._friction[s] = new
                 changed |= bool(moved.any())
         phi, which = self._distances(x)
@@ -210,20 +259,20 @@ class ImplicitEuler:
         m = self.model
         h = dt
         x0, v0 = state.x, state.v
+        if state is not self._last_output:
+            self.reset_contacts()  # the contacts carried over belong to another state
         spring_directions(x0, m.spring_ends, self._u0)
         xhat = x0 + h * v0 + (h * h) * m.gravity
-        self._mode[:] = FREE
-        self._friction[:] = 0.0
         if m.colliders:
-            phi, which = self._distances(xhat)
-            hit = np.flatnonzero(phi < 0.0)
-            if hit.size:
-                self._add_contacts(hit, which[hit], x0, v0, h)
+            self._seed_contacts(x0, v0, xhat, h)
+            self._stuck_again[:] = False
 
-        x = x0.copy()
+        # Newton starts at x0, where its first step is Baraff & Witkin's linearised one;
+        # a full solve starts at the inertial prediction, which is nearer the answer
+        x = x0.copy() if self.linearized else x0 + h * v0
         grad = self._grad
         direction = self._direction
-        direction[:] = h * v0  # warm start: the last step's displacement
+        direction[:] = h * v0 if self.linearized else 0.0  # warm start of the first solve
         newton = cg = backtracks = rounds = 0
         converged = False
         while True:
@@ -260,7 +309,6 @@ class ImplicitEuler:
             if (not m.colliders or rounds >= _MAX_CONTACT_ROUNDS
                     or not self._revise_contacts(x, x0, grad, h)):
                 break
-            direction[:] = 0.0
 
         if m.colliders:
             # an active-set round cap can leave a late contact slightly inside: lift it out
@@ -286,16 +334,25 @@ class ImplicitEuler:
         self.counters["contact_rounds"] += rounds
         self.last_step = {"newton_iterations": newton, "cg_iterations": cg, "converged": converged,
                           "contacts": int(contacts.size), "rounds": rounds}
-        return State(x, v, state.t + dt)
+        self._last_output = State(x, v, state.t + dt)
+        return self._last_output
 
     def _newton_direction(self, x, h, grad, guess):
-        """Solve H d = -grad by filtered PCG: exact Hessian, clamped where it is indefinite."""
+        """Solve H d = -grad by filtered PCG: exact Hessian, clamped where it is indefinite.
+
+        The CG tolerance tightens when the residual is already near the Newton
+        tolerance, so that the last solve lands inside it rather than one short.
+        """
         diag = self.pattern.diag_slot
+        residual = self._residual_speed(grad, h)
+        rtol = self.cg_tolerance
+        if residual > 0.0:
+            rtol = max(min(rtol, 0.5 * self.newton_tolerance / residual), 1e-10)
         for clamp in (False, True):
             A = self.hessian(x, h, clamp=clamp)
             direction = guess.copy()
             iterations = filtered_pcg(A.indptr, A.indices, A.data, diag, -grad, direction,
-                                      self._mode, self._normal, self.cg_tolerance, _MAX_CG_ITERATIONS)
+                                      self._mode, self._normal, rtol, _MAX_CG_ITERATIONS)
             if iterations >= 0 and float(np.vdot(grad, direction)) < 0.0:
                 return direction, iterations
             iterations = abs(iterations)

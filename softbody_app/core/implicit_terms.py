@@ -110,11 +110,13 @@ def assemble_hessian(x, mass, ends, rest_length, stiffness, damping, u0, h, clam
     With ``clamp`` the transverse spring term is clamped at zero (positive definite);
     without it the exact Hessian is written (for checking against finite differences).
     """
-    data[:] = 0.0
+    # every off-diagonal block belongs to exactly one spring and is assigned below;
+    # only the diagonal blocks accumulate
     for i in range(mass.shape[0]):
         k = diag_slot[i]
-        for c in range(3):
-            data[k, c, c] = mass[i]
+        for p in range(3):
+            for q in range(3):
+                data[k, p, q] = mass[i] if p == q else 0.0
     h2 = h * h
     block = np.empty((3, 3))
     for s in range(ends.shape[0]):
@@ -145,5 +147,5 @@ def assemble_hessian(x, mass, ends, rest_length, stiffness, damping, u0, h, clam
                 v = block[p, q]
                 data[da, p, q] += v
                 data[db, p, q] += v
-                data[sab, p, q] -= v
-                data[sba, p, q] -= v
+                data[sab, p, q] = -v
+                data[sba, p, q] = -v

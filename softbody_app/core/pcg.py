@@ -55,6 +55,29 @@ def _precondition(inv_diag, r, out, constrained, normal):
 
 
 @njit(cache=True, nogil=True)
+def _invert_diagonal(data, diag_slot, out):
+    """Inverse of each particle's symmetric 3x3 diagonal block, by cofactors."""
+    for i in range(out.shape[0]):
+        k = diag_slot[i]
+        a, b, c = data[k, 0, 0], data[k, 0, 1], data[k, 0, 2]
+        d, e, f = data[k, 1, 0], data[k, 1, 1], data[k, 1, 2]
+        g, h, j = data[k, 2, 0], data[k, 2, 1], data[k, 2, 2]
+        c00 = e * j - f * h
+        c01 = f * g - d * j
+        c02 = d * h - e * g
+        inv_det = 1.0 / (a * c00 + b * c01 + c * c02)
+        out[i, 0, 0] = c00 * inv_det
+        out[i, 0, 1] = (c * h - b * j) * inv_det
+        out[i, 0, 2] = (b * f - c * e) * inv_det
+        out[i, 1, 0] = c01 * inv_det
+        out[i, 1, 1] = (a * j - c * g) * inv_det
+        out[i, 1, 2] = (c * d - a * f) * inv_det
+        out[i, 2, 0] = c02 * inv_det
+        out[i, 2, 1] = (b * g - a * h) * inv_det
+        out[i, 2, 2] = (a * e - b * d) * inv_det
+
+
+@njit(cache=True, nogil=True)
 def _dot(a, b):
     total = 0.0
     for i in range(a.shape[0]):
@@ -73,8 +96,7 @@ def filtered_pcg(indptr, indices, data, diag_slot, b, y, constrained, normal, rt
     """
     n = b.shape[0]
     inv_diag = np.empty((n, 3, 3))
-    for i in range(n):
-        inv_diag[i] = np.linalg.inv(data[diag_slot[i]])
+    _invert_diagonal(data, diag_slot, inv_diag)
     _filter(y, constrained, normal)
     r = np.empty((n, 3))
     q = np.empty((n, 3))
