@@ -1,0 +1,238 @@
+"""Per-step cost of every integrator on the default scene, against a fused compiled loop.
+
+``python -m softbody_app.bench.perf`` (or ``softbody bench --only perf``) prints the
+issue-6 table: ms per step (median of repeats after warm-up, contact included), the
+per-frame cost at 60 Hz, implicit Euler's cost per Newton iteration and its scaling
+with particle count, start-up time and peak memory, and the ratio to a single fused
+numba loop (one force evaluation plus an Euler update with plane contact), which is
+the floor a compiled C++ loop would reach.
+"""
+from __future__ import annotations
+
+import json
+import math
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+from numba import njit
+
+from ..core import Simulation, build_model, load_preset
+
+#: (integrator, dt s, target ms per step) from issue 6
+TARGETS = (
+    ("explicit-euler", 0.001, 0.25),
+    ("midpoint", 0.001, 0.5),
+    ("rk4", 0.002, 1.0),
+    ("implicit-euler", 1 / 60, 12.0),
+    ("implicit-euler", 0.005, 12.0),
+)
+NEWTON_TARGET_MS = 4.0
+FRAME = 1 / 60
+
+
+@njit(cache=True)
+def _fused_euler_plane_step(x, v, force, ends, rest, k, d, inv_mass, gravity, dt, plane_y):
+    """The floor: one pass over the springs, one over the particles, plane contact."""
+    force[:] = 0.0
+    for s in range(ends.shape[0]):
+        a = ends[s, 0]
+        b = ends[s, 1]
+        dx = x[a, 0] - x[b, 0]
+        dy = x[a, 1] - x[b, 1]
+        dz = x[a, 2] - x[b, 2]
+        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        inv = 1.0 / length if length > 0.0 else 0.0
+        ux, uy, uz = dx * inv, dy * inv, dz * inv
+        closing = (v[a, 0] - v[b, 0]) * ux + (v[a, 1] - v[b, 1]) * uy + (v[a, 2] - v[b, 2]) * uz
+        mag = -k[s] * (length - rest[s]) - d[s] * closing
+        force[a, 0] += mag * ux
+        force[a, 1] += mag * uy
+        force[a, 2] += mag * uz
+        force[b, 0] -= mag * ux
+        force[b, 1] -= mag * uy
+        force[b, 2] -= mag * uz
+    for i in range(x.shape[0]):
+        for c in range(3):
+            x[i, c] += dt * v[i, c]
+            v[i, c] += dt * (force[i, c] * inv_mass[i] + gravity[c])
+        if x[i, 1] < plane_y and v[i, 1] < 0.0:
+            x[i, 1] = plane_y
+            v[i, 1] = -0.8 * v[i, 1]
+
+
+def _numpy_step(model, x, v, dt):
+    """Plain numpy with fancy indexing and np.add.at: the cost a naive port pays."""
+    a, b = model.spring_ends[:, 0], model.spring_ends[:, 1]
+    d = x[a] - x[b]
+    length = np.linalg.norm(d, axis=1)
+    u = d / np.maximum(length, 1e-300)[:, None]
+    closing = np.einsum("ij,ij->i", v[a] - v[b], u)
+    f = (-model.spring_stiffness * (length - model.rest_length) - model.spring_damping * closing)[:, None] * u
+    force = np.zeros_like(x)
+    np.add.at(force, a, f)
+    np.add.at(force, b, -f)
+    x = x + dt * v
+    v = v + dt * (force / model.mass[:, None] + model.gravity)
+    return x, v
+
+
+def _median_ms(fn, repeats: int, inner: int) -> float:
+    fn()  # warm-up (compiles, fills caches)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(inner):
+            fn()
+        times.append((time.perf_counter() - start) / inner)
+    return 1e3 * statistics.median(times)
+
+
+def floor_ms(model, repeats=7):
+    x = model.rest_positions.copy()
+    v = np.zeros_like(x)
+    force = np.zeros_like(x)
+    inv_mass = 1.0 / model.mass
+    args = (model.spring_ends, model.rest_length, model.spring_stiffness, model.spring_damping,
+            inv_mass, np.asarray(model.gravity), 0.001, -1.0)
+    fused = _median_ms(lambda: _fused_euler_plane_step(x, v, force, *args), repeats, 200)
+    state = [model.rest_positions.copy(), np.zeros_like(x)]
+
+    def numpy_step():
+        state[0], state[1] = _numpy_step(model, state[0], state[1], 0.001)
+
+    plain = _median_ms(numpy_step, repeats, 20)
+    return fused, plain
+
+
+def integrator_cost(scene, integrator, dt, duration, repeats):
+    """ms per step over a run that includes the fall and the contact (median of repeats)."""
+    model = build_model(scene)
+    steps = int(round(duration / dt))
+    walls, stats = [], None
+    warm = Simulation(model, integrator, dt)
+    warm.step(3)  # compile and warm caches
+    for _ in range(repeats):
+        sim = Simulation(model, integrator, dt)
+        start = time.perf_counter()
+        sim.step(steps)
+        walls.append(time.perf_counter() - start)
+        stats = sim.stats
+    wall = statistics.median(walls)
+    row = {"integrator": integrator, "dt": dt, "steps": steps, "ms_per_step": 1e3 * wall / steps,
+           "frame_ms": 1e3 * wall / steps * FRAME / dt}
+    if "newton_iterations" in stats:
+        row["newton_per_step"] = stats["newton_iterations"] / steps
+        row["cg_per_step"] = stats["cg_iterations"] / steps
+        row["ms_per_newton"] = 1e3 * wall / stats["newton_iterations"]
+    return row
+
+
+def _subprocess_json(code: str) -> dict:
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def startup_seconds() -> float:
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "softbody_app", "simulate", "--preset", "plane",
+                    "--duration", "0"], check=True, capture_output=True)
+    return time.perf_counter() - start
+
+
+def implicit_scaling(sizes=(10, 20, 30), duration=0.5):
+    """ms per step and CG iterations per step of implicit Euler at 1/60 s, in a subprocess each
+    (so that peak memory is the model's own)."""
+    rows = []
+    for n in sizes:
+        code = f"""
+import json, resource, time
+from softbody_app.core import Simulation, load_preset
+scene = load_preset("plane").with_values({{"body.n": {n}, "body.center": [0.0, 3.2, 0.0],
+    "solver.integrator": "implicit-euler", "solver.dt": 1 / 60}})
+sim = Simulation.from_scene(scene)
+sim.step(1)
+steps = max(3, int(round({duration} / sim.dt)))
+before = dict(sim.stats)
+start = time.perf_counter()
+sim.step(steps)
+wall = time.perf_counter() - start
+print(json.dumps({{"n": {n}, "particles": sim.model.num_particles, "springs": sim.model.num_springs,
+    "ms_per_step": 1e3 * wall / steps,
+    "newton_per_step": (sim.stats["newton_iterations"] - before["newton_iterations"]) / steps,
+    "cg_per_step": (sim.stats["cg_iterations"] - before["cg_iterations"]) / steps,
+    "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}}))
+"""
+        rows.append(_subprocess_json(code))
+    return rows
+
+
+def run_perf(quick: bool = False) -> dict:
+    import os
+
+    from .machine import machine_info
+
+    try:  # one core; our kernels are single-threaded, so no thread pools to limit
+        cpu = sorted(os.sched_getaffinity(0))[-1]
+        os.sched_setaffinity(0, {cpu})
+        pinning = f"pinned to CPU {cpu}"
+    except (AttributeError, OSError):
+        pinning = "not pinned"
+    scene = load_preset("plane")
+    model = build_model(scene)
+    repeats = 3 if quick else 5
+    duration = 1.5 if quick else 3.0
+    fused, plain = floor_ms(model, repeats=repeats)
+    rows = []
+    for integrator, dt, target in TARGETS:
+        row = integrator_cost(scene, integrator, dt, duration, repeats if "implicit" not in integrator else 1 if quick else 3)
+        row["target_ms"] = target
+        rows.append(row)
+    return {"machine": machine_info(), "pinning": pinning, "fused_floor_ms": fused,
+            "numpy_ms": plain, "rows": rows, "startup_s": startup_seconds(),
+            "scaling": implicit_scaling(sizes=(10, 20) if quick else (10, 20, 30),
+                                        duration=0.25 if quick else 0.5),
+            "duration": duration}
+
+
+def format_perf(result: dict) -> str:
+    fused = result["fused_floor_ms"]
+    lines = ["## Per-step cost (issue 6)", "",
+             f"Default plane scene (1000 particles, 12876 springs), contact included, "
+             f"{result['duration']:g} s runs from the drop, one core ({result['pinning']}).", "",
+             "| integrator | dt (s) | ms per step | target | x fused loop | ms per 60 Hz frame "
+             "| Newton/step | CG/step | ms per Newton |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in result["rows"]:
+        ok = "ok" if r["ms_per_step"] <= r["target_ms"] else "MISSED"
+        newton = (f"{r['newton_per_step']:.2f} | {r['cg_per_step']:.1f} | {r['ms_per_newton']:.2f}"
+                  f" ({'ok' if r['ms_per_newton'] <= NEWTON_TARGET_MS else 'MISSED'} <= 4)"
+                  if "newton_per_step" in r else "- | - | -")
+        lines.append(f"| {r['integrator']} | {r['dt']:.4g} | {r['ms_per_step']:.3f} | "
+                     f"<= {r['target_ms']:g} ({ok}) | {r['ms_per_step'] / fused:.1f} | "
+                     f"{r['frame_ms']:.2f} | {newton} |")
+    lines += ["", f"Fused compiled loop (one force pass + Euler + plane contact): {fused:.3f} ms per step; "
+              f"plain numpy with np.add.at: {result['numpy_ms']:.3f} ms per step.", "",
+              f"`softbody simulate --preset plane --duration 0`: {result['startup_s']:.2f} s "
+              "(installed, numba kernels cached).", "",
+              "Implicit Euler at dt = 1/60 s against body size (each in its own process):", "",
+              "| n | particles | springs | ms per step | Newton/step | CG/step | peak memory (MB) |",
+              "|---|---|---|---|---|---|---|"]
+    for s in result["scaling"]:
+        lines.append(f"| {s['n']} | {s['particles']} | {s['springs']} | {s['ms_per_step']:.1f} | "
+                     f"{s['newton_per_step']:.2f} | {s['cg_per_step']:.1f} | {s['peak_mb']:.0f} |")
+    m = result["machine"]
+    lines += ["", "Machine: " + ", ".join(f"{k} {v}" for k, v in m.items())]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    quick = "--quick" in (argv if argv is not None else sys.argv[1:])
+    print(format_perf(run_perf(quick=quick)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
