@@ -72,10 +72,13 @@ def test_window_opens_with_the_default_scene_and_every_panel(make_window):
 def test_each_terrain_builds_a_new_running_model(make_window):
     window = make_window(small_scene())
     combo = window.scene_panel.terrain
-    expected = {"plane": ("plane",), "tilted-plane": ("plane",), "sphere": ("sphere",),
+    # the sphere terrain is the sphere preset's: the ball on a floor
+    expected = {"plane": ("plane",), "tilted-plane": ("plane",), "sphere": ("sphere", "plane"),
                 "bowl": ("bowl",), "none": ()}
     seen = []
     for index in range(combo.count()):
+        if combo.itemData(index) == "custom":
+            continue
         window.step()
         model = window.session.model
         combo.setCurrentIndex(index)
@@ -84,7 +87,7 @@ def test_each_terrain_builds_a_new_running_model(make_window):
         assert window.session.model is not model
         assert window.view.model is window.session.model
         assert tuple(c.kind for c in window.session.model.colliders) == expected[name]
-        assert window.session.time == 0.0 and window.session.scene.terrain == name
+        assert window.session.time == 0.0 and combo.currentData() == name
         seen.append(name)
     assert sorted(seen) == sorted(expected)
     # the tilted plane's normal is (1, 1, 0)/sqrt(2): a different model from the flat plane
@@ -269,3 +272,22 @@ def test_vtk_character_keys_do_not_change_the_view(make_window, qtbot):
     after = window.view_image().astype(float)
     assert not window.plotter._closed
     assert (np.abs(after - before).max(axis=2) > 30).mean() < 0.001
+
+
+def test_a_scene_file_loads_into_every_panel(make_window, tmp_path):
+    from softbody_app.core import save_scene
+
+    window = make_window(small_scene())
+    scene = small_scene(**{"body.n": 5, "solver.dt": 0.0005, "body.mass": 0.25,
+                           "colliders": [{"type": "bowl"}, {"type": "sphere"}]})
+    path = tmp_path / "two.toml"
+    save_scene(scene, path)
+    window.open_scene_file(str(path))
+    assert window.banner.kind is None
+    assert window.session.model.num_particles == 125
+    assert tuple(c.kind for c in window.session.model.colliders) == ("bowl", "sphere")
+    assert window.scene_panel.n.value() == 5
+    assert window.scene_panel.terrain.currentData() == "custom"
+    assert window.solver_panel.dt.value() == pytest.approx(0.5)  # ms
+    assert window.material_panel.mass.value() == pytest.approx(0.25)
+    np.testing.assert_allclose(window.session.model.mass, 0.25)

@@ -36,6 +36,8 @@ def run_gui(scene, screenshot=None, quit_after=None, size=(1440, 900)) -> int:
     if screenshot is not None:
         def finish():
             try:
+                window._readouts()  # the status bar and the plot show this very state
+                window.energy_plot.refresh(window.session.history)
                 window.save_window_image(screenshot)
                 labels = window.status_labels
                 print(f"softbody gui: saved {screenshot} at t = {window.session.time:.3f} s "

@@ -5,12 +5,14 @@ from PySide6.QtCore import Signal
 from PySide6.QtWidgets import (QComboBox, QFormLayout, QGroupBox, QHBoxLayout, QPushButton,
                                QWidget)
 
-from ..core import preset_names
+from ..core import load_preset, preset_names, scene_to_dict
 from .fields import integer_field, number_field, set_quietly
 
-#: terrain choices as (scene terrain name, label)
-TERRAIN_CHOICES = (("plane", "Plane"), ("tilted-plane", "Tilted plane"), ("sphere", "Sphere"),
-                   ("bowl", "Bowl"), ("none", "None (free fall)"))
+#: terrain choices as (name, label); a terrain's colliders are those of the preset of that
+#: name (the sphere preset puts a floor under the ball), "custom" marks anything else
+TERRAIN_CHOICES = (("plane", "Plane"), ("tilted-plane", "Tilted plane"),
+                   ("sphere", "Sphere (on a floor)"), ("bowl", "Bowl"), ("none", "None (free fall)"),
+                   ("custom", "Custom (from the scene file)"))
 
 
 class ScenePanel(QGroupBox):
@@ -23,8 +25,9 @@ class ScenePanel(QGroupBox):
         super().__init__("Scene", parent)
         form = QFormLayout(self)
         self.preset = QComboBox()
-        self.preset.addItem("(current)", "")
-        for name in preset_names():
+        self.preset.addItem("(modified)", "")
+        self._presets = {name: load_preset(name) for name in preset_names()}
+        for name in self._presets:
             self.preset.addItem(name, name)
         self.preset.setToolTip("Load a preset scene (resets the run)")
         self.preset.activated.connect(self._preset)
@@ -34,8 +37,7 @@ class ScenePanel(QGroupBox):
         for name, label in TERRAIN_CHOICES:
             self.terrain.addItem(label, name)
         self.terrain.setToolTip("The static collider (a new model: resets the run)")
-        self.terrain.activated.connect(
-            lambda _i: self.edited.emit({"colliders": _colliders(self.terrain.currentData())}))
+        self.terrain.activated.connect(self._terrain)
         form.addRow("Terrain", self.terrain)
 
         files = QWidget()
@@ -69,6 +71,29 @@ class ScenePanel(QGroupBox):
         self._scene = scene
         self.refresh(scene)
 
+    def terrain_colliders(self, name: str) -> list:
+        """Collider tables of a terrain choice (the preset's, or [] for none)."""
+        if name == "none":
+            return []
+        preset = self._presets.get(name)
+        if preset is None:
+            return [{"type": name}]
+        return scene_to_dict(preset)["colliders"]
+
+    def terrain_name(self, scene) -> str:
+        colliders = scene_to_dict(scene)["colliders"]
+        for name, _label in TERRAIN_CHOICES:
+            if name != "custom" and colliders == self.terrain_colliders(name):
+                return name
+        return "custom"
+
+    def _terrain(self, _index):
+        name = self.terrain.currentData()
+        if name == "custom":  # not a choice, only shown for scenes loaded from a file
+            set_quietly(self.terrain, self.terrain_name(self._scene))
+            return
+        self.edited.emit({"colliders": self.terrain_colliders(name)})
+
     def _preset(self, _index):
         name = self.preset.currentData()
         if name:
@@ -80,12 +105,12 @@ class ScenePanel(QGroupBox):
 
     def refresh(self, scene) -> None:
         self._scene = scene
-        set_quietly(self.terrain, scene.terrain if scene.terrain != "custom" else "plane")
+        # name the preset while the settings are exactly a preset's, else "(modified)"
+        match = next((name for name, preset in self._presets.items() if preset == scene), "")
+        set_quietly(self.preset, match)
+        set_quietly(self.terrain, self.terrain_name(scene))
         set_quietly(self.n, scene.body.n)
         set_quietly(self.size, scene.body.size)
         set_quietly(self.height, scene.body.center[1])
         set_quietly(self.rotation, scene.body.rotation)
 
-
-def _colliders(name: str) -> list:
-    return [] if name == "none" else [{"type": name}]
