@@ -291,3 +291,17 @@ def test_a_scene_file_loads_into_every_panel(make_window, tmp_path):
     assert window.solver_panel.dt.value() == pytest.approx(0.5)  # ms
     assert window.material_panel.mass.value() == pytest.approx(0.25)
     np.testing.assert_allclose(window.session.model.mass, 0.25)
+
+
+def test_model_changes_restart_and_say_so_solver_changes_apply_live(make_window):
+    window = make_window(small_scene())
+    window.step()
+    model, t = window.session.model, window.session.time
+    window.solver_panel.dt.setValue(0.5)  # ms
+    assert window.session.sim.dt == pytest.approx(5e-4) and window.session.model is model
+    assert window.session.time == t and "applied" in window.statusBar().currentMessage()
+    window.material_panel.k_all.setValue(750.0)
+    assert window.session.model is not model and window.session.time == 0.0
+    assert "new model, run reset" in window.statusBar().currentMessage()
+    np.testing.assert_array_equal(window.session.model.spring_stiffness, 750.0)
+    assert [window.material_panel.k[kind].value() for kind in window.material_panel.k] == [750.0] * 3

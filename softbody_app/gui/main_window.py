@@ -250,7 +250,8 @@ class MainWindow(QMainWindow):
         self.solver_panel.refresh(scene)
         self.material_panel.refresh(scene)
         sim = self.session.sim
-        self.solver_panel.show_limits(sim.stable_dt_limit(), sim.suggested_dt(), sim.dt)
+        self.solver_panel.show_limits(sim.stable_dt_limit(), sim.suggested_dt(), sim.dt,
+                                      implicit=sim.integrator_name == "implicit-euler")
         self._sync_play()
         if self.session.divergence is None and self.banner.kind == "divergence":
             self.banner.clear()
@@ -297,9 +298,14 @@ class MainWindow(QMainWindow):
     def _frame(self):
         if not self.session.running:
             return
-        self._last_steps = self.session.advance_frame()
-        self._after_stepping()
-        self._draw()
+        try:
+            self._last_steps = self.session.advance_frame()
+            self._after_stepping()
+            self._draw()
+        except Exception:
+            self.session.pause()  # report once, not sixty times a second
+            self._sync_play()
+            raise
 
     def _after_stepping(self):
         exc = self.session.divergence
@@ -311,16 +317,16 @@ class MainWindow(QMainWindow):
     @guarded
     def _readouts(self):
         now = time.perf_counter()
-        if now > self._fps_clock:
+        if now - self._fps_clock >= 0.2:  # an extra read-out right after one keeps the last rate
             self._fps = self._frames / (now - self._fps_clock)
-        self._frames, self._fps_clock = 0, now
+            self._frames, self._fps_clock = 0, now
         s = self.session
         labels = self.status_labels
         labels["time"].setText(f"t = {s.time:.3f} s")
         rate = s.realtime_factor()
         labels["rate"].setText(f"{rate:.2f}× real time" if rate is not None else "paused")
         per_step = s.seconds_per_step
-        labels["step"].setText(f"{per_step * 1e3:.3f} ms/step × {self._last_steps}"
+        labels["step"].setText(f"{per_step * 1e3:.3f} ms/step, {self._last_steps} steps/frame"
                                if per_step is not None else "— ms/step")
         labels["fps"].setText(f"{self._fps:.0f} FPS")
         latest = s.history.latest()

@@ -85,10 +85,10 @@ class SolverPanel(QGroupBox):
         self.newton.setEnabled(implicit)
         self.linearized.setEnabled(implicit)
 
-    def show_limits(self, limit: float, suggested: float, dt: float) -> None:
+    def show_limits(self, limit: float, suggested: float, dt: float, implicit: bool = False) -> None:
         """Stable limit and suggestion (s), coloured red when dt is above the limit."""
         if not math.isfinite(limit):
-            self.limit.setText("no explicit limit (implicit)")
+            self.limit.setText("unconditionally stable (linear)" if implicit else "no springs: no limit")
             self.limit.setStyleSheet("")
             self.use.setEnabled(False)
             return
