@@ -62,6 +62,18 @@ def level_table(rows) -> list[str]:
     return out
 
 
+def _shift_text(rows, config) -> str:
+    shifted = list(dict.fromkeys(r["method"] for r in rows if r.get("sweep_shifted")))
+    if not shifted:
+        return "every sweep fitted the step budget."
+    limits = ", ".join(f"{m} {fmt(next(r['predicted_limit'] for r in rows if r['method'] == m))} s"
+                       for m in shifted)
+    return (f"the predicted limits of {limits} (growth bounds: these methods are not strictly "
+            f"stable for an undamped oscillation) are too small to sweep within {config.max_steps} "
+            "steps, so those sweeps are shifted up to end at that budget and their larger dts lie "
+            "above the limit.")
+
+
 def stability_preset_table(rows) -> list[str]:
     out = ["| preset | integrator | predicted limit (s) | measured largest stable dt (s) | first unstable dt tried (s) | measured / predicted | why that failed |",
            "|---|---|---|---|---|---|---|"]
@@ -121,9 +133,8 @@ def write_report(out_dir: Path, results: dict, config, machine: dict, command: s
                   "Error: RMS particle position error at the final time divided by the edge length. "
                   "Cost: wall seconds per simulated second on one core, the median of up to "
                   f"{config.repeats} repeats for runs under 1 s. Our dt sweeps start at each method's "
-                  "predicted stability limit and halve (explicit Euler's limit on this undamped body is "
-                  "a growth bound far below any affordable dt, so its sweep is shifted up to fit "
-                  f"{config.max_steps} steps); implicit Euler starts at {config.wp_implicit_start_dt:g} s. "
+                  f"predicted stability limit and halve; {_shift_text(wp['rows'], config)} Implicit "
+                  f"Euler has no limit and starts at {config.wp_implicit_start_dt:g} s. "
                   "solve_ivp: rtol as listed, atol = rtol/100; Radau and BDF get the analytic sparse "
                   "Jacobian; LSODA takes no sparse Jacobian (it runs non-stiff Adams here). "
                   f"A solve_ivp run over {config.run_budget:g} s is abandoned.", "",

@@ -60,7 +60,8 @@ def sweep_ours(scene, config, integrators, progress, x_ref):
     rows = []
     for name in integrators:
         steps0 = start_steps(name, lam, duration, config.wp_implicit_start_dt)
-        if steps0 * 2 ** config.wp_halvings > config.max_steps:
+        shifted = steps0 * 2 ** config.wp_halvings > config.max_steps
+        if shifted:
             # the limit is too small to sweep within the step budget (explicit Euler on an
             # undamped body is never strictly stable): shift the sweep up to fit it, so its
             # larger dts lie above the limit and show what happens there
@@ -69,6 +70,7 @@ def sweep_ours(scene, config, integrators, progress, x_ref):
             steps = steps0 * 2 ** k
             dt = duration / steps
             progress.advance(f"work-precision: {name} dt={dt:.3g} s")
+            limit = stable_dt_limit(name, lam)
             if steps > config.max_steps:
                 rows.append(_row(name, "ours", dt, steps, None, duration, float("nan"),
                                  f"skipped: over {config.max_steps} steps"))
@@ -81,6 +83,8 @@ def sweep_ours(scene, config, integrators, progress, x_ref):
                              rhs_evaluations=st.get("force_evaluations", ""),
                              newton_iterations=st.get("newton_iterations", ""),
                              cg_iterations=st.get("cg_iterations", ""), repeats=r["repeats"]))
+            rows[-1]["predicted_limit"] = limit
+            rows[-1]["sweep_shifted"] = shifted
     return rows
 
 
