@@ -4,7 +4,6 @@ from __future__ import annotations
 import sys
 import traceback
 
-from . import __name__ as _gui  # noqa: F401 - sets QT_API before pyvistaqt is imported
 
 
 def run_gui(scene, screenshot=None, quit_after=None, size=(1440, 900)) -> int:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import time
 
-from . import __name__ as _gui  # noqa: F401 - sets QT_API before pyvistaqt is imported
 
 import numpy as np
 from PySide6.QtCore import QPoint, Qt, QTimer
