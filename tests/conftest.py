@@ -1,7 +1,8 @@
 # ---- gui section (owned by the GUI; self-contained) --------------------------------------
 # GUI tests (marker ``gui``) need a display: pytest-xvfb starts Xvfb when it is installed.
-# Without one they skip on a desktop, but with the environment variable CI set a skip
-# would hide a broken GUI, so the run fails instead (exit code 4, a usage error).
+# Without one they skip on a desktop, but with the environment variable CI or
+# SOFTBODY_REQUIRE_GUI set (non-empty) a skip would hide a broken GUI, so the run fails
+# instead (pytest exit code 4, a usage error naming the reason).
 import os as _gui_os
 import sys as _gui_sys
 
@@ -21,17 +22,25 @@ def _gui_unavailable_reason():
     return None
 
 
-def pytest_collection_modifyitems(config, items):
+def _gui_require_display(config, items):
+    """Skip the GUI tests without a display, or fail the run if CI requires them."""
     gui_items = [item for item in items if item.get_closest_marker("gui")]
     if not gui_items:
         return
     reason = _gui_unavailable_reason()
     if reason is None:
         return
-    if _gui_os.environ.get("CI"):
+    required_by = [name for name in ("CI", "SOFTBODY_REQUIRE_GUI") if _gui_os.environ.get(name)]
+    if required_by:
         raise _gui_pytest.UsageError(
-            f"CI is set and {len(gui_items)} GUI tests would skip ({reason}); "
+            f"{required_by[0]} is set and {len(gui_items)} GUI tests would skip ({reason}); "
             "install Xvfb and the xcb libraries listed in DEVELOPERS.md")
     for item in gui_items:
         item.add_marker(_gui_pytest.mark.skip(reason=reason))
+
+
+# pytest takes hooks from conftest only under their pytest_ names: another section that
+# needs this hook too must call _gui_require_display(config, items) from its own one
+def pytest_collection_modifyitems(config, items):
+    _gui_require_display(config, items)
 # ---- end of gui section --------------------------------------------------------------------
