@@ -72,6 +72,7 @@ def test_window_opens_with_the_default_scene_and_every_panel(make_window):
 def test_each_terrain_builds_a_new_running_model(make_window):
     window = make_window(small_scene())
     combo = window.scene_panel.terrain
+    actors_on_plane = len(window.plotter.renderer.actors)
     # the sphere terrain is the sphere preset's: the ball on a floor
     expected = {"plane": ("plane",), "tilted-plane": ("plane",), "sphere": ("sphere", "plane"),
                 "bowl": ("bowl",), "none": ()}
@@ -90,6 +91,10 @@ def test_each_terrain_builds_a_new_running_model(make_window):
         assert window.session.time == 0.0 and combo.currentData() == name
         seen.append(name)
     assert sorted(seen) == sorted(expected)
+    # back on the plane: the old views' actors were all removed, none leaked
+    combo.setCurrentIndex(combo.findData("plane"))
+    combo.activated.emit(combo.currentIndex())
+    assert len(window.plotter.renderer.actors) == actors_on_plane
     # the tilted plane's normal is (1, 1, 0)/sqrt(2): a different model from the flat plane
     combo.setCurrentIndex(combo.findData("tilted-plane"))
     combo.activated.emit(combo.currentIndex())
