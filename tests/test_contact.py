@@ -247,3 +247,23 @@ def test_fifty_metres_per_second_impact_does_not_tunnel_rk4():
     assert np.all(x[:, 1] >= PLANE_HEIGHT - TOL)               # every particle still above the plane
     assert sim.energies()["total"] < start
     assert np.abs(center_of_mass(sim.model, sim.state.v)[1]) < 50.0 * 0.2   # the impact was stopped
+
+
+# --- hard case: a fast particle against the bowl's wall at a large step ----------------
+@pytest.mark.xfail(strict=True, reason="core bug: Bowl.signed_distance is +inf beyond radius + thickness "
+                   "(0.5 m), so a particle moving more than 0.5 m in one step (40 m/s at dt = 1/60 s) "
+                   "passes through the wall and falls forever")
+def test_fast_particles_do_not_tunnel_through_the_bowl_at_a_large_step():
+    """Springs off, so explicit Euler is exact-enough ballistics at any dt: only contact is tested."""
+    off = {f"springs.{t}.{c}": 0.0 for t in ("structural", "shear", "bending") for c in ("stiffness", "damping")}
+    scene = cube_scene(2, **{"body.size": 0.5, "body.center": [2.0, 3.0, 1.0], "body.velocity": [0.0, -40.0, 0.0],
+                             "colliders": [{"type": "bowl"}], **off})
+    dt = 1.0 / 60.0                                            # 0.67 m per step at 40 m/s
+    sim = simulation(scene, "explicit-euler", dt)
+    bowl = sim.model.colliders[0]
+    for _ in range(30):
+        sim.step(1)
+        x = sim.state.x
+        below_rim = x[:, 1] < bowl.center[1]
+        r = np.linalg.norm(x - np.asarray(bowl.center), axis=1)
+        assert np.all(r[below_rim] <= bowl.radius + TOL)       # never outside the wall below the rim

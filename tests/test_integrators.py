@@ -163,3 +163,19 @@ def test_stability_limit_is_where_divergence_starts(name, factor, diverges):
     else:
         sim.advance(1.0)
         assert np.all(np.isfinite(sim.state.x))
+
+
+@pytest.mark.parametrize("name, dt", EXPLICIT)
+def test_stepping_never_changes_the_model(name, dt):
+    model = build_model(load_preset("plane").with_values({"body.n": 3, "body.center": [0.0, 1.2, 0.0]}))
+    arrays = {k: getattr(model, k).copy() for k in ("rest_positions", "initial_velocities", "mass",
+                                                    "spring_ends", "rest_length", "spring_stiffness",
+                                                    "spring_damping", "spring_type", "gravity")}
+    sim = Simulation(model, name, dt)
+    sim.advance(0.5)                                           # lands: contact runs too
+    assert sim.time == pytest.approx(0.5) and np.abs(sim.state.x - model.rest_positions).max() > 0.1
+    for key, before in arrays.items():
+        assert np.array_equal(getattr(model, key), before), key
+        assert not getattr(model, key).flags.writeable, key
+    sim.reset()                                                # reset returns to the model's initial state
+    assert sim.time == 0.0 and np.array_equal(sim.state.x, model.rest_positions)
