@@ -120,6 +120,7 @@ BAD = [
     (["--output", "{tmp}/missing/video.mp4"], "--output"),
     (["--output", "{tmp}/afile/video.mp4"], "--output"),   # parent is a file
     (["--dt", "-1"], "--dt"),
+    (["--camera-view-up", "0,0,0"], "--camera-view-up"),
 ]
 
 

@@ -99,7 +99,7 @@ def test_update_is_in_place_and_keeps_the_actor_count(plotter):
         assert np.allclose(surface.points, sim.state.x[view.fields.surface_ids], atol=1e-5)
         assert np.allclose(view.particles.points, sim.state.x, atol=1e-5)
         speed = np.linalg.norm(sim.state.v, axis=1)[view.fields.surface_ids]
-        assert np.allclose(surface.point_data["speed |v| (m/s)"], speed, rtol=1e-5)
+        assert np.allclose(surface.point_data["speed (m/s)"], speed, rtol=1e-5)
     assert sim.state.v[:, 1].min() < -2.5  # it really fell: g t = 2.94 m/s after 0.3 s
 
 

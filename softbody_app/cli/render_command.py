@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from ..core.errors import SceneError, SimulationDiverged
-from .scene_args import add_scene_arguments, scene_from_args
+from .scene_args import _vector, add_scene_arguments, scene_from_args
 
 COLOR_MODES = ("none", "strain", "speed")
 #: --springs names -> spring types (the template's short name "struct" is accepted)
@@ -80,6 +80,11 @@ def add_parser(subparsers):
     out.add_argument("--color", choices=COLOR_MODES, default="none",
                      help="colour the surface by per-particle strain |l-r|/r or speed |v| (default none)")
     out.add_argument("--no-text", action="store_true", help="hide the integrator/dt/time overlay")
+    view = parser.add_argument_group("camera (override the scene's [camera] table)")
+    for name, text in (("position", "camera position X,Y,Z, m"), ("focal_point", "point looked at X,Y,Z, m"),
+                       ("view_up", "up direction on screen X,Y,Z")):
+        view.add_argument(f"--camera-{name.replace('_', '-')}", dest=f"camera_{name}", type=_vector,
+                          default=None, metavar="X,Y,Z", help=text)
     out.add_argument("--screenshot", metavar="FILE.png", default=None,
                      help="write one PNG still at time --at instead of a video")
     out.add_argument("--at", type=_seconds, default=None, metavar="S",
@@ -168,8 +173,13 @@ class _Progress:
 def run(args) -> int:
     try:
         scene = scene_from_args(args)
+        camera = {f"camera.{k}": getattr(args, f"camera_{k}") for k in ("position", "focal_point", "view_up")}
+        scene = scene.with_values({k: v for k, v in camera.items() if v is not None})
     except SceneError as exc:
-        return _fail(str(exc), 2)
+        message = str(exc)
+        if message.startswith("camera."):
+            message = "--camera-" + message[len("camera."):].split(":", 1)[0].replace("_", "-") + ": " + message
+        return _fail(message, 2)
     problem = _validate(args, scene)
     if problem:
         return _fail(problem, 2)

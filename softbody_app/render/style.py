@@ -7,9 +7,9 @@ BACKGROUND_BOTTOM = "#f7f8fa"   # light, so the jelly and shadows of the lightin
 BACKGROUND_TOP = "#c9d6e6"
 TEXT_COLOR = "#2b2f36"
 
-JELLY = dict(color="#e0474c", specular=0.6, specular_power=40.0, ambient=0.15, diffuse=0.85)
-PLANE = dict(color="#d9dde3", ambient=0.25, diffuse=0.75, specular=0.0)
-PLANE_GRID = dict(color="#b4bbc5", line_width=1.0)
+JELLY = dict(color="#e0474c", specular=0.5, specular_power=30.0, ambient=0.28, diffuse=0.8)
+PLANE = dict(color="#dfe3e8", ambient=0.45, diffuse=0.55, specular=0.0)
+PLANE_GRID = dict(color="#9aa4b1", line_width=1.0)
 SPHERE = dict(color="#7fa7c9", specular=0.3, specular_power=20.0, ambient=0.2, diffuse=0.8)
 BOWL = dict(color="#9cc3a4", specular=0.2, specular_power=15.0, ambient=0.3, diffuse=0.7)
 BOWL_RIM = dict(color="#4f7a58", line_width=2.0)
@@ -25,7 +25,7 @@ def apply_style(plotter) -> None:
     # a warm key light from the upper front right, a cool fill from the left, a rim light from behind
     plotter.add_light(pv.Light(position=(1.0, 1.6, 1.2), focal_point=(0, 0, 0), intensity=0.75,
                                light_type="camera light"))
-    plotter.add_light(pv.Light(position=(-1.2, 0.5, 0.8), focal_point=(0, 0, 0), intensity=0.35,
+    plotter.add_light(pv.Light(position=(-1.2, 0.5, 0.8), focal_point=(0, 0, 0), intensity=0.5,
                                color="#e8f0ff", light_type="camera light"))
     plotter.add_light(pv.Light(position=(0.0, 1.0, -1.5), focal_point=(0, 0, 0), intensity=0.25,
                                light_type="camera light"))

@@ -19,7 +19,7 @@ from .collider_meshes import bowl_rim, collider_bounds, collider_mesh
 
 COLOR_MODES = ("none", "strain", "speed")
 #: scalar-bar titles, also the point-data array names on the surface mesh
-_COLOR_TITLES = {"strain": "strain |l-r|/r", "speed": "speed |v| (m/s)"}
+_COLOR_TITLES = {"strain": "strain", "speed": "speed (m/s)"}
 #: default viewing direction (from the focal point towards the camera) when a scene sets none
 _DEFAULT_DIRECTION = np.array([0.55, 0.42, 1.0])
 
@@ -166,8 +166,8 @@ class SceneView:
             material = {k: v for k, v in style.JELLY.items() if k != "color"}
             bar_args = dict(title=title, color=style.TEXT_COLOR, vertical=True, position_x=0.86,
                             position_y=0.15, width=0.06, height=0.7, fmt="%.2g",
-                            title_font_size=max(8, int(self.plotter.window_size[1] / 50)),
-                            label_font_size=max(8, int(self.plotter.window_size[1] / 55)))
+                            title_font_size=max(8, int(self.plotter.window_size[1] / 36)),
+                            label_font_size=max(8, int(self.plotter.window_size[1] / 45)))
             actor = self.plotter.add_mesh(self.surface, scalars=title, clim=clim, cmap=style.COLORMAP[mode],
                                           reset_camera=False, name=name, scalar_bar_args=bar_args,
                                           **material)
