@@ -62,8 +62,8 @@ def test_realtime_steps_are_capped_by_the_compute_budget(scene):
     # a slow 0.1 s frame (slow drawing) may spend half its period, 50 ms: 25 of 100 steps
     assert session.frame_steps(0.1) == 25
     # a 5 s stall is not replayed: it owes at most MAX_CATCH_UP = 0.25 s (250 steps) and may
-    # spend at most 0.25 s of compute on them: 125 steps
-    assert session.frame_steps(5.0) == 125
+    # spend at most MAX_STEP_BUDGET = 0.1 s of compute on them: 50 steps
+    assert session.frame_steps(5.0) == 50
 
 
 def test_dt_and_integrator_apply_live_without_a_new_model(scene):

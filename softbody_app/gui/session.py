@@ -21,6 +21,8 @@ IMPLICIT_KEYS = ("newton_tolerance", "max_newton_iterations", "cg_tolerance", "l
 
 #: longest wall gap (s) one real-time frame catches up; a stall (dialog, drag) is not replayed
 MAX_CATCH_UP = 0.25
+#: longest stepping (s of compute) in one frame: clicks and keys wait at most about this
+MAX_STEP_BUDGET = 0.1
 #: s of simulated time between energy samples within one frame
 ENERGY_INTERVAL = 0.01
 
@@ -145,7 +147,7 @@ class Session:
         steps = int(math.floor(self._debt / dt + 1e-9))
         # when drawing is slow (software OpenGL), stepping may use up to half of the
         # measured frame period: the real-time factor holds up and the frame rate stays bounded
-        budget = max(self.step_budget, min(0.5 * elapsed, MAX_CATCH_UP))
+        budget = max(self.step_budget, min(0.5 * elapsed, MAX_STEP_BUDGET))
         cap = self.max_steps_in_budget(budget)
         if steps > cap:
             steps, self._debt = cap, 0.0  # behind real time: drop the debt, do not snowball

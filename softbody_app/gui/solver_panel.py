@@ -66,7 +66,7 @@ class SolverPanel(QGroupBox):
         self.newton.valueChanged.connect(
             lambda v: self.edited.emit({"solver.newton_tolerance": float(v)}))
         form.addRow("Newton tolerance", self.newton)
-        self.linearized = QCheckBox("one Newton iteration (Baraff & Witkin)")
+        self.linearized = QCheckBox("one Newton iteration (Baraff && Witkin)")
         self.linearized.toggled.connect(lambda on: self.edited.emit({"solver.linearized": bool(on)}))
         form.addRow("Implicit", self.linearized)
         self.refresh(scene)
