@@ -310,3 +310,21 @@ def test_model_changes_restart_and_say_so_solver_changes_apply_live(make_window)
     assert "new model, run reset" in window.statusBar().currentMessage()
     np.testing.assert_array_equal(window.session.model.spring_stiffness, 750.0)
     assert [window.material_panel.k[kind].value() for kind in window.material_panel.k] == [750.0] * 3
+
+
+def test_divergence_banner_offers_implicit_euler_which_runs_at_the_same_dt(make_window, qtbot):
+    from PySide6.QtCore import Qt
+
+    window = make_window(small_scene(**{"solver.dt": 0.01}))
+    session = window.session
+    window.solver_panel.realtime.setChecked(False)
+    window.solver_panel.steps.setValue(20)
+    window.toggle_play()
+    qtbot.waitUntil(lambda: window.banner.kind == "divergence", timeout=10000)
+    qtbot.mouseClick(window.banner.implicit, Qt.LeftButton)
+    assert session.sim.integrator_name == "implicit-euler" and session.sim.dt == 0.01
+    assert window.solver_panel.integrator.currentData() == "implicit-euler"
+    qtbot.waitUntil(lambda: session.time > 1.5, timeout=30000)  # through the landing
+    assert session.divergence is None
+    # resting on the plane at y = -1: no particle more than the contact tolerance below it
+    assert session.state.x[:, 1].min() > -1.0 - 0.02
