@@ -39,33 +39,49 @@ class VideoRecorder:
         self.fps = float(fps)
         self.quality = quality
         self.frames_written = 0
+        self._start_steps = sim.steps  # frame 0 is the state the simulation has now
 
-    def _open(self):
+    def open(self) -> None:
+        """Start the file: H.264 MP4 (even sizes) or GIF, chosen by the path's suffix."""
         if self.path.suffix.lower() == ".gif":
             self.plotter.open_gif(str(self.path), fps=self.fps, palettesize=128)
         else:
             self.plotter.open_movie(str(self.path), framerate=self.fps, quality=self.quality,
                                     macro_block_size=MACRO_BLOCK)
 
+    _open = open  # the name the GUI's recording job first used
+
+    def write_next_frame(self) -> None:
+        """Step to frame ``frames_written``'s time, draw it and append it to the file.
+
+        Raises ``SimulationDiverged`` (from the core) with nothing written for that frame.
+        """
+        sim = self.sim
+        # the target step count from the start, not a per-frame count: no drift
+        target = self._start_steps + steps_to(self.frames_written / self.fps, sim.dt)
+        if target > sim.steps:
+            sim.step(target - sim.steps)
+        self.view.update(sim.state, info_text(sim))
+        self.plotter.render()  # offscreen plotters do not render by themselves
+        self.plotter.write_frame()
+        self.frames_written += 1
+
+    def close(self) -> None:
+        """Finish the file; the frames written so far play back.  Safe to call twice."""
+        writer = getattr(self.plotter, "mwriter", None)
+        if writer is not None:
+            writer.close()
+
     def record(self, frames: int, progress=None) -> int:
         """Write ``frames`` frames; ``progress(done, total, sim_time)`` after each.  Returns frames."""
-        sim = self.sim
-        start_steps = sim.steps
-        self._open()
+        self.open()
         try:
-            for i in range(frames):
-                # the target step count from the start, not a per-frame count: no drift
-                target = start_steps + steps_to(i / self.fps, sim.dt)
-                if target > sim.steps:
-                    sim.step(target - sim.steps)
-                self.view.update(sim.state, info_text(sim))
-                self.plotter.render()  # offscreen plotters do not render by themselves
-                self.plotter.write_frame()
-                self.frames_written += 1
+            while self.frames_written < frames:
+                self.write_next_frame()
                 if progress is not None:
-                    progress(self.frames_written, frames, sim.time)
+                    progress(self.frames_written, frames, self.sim.time)
         finally:
-            self.plotter.mwriter.close()
+            self.close()
         return self.frames_written
 
 
