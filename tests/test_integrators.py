@@ -179,3 +179,23 @@ def test_stepping_never_changes_the_model(name, dt):
         assert not getattr(model, key).flags.writeable, key
     sim.reset()                                                # reset returns to the model's initial state
     assert sim.time == 0.0 and np.array_equal(sim.state.x, model.rest_positions)
+
+
+@pytest.mark.parametrize("name, eigenvalue, limit", [
+    ("explicit-euler", -1000.0, 2.0 / 1000.0),                 # |1 + z| <= 1 on the negative real axis
+    ("midpoint", -1000.0, 2.0 / 1000.0),
+    ("rk4", -1000.0, 2.7853 / 1000.0),
+    ("rk4", 100.0j, 2.8284 / 100.0),                           # RK4 reaches 2 sqrt 2 on the imaginary axis
+])
+def test_stable_dt_limit_of_known_eigenvalues(name, eigenvalue, limit):
+    from softbody_app.core.stability import stable_dt_limit
+    assert stable_dt_limit(name, eigenvalue) == pytest.approx(limit, rel=2e-3)
+    assert stable_dt_limit("implicit-euler", eigenvalue) == math.inf
+
+
+def test_simulation_rejects_unknown_integrator_and_bad_dt():
+    model = build_model(Scene().with_values({"body.n": 2}))
+    with pytest.raises(ValueError, match="explicit-euler, midpoint, rk4, implicit-euler"):
+        Simulation(model, "verlet", 0.001)
+    with pytest.raises(ValueError, match="dt"):
+        Simulation(model, "rk4", 0.0)
