@@ -190,6 +190,8 @@ def test_toggling_springs_changes_the_picture(make_window, qtbot):
 
 
 def test_divergence_shows_the_banner_and_the_suggested_dt_runs(make_window, qtbot):
+    from PySide6.QtCore import Qt
+
     window = make_window(small_scene(**{"solver.dt": 0.01}))
     session = window.session
     limit = session.sim.stable_dt_limit()
@@ -208,7 +210,7 @@ def test_divergence_shows_the_banner_and_the_suggested_dt_runs(make_window, qtbo
     suggested = session.divergence.suggested_dt
     assert suggested < limit
     assert f"{suggested * 1e3:.3g} ms" in window.banner.suggest.text()
-    qtbot.mouseClick(window.banner.suggest, __import__("PySide6.QtCore").QtCore.Qt.LeftButton)
+    qtbot.mouseClick(window.banner.suggest, Qt.LeftButton)
     assert session.sim.dt == suggested and session.running and not window.banner.isVisible()
     assert window.solver_panel.dt.value() == pytest.approx(suggested * 1e3, abs=1e-3)
     qtbot.waitUntil(lambda: session.time > 1.0, timeout=20000)

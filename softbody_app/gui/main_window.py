@@ -10,8 +10,8 @@ import time
 
 
 import numpy as np
-from PySide6.QtCore import QPoint, Qt, QTimer
-from PySide6.QtGui import QAction, QImage, QKeySequence, QPainter
+from PySide6.QtCore import Qt, QTimer
+from PySide6.QtGui import QAction, QImage, QKeySequence
 from PySide6.QtWidgets import (QDockWidget, QFileDialog, QInputDialog, QLabel, QMainWindow,
                                QMessageBox, QProgressBar, QScrollArea, QStyle, QVBoxLayout,
                                QWidget)
@@ -20,6 +20,7 @@ from pyvistaqt import QtInteractor
 from ..core import SceneError, load_preset, load_scene, save_scene
 from ..render.view import DisplayOptions, SceneView, info_text
 from .banner import Banner
+from .capture import view_pixels, window_with_view
 from .display_panel import DisplayPanel
 from .energy_plot import EnergyPlot
 from .guard import guarded
@@ -431,9 +432,9 @@ class MainWindow(QMainWindow):
             self.statusBar().showMessage(f"saved {path}", 6000)
 
     def view_image(self) -> np.ndarray:
-        """The 3D view as rendered now: (height, width, 3) uint8."""
+        """The 3D view showing the current state: (height, width, 3) uint8."""
         self.view.update(self.session.state, info_text(self.session.sim))
-        return np.asarray(self.plotter.screenshot(return_img=True))[:, :, :3].copy()
+        return view_pixels(self.plotter)
 
     def save_view_image(self, path) -> None:
         from PIL import Image
@@ -441,23 +442,8 @@ class MainWindow(QMainWindow):
         Image.fromarray(self.view_image()).save(path)
 
     def window_image(self) -> QImage:
-        """The whole window with the 3D view composited in.
-
-        ``QWidget.grab`` cannot read the OpenGL framebuffer of the VTK widget (it comes out
-        black or stale), so the view's own rendering is painted over its rectangle.
-        """
-        image = self.grab().toImage().convertToFormat(QImage.Format_RGB888)
-        pixels = np.ascontiguousarray(self.view_image())
-        h, w = pixels.shape[:2]
-        view = QImage(pixels.data, w, h, 3 * w, QImage.Format_RGB888)
-        widget = self.plotter.interactor
-        corner = widget.mapTo(self, QPoint(0, 0))
-        ratio = image.devicePixelRatio()
-        painter = QPainter(image)
-        painter.drawImage(corner.x() * 1, corner.y() * 1,
-                          view.scaled(int(widget.width() * ratio), int(widget.height() * ratio)))
-        painter.end()
-        return image
+        self.view.update(self.session.state, info_text(self.session.sim))
+        return window_with_view(self, self.plotter)
 
     def save_window_image(self, path) -> None:
         if not self.window_image().save(str(path)):
