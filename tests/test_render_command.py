@@ -137,3 +137,25 @@ def test_bad_input_exits_2_with_one_line(tmp_path, capsys, flags, flag):
 def test_unknown_colour_lists_the_allowed_modes(capsys):
     assert exit_code(["render", "--color", "stress"]) == 2
     assert "choose from 'none', 'strain', 'speed'" in capsys.readouterr().err
+
+
+def test_renders_without_a_display_and_without_qt(tmp_path):
+    """A headless machine: no DISPLAY, so VTK must fall back to EGL; Qt is never imported."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from softbody_app.cli.main import main\n"
+        f"rc = main(['render', '--preset', 'sphere', '--n', '3', '--size', '96x64', '--at', '0.1', "
+        f"'--screenshot', {str(tmp_path / 's.png')!r}])\n"
+        "qt = sorted(m for m in sys.modules if m.split('.')[0] in ('PySide6', 'PyQt5', 'PyQt6', 'pyvistaqt'))\n"
+        "print(rc, qt)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines()[-1] == "0 []"
+    image = iio.imread(tmp_path / "s.png")
+    assert image.shape[:2] == (64, 96) and image.std() > 10

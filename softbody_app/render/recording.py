@@ -62,8 +62,7 @@ class VideoRecorder:
         if target > sim.steps:
             sim.step(target - sim.steps)
         self.view.update(sim.state, info_text(sim))
-        self.plotter.render()  # offscreen plotters do not render by themselves
-        self.plotter.write_frame()
+        self.plotter.write_frame()  # renders (Plotter.update) and then grabs the pixels
         self.frames_written += 1
 
     def close(self) -> None:
