@@ -209,3 +209,21 @@ def test_scene_camera_fields_are_used(plotter):
     assert np.allclose(position, scene.camera.position)
     assert np.allclose(focal, scene.camera.focal_point)
     assert np.allclose(up, scene.camera.view_up)
+
+
+def test_shadow_lies_on_the_plane_and_darkens_as_the_cube_lands(plotter):
+    scene = small("plane")
+    sim = Simulation.from_scene(scene)
+    view = SceneView(plotter, sim.model, camera=scene.camera)
+    (plane, shadow, actor), = view._shadows
+    high = np.array(actor.prop.color.float_rgb)
+    assert np.allclose(plane.signed_distance(np.asarray(shadow.points, float)), 0.02, atol=1e-5)
+    sim.advance(3.5)                     # at rest on the plane
+    view.update(sim.state)
+    low = np.array(actor.prop.color.float_rgb)
+    assert np.allclose(plane.signed_distance(np.asarray(shadow.points, float)), 0.02, atol=1e-5)
+    # the shadow's footprint is the cube's: its xz extent matches the resting cube's
+    x = sim.state.x
+    assert np.allclose(np.asarray(shadow.points)[:, [0, 2]].min(axis=0), x[:, [0, 2]].min(axis=0), atol=1e-5)
+    # lowest particle 6.9 m up at t = 0 gives a faint shadow; at contact it is darkest
+    assert (low < high - 0.1).all()

@@ -10,6 +10,9 @@ TEXT_COLOR = "#2b2f36"
 JELLY = dict(color="#e0474c", specular=0.5, specular_power=30.0, ambient=0.28, diffuse=0.8)
 PLANE = dict(color="#dfe3e8", ambient=0.45, diffuse=0.55, specular=0.0)
 PLANE_GRID = dict(color="#9aa4b1", line_width=1.0)
+SHADOW = "#8c939d"              # the cube's shadow on a plane at contact
+SHADOW_LIFT = 0.02              # m above the plane, against z-fighting
+SHADOW_FADE = 6.0               # m: the shadow fades to the plane's colour as exp(-height / FADE)
 SPHERE = dict(color="#7fa7c9", specular=0.3, specular_power=20.0, ambient=0.2, diffuse=0.8)
 BOWL = dict(color="#9cc3a4", specular=0.2, specular_power=15.0, ambient=0.3, diffuse=0.7)
 BOWL_RIM = dict(color="#4f7a58", line_width=2.0)

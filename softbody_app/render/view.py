@@ -93,6 +93,7 @@ class SceneView:
             self.surface.point_data[name] = np.zeros(len(points))
         self._surface_actor = None
         self._add_surface_actor()
+        self._add_shadows(faces)
 
         self.springs = {}
         self._spring_actors = {}
@@ -177,6 +178,35 @@ class SceneView:
         self._actors.append(actor)
         actor.SetVisibility(self.options.surface)
 
+    def _add_shadows(self, faces):
+        """A soft-edged cue of height: the cube's surface flattened onto each plane collider.
+
+        Shadow maps cost ~0.6 s a frame in software OpenGL; this is one flat mesh per plane,
+        updated in place, whose colour fades from dark at contact to the plane's colour as the
+        cube rises (so it also shows where a falling cube will land).
+        """
+        self._shadows = []
+        for i, (collider, _mesh) in enumerate(self.collider_meshes):
+            if not isinstance(collider, Plane):
+                continue
+            mesh = pv.PolyData(self.surface.points.copy(), faces=faces)
+            actor = self.plotter.add_mesh(mesh, lighting=False, reset_camera=False,
+                                          name=f"softbody-shadow{i}-{id(self)}", color=style.SHADOW)
+            self._shadows.append((collider, mesh, actor))
+            self._actors.append(actor)
+
+    def _update_shadows(self, points):
+        plane_rgb = np.array(pv.Color(style.PLANE["color"]).float_rgb)
+        dark_rgb = np.array(pv.Color(style.SHADOW).float_rgb)
+        for plane, mesh, actor in self._shadows:
+            phi = plane.signed_distance(points)
+            normal = np.asarray(plane.normal)
+            # onto the plane, lifted a little so that the plane's faces do not hide it
+            mesh.points[:] = points - (phi - style.SHADOW_LIFT)[:, None] * normal
+            mesh.Modified()
+            fade = np.exp(-max(float(phi.min()), 0.0) / style.SHADOW_FADE)
+            actor.prop.color = tuple(plane_rgb + fade * (dark_rgb - plane_rgb))
+
     def _discard(self, actor):
         self.plotter.remove_actor(actor, reset_camera=False, render=False)
         self._actors.remove(actor)
@@ -196,6 +226,7 @@ class SceneView:
             elif o.color == "speed":
                 self.surface.point_data[_COLOR_TITLES["speed"]][:] = self.fields.speed(state.v)[self.fields.surface_ids]
             self.surface.Modified()
+            self._update_shadows(points)
         for kind in o.springs:
             self.springs[kind].points[:] = x
             self.springs[kind].Modified()
@@ -216,6 +247,8 @@ class SceneView:
         if recolor:
             self._add_surface_actor()
         self._surface_actor.SetVisibility(options.surface)
+        for _plane, _mesh, actor in self._shadows:
+            actor.SetVisibility(options.surface)
         for kind, actor in self._spring_actors.items():
             actor.SetVisibility(kind in options.springs)
         self._particle_actor.SetVisibility(options.particles)
