@@ -13,6 +13,8 @@ from softbody_app.core.model import ContactParameters, Model
 
 PLANE_HEIGHT = -1.0   # m, the reference plane passes through (0, -1, 0) with normal +y
 EXPLICIT = (("explicit-euler", 0.001), ("midpoint", 0.001), ("rk4", 0.002))  # (name, stable dt s)
+#: every integrator with a dt it is stable at: implicit Euler at a display frame, 16x explicit's limit
+INTEGRATORS = EXPLICIT + (("implicit-euler", 1 / 60),)
 
 
 def _frozen(values, dtype=float):

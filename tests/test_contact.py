@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from core_helpers import (EXPLICIT, PLANE_HEIGHT, center_of_mass, cube_scene, resting_cube_scene)
+from core_helpers import (EXPLICIT, INTEGRATORS, PLANE_HEIGHT, center_of_mass, cube_scene, resting_cube_scene)
 from softbody_app.core import Bowl, Plane, Simulation, Sphere, build_model, load_preset
 from softbody_app.core.contact import resolve_contacts
 from softbody_app.core.model import ContactParameters
@@ -24,11 +24,11 @@ def simulation(scene, name, dt):
 
 
 def explicit_params(xfail=None):
-    """EXPLICIT as pytest params; ``xfail`` maps integrator name -> reason (strict)."""
+    """INTEGRATORS as pytest params; ``xfail`` maps integrator name -> reason (strict)."""
     xfail = xfail or {}
     return [pytest.param(name, dt, id=name,
                          marks=[pytest.mark.xfail(strict=True, reason=xfail[name])] if name in xfail else [])
-            for name, dt in EXPLICIT]
+            for name, dt in INTEGRATORS]
 
 
 # --- the response of one particle, by hand -----------------------------------------------
@@ -76,9 +76,6 @@ def test_particle_leaving_the_surface_is_not_touched():
     assert np.allclose(v, [1.0, 1.0, 0.0]) and np.allclose(x, [0.001, 0.006, 0.0])
 
 
-@pytest.mark.xfail(strict=True, reason="core bug: contact.coulomb_restitution takes vn_new - min(approach, 0) "
-                   "as the normal impulse, so a penetrating particle already moving out (no impulse needed) "
-                   "gets friction mu * v_n anyway")
 def test_penetrating_particle_moving_out_gets_no_friction():
     # inside by 2 mm but already separating at 0.5 m/s: no normal impulse, so no friction impulse
     x, v = respond(FLOOR, [0.0, 0.001, 0.0], [0.001, -0.002, 0.0], [1.0, 0.5, 0.0])
@@ -118,6 +115,8 @@ def test_collider_signed_distances_normals_and_closest_points():
 @pytest.mark.parametrize("name, dt", explicit_params())
 def test_free_particles_rebound_with_restitution(name, dt):
     """Springs all off: 27 free particles, dropped flat from 1, 3 and 5 m, each rebounds at 0.8 v."""
+    if name == "implicit-euler":
+        dt = 1e-3  # backward Euler's own free-fall error at 1/60 s (g dt per step) exceeds the 2 % asked here
     off = {f"springs.{t}.{c}": 0.0 for t in ("structural", "shear", "bending") for c in ("stiffness", "damping")}
     scene = cube_scene(3, **{"body.center": [0.0, PLANE_HEIGHT + 3.0, 0.0], **off})
     sim = simulation(scene, name, dt)
@@ -180,13 +179,7 @@ def test_cube_sticks_when_friction_exceeds_the_slope(name, dt):
 
 
 # --- resting contact ---------------------------------------------------------------------
-RESTING_BUG = ("core bug: resting contact chatters in velocity under explicit Euler: a resting particle "
-               "sits at phi = tolerance, its position does not move (v0_n = 0) so it leaves the contact "
-               "set every other step and keeps the uncorrected v = -(weight above) dt/m; max speed "
-               "0.05 m/s at n = 4, 0.13 m/s at n = 10, kinetic energy never decays")
-
-
-@pytest.mark.parametrize("name, dt", explicit_params({"explicit-euler": RESTING_BUG}))
+@pytest.mark.parametrize("name, dt", explicit_params())
 def test_dropped_cube_comes_to_rest_quietly(name, dt):
     sim = simulation(resting_cube_scene(4, gap=0.5), name, dt)
     sim.advance(2.0)
@@ -208,13 +201,7 @@ def test_dropped_cube_comes_to_rest_quietly(name, dt):
 
 
 # --- contact must not inject energy ------------------------------------------------------
-ENERGY_BUG = ("core bug: resolve_contacts sets x = x0 + dt v for every contacting particle, so a bouncing "
-              "particle is put back above where it started the step while its neighbours moved on; the "
-              "spring energy jumps (a 4^3 cube dropped 1 m gains up to 36 J in one RK4 step, 10 J midpoint)")
-
-
-@pytest.mark.parametrize("name, dt", [pytest.param(n, d, id=n, marks=pytest.mark.xfail(strict=True, reason=ENERGY_BUG))
-                                      for n, d in EXPLICIT if n != "explicit-euler"])
+@pytest.mark.parametrize("name, dt", [(n, d) for n, d in INTEGRATORS if n != "explicit-euler"])
 def test_total_energy_never_rises_through_landing(name, dt):
     """With dampers, restitution <= 1 and friction, the total energy can only fall, step by step.
 
@@ -250,9 +237,6 @@ def test_fifty_metres_per_second_impact_does_not_tunnel_rk4():
 
 
 # --- hard case: a fast particle against the bowl's wall at a large step ----------------
-@pytest.mark.xfail(strict=True, reason="core bug: Bowl.signed_distance is +inf beyond radius + thickness "
-                   "(0.5 m), so a particle moving more than 0.5 m in one step (40 m/s at dt = 1/60 s) "
-                   "passes through the wall and falls forever")
 def test_fast_particles_do_not_tunnel_through_the_bowl_at_a_large_step():
     """Springs off, so explicit Euler is exact-enough ballistics at any dt: only contact is tested."""
     off = {f"springs.{t}.{c}": 0.0 for t in ("structural", "shear", "bending") for c in ("stiffness", "damping")}

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from core_helpers import EXPLICIT, angular_momentum, center_of_mass
+from core_helpers import INTEGRATORS, angular_momentum, center_of_mass
 from softbody_app.core import Simulation, SimulationDiverged, load_preset, preset_names
 
 G = 9.8
@@ -63,7 +63,10 @@ def check_tilted_plane(sim, scene):
     assert com[0] - start[0] > 5.0 and com[1] - start[1] < -5.0        # went down the slope (+x)
     height = (com[0] + com[1]) / math.sqrt(2)                           # above the plane y = -x
     assert 0.3 * scene.body.size < height < 0.9 * scene.body.size       # on the slope, not in the air
-    assert abs(com[2]) < 1e-6                                           # nothing pushes it sideways
+    # nothing pushes it sideways; the explicit methods keep the mirror symmetry to rounding,
+    # implicit Euler's stick/slip decisions on inexact (1e-4 m/s) solves amplify it a little
+    drift = 0.01 * scene.body.size if sim.integrator_name == "implicit-euler" else 1e-6
+    assert abs(com[2]) < drift
 
 
 def check_sphere(sim, scene):
@@ -99,7 +102,7 @@ def check_free(sim, scene, start_momentum, tolerance):
 CHECKS = {"plane": check_plane, "tilted-plane": check_tilted_plane, "sphere": check_sphere, "bowl": check_bowl}
 
 
-@pytest.mark.parametrize("integrator, dt", EXPLICIT)
+@pytest.mark.parametrize("integrator, dt", INTEGRATORS)
 @pytest.mark.parametrize("preset", list(CHECKS))
 def test_preset_three_seconds(preset, integrator, dt):
     scene = load_preset(preset)

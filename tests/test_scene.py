@@ -218,8 +218,6 @@ def test_toml_round_trip_equals_the_scene(scene, tmp_path):
     assert scene_to_dict(load_scene(path)) == scene_to_dict(scene)
 
 
-@pytest.mark.xfail(strict=True, reason="core bug: scene._toml_value escapes only backslash and quote, so a "
-                   "title with a newline or other control character is written as invalid TOML")
 def test_toml_round_trip_of_a_title_with_a_newline():
     scene = Scene(title="two\nlines")
     assert scene_from_dict(tomllib.loads(scene_to_toml(scene))) == scene

@@ -3,6 +3,9 @@
 Each collider gives a signed distance ``phi`` (m, positive in free space), the unit
 normal pointing into free space and the closest surface point, all vectorized over
 particles.  Where a collider does not apply (above the bowl's rim), ``phi`` is +inf.
+``signed_distance(x, x0)`` may be given the positions at the start of the step, so
+that a thin collider (the bowl's shell) still catches a particle that crossed it
+within one step, however far it went.
 """
 from __future__ import annotations
 
@@ -30,7 +33,7 @@ class Plane:
     def __post_init__(self):
         object.__setattr__(self, "normal", tuple(_unit(self.normal)))
 
-    def signed_distance(self, x: np.ndarray) -> np.ndarray:
+    def signed_distance(self, x: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
         return (x - np.asarray(self.point)) @ np.asarray(self.normal)
 
     def normals(self, x: np.ndarray) -> np.ndarray:
@@ -53,7 +56,7 @@ class Sphere:
         r = np.linalg.norm(d, axis=1)
         return d, r
 
-    def signed_distance(self, x: np.ndarray) -> np.ndarray:
+    def signed_distance(self, x: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
         return self._offset(x)[1] - self.radius
 
     def normals(self, x: np.ndarray) -> np.ndarray:
@@ -70,7 +73,9 @@ class Bowl:
     """The lower half of a spherical shell of ``radius`` (m), open on top; particles stay inside.
 
     Contact applies below the rim (y below the centre) and within ``thickness`` (m)
-    outside the shell, so a particle that passes over the rim is not dragged back in.
+    outside the shell, or anywhere outside it for a particle that started the step
+    inside, so a particle that passes over the rim is not dragged back in while a fast
+    one cannot tunnel through the shell.
     """
 
     center: tuple
@@ -83,11 +88,15 @@ class Bowl:
         r = np.linalg.norm(d, axis=1)
         return d, r
 
-    def signed_distance(self, x: np.ndarray) -> np.ndarray:
+    def signed_distance(self, x: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
         d, r = self._offset(x)
         phi = self.radius - r
-        outside = (x[:, 1] > self.center[1]) | (r > self.radius + self.thickness)
-        return np.where(outside, np.inf, phi)
+        reach = r <= self.radius + self.thickness
+        if x0 is not None:
+            started_inside = ((np.linalg.norm(np.asarray(self.center) - x0, axis=1) <= self.radius)
+                              & (x0[:, 1] <= self.center[1]))
+            reach |= started_inside
+        return np.where((x[:, 1] > self.center[1]) | ~reach, np.inf, phi)
 
     def normals(self, x: np.ndarray) -> np.ndarray:
         d, r = self._offset(x)

@@ -56,7 +56,7 @@ def resolve_contacts(model, x0, x, v, dt):
     """
     contact = model.contact
     for collider in model.colliders:
-        phi = collider.signed_distance(x)
+        phi = collider.signed_distance(x, x0)
         near = phi < contact.tolerance
         if not near.any():
             continue
@@ -68,12 +68,18 @@ def resolve_contacts(model, x0, x, v, dt):
             continue
         idx, normal, approach = idx[hit], normal[hit], approach[hit]
         inelastic = v[idx] - np.minimum(approach, 0.0)[:, None] * normal
-        v_new = coulomb_restitution(normal, inelastic, np.minimum(approach, 0.0), contact)
+        # the unclamped approach: a particle already separating needs (and gets) no normal impulse,
+        # hence no friction impulse either
+        v_new = coulomb_restitution(normal, inelastic, approach, contact)
+        # tangentially the position follows the corrected velocity (a sticking particle does not
+        # creep); normally it stays where the integrator put it, lifted onto the surface if inside.
+        # Putting it at x0 + dt v instead lifts a bouncing particle above where it started the
+        # step while its neighbours moved on, which compresses their springs (energy injection)
         x_new = x0[idx] + dt * v_new
-        depth = collider.signed_distance(x_new)
-        inside = depth < 0.0
-        if inside.any():
-            x_new[inside] -= depth[inside, None] * collider.normals(x_new[inside])
+        target = np.maximum(phi[idx], 0.0)
+        depth = collider.signed_distance(x_new, x0[idx])
+        shift = np.where(np.isfinite(depth), target - depth, 0.0)  # inf: left the bowl over the rim
+        x_new += shift[:, None] * collider.normals(x_new)
         x[idx] = x_new
         v[idx] = v_new
 

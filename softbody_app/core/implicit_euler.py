@@ -107,12 +107,12 @@ class ImplicitEuler:
         return p.matrix
 
     # --- contact active set ----------------------------------------------------------
-    def _distances(self, x):
+    def _distances(self, x, x0):
         """Per particle the smallest signed distance over colliders, and which collider."""
         phi = np.full(len(x), np.inf)
         which = np.full(len(x), -1, dtype=np.int64)
         for c, collider in enumerate(self.model.colliders):
-            d = collider.signed_distance(x)
+            d = collider.signed_distance(x, x0)
             closer = d < phi
             phi[closer] = d[closer]
             which[closer] = c
@@ -169,7 +169,7 @@ class ImplicitEuler:
             self._mode[:] = FREE
             self._friction[:] = 0.0
         self._last_dt = h
-        phi, which = self._distances(xhat)
+        phi, which = self._distances(xhat, x0)
         hit = np.flatnonzero((phi < 0.0) & (self._mode == FREE))
         if hit.size:
             self._add_contacts(hit, which[hit], x0, v0, h)
@@ -246,7 +246,7 @@ class ImplicitEuler:
                 moved = shift_speed > _FRICTION_SPEED_FACTOR * self.newton_tolerance
                 self._friction[s] = new
                 changed |= bool(moved.any())
-        phi, which = self._distances(x)
+        phi, which = self._distances(x, x0)
         new = (self._mode == FREE) & (phi < 0.0)
         if new.any():
             ids = np.flatnonzero(new)
@@ -312,7 +312,7 @@ class ImplicitEuler:
 
         if m.colliders:
             # an active-set round cap can leave a late contact slightly inside: lift it out
-            phi, which = self._distances(x)
+            phi, which = self._distances(x, x0)
             for c, collider in enumerate(m.colliders):
                 inside = np.flatnonzero((phi < 0.0) & (which == c) & (self._mode == FREE))
                 if inside.size:
