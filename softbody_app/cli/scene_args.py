@@ -76,7 +76,13 @@ def add_scene_arguments(parser: argparse.ArgumentParser) -> None:
 
 def scene_from_args(args):
     """The scene named by ``--scene``/``--preset`` with the flags applied; ``SceneError`` if bad."""
-    scene = load_scene(args.scene) if args.scene else load_preset(args.preset or "plane")
+    if args.scene:
+        scene = load_scene(args.scene)
+    else:
+        try:
+            scene = load_preset(args.preset or "plane")
+        except SceneError as exc:
+            raise SceneError(f"--{exc}") from None
     values = {}
     for name, (key, _kind, _text) in SCENE_FLAGS.items():
         value = getattr(args, name, None)
@@ -90,6 +96,10 @@ def scene_from_args(args):
                 values[f"springs.{kind}.{field}"] = value
     if getattr(args, "terrain", None) is not None:
         names = [t.strip() for t in args.terrain.split(",") if t.strip()]
+        bad = [t for t in names if t not in TERRAIN_NAMES] if names != ["none"] else []
+        if bad or not names:
+            raise SceneError(f"--terrain: must be none or a comma list of {', '.join(TERRAIN_NAMES)} "
+                             f"(got {args.terrain!r})")
         values["colliders"] = [] if names == ["none"] else [{"type": t} for t in names]
     try:
         return scene.with_values(values)
