@@ -45,14 +45,20 @@ def world_point(renderer, row, col, height):
 
 
 def plane_shot(at, low_camera=False):
-    """(image, mask of plane pixels, plotter, sim) of the plane preset (n = 4) at time ``at`` s.
+    """(image, mask of plane pixels, plotter, sim) of the plane preset (n = 4) at time ``at`` s
+    (``at="rest"``: the first half second after landing, t >= 2 s, at which every particle is
+    slower than 0.1 m/s).
 
     ``low_camera``: look horizontally at the cube from 0.5 m above the plane (y = -0.5 m), 16 m
     away, so that the plane is a band below the horizon (the middle row); else auto-framing.
     """
     scene = load_preset("plane").with_values({"body.n": 4})
     sim = Simulation.from_scene(scene)
-    sim.step(int(round(at / sim.dt)))
+    if at == "rest":
+        while (sim.time < 2.0 or np.abs(sim.state.v).max() >= 0.1) and sim.time < 15.0:
+            sim.advance(0.5)
+    else:
+        sim.step(int(round(at / sim.dt)))
     camera = None
     if low_camera:
         c = sim.state.x.mean(axis=0)
@@ -79,8 +85,8 @@ def plane_shot(at, low_camera=False):
 
 
 def test_cube_at_rest_is_drawn_on_top_of_the_plane():
-    image, plane, plotter, sim = plane_shot(at=4.0, low_camera=True)
-    assert np.abs(sim.state.v).max() < 0.1            # at rest on the plane (settled by 3.5 s)
+    image, plane, plotter, sim = plane_shot(at="rest", low_camera=True)
+    assert np.abs(sim.state.v).max() < 0.1            # at rest on the plane (about 6 s)
     cube = cube_mask(image)
     assert cube.sum() > 500 and plane.sum() > 2000
     rows = np.nonzero(cube)[0]

@@ -14,6 +14,8 @@ from ..core.errors import SceneError, SimulationDiverged
 from .scene_args import _vector, add_scene_arguments, scene_from_args
 
 COLOR_MODES = ("none", "strain", "speed")
+#: videos up to this many pixels per frame (640x480) are anti-aliased; stills always are
+SMOOTH_VIDEO_PIXELS = 640 * 480
 #: --springs names -> spring types (the template's short name "struct" is accepted)
 SPRING_NAMES = {"struct": "structural", "structural": "structural", "shear": "shear", "bending": "bending"}
 
@@ -71,7 +73,8 @@ def add_parser(subparsers):
     out = parser.add_argument_group("video")
     out.add_argument("--fps", type=_positive_number, default=30.0, help="frames per simulated second (default 30)")
     out.add_argument("--size", dest="frame_size", type=_frame_size, default=(1280, 720), metavar="WxH",
-                     help="frame size in pixels (default 1280x720; even numbers for MP4)")
+                     help="frame size in pixels (default 1280x720; even numbers for MP4); stills and "
+                          "videos up to 640x480 are anti-aliased (MSAA)")
     out.add_argument("--output", metavar="FILE", default=None,
                      help="video file, .mp4 (H.264) or .gif (default out.mp4)")
     out.add_argument("--springs", type=_spring_list, default=frozenset(), metavar="TYPES",
@@ -193,10 +196,13 @@ def run(args) -> int:
     options = DisplayOptions(springs=args.springs, particles=args.particles, color=args.color,
                              show_text=not args.no_text)
     sim = Simulation.from_scene(scene)
-    plotter = make_plotter(args.frame_size)
+    width, height = args.frame_size
+    # MSAA triples a large frame's software-rendering time, and H.264 softens edges anyway:
+    # stills and small videos get it, large videos do not
+    smooth = args.screenshot is not None or width * height <= SMOOTH_VIDEO_PIXELS
+    plotter = make_plotter(args.frame_size, anti_aliasing=smooth)
     view = SceneView(plotter, sim.model, options, camera=scene.camera, info=info_text(sim))
     start = time.perf_counter()
-    width, height = args.frame_size
     try:
         if args.screenshot is not None:
             try:

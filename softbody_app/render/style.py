@@ -22,7 +22,7 @@ COLORMAP = {"strain": "plasma", "speed": "viridis"}
 
 
 def apply_style(plotter) -> None:
-    """Background, lights and anti-aliasing; idempotent, so calling it twice changes nothing."""
+    """Background and lights; idempotent, so calling it twice changes nothing."""
     plotter.set_background(BACKGROUND_BOTTOM, top=BACKGROUND_TOP)
     plotter.remove_all_lights()
     # a warm key light from the upper front right, a cool fill from the left, a rim light from behind
@@ -33,5 +33,12 @@ def apply_style(plotter) -> None:
     plotter.add_light(pv.Light(position=(0.0, 1.0, -1.5), focal_point=(0, 0, 0), intensity=0.25,
                                light_type="camera light"))
     plotter.add_light(pv.Light(light_type="headlight", intensity=0.2))
-    # MSAA: FXAA is not supported by VTK's EGL/OSMesa builds and SSAA costs ~5x a plain frame
+
+
+def apply_anti_aliasing(plotter) -> None:
+    """4x MSAA: FXAA is not supported by VTK's EGL/OSMesa builds and SSAA costs ~5x a plain frame.
+
+    In software OpenGL (llvmpipe) MSAA triples the time of a 1280x720 frame (about 80 -> 250 ms
+    here), so callers decide; on a GPU it is nearly free.
+    """
     plotter.enable_anti_aliasing("msaa", multi_samples=4)

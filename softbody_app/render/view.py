@@ -47,10 +47,15 @@ def info_text(sim) -> str:
     return f"{sim.integrator_name}  dt={sim.dt:g} s  t={sim.time:.3f} s"
 
 
-def make_plotter(size=(1280, 720)) -> pv.Plotter:
-    """An offscreen plotter of ``size`` (width, height) pixels with the product's look."""
+def make_plotter(size=(1280, 720), anti_aliasing: bool = True) -> pv.Plotter:
+    """An offscreen plotter of ``size`` (width, height) pixels with the product's look.
+
+    ``anti_aliasing``: 4x MSAA (smooth edges; about 3x slower per frame in software OpenGL).
+    """
     plotter = pv.Plotter(off_screen=True, window_size=[int(size[0]), int(size[1])])
     style.apply_style(plotter)
+    if anti_aliasing:
+        style.apply_anti_aliasing(plotter)
     return plotter
 
 
@@ -80,7 +85,7 @@ class SceneView:
         self._text = info if info is not None else ""
         self._actors = []          # everything this view added, for remove()
         self._scalar_bar = None
-        style.apply_style(plotter)
+        style.apply_style(plotter)  # background and lights; anti-aliasing is the plotter owner's choice
 
         self._add_colliders()
         x = self._state.x
