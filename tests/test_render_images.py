@@ -18,7 +18,7 @@ from vtkmodules.vtkRenderingCore import vtkWorldPointPicker  # noqa: E402
 from softbody_app.cli.main import main  # noqa: E402
 from softbody_app.core import Simulation, load_preset  # noqa: E402
 from softbody_app.core.scene import Camera  # noqa: E402
-from softbody_app.render import DisplayOptions, SceneView, info_text, make_plotter  # noqa: E402
+from softbody_app.render import DisplayOptions, SceneView, make_plotter  # noqa: E402
 
 
 @pytest.fixture(autouse=True)
@@ -119,12 +119,12 @@ def test_falling_cube_is_drawn_in_the_air():
 def test_first_frame_matches_the_reference(tmp_path):
     still = tmp_path / "first.png"
     assert main(["render", *REFERENCE_ARGS, "--at", "0", "--screenshot", str(still)]) == 0
-    # identical renderers give 0; the cube 0.2 s later (20 cm lower) gives about 75
+    # EGL (no DISPLAY) and GLX on Xvfb both give 0; the cube 0.2 s later (20 cm lower) gives 77
     assert pv.compare_images(str(REFERENCE), str(still)) < 20
     video = tmp_path / "v.mp4"
     assert main(["render", *REFERENCE_ARGS, "--duration", "0.1", "--output", str(video)]) == 0
     first = iio.imread(video, index=0)
-    # H.264 compression alone costs about 45
+    # H.264 compression alone costs about 56 (the cube 0.2 s later costs 77 even without it)
     assert pv.compare_images(str(REFERENCE), first) < 65
 
 
