@@ -121,6 +121,8 @@ BAD = [
     (["--output", "{tmp}/afile/video.mp4"], "--output"),   # parent is a file
     (["--dt", "-1"], "--dt"),
     (["--camera-view-up", "0,0,0"], "--camera-view-up"),
+    (["--color", "strain", "--color-range", "0.1,0.05"], "--color-range"),
+    (["--color-range", "0,0.05"], "--color-range"),              # without a colour mode
 ]
 
 

@@ -118,6 +118,23 @@ def test_set_options_toggles_without_leaking_actors(plotter):
     assert len(plotter.renderer.actors) == empty
 
 
+def test_colour_range_is_fixed_and_can_be_set(plotter):
+    """The scalar range stays put frame after frame (no flicker) unless the options change it."""
+    scene = small("free")
+    sim = Simulation.from_scene(scene)
+    view = SceneView(plotter, sim.model, DisplayOptions(color="strain"))
+    for _ in range(3):
+        sim.step(50)
+        view.update(sim.state)
+        assert tuple(view._surface_actor.mapper.scalar_range) == (0.0, 0.15)
+    view.set_options(DisplayOptions(color="strain", color_range=(0.0, 0.01)))
+    assert tuple(view._surface_actor.mapper.scalar_range) == (0.0, 0.01)
+    view.set_options(DisplayOptions(color="speed"))
+    assert tuple(view._surface_actor.mapper.scalar_range) == view.speed_range
+    with pytest.raises(ValueError, match="color_range"):
+        DisplayOptions(color="speed", color_range=(2.0, 1.0))
+
+
 def test_display_options_reject_unknown_names():
     with pytest.raises(ValueError, match="springs"):
         DisplayOptions(springs=frozenset({"struct"}))

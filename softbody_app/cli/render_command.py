@@ -51,6 +51,17 @@ def _seconds(text):
     return value
 
 
+def _color_range(text):
+    parts = text.split(",")
+    try:
+        low, high = (float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be two numbers LOW,HIGH (got {text!r})") from None
+    if not high > low:
+        raise argparse.ArgumentTypeError(f"must have LOW < HIGH (got {text!r})")
+    return low, high
+
+
 def _spring_list(text):
     names = [t.strip() for t in text.split(",") if t.strip()]
     unknown = [t for t in names if t not in SPRING_NAMES]
@@ -82,6 +93,9 @@ def add_parser(subparsers):
     out.add_argument("--particles", action="store_true", help="draw the particles as points")
     out.add_argument("--color", choices=COLOR_MODES, default="none",
                      help="colour the surface by per-particle strain |l-r|/r or speed |v| (default none)")
+    out.add_argument("--color-range", type=_color_range, default=None, metavar="LOW,HIGH",
+                     help="fixed colour scale of --color (default strain 0,0.15; speed 0 to the "
+                          "free-fall speed from the start)")
     out.add_argument("--no-text", action="store_true", help="hide the integrator/dt/time overlay")
     view = parser.add_argument_group("camera (override the scene's [camera] table)")
     for name, text in (("position", "camera position X,Y,Z, m"), ("focal_point", "point looked at X,Y,Z, m"),
@@ -124,6 +138,8 @@ def _check_writable(flag: str, path: Path, suffixes) -> str | None:
 def _validate(args, scene) -> str | None:
     """The first bad-input message, checked before anything is simulated or drawn."""
     duration = scene.solver.duration
+    if args.color_range is not None and args.color == "none":
+        return "--color-range: only used with --color strain or --color speed"
     if args.screenshot is None:
         if args.at is not None:
             return "--at: only used with --screenshot FILE.png"
@@ -194,7 +210,7 @@ def run(args) -> int:
 
     quiet_vtk()
     options = DisplayOptions(springs=args.springs, particles=args.particles, color=args.color,
-                             show_text=not args.no_text)
+                             show_text=not args.no_text, color_range=args.color_range)
     sim = Simulation.from_scene(scene)
     width, height = args.frame_size
     # MSAA triples a large frame's software-rendering time, and H.264 softens edges anyway:

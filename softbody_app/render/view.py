@@ -31,8 +31,15 @@ class DisplayOptions:
     particles: bool = False              #: particles as points
     color: str = "none"                  #: "none" | "strain" | "speed"
     show_text: bool = True               #: integrator, dt and simulated time overlay
+    #: colour scale (low, high) of ``color``; None: strain 0..0.15, speed 0..the free-fall bound
+    color_range: tuple | None = None
 
     def __post_init__(self):
+        if self.color_range is not None:
+            low, high = (float(v) for v in self.color_range)
+            if not (np.isfinite(low) and np.isfinite(high) and high > low):
+                raise ValueError(f"color_range: must be two numbers LOW < HIGH (got {self.color_range!r})")
+            self.color_range = (low, high)
         self.springs = frozenset(self.springs)
         unknown = sorted(self.springs - set(SPRING_TYPES))
         if unknown:
@@ -168,7 +175,7 @@ class SceneView:
             actor = self.plotter.add_mesh(self.surface, reset_camera=False, name=name, **style.JELLY)
         else:
             title = _COLOR_TITLES[mode]
-            clim = STRAIN_RANGE if mode == "strain" else self.speed_range
+            clim = self.options.color_range or (STRAIN_RANGE if mode == "strain" else self.speed_range)
             material = {k: v for k, v in style.JELLY.items() if k != "color"}
             bar_args = dict(title=title, color=style.TEXT_COLOR, vertical=True, position_x=0.86,
                             position_y=0.15, width=0.06, height=0.7, fmt="%.2g",
@@ -247,7 +254,7 @@ class SceneView:
     def set_options(self, options: DisplayOptions):
         """Show/hide overlays and switch colour mode; the actor set stays the same size."""
         options = dataclasses.replace(options)  # validates, and later edits by the caller don't leak in
-        recolor = options.color != self.options.color
+        recolor = (options.color, options.color_range) != (self.options.color, self.options.color_range)
         self.options = options
         if recolor:
             self._add_surface_actor()
