@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from ..core.errors import SceneError, SimulationDiverged
-from .scene_args import _vector, add_scene_arguments, scene_from_args
+from .scene_args import parse_vector, add_scene_arguments, scene_from_args
 
 COLOR_MODES = ("none", "strain", "speed")
 #: videos up to this many pixels per frame (640x480) are anti-aliased; stills always are
@@ -100,7 +100,7 @@ def add_parser(subparsers):
     view = parser.add_argument_group("camera (override the scene's [camera] table)")
     for name, text in (("position", "camera position X,Y,Z, m"), ("focal_point", "point looked at X,Y,Z, m"),
                        ("view_up", "up direction on screen X,Y,Z")):
-        view.add_argument(f"--camera-{name.replace('_', '-')}", dest=f"camera_{name}", type=_vector,
+        view.add_argument(f"--camera-{name.replace('_', '-')}", dest=f"camera_{name}", type=parse_vector,
                           default=None, metavar="X,Y,Z", help=text)
     out.add_argument("--screenshot", metavar="FILE.png", default=None,
                      help="write one PNG still at time --at instead of a video")

@@ -10,7 +10,8 @@ from ..core.errors import SceneError
 _FLOAT = float
 
 
-def _vector(text):
+def parse_vector(text):
+    """argparse type for X,Y,Z."""
     parts = text.split(",")
     try:
         values = [float(p) for p in parts]
@@ -44,12 +45,12 @@ SCENE_FLAGS = {
     "mass": ("body.mass", _number, "mass per particle, kg"),
     "spring_k": (None, _number, "spring coefficient K of every spring type, N/m"),
     "damper_k": (None, _number, "damper coefficient D of every spring type, N s/m"),
-    "gravity": ("world.gravity", _vector, "gravity X,Y,Z, m/s^2"),
-    "center": ("body.center", _vector, "cube centre X,Y,Z, m"),
+    "gravity": ("world.gravity", parse_vector, "gravity X,Y,Z, m/s^2"),
+    "center": ("body.center", parse_vector, "cube centre X,Y,Z, m"),
     "rotation": ("body.rotation", _number, "initial rotation about the rotation axis, degrees"),
-    "rotation_axis": ("body.rotation_axis", _vector, "rotation axis X,Y,Z"),
-    "velocity": ("body.velocity", _vector, "initial velocity X,Y,Z, m/s"),
-    "angular_velocity": ("body.angular_velocity", _vector, "initial angular velocity X,Y,Z, rad/s"),
+    "rotation_axis": ("body.rotation_axis", parse_vector, "rotation axis X,Y,Z"),
+    "velocity": ("body.velocity", parse_vector, "initial velocity X,Y,Z, m/s"),
+    "angular_velocity": ("body.angular_velocity", parse_vector, "initial angular velocity X,Y,Z, rad/s"),
     "restitution": ("contact.restitution", _number, "coefficient of restitution in [0, 1]"),
     "friction": ("contact.friction", _number, "Coulomb friction coefficient (>= 0)"),
     "newton_tolerance": ("solver.newton_tolerance", _number, "implicit: Newton stop, m/s"),
@@ -66,12 +67,14 @@ def add_scene_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--terrain", metavar="NAMES",
                        help=f"replace the colliders: none or a comma list of {', '.join(TERRAIN_NAMES)}")
     for name, (_key, kind, text) in SCENE_FLAGS.items():
-        flag = "--" + name.replace("_", "-")
+        flags = ["--" + name.replace("_", "-")]
+        if name == "size":
+            flags.append("--cube-size")  # render's --size is the frame size
         if kind is None:
-            group.add_argument(flag, action="store_true", default=None, help=text)
+            group.add_argument(*flags, action="store_true", default=None, help=text)
         else:
-            group.add_argument(flag, type=kind, default=None, help=text,
-                               metavar=name.split("_")[-1].upper() if kind is not _vector else "X,Y,Z")
+            group.add_argument(*flags, dest=name, type=kind, default=None, help=text,
+                               metavar=name.split("_")[-1].upper() if kind is not parse_vector else "X,Y,Z")
 
 
 def scene_from_args(args):
