@@ -13,7 +13,7 @@ def _gui_unavailable_reason():
     """Why GUI tests cannot run here, or None if they can."""
     if _gui_sys.platform.startswith("linux") and not (
             _gui_os.environ.get("DISPLAY") or _gui_os.environ.get("WAYLAND_DISPLAY")):
-        return "no display: install Xvfb (pytest-xvfb starts it; see DEVELOPERS.md)"
+        return "no display: install Xvfb (pytest-xvfb starts it; see README.md, Development)"
     try:
         import PySide6  # noqa: F401
         import pytestqt  # noqa: F401
@@ -34,7 +34,7 @@ def _gui_require_display(config, items):
     if required_by:
         raise _gui_pytest.UsageError(
             f"{required_by[0]} is set and {len(gui_items)} GUI tests would skip ({reason}); "
-            "install Xvfb and the xcb libraries listed in DEVELOPERS.md")
+            "install Xvfb and the xcb libraries listed in README.md (Development)")
     for item in gui_items:
         item.add_marker(_gui_pytest.mark.skip(reason=reason))
 

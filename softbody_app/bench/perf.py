@@ -175,7 +175,7 @@ def run_perf(quick: bool = False) -> dict:
     from .machine import machine_info
 
     try:  # one core; our kernels are single-threaded, so no thread pools to limit
-        cpu = sorted(os.sched_getaffinity(0))[-1]
+        cpu = sorted(os.sched_getaffinity(0))[0]  # the bench pins to the last one
         os.sched_setaffinity(0, {cpu})
         pinning = f"pinned to CPU {cpu}"
     except (AttributeError, OSError):
