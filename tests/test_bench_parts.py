@@ -71,3 +71,18 @@ def test_bad_flags_exit_2_with_one_line(argv, flag, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("softbody bench: " + flag) and "\n" not in err
+
+
+def test_first_contact_time_matches_a_simulated_drop():
+    from softbody_app.bench.stability import first_contact_time
+    from softbody_app.core import Simulation
+
+    model = build_model(load_preset("plane").with_values({"body.n": 3}))
+    predicted = first_contact_time(model)
+    sim = Simulation(model, "rk4", 0.001)
+    plane = model.colliders[0]
+    while plane.signed_distance(sim.state.x).min() > model.contact.tolerance and sim.time < 3.0:
+        sim.step(1)
+    # a body at rest in its lattice falls rigidly: the gap closes as g t^2 / 2
+    assert 1.0 < predicted < 3.0
+    assert sim.time == pytest.approx(predicted, abs=0.002)

@@ -51,6 +51,8 @@ class Progress:
             self.show(label)
 
     def close(self):
+        self.done = self.total
+        self.show("done")
         if self.enabled and self.tty:
             self.stream.write("\n")
             self.stream.flush()

@@ -83,6 +83,16 @@ def stability_preset_table(rows) -> list[str]:
     return out
 
 
+#: s: a failure this close to the first contact (before, or after up to the later bound)
+#: counts as set by the impact rather than by the free body's fastest mode
+IMPACT_WINDOW = (-0.05, 0.25)
+
+
+def at_impact(r) -> bool:
+    t, tc = r.get("failure_time", float("nan")), r.get("first_contact_time", float("inf"))
+    return bool(np.isfinite(t) and np.isfinite(tc) and IMPACT_WINDOW[0] <= t - tc <= IMPACT_WINDOW[1])
+
+
 def hard_case_table(rows) -> list[str]:
     names = list(dict.fromkeys(r["integrator"] for r in rows))
     out = ["| K (N/m) | D (N s/m) | fastest mode λ (1/s) | " +
@@ -95,7 +105,8 @@ def hard_case_table(rows) -> list[str]:
         for n in names:
             r = next(x for x in rows if x["stiffness"] == k and x["damping"] == d and x["integrator"] == n)
             lam = complex(r["eigenvalue_re"], r["eigenvalue_im"])
-            cells.append(f"{r['bound']}{fmt(r['measured'], 2)} / {fmt(r['predicted'], 2)}")
+            mark = "*" if at_impact(r) else ""
+            cells.append(f"{r['bound']}{fmt(r['measured'], 2)}{mark} / {fmt(r['predicted'], 2)}")
         lam_text = f"{lam.real:.4g} {'+' if lam.imag >= 0 else '-'} {abs(lam.imag):.4g}i"
         out.append(f"| {k:g} | {d:g} | {lam_text} | " + " | ".join(cells) + " |")
     return out
@@ -182,6 +193,13 @@ def write_report(out_dir: Path, results: dict, config, machine: dict, command: s
         lines += ["", f"### Hard cases: plane preset, n = {config.hard_n} (a smaller body, for speed)", "",
                   "![stability heat map](stability_heatmap.png)", ""]
         lines += hard_case_table(st["hard"])
+        impact = [r for r in st["hard"] if at_impact(r)]
+        tc = st["hard"][0].get("first_contact_time", float("nan")) if st["hard"] else float("nan")
+        lines += ["", f"\\* the first unstable dt failed at the first impact (the cube reaches the "
+                  f"plane at t = {fmt(tc)} s in free fall): {len(impact)} of "
+                  f"{sum(1 for r in st['hard'] if r['failure'])} failures. There the end-of-step "
+                  "contact response with stiff springs, not the free body's fastest mode, sets the "
+                  "limit, which is why measured limits can fall far below the predicted ones."]
         if st.get("implicit_ok") is not None:
             lines += ["", f"Implicit Euler stable at every dt tried: **{'yes' if st['implicit_ok'] else 'no'}**."]
         lines.append("")

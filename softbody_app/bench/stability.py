@@ -8,6 +8,7 @@ inside the total), and no particle penetrates a collider deeper than the contact
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -17,6 +18,24 @@ from .timing import implicit_options
 CHECKS_PER_RUN = 200  #: energy and penetration are checked this many times per run
 
 
+class Failure(NamedTuple):
+    """Why and when (s) a run counted as unstable."""
+    reason: str
+    time: float
+
+    def __str__(self):
+        return f"{self.reason} at t = {self.time:.3f} s"
+
+
+def first_contact_time(model) -> float:
+    """s: when the lowest particle reaches a collider in free fall from rest (inf if never)."""
+    g = float(np.linalg.norm(model.gravity))
+    if not model.colliders or g == 0 or np.abs(model.initial_velocities).max() > 0:
+        return float("inf")
+    gap = min(float(np.min(c.signed_distance(model.rest_positions))) for c in model.colliders)
+    return math.sqrt(2 * max(gap, 0.0) / g)
+
+
 def energy_scale(model, state) -> float:
     """J: the larger of |E_total|, kinetic + spring, and M |g| times the edge length."""
     e = energies(model, state)
@@ -24,8 +43,8 @@ def energy_scale(model, state) -> float:
     return max(abs(e["total"]), e["kinetic"] + e["spring"], weight, 1.0)
 
 
-def check_run(model, integrator, dt, duration, options, energy_tolerance) -> str:
-    """'' if the run is stable, else why not."""
+def check_run(model, integrator, dt, duration, options, energy_tolerance) -> Failure | None:
+    """None if the run is stable, else why not and when."""
     sim = Simulation(model, integrator, dt, **options)
     steps = int(round(duration / dt))
     e0 = sim.energies()["total"]
@@ -39,13 +58,13 @@ def check_run(model, integrator, dt, duration, options, energy_tolerance) -> str
             done += k
             total = sim.energies()["total"]
             if not total <= allowed:
-                return f"energy rose by {total - e0:.3g} J at t = {sim.time:.3f} s"
+                return Failure(f"energy rose by {total - e0:.3g} J", sim.time)
             depth = sim.max_penetration()
             if depth > model.contact.tolerance:
-                return f"penetration {depth:.3g} m at t = {sim.time:.3f} s"
+                return Failure(f"penetration {depth:.3g} m", sim.time)
     except SimulationDiverged as exc:
-        return f"diverged at t = {exc.time:.3f} s"
-    return ""
+        return Failure("diverged", exc.time)
+    return None
 
 
 def bisect_stable_dt(model, integrator, predicted, duration, options, config, progress=None,
@@ -69,7 +88,7 @@ def bisect_stable_dt(model, integrator, predicted, duration, options, config, pr
     start = min(max(predicted, dt_min), 0.1)
     why = stable(start)
     if not why:
-        lo, hi, reason = start, None, ""
+        lo, hi, reason = start, None, None
         while lo * 2 <= 0.1:
             trial = lo * 2
             why = stable(trial)
@@ -79,7 +98,7 @@ def bisect_stable_dt(model, integrator, predicted, duration, options, config, pr
             lo = trial
         if hi is None:
             return {"measured": lo, "bound": ">=", "unstable_at": float("nan"), "runs": runs,
-                    "failure": ""}
+                    "failure": "", "failure_time": float("nan")}
     else:
         hi, reason, lo = start, why, None
         trial = start
@@ -91,7 +110,8 @@ def bisect_stable_dt(model, integrator, predicted, duration, options, config, pr
                 break
             hi, reason = trial, why
         if lo is None:
-            return {"measured": hi, "bound": "<", "unstable_at": hi, "runs": runs, "failure": reason}
+            return {"measured": hi, "bound": "<", "unstable_at": hi, "runs": runs,
+                    "failure": str(reason), "failure_time": reason.time}
     while hi / lo > 1 + config.stab_precision:
         mid = math.sqrt(lo * hi)
         why = stable(mid)
@@ -99,7 +119,8 @@ def bisect_stable_dt(model, integrator, predicted, duration, options, config, pr
             hi, reason = mid, why
         else:
             lo = mid
-    return {"measured": lo, "bound": "", "unstable_at": hi, "runs": runs, "failure": reason}
+    return {"measured": lo, "bound": "", "unstable_at": hi, "runs": runs, "failure": str(reason),
+            "failure_time": reason.time}
 
 
 def implicit_ladder(model, integrator, duration, options, config, progress=None, label="") -> dict:
@@ -113,8 +134,10 @@ def implicit_ladder(model, integrator, duration, options, config, progress=None,
     all_ok = len(stable) == len(results)
     unstable = [dt for dt, why in results.items() if why]
     return {"measured": max(stable) if stable else float("nan"), "bound": ">=" if all_ok else "",
-            "unstable_at": min(unstable) if unstable else float("nan"), "runs": len(results), "failure": "; ".join(f"{dt:g}: {w}" for dt, w in results.items() if w),
-            "ladder": results}
+            "unstable_at": min(unstable) if unstable else float("nan"), "runs": len(results),
+            "failure": "; ".join(f"{dt:g}: {w}" for dt, w in results.items() if w),
+            "failure_time": results[min(unstable)].time if unstable else float("nan"),
+            "ladder": {dt: str(w) if w else "" for dt, w in results.items()}}
 
 
 def measure(scene, integrator, config, progress=None, label="") -> dict:
@@ -129,7 +152,8 @@ def measure(scene, integrator, config, progress=None, label="") -> dict:
         out = bisect_stable_dt(model, integrator, predicted, config.stab_duration, options, config,
                                progress, label)
     out.update({"integrator": integrator, "predicted": predicted,
-                "eigenvalue_re": lam.real, "eigenvalue_im": lam.imag})
+                "eigenvalue_re": lam.real, "eigenvalue_im": lam.imag,
+                "first_contact_time": first_contact_time(model)})
     if np.isfinite(predicted) and out["measured"] == out["measured"]:
         out["ratio"] = out["measured"] / predicted
     else:
