@@ -32,55 +32,51 @@ class Accelerations:
         return self.force * self.inv_mass + m.gravity
 
 
-class ExplicitEuler:
+class _ExplicitMethod:
+    """Shared by the explicit methods: the force buffers and the contact at the step end."""
+
+    name = ""
+    order = 0
+
+    def __init__(self, model):
+        self.model = model
+        self.accel = Accelerations(model)
+
+    def _finish(self, state: State, x, v, dt: float) -> State:
+        resolve_contacts(self.model, state.x, x, v, dt)
+        return State(x, v, state.t + dt)
+
+
+class ExplicitEuler(_ExplicitMethod):
     """x1 = x0 + h v0, v1 = v0 + h a(x0, v0).  Order 1."""
 
     name = "explicit-euler"
     order = 1
 
-    def __init__(self, model):
-        self.model = model
-        self.accel = Accelerations(model)
-
     def step(self, state: State, dt: float) -> State:
         a = self.accel(state.x, state.v)
-        x = state.x + dt * state.v
-        v = state.v + dt * a
-        resolve_contacts(self.model, state.x, x, v, dt)
-        return State(x, v, state.t + dt)
+        return self._finish(state, state.x + dt * state.v, state.v + dt * a, dt)
 
 
-class Midpoint:
+class Midpoint(_ExplicitMethod):
     """Explicit midpoint: evaluate the slope at the half step.  Order 2."""
 
     name = "midpoint"
     order = 2
 
-    def __init__(self, model):
-        self.model = model
-        self.accel = Accelerations(model)
-
     def step(self, state: State, dt: float) -> State:
         half = 0.5 * dt
         a0 = self.accel(state.x, state.v)
-        xm = state.x + half * state.v
         vm = state.v + half * a0
-        am = self.accel(xm, vm)
-        x = state.x + dt * vm
-        v = state.v + dt * am
-        resolve_contacts(self.model, state.x, x, v, dt)
-        return State(x, v, state.t + dt)
+        am = self.accel(state.x + half * state.v, vm)
+        return self._finish(state, state.x + dt * vm, state.v + dt * am, dt)
 
 
-class RK4:
+class RK4(_ExplicitMethod):
     """Classical fourth-order Runge-Kutta.  Order 4."""
 
     name = "rk4"
     order = 4
-
-    def __init__(self, model):
-        self.model = model
-        self.accel = Accelerations(model)
 
     def step(self, state: State, dt: float) -> State:
         h = dt
@@ -94,5 +90,4 @@ class RK4:
         k4v = self.accel(x0 + h * k3x, k4x)
         x = x0 + (h / 6.0) * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
         v = v0 + (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
-        resolve_contacts(self.model, x0, x, v, dt)
-        return State(x, v, state.t + dt)
+        return self._finish(state, x, v, dt)

@@ -78,6 +78,8 @@ class ImplicitEuler:
         self._last_dt = None
         self._last_output = None
         self._stuck_again = np.zeros(n, dtype=np.bool_)
+        self._inv_mass = 1.0 / model.mass
+        self._inv_mass_max = float(self._inv_mass.max())
         self.counters = {"newton_iterations": 0, "cg_iterations": 0, "line_search_backtracks": 0,
                          "contact_rounds": 0}
         self.last_step = {}
@@ -361,7 +363,9 @@ class ImplicitEuler:
 
     def _residual_speed(self, grad, h) -> float:
         """Largest unbalanced momentum per mass (m/s) over the unconstrained directions."""
-        r = grad / self.model.mass[:, None]
+        if not self._mode.any():
+            return float(np.max(np.abs(grad), initial=0.0)) * self._inv_mass_max / h
+        r = grad * self._inv_mass[:, None]
         sliding = self._mode == SLIDE
         r[sliding] -= np.einsum("ij,ij->i", r[sliding], self._normal[sliding])[:, None] * self._normal[sliding]
         r[self._mode == STICK] = 0.0

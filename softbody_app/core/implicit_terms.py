@@ -19,23 +19,17 @@ curvature and the clamped one otherwise (see ``implicit_euler``).
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
+
+from .spring_forces import spring_vector
 
 
 @njit(cache=True, nogil=True)
 def spring_directions(x, ends, out):
     """Unit vectors (S, 3) from end b to end a (zero for coincident ends)."""
     for s in range(ends.shape[0]):
-        a = ends[s, 0]
-        b = ends[s, 1]
-        dx = x[a, 0] - x[b, 0]
-        dy = x[a, 1] - x[b, 1]
-        dz = x[a, 2] - x[b, 2]
-        length = math.sqrt(dx * dx + dy * dy + dz * dz)
-        inv = 1.0 / length if length > 0.0 else 0.0
+        dx, dy, dz, _length, inv = spring_vector(x, ends[s, 0], ends[s, 1])
         out[s, 0] = dx * inv
         out[s, 1] = dy * inv
         out[s, 2] = dz * inv
@@ -54,11 +48,7 @@ def potential_and_gradient(x, x0, xhat, mass, ends, rest_length, stiffness, damp
     for s in range(ends.shape[0]):
         a = ends[s, 0]
         b = ends[s, 1]
-        dx = x[a, 0] - x[b, 0]
-        dy = x[a, 1] - x[b, 1]
-        dz = x[a, 2] - x[b, 2]
-        length = math.sqrt(dx * dx + dy * dy + dz * dz)
-        inv = 1.0 / length if length > 0.0 else 0.0
+        dx, dy, dz, length, inv = spring_vector(x, a, b)
         stretch = length - rest_length[s]
         energy += 0.5 * h2 * stiffness[s] * stretch * stretch
         ks = h2 * stiffness[s] * stretch * inv
@@ -91,10 +81,7 @@ def potential(x, x0, xhat, mass, ends, rest_length, stiffness, damping, u0, h):
     for s in range(ends.shape[0]):
         a = ends[s, 0]
         b = ends[s, 1]
-        dx = x[a, 0] - x[b, 0]
-        dy = x[a, 1] - x[b, 1]
-        dz = x[a, 2] - x[b, 2]
-        stretch = math.sqrt(dx * dx + dy * dy + dz * dz) - rest_length[s]
+        stretch = spring_vector(x, a, b)[3] - rest_length[s]
         closing = ((x[a, 0] - x0[a, 0] - x[b, 0] + x0[b, 0]) * u0[s, 0]
                    + (x[a, 1] - x0[a, 1] - x[b, 1] + x0[b, 1]) * u0[s, 1]
                    + (x[a, 2] - x0[a, 2] - x[b, 2] + x0[b, 2]) * u0[s, 2])
@@ -118,34 +105,53 @@ def assemble_hessian(x, mass, ends, rest_length, stiffness, damping, u0, h, clam
             for q in range(3):
                 data[k, p, q] = mass[i] if p == q else 0.0
     h2 = h * h
-    block = np.empty((3, 3))
     for s in range(ends.shape[0]):
         a = ends[s, 0]
         b = ends[s, 1]
-        d0 = x[a, 0] - x[b, 0]
-        d1 = x[a, 1] - x[b, 1]
-        d2 = x[a, 2] - x[b, 2]
-        length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        inv = 1.0 / length if length > 0.0 else 0.0
-        u = (d0 * inv, d1 * inv, d2 * inv)
+        d0, d1, d2, length, inv = spring_vector(x, a, b)
+        u0x, u0y, u0z = d0 * inv, d1 * inv, d2 * inv
         transverse = 1.0 - rest_length[s] * inv if length > 0.0 else 0.0
         if clamp and transverse < 0.0:
             transverse = 0.0
         ks = h2 * stiffness[s]
         kd = h * damping[s]
-        for p in range(3):
-            for q in range(3):
-                eye = 1.0 if p == q else 0.0
-                block[p, q] = (ks * (u[p] * u[q] + transverse * (eye - u[p] * u[q]))
-                               + kd * u0[s, p] * u0[s, q])
-        da = diag_slot[a]
-        db = diag_slot[b]
-        sab = ab_slot[s]
-        sba = ba_slot[s]
-        for p in range(3):
-            for q in range(3):
-                v = block[p, q]
-                data[da, p, q] += v
-                data[db, p, q] += v
-                data[sab, p, q] = -v
-                data[sba, p, q] = -v
+        # H_s = ks [u u^T + t (I - u u^T)] + kd w w^T = along u u^T + across I + kd w w^T
+        along = ks * (1.0 - transverse)
+        across = ks * transverse
+        wx, wy, wz = u0[s, 0], u0[s, 1], u0[s, 2]
+        h00 = along * u0x * u0x + kd * wx * wx + across
+        h11 = along * u0y * u0y + kd * wy * wy + across
+        h22 = along * u0z * u0z + kd * wz * wz + across
+        h01 = along * u0x * u0y + kd * wx * wy
+        h02 = along * u0x * u0z + kd * wx * wz
+        h12 = along * u0y * u0z + kd * wy * wz
+        _add_block(data, diag_slot[a], h00, h01, h02, h11, h12, h22)
+        _add_block(data, diag_slot[b], h00, h01, h02, h11, h12, h22)
+        _set_block(data, ab_slot[s], -h00, -h01, -h02, -h11, -h12, -h22)
+        _set_block(data, ba_slot[s], -h00, -h01, -h02, -h11, -h12, -h22)
+
+
+@njit(inline="always")
+def _add_block(data, k, h00, h01, h02, h11, h12, h22):
+    data[k, 0, 0] += h00
+    data[k, 0, 1] += h01
+    data[k, 0, 2] += h02
+    data[k, 1, 0] += h01
+    data[k, 1, 1] += h11
+    data[k, 1, 2] += h12
+    data[k, 2, 0] += h02
+    data[k, 2, 1] += h12
+    data[k, 2, 2] += h22
+
+
+@njit(inline="always")
+def _set_block(data, k, h00, h01, h02, h11, h12, h22):
+    data[k, 0, 0] = h00
+    data[k, 0, 1] = h01
+    data[k, 0, 2] = h02
+    data[k, 1, 0] = h01
+    data[k, 1, 1] = h11
+    data[k, 1, 2] = h12
+    data[k, 2, 0] = h02
+    data[k, 2, 1] = h12
+    data[k, 2, 2] = h22

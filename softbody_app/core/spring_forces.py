@@ -17,17 +17,24 @@ import numpy as np
 from numba import njit
 
 
+@njit(inline="always")
+def spring_vector(x, a, b):
+    """d = x_a - x_b, its length l and 1/l (0 for coincident ends: no direction, no NaN)."""
+    dx = x[a, 0] - x[b, 0]
+    dy = x[a, 1] - x[b, 1]
+    dz = x[a, 2] - x[b, 2]
+    length = math.sqrt(dx * dx + dy * dy + dz * dz)
+    inv = 1.0 / length if length > 0.0 else 0.0
+    return dx, dy, dz, length, inv
+
+
 @njit(cache=True, nogil=True)
 def add_spring_forces(x, v, ends, rest_length, stiffness, damping, force):
     """Add every spring's and damper's force (N) to ``force`` (N, 3) in place."""
     for s in range(ends.shape[0]):
         a = ends[s, 0]
         b = ends[s, 1]
-        dx = x[a, 0] - x[b, 0]
-        dy = x[a, 1] - x[b, 1]
-        dz = x[a, 2] - x[b, 2]
-        length = math.sqrt(dx * dx + dy * dy + dz * dz)
-        inv = 1.0 / length if length > 0.0 else 0.0
+        dx, dy, dz, length, inv = spring_vector(x, a, b)
         ux = dx * inv
         uy = dy * inv
         uz = dz * inv
@@ -49,12 +56,8 @@ def spring_energy(x, ends, rest_length, stiffness):
     """Spring potential energy (J): sum of K (l - r)^2 / 2."""
     total = 0.0
     for s in range(ends.shape[0]):
-        a = ends[s, 0]
-        b = ends[s, 1]
-        dx = x[a, 0] - x[b, 0]
-        dy = x[a, 1] - x[b, 1]
-        dz = x[a, 2] - x[b, 2]
-        stretch = math.sqrt(dx * dx + dy * dy + dz * dz) - rest_length[s]
+        length = spring_vector(x, ends[s, 0], ends[s, 1])[3]
+        stretch = length - rest_length[s]
         total += 0.5 * stiffness[s] * stretch * stretch
     return total
 
