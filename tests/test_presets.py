@@ -64,8 +64,10 @@ def check_tilted_plane(sim, scene):
     height = (com[0] + com[1]) / math.sqrt(2)                           # above the plane y = -x
     assert 0.3 * scene.body.size < height < 0.9 * scene.body.size       # on the slope, not in the air
     # nothing pushes it sideways; the explicit methods keep the mirror symmetry to rounding,
-    # implicit Euler's stick/slip decisions on inexact (1e-4 m/s) solves amplify it a little
-    drift = 0.01 * scene.body.size if sim.integrator_name == "implicit-euler" else 1e-6
+    # implicit Euler's stick/slip decisions on inexact (1e-4 m/s) iterative solves amplify
+    # rounding through the tumble: allow 1 % of the distance it travelled
+    travelled = float(np.linalg.norm(com - start))
+    drift = 0.01 * travelled if sim.integrator_name == "implicit-euler" else 1e-6
     assert abs(com[2]) < drift
 
 
