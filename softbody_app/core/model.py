@@ -110,6 +110,10 @@ def build_model(scene: Scene) -> Model:
     if ends:
         ends = np.concatenate(ends)
         kinds, stiffness, damping = map(np.concatenate, (kinds, stiffness, damping))
+        # springs in order of their ends, so that the per-spring kernels sweep memory once
+        # (gathers of x, scatters of forces and Hessian blocks) instead of once per direction
+        order = np.lexsort((ends[:, 1], ends[:, 0]))
+        ends, kinds, stiffness, damping = ends[order], kinds[order], stiffness[order], damping[order]
     else:
         ends = np.zeros((0, 2), dtype=np.int64)
         kinds = np.zeros(0, dtype=np.int8)
