@@ -69,6 +69,7 @@ class ImplicitEuler:
         n, s = model.num_particles, model.num_springs
         self._u0 = np.zeros((s, 3))
         self._grad = np.zeros((n, 3))
+        self._trial_grad = np.zeros((n, 3))
         self._direction = np.zeros((n, 3))
         self._mode = np.zeros(n, dtype=np.int8)
         self._normal = np.zeros((n, 3))
@@ -289,19 +290,30 @@ class ImplicitEuler:
                 alpha = 1.0
                 accepted = False
                 if slope < 0.0:
+                    # the full step is almost always taken: evaluate it with its gradient,
+                    # so that the accepted point needs no second pass
+                    trial = x + direction
+                    trial_energy = self._objective(trial, x0, xhat, h, self._trial_grad)
                     for _ in range(_MAX_BACKTRACKS):
-                        trial = x + alpha * direction
-                        if self._objective_value(trial, x0, xhat, h) <= energy + _ARMIJO * alpha * slope:
+                        if trial_energy <= energy + _ARMIJO * alpha * slope:
                             accepted = True
                             break
                         alpha *= 0.5
                         backtracks += 1
+                        trial = x + alpha * direction
+                        trial_energy = self._objective_value(trial, x0, xhat, h)
                 step_size = alpha * float(np.max(np.abs(direction), initial=0.0)) / h
                 if accepted:
                     x = trial
-                    if self._curved_sliding():
-                        self._project(x)  # back onto the curved surface the step left tangentially
-                    energy = self._objective(x, x0, xhat, h, grad)
+                    if alpha == 1.0 and not self._curved_sliding():
+                        energy = trial_energy
+                        # swap the buffers (the step keeps using the local name ``grad``)
+                        self._grad, self._trial_grad = self._trial_grad, self._grad
+                        grad = self._grad
+                    else:
+                        if self._curved_sliding():
+                            self._project(x)  # back onto the curved surface the step left tangentially
+                        energy = self._objective(x, x0, xhat, h, grad)
                 converged = (step_size < self.newton_tolerance
                              or self._residual_speed(grad, h) < self.newton_tolerance)
                 if not accepted or converged or self.linearized:
