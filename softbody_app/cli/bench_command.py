@@ -5,7 +5,7 @@ import shlex
 import sys
 from pathlib import Path
 
-SECTION_NAMES = ("work-precision", "stability", "scaling")
+SECTION_NAMES = ("work-precision", "stability", "scaling", "perf")
 
 
 def add_parser(subparsers):
@@ -49,12 +49,25 @@ def run(args) -> int:
     from ..bench.config import FULL, QUICK
     from ..bench.runner import run_bench
 
-    config = (QUICK if args.quick else FULL).only(sections)
-    command = "softbody bench " + " ".join(shlex.quote(a) for a in _argv_of(args))
-    results = run_bench(config, out, cache_dir=args.cache, show_progress=not args.no_progress,
-                        command=command.strip())
-    print(f"wrote {results['report']} and its plots and CSVs into {out}/ "
-          f"({results['wall_seconds'] / 60:.1f} min)")
+    bench_sections = [s for s in sections if s != "perf"]
+    if bench_sections:
+        config = (QUICK if args.quick else FULL).only(bench_sections)
+        command = "softbody bench " + " ".join(shlex.quote(a) for a in _argv_of(args))
+        results = run_bench(config, out, cache_dir=args.cache, show_progress=not args.no_progress,
+                            command=command.strip())
+        print(f"wrote {results['report']} and its plots and CSVs into {out}/ "
+              f"({results['wall_seconds'] / 60:.1f} min)")
+    if "perf" in sections:
+        from ..bench.perf import format_perf, run_perf
+
+        out.mkdir(parents=True, exist_ok=True)
+        if not args.no_progress:
+            print("softbody bench: timing every integrator on the default scene (perf) ...",
+                  file=sys.stderr)
+        text = format_perf(run_perf(quick=args.quick))
+        (out / "perf.md").write_text(text)
+        print(text)
+        print(f"wrote {out / 'perf.md'}")
     return 0
 
 
