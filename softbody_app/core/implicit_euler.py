@@ -41,8 +41,8 @@ _MAX_BACKTRACKS = 30
 _MAX_CONTACT_ROUNDS = 4    # active-set revisions per step
 _MAX_CG_ITERATIONS = 1000
 _STICK_SPEED = 1e-3        # m/s: a new contact slower than this tangentially starts sticking
-_FRICTION_SPEED_FACTOR = 10.0  # re-solve when a lagged friction change moves a particle
-                               # by more than this times newton_tolerance (m/s)
+_FRICTION_SHIFT_SPEED = 1e-3  # m/s: re-solve when a lagged friction change would move a
+                              # particle faster than this
 
 
 class ImplicitEuler:
@@ -246,7 +246,7 @@ class ImplicitEuler:
                 old = self._friction[s]
                 # a change dL of the friction term shifts the particle by about dL / m
                 shift_speed = np.linalg.norm(new - old, axis=1) / (m.mass[s] * h)
-                moved = shift_speed > _FRICTION_SPEED_FACTOR * self.newton_tolerance
+                moved = shift_speed > _FRICTION_SHIFT_SPEED
                 self._friction[s] = new
                 changed |= bool(moved.any())
         phi, which = self._distances(x, x0)
