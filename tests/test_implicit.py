@@ -268,3 +268,49 @@ def test_coulomb_friction_sticks_when_mu_is_large():
     moved = np.linalg.norm(sim.state.x[layer] - start, axis=1).max()
     assert layer.sum() == 16
     assert moved < 0.01
+
+
+def test_contact_impulses_stay_inside_the_coulomb_cone():
+    """Without dampers, backward Euler's contact impulse is J = m (v1 - v0) - h (f(x1) + m g):
+    on the 45-degree plane its tangential part never exceeds mu times its normal part, up to
+    the lag of the friction (re-solved until it would change a velocity by < 1 mm/s)."""
+    mu = 0.3
+    scene = load_preset("tilted-plane").with_values({
+        "body.n": 4, "body.center": [-5.0, 10.5, 0.0], "body.rotation": 20.0, **_springs(2000.0, 0.0),
+        "contact.restitution": 0.0, "contact.friction": mu,
+        "solver.integrator": "implicit-euler", "solver.dt": 1 / 60, "solver.newton_tolerance": 1e-6})
+    sim = Simulation.from_scene(scene)
+    model = sim.model
+    normal = np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0)
+    h = sim.dt
+    m = model.mass[:, None]
+    worst = 0.0
+    excess = 0.0
+    touched = 0
+    for _ in range(150):
+        v0 = sim.state.v.copy()
+        new = sim.step()
+        impulse = m * (new.v - v0) - h * (internal_forces(model, new.x, new.v) + m * model.gravity)
+        jn = impulse @ normal
+        jt = np.linalg.norm(impulse - jn[:, None] * normal, axis=1)
+        pressing = jn > 1e-3 * h * 9.8  # above a thousandth of a particle's weight impulse
+        touched += int(pressing.sum())
+        if pressing.any():
+            worst = max(worst, float(np.max(jt[pressing] / (mu * jn[pressing]))))
+            # beyond the cone by more than 0.1 % of it plus 1 mm/s of a particle's velocity?
+            allowed = 1e-3 * mu * jn[pressing] + model.mass[pressing] * 1e-3
+            excess = max(excess, float(np.max(jt[pressing] - mu * jn[pressing] - allowed)))
+    assert touched > 100                      # the cube really landed and slid
+    assert excess <= 0.0
+    assert worst <= 1.05
+
+
+@pytest.mark.parametrize("tolerance", [1e-4, 1e-3])
+def test_sliding_down_the_slope_does_not_depend_on_the_newton_tolerance(tolerance):
+    """mu = 0.3 < tan 45: the cube must slide down, whatever the (sensible) Newton tolerance."""
+    scene = load_preset("tilted-plane").with_values({
+        "solver.integrator": "implicit-euler", "solver.dt": 1 / 60, "solver.newton_tolerance": tolerance})
+    sim = Simulation.from_scene(scene)
+    sim.advance(3.0)
+    com = sim.state.x.mean(axis=0)
+    assert com[0] > 10.0 and com[1] < -6.0     # explicit Euler at 1 ms: (11.9, -8.0)

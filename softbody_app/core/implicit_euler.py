@@ -20,7 +20,9 @@ The active set starts from the free-flight prediction x0 + h v0 + h^2 g and is
 revised after each converged solve: particles that still end inside are added,
 those whose contact force pulls (Lagrange multiplier n . dE/dx_i < 0) are released,
 sticking ones whose friction force would leave the Coulomb cone start sliding, and
-sliding ones that reverse stick.  The multiplier is h times the contact impulse.
+sliding ones that reverse stick; after the last revision any sticking contact still
+outside the cone slides at its edge for one final solve, so no tangential impulse
+exceeds mu times the normal one.  The multiplier is h times the contact impulse.
 After the solve, restitution sets the normal velocity of fast impacts to
 ``-e v_approach``, with the particle's own free-flight approach velocity; it changes no
 position, so it cannot load a spring.
@@ -78,7 +80,6 @@ class ImplicitEuler:
         self._collider = np.full(n, -1, dtype=np.int64)
         self._last_dt = None
         self._last_output = None
-        self._stuck_again = np.zeros(n, dtype=np.bool_)
         self._inv_mass = 1.0 / model.mass
         self._inv_mass_max = float(self._inv_mass.max())
         self.counters = {"newton_iterations": 0, "cg_iterations": 0, "line_search_backtracks": 0,
@@ -143,6 +144,42 @@ class ImplicitEuler:
             direction = tangential / np.maximum(speed, 1e-300)[:, None]
             self._friction[sel] = np.where(sticking[:, None], 0.0,
                                            (h * m.contact.friction * impulse)[:, None] * direction)
+
+    def _enforce_cone(self, grad) -> bool:
+        """Bring every contact's friction inside the Coulomb cone of its current normal impulse.
+
+        Sticking contacts whose friction exceeds mu J_n slide at the cone's edge instead,
+        and sliding ones whose lagged friction exceeds mu J_n get it lowered to mu J_n.
+        True when anything changed (the caller then solves once more).
+        """
+        idx = np.flatnonzero(self._mode != FREE)
+        if not idx.size:
+            return False
+        mu = self.model.contact.friction
+        normal = self._normal[idx]
+        impulse = grad[idx] - self._friction[idx]
+        jn = np.maximum(np.einsum("ij,ij->i", impulse, normal), 0.0)
+        changed = False
+        sticking = self._mode[idx] == STICK
+        jt = impulse - np.einsum("ij,ij->i", impulse, normal)[:, None] * normal
+        jt_norm = np.linalg.norm(jt, axis=1)
+        over = sticking & (jt_norm > mu * jn * (1 + 1e-9) + 1e-12)
+        if over.any():
+            s = idx[over]
+            self._mode[s] = SLIDE
+            self._friction[s] = (mu * jn[over])[:, None] * (-jt[over] / jt_norm[over, None])
+            changed = True
+        sliding = ~sticking
+        if sliding.any():
+            s = idx[sliding]
+            lagged = np.linalg.norm(self._friction[s], axis=1)
+            cap = mu * jn[sliding]
+            high = lagged > cap * (1 + 1e-3) + 1e-12
+            if high.any():
+                scale = cap[high] / np.maximum(lagged[high], 1e-300)
+                self._friction[s[high]] *= scale[:, None]
+                changed = True
+        return changed
 
     def _seed_contacts(self, x0, v0, xhat, h):
         """Start from last step's contacts (same mode and friction) plus the predicted new ones."""
@@ -209,10 +246,8 @@ class ImplicitEuler:
             jt_norm = np.linalg.norm(jt, axis=1)
             release = jn < 0.0
             mode = self._mode[idx]
-            # a sticking contact whose friction would leave the Coulomb cone starts to slide,
-            # once per step: one that slid and stopped stays stuck (at the cone's edge)
-            slip = ((mode == STICK) & ~release & ~self._stuck_again[idx]
-                    & (jt_norm > mu * jn * (1 + 1e-9) + 1e-12))
+            # a sticking contact whose friction would leave the Coulomb cone starts to slide
+            slip = (mode == STICK) & ~release & (jt_norm > mu * jn * (1 + 1e-9) + 1e-12)
             velocity = (x[idx] - x0[idx]) / h
             vt = velocity - np.einsum("ij,ij->i", velocity, normal)[:, None] * normal
             slow = np.linalg.norm(vt, axis=1) < _STICK_SPEED
@@ -232,7 +267,6 @@ class ImplicitEuler:
             if reverse.any():
                 r = idx[reverse]
                 self._mode[r] = STICK
-                self._stuck_again[r] = True
                 self._anchor[r] = x[r] - h * vt[reverse]
                 self._friction[r] = 0.0
                 changed = True
@@ -268,7 +302,6 @@ class ImplicitEuler:
         xhat = x0 + h * v0 + (h * h) * m.gravity
         if m.colliders:
             self._seed_contacts(x0, v0, xhat, h)
-            self._stuck_again[:] = False
 
         # Newton starts at x0, where its first step is Baraff & Witkin's linearised one;
         # a full solve starts at the inertial prediction, which is nearer the answer
@@ -278,6 +311,7 @@ class ImplicitEuler:
         direction[:] = h * v0 if self.linearized else 0.0  # warm start of the first solve
         newton = cg = backtracks = rounds = 0
         converged = False
+        cone_enforced = False
         while True:
             if self._mode.any():
                 self._project(x)
@@ -320,8 +354,15 @@ class ImplicitEuler:
                     break
                 direction *= alpha  # warm start the next solve from the last step taken
             rounds += 1
-            if (not m.colliders or rounds >= _MAX_CONTACT_ROUNDS
-                    or not self._revise_contacts(x, x0, grad, h)):
+            if not m.colliders or cone_enforced:
+                break
+            if rounds < _MAX_CONTACT_ROUNDS and self._revise_contacts(x, x0, grad, h):
+                continue
+            # done revising: no sticking contact may end outside the Coulomb cone (the
+            # round cap can stop a stick/slip flip-flop there), so any that would slides
+            # at the cone's edge for one last solve
+            cone_enforced = True
+            if not self._enforce_cone(grad):
                 break
 
         if m.colliders:
