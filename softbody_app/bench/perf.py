@@ -148,8 +148,18 @@ def implicit_scaling(sizes=(10, 20, 30), duration=0.5):
     rows = []
     for n in sizes:
         code = f"""
-import json, resource, time
+import json, time
 from softbody_app.core import Simulation, load_preset
+
+def peak_mb():
+    # VmHWM is this process's own peak resident set; getrusage's maxrss is inherited
+    # from the parent across fork and exec
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
 scene = load_preset("plane").with_values({{"body.n": {n}, "body.center": [0.0, 3.2, 0.0],
     "solver.integrator": "implicit-euler", "solver.dt": 1 / 60}})
 sim = Simulation.from_scene(scene)
@@ -163,7 +173,7 @@ print(json.dumps({{"n": {n}, "particles": sim.model.num_particles, "springs": si
     "ms_per_step": 1e3 * wall / steps,
     "newton_per_step": (sim.stats["newton_iterations"] - before["newton_iterations"]) / steps,
     "cg_per_step": (sim.stats["cg_iterations"] - before["cg_iterations"]) / steps,
-    "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}}))
+    "peak_mb": peak_mb()}}))
 """
         rows.append(_subprocess_json(code))
     return rows

@@ -40,7 +40,7 @@ from .sparsity import hessian_pattern
 FREE, SLIDE, STICK = 0, 1, 2
 _ARMIJO = 1e-4             # sufficient-decrease constant of the line search
 _MAX_BACKTRACKS = 30
-_MAX_CONTACT_ROUNDS = 4    # active-set revisions per step
+_MAX_CONTACT_ROUNDS = 3    # active-set revisions per step
 _MAX_CG_ITERATIONS = 1000
 _STICK_SPEED = 1e-3        # m/s: a new contact slower than this tangentially starts sticking
 _FRICTION_SHIFT_SPEED = 1e-3  # m/s: re-solve when a lagged friction change would move a
