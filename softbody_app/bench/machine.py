@@ -19,14 +19,10 @@ def pin_to_one_core() -> str:
         notes.append(f"pinned to CPU {cpus[-1]} (sched_setaffinity)")
     except (AttributeError, OSError) as exc:  # not Linux: say so rather than pretend
         notes.append(f"could not pin to one CPU ({exc.__class__.__name__})")
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
-        os.environ.setdefault(var, "1")  # for any child process
-    try:
-        import numba
-
-        numba.set_num_threads(1)
-    except Exception:  # pragma: no cover - numba is a core dependency
-        pass
+    # for any child process; numba's own pool is left alone: the kernels are serial, and
+    # changing NUMBA_NUM_THREADS after its threads started makes the next compile fail
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     try:
         from threadpoolctl import threadpool_limits
 
