@@ -10,10 +10,11 @@ SECTION_NAMES = ("work-precision", "stability", "scaling", "perf")
 
 def add_parser(subparsers):
     parser = subparsers.add_parser(
-        "bench", help="measure error against cost, stability limits and scaling",
+        "bench", help="measure error against cost, stability limits, scaling and per-step cost",
         description="Work-precision diagrams against scipy.integrate.solve_ivp, stable dt by "
-                    "bisection against the predicted limit, and ms per step against body size. "
-                    "Writes report.md, PNG plots and CSVs into --out.")
+                    "bisection against the predicted limit, ms per step against body size, and the "
+                    "per-step cost of every integrator on the default scene (perf). "
+                    "Writes report.md, perf.md, PNG plots and CSVs into --out.")
     parser.add_argument("--quick", action="store_true",
                         help="fewer points, smaller bodies, shorter runs (about 5 minutes)")
     parser.add_argument("--only", metavar="SECTIONS",
