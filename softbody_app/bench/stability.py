@@ -50,12 +50,8 @@ def check_run(model, integrator, dt, duration, options, energy_tolerance) -> Fai
     e0 = sim.energies()["total"]
     allowed = e0 + energy_tolerance * energy_scale(model, sim.state)
     chunk = max(1, steps // CHECKS_PER_RUN)
-    done = 0
     try:
-        while done < steps:
-            k = min(chunk, steps - done)
-            sim.step(k)
-            done += k
+        for _ in sim.steps_in_chunks(steps, chunk):
             total = sim.energies()["total"]
             if not total <= allowed:
                 return Failure(f"energy rose by {total - e0:.3g} J", sim.time)
@@ -212,11 +208,7 @@ def run_implicit_damping(config, progress, reference_dt=0.001):
         t, e = [0.0], [sim.energies()["total"]]
         status = "ok"
         try:
-            done = 0
-            while done < steps:
-                k = min(every, steps - done)
-                sim.step(k)
-                done += k
+            for _ in sim.steps_in_chunks(steps, every):
                 t.append(sim.time)
                 e.append(sim.energies()["total"])
         except SimulationDiverged as exc:

@@ -53,15 +53,11 @@ def run(args) -> int:
     diverged = None
     start = time.perf_counter()
     try:
-        done = 0
-        while done < total_steps:
-            chunk = min(every, total_steps - done)
-            sim.step(chunk)
-            done += chunk
-            if args.output and (done % every == 0 or done == total_steps):
-                frames_t.append(sim.time)
-                frames_x.append(sim.state.x.copy())
-                frames_v.append(sim.state.v.copy())
+        for state in sim.steps_in_chunks(total_steps, every):
+            if args.output:
+                frames_t.append(state.t)
+                frames_x.append(state.x.copy())
+                frames_v.append(state.v.copy())
     except SimulationDiverged as exc:
         diverged = exc
     wall = time.perf_counter() - start

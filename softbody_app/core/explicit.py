@@ -11,7 +11,7 @@ import numpy as np
 
 from .contact import resolve_contacts
 from .model import State
-from .spring_forces import add_spring_forces
+from .spring_forces import internal_forces
 
 
 class Accelerations:
@@ -24,12 +24,9 @@ class Accelerations:
         self.evaluations = 0
 
     def __call__(self, x, v):
-        m = self.model
-        self.force[:] = 0.0
-        add_spring_forces(x, v, m.spring_ends, m.rest_length, m.spring_stiffness,
-                          m.spring_damping, self.force)
+        internal_forces(self.model, x, v, out=self.force)
         self.evaluations += 1
-        return self.force * self.inv_mass + m.gravity
+        return self.force * self.inv_mass + self.model.gravity
 
 
 class _ExplicitMethod:

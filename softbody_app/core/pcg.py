@@ -18,17 +18,30 @@ from numba import njit
 _FAST = {"contract", "reassoc", "arcp", "nsz"}
 
 
+@njit(inline="always")
+def _filtered(i, v0, v1, v2, constrained, normal):
+    """Particle i's vector with its constrained components removed (S_i v)."""
+    if constrained[i] == 2:
+        return 0.0, 0.0, 0.0
+    if constrained[i] == 1:
+        dot = v0 * normal[i, 0] + v1 * normal[i, 1] + v2 * normal[i, 2]
+        return v0 - dot * normal[i, 0], v1 - dot * normal[i, 1], v2 - dot * normal[i, 2]
+    return v0, v1, v2
+
+
+@njit(inline="always")
+def _preconditioned(inv_diag, i, r0, r1, r2, constrained, normal):
+    """S_i P_i^-1 r_i: particle i's block-Jacobi step, filtered."""
+    s0 = inv_diag[i, 0, 0] * r0 + inv_diag[i, 0, 1] * r1 + inv_diag[i, 0, 2] * r2
+    s1 = inv_diag[i, 1, 0] * r0 + inv_diag[i, 1, 1] * r1 + inv_diag[i, 1, 2] * r2
+    s2 = inv_diag[i, 2, 0] * r0 + inv_diag[i, 2, 1] * r1 + inv_diag[i, 2, 2] * r2
+    return _filtered(i, s0, s1, s2, constrained, normal)
+
+
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _filter(v, constrained, normal):
     for i in range(v.shape[0]):
-        if constrained[i] == 2:
-            v[i, 0] = 0.0
-            v[i, 1] = 0.0
-            v[i, 2] = 0.0
-        elif constrained[i] == 1:
-            dot = v[i, 0] * normal[i, 0] + v[i, 1] * normal[i, 1] + v[i, 2] * normal[i, 2]
-            for c in range(3):
-                v[i, c] -= dot * normal[i, c]
+        v[i, 0], v[i, 1], v[i, 2] = _filtered(i, v[i, 0], v[i, 1], v[i, 2], constrained, normal)
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -77,9 +90,8 @@ def _symmetric_matvec(indptr, indices, data, diag_slot, p, out):
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _precondition(inv_diag, r, out, constrained, normal):
     for i in range(r.shape[0]):
-        for p in range(3):
-            out[i, p] = inv_diag[i, p, 0] * r[i, 0] + inv_diag[i, p, 1] * r[i, 1] + inv_diag[i, p, 2] * r[i, 2]
-    _filter(out, constrained, normal)
+        out[i, 0], out[i, 1], out[i, 2] = _preconditioned(inv_diag, i, r[i, 0], r[i, 1], r[i, 2],
+                                                          constrained, normal)
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -118,16 +130,11 @@ def _filter_dot(q, c, constrained, normal):
     """Filter q in place and return c . q (one pass)."""
     total = 0.0
     for i in range(q.shape[0]):
-        if constrained[i] == 2:
-            q[i, 0] = 0.0
-            q[i, 1] = 0.0
-            q[i, 2] = 0.0
-            continue
-        if constrained[i] == 1:
-            dot = q[i, 0] * normal[i, 0] + q[i, 1] * normal[i, 1] + q[i, 2] * normal[i, 2]
-            for k in range(3):
-                q[i, k] -= dot * normal[i, k]
-        total += c[i, 0] * q[i, 0] + c[i, 1] * q[i, 1] + c[i, 2] * q[i, 2]
+        q0, q1, q2 = _filtered(i, q[i, 0], q[i, 1], q[i, 2], constrained, normal)
+        q[i, 0] = q0
+        q[i, 1] = q1
+        q[i, 2] = q2
+        total += c[i, 0] * q0 + c[i, 1] * q1 + c[i, 2] * q2
     return total
 
 
@@ -142,18 +149,7 @@ def _update_precondition(alpha, c, q, y, r, s, inv_diag, constrained, normal):
         r0 = r[i, 0]
         r1 = r[i, 1]
         r2 = r[i, 2]
-        s0 = inv_diag[i, 0, 0] * r0 + inv_diag[i, 0, 1] * r1 + inv_diag[i, 0, 2] * r2
-        s1 = inv_diag[i, 1, 0] * r0 + inv_diag[i, 1, 1] * r1 + inv_diag[i, 1, 2] * r2
-        s2 = inv_diag[i, 2, 0] * r0 + inv_diag[i, 2, 1] * r1 + inv_diag[i, 2, 2] * r2
-        if constrained[i] == 2:
-            s0 = 0.0
-            s1 = 0.0
-            s2 = 0.0
-        elif constrained[i] == 1:
-            dot = s0 * normal[i, 0] + s1 * normal[i, 1] + s2 * normal[i, 2]
-            s0 -= dot * normal[i, 0]
-            s1 -= dot * normal[i, 1]
-            s2 -= dot * normal[i, 2]
+        s0, s1, s2 = _preconditioned(inv_diag, i, r0, r1, r2, constrained, normal)
         s[i, 0] = s0
         s[i, 1] = s1
         s[i, 2] = s2

@@ -80,6 +80,19 @@ class Simulation:
             self.steps += 1
         return self.state
 
+    def steps_in_chunks(self, steps: int, every: int):
+        """Take ``steps`` steps, yielding the state after every ``every`` steps and after the last.
+
+        For callers that look at the run as it goes (save frames, check energy); a
+        divergence raises from the ``for`` loop, with the last finite state kept.
+        """
+        done = 0
+        while done < steps:
+            chunk = min(every, steps - done)
+            self.step(chunk)
+            done += chunk
+            yield self.state
+
     def advance(self, duration: float) -> State:
         """Advance by ``duration`` s of simulated time (rounded to whole steps)."""
         return self.step(int(round(duration / self.dt)))
