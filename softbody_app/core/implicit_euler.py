@@ -145,6 +145,17 @@ class ImplicitEuler:
             self._friction[sel] = np.where(sticking[:, None], 0.0,
                                            (h * m.contact.friction * impulse)[:, None] * direction)
 
+    def _contact_impulses(self, idx, grad):
+        """Normal part, tangential vector and its norm of the contact impulse (times h) at idx.
+
+        At a converged solve dE/dx_i = h J_i plus the friction term's own gradient.
+        """
+        normal = self._normal[idx]
+        impulse = grad[idx] - self._friction[idx]
+        jn = np.einsum("ij,ij->i", impulse, normal)
+        jt = impulse - jn[:, None] * normal
+        return jn, jt, np.linalg.norm(jt, axis=1)
+
     def _enforce_cone(self, grad) -> bool:
         """Bring every contact's friction inside the Coulomb cone of its current normal impulse.
 
@@ -156,13 +167,10 @@ class ImplicitEuler:
         if not idx.size:
             return False
         mu = self.model.contact.friction
-        normal = self._normal[idx]
-        impulse = grad[idx] - self._friction[idx]
-        jn = np.maximum(np.einsum("ij,ij->i", impulse, normal), 0.0)
+        jn, jt, jt_norm = self._contact_impulses(idx, grad)
+        jn = np.maximum(jn, 0.0)
         changed = False
         sticking = self._mode[idx] == STICK
-        jt = impulse - np.einsum("ij,ij->i", impulse, normal)[:, None] * normal
-        jt_norm = np.linalg.norm(jt, axis=1)
         over = sticking & (jt_norm > mu * jn * (1 + 1e-9) + 1e-12)
         if over.any():
             s = idx[over]
@@ -240,10 +248,7 @@ class ImplicitEuler:
         idx = np.flatnonzero(active)
         if idx.size:
             normal = self._normal[idx]
-            impulse = grad[idx] - self._friction[idx]       # h J: contact impulse times h
-            jn = np.einsum("ij,ij->i", impulse, normal)
-            jt = impulse - jn[:, None] * normal
-            jt_norm = np.linalg.norm(jt, axis=1)
+            jn, jt, jt_norm = self._contact_impulses(idx, grad)
             release = jn < 0.0
             mode = self._mode[idx]
             # a sticking contact whose friction would leave the Coulomb cone starts to slide
