@@ -93,6 +93,48 @@ def test_gradient_of_incremental_potential_by_finite_differences():
     assert np.abs(fd - grad.ravel()).max() < 1e-6 * np.abs(grad).max()
 
 
+def test_filtered_pcg_matches_scipy_sparse_direct_solve():
+    """The solver's matrix-free PCG on the spring blocks solves the same filtered system
+    S H S y = S b as SciPy's sparse LU on the assembled matrix (some particles sticking,
+    some sliding on tilted planes)."""
+    from softbody_app.core.pcg import filtered_pcg, hessian_product
+
+    model = build_model(_scene(**{"body.n": 4}, **_springs(2000.0, 60.0)))
+    x, _ = _perturbed(model, 0.05, seed=4)
+    h = 1 / 60
+    solver = ImplicitEuler(model)
+    spring_directions(model.rest_positions, model.spring_ends, solver._u0)
+    H = solver.hessian(x, h, clamp=True)
+    rng = np.random.default_rng(5)
+    p = rng.standard_normal(x.shape)
+    product = np.zeros_like(p)
+    hessian_product(model.spring_ends, solver._blocks, model.mass, p, product)
+    assert np.abs(product.ravel() - H @ p.ravel()).max() < 1e-12 * np.abs(product).max()
+
+    n = model.num_particles
+    mode = np.zeros(n, dtype=np.int8)
+    normal = np.zeros((n, 3))
+    mode[:6] = 2                                  # sticking
+    mode[6:16] = 1                                # sliding on planes of random tilt
+    tilted = rng.standard_normal((10, 3)) + [0.0, 3.0, 0.0]
+    normal[6:16] = tilted / np.linalg.norm(tilted, axis=1)[:, None]
+    S = np.repeat(np.eye(3)[None], n, axis=0)
+    S[mode == 2] = 0.0
+    S[6:16] -= normal[6:16, :, None] * normal[6:16, None, :]
+    S = sp.block_diag(list(S), format="csr")
+    b = rng.standard_normal(x.shape)
+    # (S H S + I - S) y = S b has the filtered system's solution, which lies in range(S)
+    A = (S @ H @ S + sp.identity(3 * n) - S).tocsc()
+    expected = spla.spsolve(A, S @ b.ravel()).reshape(-1, 3)
+    y = np.zeros_like(b)
+    iterations = filtered_pcg(model.spring_ends, solver._blocks, model.mass, solver._diagonal, b, y,
+                              mode, normal, 1e-12, 0.0, 1000)
+    assert 0 < iterations < 1000
+    assert np.abs(y - expected).max() < 1e-9 * np.abs(expected).max()
+    assert np.abs(y[:6]).max() == 0.0
+    assert np.abs(np.einsum("ij,ij->i", y[6:16], normal[6:16])).max() < 1e-12
+
+
 def test_clamped_hessian_stays_positive_definite_under_compression():
     """Squeezed to 70 %, the exact Hessian is indefinite at a large step; the clamped one is not."""
     model = build_model(_scene(**{"body.n": 3}, **_springs(2000.0, 0.0)))

@@ -1,9 +1,13 @@
 """Backward (implicit) Euler by Newton's method on the incremental potential.
 
 One step solves  min_x E(x)  subject to contact (see ``implicit_terms`` for E):
-Newton directions come from the Baraff & Witkin system, assembled as a SciPy BSR
-matrix with a per-model pattern and solved by filtered PCG (``pcg``); a backtracking
-line search makes every Newton iteration decrease E.
+Newton directions come from the Baraff & Witkin system, kept as one 3x3 block per
+spring in buffers allocated once per model and solved by filtered PCG (``pcg``); the
+same matrix as a SciPy sparse matrix is ``ImplicitEuler.hessian``, and a test checks
+the solver's directions against SciPy's sparse direct solve.  A backtracking line
+search makes every Newton iteration decrease E.  Newton starts from the inertial
+prediction and stops as soon as no particle's unbalanced momentum per mass exceeds
+the tolerance, so a relaxed body in free flight costs one gradient evaluation.
 
 Where contact is resolved, and why: inside the solve.  Projecting particles out
 after a large step compresses the springs above them with nothing to balance them
@@ -17,12 +21,15 @@ modes, with the rules the explicit methods apply after their step:
 * sticking: it stays where it was tangentially (all three degrees filtered).
 
 The active set starts from the free-flight prediction x0 + h v0 + h^2 g and is
-revised after each converged solve: particles that still end inside are added,
+revised after each solve (each converged to ten times the tolerance: these rounds
+only have to find the contact set): particles that still end inside are added,
 those whose contact force pulls (Lagrange multiplier n . dE/dx_i < 0) are released,
 sticking ones whose friction force would leave the Coulomb cone start sliding, and
-sliding ones that reverse stick; after the last revision any sticking contact still
-outside the cone slides at its edge for one final solve, so no tangential impulse
-exceeds mu times the normal one.  The multiplier is h times the contact impulse.
+sliding ones that reverse stick.  After the last revision any sticking contact still
+outside the cone slides at its edge and any lagged friction above mu times the
+normal impulse is lowered to it; a final solve (at most two) meets the tolerance, so
+no tangential impulse exceeds mu times the normal one.  The multiplier is h times
+the contact impulse.
 After the solve, restitution sets the normal velocity of fast impacts to
 ``-e v_approach``, with the particle's own free-flight approach velocity; it changes no
 position, so it cannot load a spring.
@@ -32,16 +39,18 @@ from __future__ import annotations
 import numpy as np
 
 from .contact import restitution_velocity
-from .implicit_terms import assemble_hessian, potential, potential_and_gradient, spring_directions
+from .implicit_terms import potential, potential_and_gradient, spring_directions, spring_hessian_blocks
 from .model import State
 from .pcg import filtered_pcg
-from .sparsity import hessian_pattern
+from .sparsity import hessian_matrix
 
 FREE, SLIDE, STICK = 0, 1, 2
 _ARMIJO = 1e-4             # sufficient-decrease constant of the line search
 _MAX_BACKTRACKS = 30
 _MAX_CONTACT_ROUNDS = 3    # active-set revisions per step
+_ROUND_TOLERANCE_FACTOR = 10.0  # Newton tolerance of the active-set rounds, times the final one
 _MAX_CG_ITERATIONS = 1000
+_MAX_CONE_SOLVES = 2      # solves after the last revision that bring friction into the cone
 _STICK_SPEED = 1e-3        # m/s: a new contact slower than this tangentially starts sticking
 _FRICTION_SHIFT_SPEED = 1e-3  # m/s: re-solve when a lagged friction change would move a
                               # particle faster than this
@@ -67,8 +76,9 @@ class ImplicitEuler:
         self.max_newton_iterations = max_newton_iterations
         self.cg_tolerance = cg_tolerance
         self.linearized = linearized
-        self.pattern = hessian_pattern(model.num_particles, model.spring_ends)
         n, s = model.num_particles, model.num_springs
+        self._blocks = np.zeros((s, 6))    # H_s per spring (see implicit_terms)
+        self._diagonal = np.zeros((n, 6))  # per-particle diagonal blocks (preconditioner)
         self._u0 = np.zeros((s, 3))
         self._grad = np.zeros((n, 3))
         self._trial_grad = np.zeros((n, 3))
@@ -102,13 +112,15 @@ class ImplicitEuler:
         return (potential(x, x0, xhat, mass, ends, rest, k, d, self._u0, h)
                 + float(np.vdot(self._friction, x)))
 
-    def hessian(self, x, h, clamp=True):
-        """The (3N, 3N) SciPy BSR Hessian of E at x (values written into the shared pattern)."""
+    def _assemble(self, x, h, clamp):
         mass, ends, rest, k, d = self._args()
-        p = self.pattern
-        assemble_hessian(x, mass, ends, rest, k, d, self._u0, h, clamp,
-                         p.diag_slot, p.ab_slot, p.ba_slot, p.matrix.data)
-        return p.matrix
+        spring_hessian_blocks(x, mass, ends, rest, k, d, self._u0, h, clamp, self._blocks, self._diagonal)
+
+    def hessian(self, x, h, clamp=True):
+        """The Hessian of E at x as a (3N, 3N) SciPy BSR matrix (the solver itself keeps it
+        as per-spring blocks and never forms this)."""
+        self._assemble(x, h, clamp)
+        return hessian_matrix(self.model.spring_ends, self._blocks, self.model.mass)
 
     # --- contact active set ----------------------------------------------------------
     def _distances(self, x, x0):
@@ -309,20 +321,25 @@ class ImplicitEuler:
             self._seed_contacts(x0, v0, xhat, h)
 
         # Newton starts at x0, where its first step is Baraff & Witkin's linearised one;
-        # a full solve starts at the inertial prediction, which is nearer the answer
-        x = x0.copy() if self.linearized else x0 + h * v0
+        # a full solve starts at the inertial prediction xhat, which is nearer the answer
+        # (exactly it for a relaxed body in free flight, which then costs no iteration)
+        x = x0.copy() if self.linearized else xhat.copy()
         grad = self._grad
         direction = self._direction
         direction[:] = h * v0 if self.linearized else 0.0  # warm start of the first solve
-        newton = cg = backtracks = rounds = 0
-        converged = False
-        cone_enforced = False
+        newton = cg = backtracks = rounds = cone_solves = 0
+        # active-set rounds only have to find which contacts hold, so they stop at a
+        # looser tolerance; the last solve, with the contact set fixed, meets the user's
+        final_round = not m.colliders
         while True:
             if self._mode.any():
                 self._project(x)
             energy = self._objective(x, x0, xhat, h, grad)
-            while newton < self.max_newton_iterations:
-                direction, iterations = self._newton_direction(x, h, grad, direction)
+            tolerance = self.newton_tolerance * (1.0 if final_round else _ROUND_TOLERANCE_FACTOR)
+            residual = self._residual_speed(grad, h)
+            converged = residual < tolerance and not self.linearized
+            while not converged and newton < self.max_newton_iterations:
+                direction, iterations = self._newton_direction(x, h, grad, direction, tolerance)
                 cg += iterations
                 newton += 1
                 slope = float(np.vdot(grad, direction))
@@ -353,22 +370,27 @@ class ImplicitEuler:
                         if self._curved_sliding():
                             self._project(x)  # back onto the curved surface the step left tangentially
                         energy = self._objective(x, x0, xhat, h, grad)
-                converged = (step_size < self.newton_tolerance
-                             or self._residual_speed(grad, h) < self.newton_tolerance)
-                if not accepted or converged or self.linearized:
+                    residual = self._residual_speed(grad, h)
+                converged = step_size < tolerance or residual < tolerance
+                if not accepted or self.linearized:
                     break
                 direction *= alpha  # warm start the next solve from the last step taken
             rounds += 1
-            if not m.colliders or cone_enforced:
+            if not m.colliders:
                 break
-            if rounds < _MAX_CONTACT_ROUNDS and self._revise_contacts(x, x0, grad, h):
-                continue
+            if not final_round:
+                if rounds < _MAX_CONTACT_ROUNDS and self._revise_contacts(x, x0, grad, h):
+                    continue
+                final_round = True
+            elif cone_solves >= _MAX_CONE_SOLVES:
+                break
             # done revising: no sticking contact may end outside the Coulomb cone (the
             # round cap can stop a stick/slip flip-flop there), so any that would slides
-            # at the cone's edge for one last solve
-            cone_enforced = True
-            if not self._enforce_cone(grad):
+            # at the cone's edge, and no lagged friction may exceed mu times the normal
+            # impulse of the solve; a last solve (rarely two) then meets the full tolerance
+            if not self._enforce_cone(grad) and (self.linearized or residual < self.newton_tolerance):
                 break
+            cone_solves += 1
 
         if m.colliders:
             # an active-set round cap can leave a late contact slightly inside: lift it out
@@ -397,22 +419,27 @@ class ImplicitEuler:
         self._last_output = State(x, v, state.t + dt)
         return self._last_output
 
-    def _newton_direction(self, x, h, grad, guess):
+    def _newton_direction(self, x, h, grad, guess, tolerance):
         """Solve H d = -grad by filtered PCG: exact Hessian, clamped where it is indefinite.
 
         The CG tolerance tightens when the residual is already near the Newton
         tolerance, so that the last solve lands inside it rather than one short.
         """
-        diag = self.pattern.diag_slot
         residual = self._residual_speed(grad, h)
         rtol = self.cg_tolerance
         if residual > 0.0:
-            rtol = max(min(rtol, 0.5 * self.newton_tolerance / residual), 1e-10)
+            rtol = max(min(rtol, 0.5 * tolerance / residual), 1e-10)
+        # the linear residual need not be smaller than half the Newton tolerance in any
+        # particle (in momentum per mass: m/s times h); a linearised step has no later
+        # iteration to correct it, so it solves to the CG tolerance alone
+        atol = 0.0 if self.linearized else 0.5 * tolerance * h
+        m = self.model
         for clamp in (False, True):
-            A = self.hessian(x, h, clamp=clamp)
+            self._assemble(x, h, clamp)
             direction = guess.copy()
-            iterations = filtered_pcg(A.indptr, A.indices, A.data, diag, -grad, direction,
-                                      self._mode, self._normal, rtol, _MAX_CG_ITERATIONS)
+            iterations = filtered_pcg(m.spring_ends, self._blocks, m.mass, self._diagonal, -grad,
+                                      direction, self._mode, self._normal, rtol, atol,
+                                      _MAX_CG_ITERATIONS)
             if iterations >= 0 and float(np.vdot(grad, direction)) < 0.0:
                 return direction, iterations
             iterations = abs(iterations)

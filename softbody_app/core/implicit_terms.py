@@ -90,26 +90,33 @@ def potential(x, x0, xhat, mass, ends, rest_length, stiffness, damping, u0, h):
 
 
 @njit(cache=True, nogil=True)
-def assemble_hessian(x, mass, ends, rest_length, stiffness, damping, u0, h, clamp,
-                     diag_slot, ab_slot, ba_slot, data):
-    """Write the Hessian of E into the BSR block values ``data`` (blocks, 3, 3).
+def spring_hessian_blocks(x, mass, ends, rest_length, stiffness, damping, u0, h, clamp, blocks, diagonal):
+    """The Hessian of E as per-spring blocks: H = M + sum_s G_s^T H_s G_s.
+
+    G_s maps positions to the spring's relative displacement x_a - x_b, so spring s
+    adds H_s to blocks (a, a) and (b, b) and -H_s to (a, b) and (b, a).  Writes the six
+    distinct entries (00, 01, 02, 11, 12, 22) of each symmetric H_s into ``blocks``
+    (S, 6) and of each particle's diagonal block m_i I + sum H_s into ``diagonal``
+    (N, 6), which the preconditioner inverts.  Stored this way the matrix takes 6
+    numbers per spring instead of a sparse matrix's 2 x 9, and its product reads each
+    once (``pcg.hessian_product``).
 
     With ``clamp`` the transverse spring term is clamped at zero (positive definite);
-    without it the exact Hessian is written (for checking against finite differences).
+    without it the exact Hessian is written.
     """
-    # every off-diagonal block belongs to exactly one spring and is assigned below;
-    # only the diagonal blocks accumulate
     for i in range(mass.shape[0]):
-        k = diag_slot[i]
-        for p in range(3):
-            for q in range(3):
-                data[k, p, q] = mass[i] if p == q else 0.0
+        diagonal[i, 0] = mass[i]
+        diagonal[i, 1] = 0.0
+        diagonal[i, 2] = 0.0
+        diagonal[i, 3] = mass[i]
+        diagonal[i, 4] = 0.0
+        diagonal[i, 5] = mass[i]
     h2 = h * h
     for s in range(ends.shape[0]):
         a = ends[s, 0]
         b = ends[s, 1]
         d0, d1, d2, length, inv = spring_vector(x, a, b)
-        u0x, u0y, u0z = d0 * inv, d1 * inv, d2 * inv
+        ux, uy, uz = d0 * inv, d1 * inv, d2 * inv
         transverse = 1.0 - rest_length[s] * inv if length > 0.0 else 0.0
         if clamp and transverse < 0.0:
             transverse = 0.0
@@ -119,39 +126,22 @@ def assemble_hessian(x, mass, ends, rest_length, stiffness, damping, u0, h, clam
         along = ks * (1.0 - transverse)
         across = ks * transverse
         wx, wy, wz = u0[s, 0], u0[s, 1], u0[s, 2]
-        h00 = along * u0x * u0x + kd * wx * wx + across
-        h11 = along * u0y * u0y + kd * wy * wy + across
-        h22 = along * u0z * u0z + kd * wz * wz + across
-        h01 = along * u0x * u0y + kd * wx * wy
-        h02 = along * u0x * u0z + kd * wx * wz
-        h12 = along * u0y * u0z + kd * wy * wz
-        _add_block(data, diag_slot[a], h00, h01, h02, h11, h12, h22)
-        _add_block(data, diag_slot[b], h00, h01, h02, h11, h12, h22)
-        _set_block(data, ab_slot[s], -h00, -h01, -h02, -h11, -h12, -h22)
-        _set_block(data, ba_slot[s], -h00, -h01, -h02, -h11, -h12, -h22)
-
-
-@njit(inline="always")
-def _add_block(data, k, h00, h01, h02, h11, h12, h22):
-    data[k, 0, 0] += h00
-    data[k, 0, 1] += h01
-    data[k, 0, 2] += h02
-    data[k, 1, 0] += h01
-    data[k, 1, 1] += h11
-    data[k, 1, 2] += h12
-    data[k, 2, 0] += h02
-    data[k, 2, 1] += h12
-    data[k, 2, 2] += h22
-
-
-@njit(inline="always")
-def _set_block(data, k, h00, h01, h02, h11, h12, h22):
-    data[k, 0, 0] = h00
-    data[k, 0, 1] = h01
-    data[k, 0, 2] = h02
-    data[k, 1, 0] = h01
-    data[k, 1, 1] = h11
-    data[k, 1, 2] = h12
-    data[k, 2, 0] = h02
-    data[k, 2, 1] = h12
-    data[k, 2, 2] = h22
+        h00 = along * ux * ux + kd * wx * wx + across
+        h01 = along * ux * uy + kd * wx * wy
+        h02 = along * ux * uz + kd * wx * wz
+        h11 = along * uy * uy + kd * wy * wy + across
+        h12 = along * uy * uz + kd * wy * wz
+        h22 = along * uz * uz + kd * wz * wz + across
+        blocks[s, 0] = h00
+        blocks[s, 1] = h01
+        blocks[s, 2] = h02
+        blocks[s, 3] = h11
+        blocks[s, 4] = h12
+        blocks[s, 5] = h22
+        for i in (a, b):
+            diagonal[i, 0] += h00
+            diagonal[i, 1] += h01
+            diagonal[i, 2] += h02
+            diagonal[i, 3] += h11
+            diagonal[i, 4] += h12
+            diagonal[i, 5] += h22

@@ -1,4 +1,9 @@
-"""Filtered preconditioned conjugate gradients on a BSR matrix (Baraff & Witkin 1998).
+"""Filtered preconditioned conjugate gradients on the spring-block Hessian (Baraff & Witkin 1998).
+
+The matrix is H = M + sum_s G_s^T H_s G_s with one symmetric 3x3 block H_s per spring
+(``implicit_terms.spring_hessian_blocks``); its product is a pass over the particles
+(M p) and one over the springs (each adds H_s (p_a - p_b) to a and takes it from b),
+so it reads six numbers per spring and never forms the sparse matrix.
 
 Contact constrains some particles' motion.  The filter S removes the constrained
 components: S_i = I for a free particle (mode 0), I - n_i n_i^T for one sliding on a
@@ -13,8 +18,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-# reassociation and fused multiply-adds let the product vectorise (40 % faster here);
-# no-NaN assumptions stay off, so a NaN still propagates to the divergence check
+# reassociation and fused multiply-adds let the loops vectorise; no-NaN assumptions
+# stay off, so a NaN still propagates to the divergence check
 _FAST = {"contract", "reassoc", "arcp", "nsz"}
 
 
@@ -31,10 +36,10 @@ def _filtered(i, v0, v1, v2, constrained, normal):
 
 @njit(inline="always")
 def _preconditioned(inv_diag, i, r0, r1, r2, constrained, normal):
-    """S_i P_i^-1 r_i: particle i's block-Jacobi step, filtered."""
-    s0 = inv_diag[i, 0, 0] * r0 + inv_diag[i, 0, 1] * r1 + inv_diag[i, 0, 2] * r2
-    s1 = inv_diag[i, 1, 0] * r0 + inv_diag[i, 1, 1] * r1 + inv_diag[i, 1, 2] * r2
-    s2 = inv_diag[i, 2, 0] * r0 + inv_diag[i, 2, 1] * r1 + inv_diag[i, 2, 2] * r2
+    """S_i P_i^-1 r_i: particle i's block-Jacobi step, filtered (P_i^-1 as 6 entries)."""
+    s0 = inv_diag[i, 0] * r0 + inv_diag[i, 1] * r1 + inv_diag[i, 2] * r2
+    s1 = inv_diag[i, 1] * r0 + inv_diag[i, 3] * r1 + inv_diag[i, 4] * r2
+    s2 = inv_diag[i, 2] * r0 + inv_diag[i, 4] * r1 + inv_diag[i, 5] * r2
     return _filtered(i, s0, s1, s2, constrained, normal)
 
 
@@ -45,46 +50,28 @@ def _filter(v, constrained, normal):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _symmetric_matvec(indptr, indices, data, diag_slot, p, out):
-    """out = A p for a symmetric BSR matrix, reading only its diagonal and upper blocks.
-
-    Half the off-diagonal blocks are never read: block (j, i) is the transpose of (i, j),
-    so each upper block serves both.  This halves the memory traffic of the product,
-    which is what a matrix-vector product with 3x3 blocks is bound by.
-    """
-    n = out.shape[0]
-    out[:] = 0.0
-    for i in range(n):
-        k = diag_slot[i]
-        p0 = p[i, 0]
-        p1 = p[i, 1]
-        p2 = p[i, 2]
-        s0 = data[k, 0, 0] * p0 + data[k, 0, 1] * p1 + data[k, 0, 2] * p2
-        s1 = data[k, 1, 0] * p0 + data[k, 1, 1] * p1 + data[k, 1, 2] * p2
-        s2 = data[k, 2, 0] * p0 + data[k, 2, 1] * p1 + data[k, 2, 2] * p2
-        for k in range(diag_slot[i] + 1, indptr[i + 1]):
-            j = indices[k]
-            q0 = p[j, 0]
-            q1 = p[j, 1]
-            q2 = p[j, 2]
-            b00 = data[k, 0, 0]
-            b01 = data[k, 0, 1]
-            b02 = data[k, 0, 2]
-            b10 = data[k, 1, 0]
-            b11 = data[k, 1, 1]
-            b12 = data[k, 1, 2]
-            b20 = data[k, 2, 0]
-            b21 = data[k, 2, 1]
-            b22 = data[k, 2, 2]
-            s0 += b00 * q0 + b01 * q1 + b02 * q2
-            s1 += b10 * q0 + b11 * q1 + b12 * q2
-            s2 += b20 * q0 + b21 * q1 + b22 * q2
-            out[j, 0] += b00 * p0 + b10 * p1 + b20 * p2
-            out[j, 1] += b01 * p0 + b11 * p1 + b21 * p2
-            out[j, 2] += b02 * p0 + b12 * p1 + b22 * p2
-        out[i, 0] += s0
-        out[i, 1] += s1
-        out[i, 2] += s2
+def hessian_product(ends, blocks, mass, p, out):
+    """out = H p with H = M + sum_s G_s^T H_s G_s (``blocks`` holds H_s as 6 entries)."""
+    for i in range(out.shape[0]):
+        m = mass[i]
+        out[i, 0] = m * p[i, 0]
+        out[i, 1] = m * p[i, 1]
+        out[i, 2] = m * p[i, 2]
+    for s in range(ends.shape[0]):
+        a = ends[s, 0]
+        b = ends[s, 1]
+        d0 = p[a, 0] - p[b, 0]
+        d1 = p[a, 1] - p[b, 1]
+        d2 = p[a, 2] - p[b, 2]
+        f0 = blocks[s, 0] * d0 + blocks[s, 1] * d1 + blocks[s, 2] * d2
+        f1 = blocks[s, 1] * d0 + blocks[s, 3] * d1 + blocks[s, 4] * d2
+        f2 = blocks[s, 2] * d0 + blocks[s, 4] * d1 + blocks[s, 5] * d2
+        out[a, 0] += f0
+        out[a, 1] += f1
+        out[a, 2] += f2
+        out[b, 0] -= f0
+        out[b, 1] -= f1
+        out[b, 2] -= f2
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -95,26 +82,21 @@ def _precondition(inv_diag, r, out, constrained, normal):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _invert_diagonal(data, diag_slot, out):
-    """Inverse of each particle's symmetric 3x3 diagonal block, by cofactors."""
+def _invert_diagonal(diagonal, out):
+    """Inverse of each particle's symmetric 3x3 diagonal block (6 entries in, 6 out), by cofactors."""
     for i in range(out.shape[0]):
-        k = diag_slot[i]
-        a, b, c = data[k, 0, 0], data[k, 0, 1], data[k, 0, 2]
-        d, e, f = data[k, 1, 0], data[k, 1, 1], data[k, 1, 2]
-        g, h, j = data[k, 2, 0], data[k, 2, 1], data[k, 2, 2]
-        c00 = e * j - f * h
-        c01 = f * g - d * j
-        c02 = d * h - e * g
+        a, b, c = diagonal[i, 0], diagonal[i, 1], diagonal[i, 2]
+        e, f, j = diagonal[i, 3], diagonal[i, 4], diagonal[i, 5]
+        c00 = e * j - f * f
+        c01 = f * c - b * j
+        c02 = b * f - e * c
         inv_det = 1.0 / (a * c00 + b * c01 + c * c02)
-        out[i, 0, 0] = c00 * inv_det
-        out[i, 0, 1] = (c * h - b * j) * inv_det
-        out[i, 0, 2] = (b * f - c * e) * inv_det
-        out[i, 1, 0] = c01 * inv_det
-        out[i, 1, 1] = (a * j - c * g) * inv_det
-        out[i, 1, 2] = (c * d - a * f) * inv_det
-        out[i, 2, 0] = c02 * inv_det
-        out[i, 2, 1] = (b * g - a * h) * inv_det
-        out[i, 2, 2] = (a * e - b * d) * inv_det
+        out[i, 0] = c00 * inv_det
+        out[i, 1] = c01 * inv_det
+        out[i, 2] = c02 * inv_det
+        out[i, 3] = (a * j - c * c) * inv_det
+        out[i, 4] = (c * b - a * f) * inv_det
+        out[i, 5] = (a * e - b * b) * inv_det
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -123,6 +105,18 @@ def _dot(a, b):
     for i in range(a.shape[0]):
         total += a[i, 0] * b[i, 0] + a[i, 1] * b[i, 1] + a[i, 2] * b[i, 2]
     return total
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _largest_per_mass(r, inv_mass):
+    """max_i |r_i|_inf / m_i."""
+    largest = 0.0
+    for i in range(r.shape[0]):
+        for k in range(3):
+            value = abs(r[i, k]) * inv_mass[i]
+            if value > largest:
+                largest = value
+    return largest
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -139,13 +133,17 @@ def _filter_dot(q, c, constrained, normal):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _update_precondition(alpha, c, q, y, r, s, inv_diag, constrained, normal):
-    """y += alpha c, r -= alpha q, s = S P^-1 r; returns r . s (one pass)."""
+def _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass, constrained, normal):
+    """y += alpha c, r -= alpha q, s = S P^-1 r; returns r . s and max |r_i| / m_i (one pass)."""
     total = 0.0
+    largest = 0.0
     for i in range(r.shape[0]):
         for k in range(3):
             y[i, k] += alpha * c[i, k]
             r[i, k] -= alpha * q[i, k]
+            value = abs(r[i, k]) * inv_mass[i]
+            if value > largest:
+                largest = value
         r0 = r[i, 0]
         r1 = r[i, 1]
         r2 = r[i, 2]
@@ -154,24 +152,27 @@ def _update_precondition(alpha, c, q, y, r, s, inv_diag, constrained, normal):
         s[i, 1] = s1
         s[i, 2] = s2
         total += r0 * s0 + r1 * s1 + r2 * s2
-    return total
+    return total, largest
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def filtered_pcg(indptr, indices, data, diag_slot, b, y, constrained, normal, rtol, max_iterations):
-    """Solve S A S y = S b for y in the filtered subspace, starting from ``y`` (in place).
+def filtered_pcg(ends, blocks, mass, diagonal, b, y, constrained, normal, rtol, atol, max_iterations):
+    """Solve S H S y = S b for y in the filtered subspace, starting from ``y`` (in place).
 
-    A is a symmetric BSR matrix (``indptr``, ``indices``, ``data`` of a SciPy
-    ``bsr_matrix`` with 3x3 blocks) whose block (i, i) is ``data[diag_slot[i]]``.
+    H is the spring-block Hessian (``ends``, ``blocks``, ``mass``) and ``diagonal`` its
+    particles' 3x3 diagonal blocks (6 entries each), the block-Jacobi preconditioner.
 
     Stops when the preconditioned residual norm falls below ``rtol`` times that of
-    the right-hand side.  Returns the number of iterations, negated when CG met a
+    the right-hand side, or when no particle's residual exceeds ``atol`` times its
+    mass (in b's units per kg: then the linear solve is as good as the caller needs,
+    however small b is).  Returns the number of iterations, negated when CG met a
     direction of non-positive curvature (the matrix is not positive definite there;
     ``y`` then holds the iterate reached before it).
     """
     n = b.shape[0]
-    inv_diag = np.empty((n, 3, 3))
-    _invert_diagonal(data, diag_slot, inv_diag)
+    inv_diag = np.empty((n, 6))
+    _invert_diagonal(diagonal, inv_diag)
+    inv_mass = 1.0 / mass
     _filter(y, constrained, normal)
     r = np.empty((n, 3))
     q = np.empty((n, 3))
@@ -181,25 +182,27 @@ def filtered_pcg(indptr, indices, data, diag_slot, b, y, constrained, normal, rt
     _filter(rb, constrained, normal)
     _precondition(inv_diag, rb, s, constrained, normal)
     reference = _dot(rb, s)
-    if reference <= 0.0:
+    if reference <= 0.0 or _largest_per_mass(rb, inv_mass) <= atol:
         y[:] = 0.0
         return 0
-    _symmetric_matvec(indptr, indices, data, diag_slot, y, q)
+    hessian_product(ends, blocks, mass, y, q)
     for i in range(n):
         for k in range(3):
             r[i, k] = b[i, k] - q[i, k]
     _filter(r, constrained, normal)
     _precondition(inv_diag, r, c, constrained, normal)
     delta = _dot(r, c)
+    largest = _largest_per_mass(r, inv_mass)
     target = rtol * rtol * reference
     it = 0
-    while delta > target and it < max_iterations:
-        _symmetric_matvec(indptr, indices, data, diag_slot, c, q)
+    while delta > target and largest > atol and it < max_iterations:
+        hessian_product(ends, blocks, mass, c, q)
         curvature = _filter_dot(q, c, constrained, normal)
         if curvature <= 0.0:
             return -(it + 1)
         alpha = delta / curvature
-        new_delta = _update_precondition(alpha, c, q, y, r, s, inv_diag, constrained, normal)
+        new_delta, largest = _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass,
+                                                  constrained, normal)
         beta = new_delta / delta
         delta = new_delta
         for i in range(n):
