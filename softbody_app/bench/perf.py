@@ -108,17 +108,31 @@ def floor_ms(model, repeats=7):
 
 
 def integrator_cost(scene, integrator, dt, duration, repeats):
-    """ms per step over a run that includes the fall and the contact (median of repeats)."""
+    """ms per step over a run that includes the fall and the contact (median of repeats).
+
+    Implicit steps vary with contact, so each is timed on its own as well, for the 95th
+    percentile and the slowest step (what a live 60 Hz view feels at the impacts).
+    """
     model = build_model(scene)
     steps = int(round(duration / dt))
-    walls, stats = [], None
+    walls, stats, per_step = [], None, []
     warm = Simulation(model, integrator, dt)
     warm.step(3)  # compile and warm caches
+    each = "implicit" in integrator
     for _ in range(repeats):
         sim = Simulation(model, integrator, dt)
-        start = time.perf_counter()
-        sim.step(steps)
-        walls.append(time.perf_counter() - start)
+        if each:
+            times = np.empty(steps)
+            for i in range(steps):
+                start = time.perf_counter()
+                sim.step(1)
+                times[i] = time.perf_counter() - start
+            walls.append(float(times.sum()))
+            per_step.append(times)
+        else:
+            start = time.perf_counter()
+            sim.step(steps)
+            walls.append(time.perf_counter() - start)
         stats = sim.stats
     wall = statistics.median(walls)
     row = {"integrator": integrator, "dt": dt, "steps": steps, "ms_per_step": 1e3 * wall / steps,
@@ -127,6 +141,10 @@ def integrator_cost(scene, integrator, dt, duration, repeats):
         row["newton_per_step"] = stats["newton_iterations"] / steps
         row["cg_per_step"] = stats["cg_iterations"] / steps
         row["ms_per_newton"] = 1e3 * wall / stats["newton_iterations"]
+    if per_step:
+        times = per_step[walls.index(wall)] if wall in walls else per_step[-1]
+        row["p95_ms"] = 1e3 * float(np.percentile(times, 95))
+        row["max_ms"] = 1e3 * float(times.max())
     return row
 
 
@@ -142,12 +160,25 @@ def startup_seconds() -> float:
     return time.perf_counter() - start
 
 
-def implicit_scaling(sizes=(10, 20, 30), duration=0.5):
-    """ms per step and CG iterations per step of implicit Euler at 1/60 s, in a subprocess each
-    (so that peak memory is the model's own)."""
+#: the two scaling runs: a smooth solve without contact, and the default scene's landing
+SCALING_CASES = {
+    # the free preset's spinning cube: no contact, every step a real Newton solve
+    "spin": ("free", {}, 0.5),
+    # the plane preset dropped from rest 0.35 m above the plane: impact, bounce, wobble
+    "landing": ("plane", {"body.center": [0.0, 2.5, 0.0], "body.velocity": [0.0, 0.0, 0.0]}, 1.0),
+}
+
+
+def implicit_scaling(sizes=(10, 20, 30), cases=("spin", "landing")):
+    """ms per step, Newton and CG iterations per step of implicit Euler at 1/60 s against the
+    lattice size n (only n changes: 1 kg particles, the same springs), each run in its own
+    process so that peak memory is the model's own."""
     rows = []
-    for n in sizes:
-        code = f"""
+    for case in cases:
+        preset, values, duration = SCALING_CASES[case]
+        for n in sizes:
+            values_n = {**values, "body.n": n, "solver.integrator": "implicit-euler", "solver.dt": 1 / 60}
+            code = f"""
 import json, time
 from softbody_app.core import Simulation, load_preset
 
@@ -160,23 +191,33 @@ def peak_mb():
                 return int(line.split()[1]) / 1024
     return float("nan")
 
-scene = load_preset("plane").with_values({{"body.n": {n}, "body.center": [0.0, 3.2, 0.0],
-    "solver.integrator": "implicit-euler", "solver.dt": 1 / 60}})
-sim = Simulation.from_scene(scene)
-sim.step(1)
-steps = max(3, int(round({duration} / sim.dt)))
+sim = Simulation.from_scene(load_preset({preset!r}).with_values({values_n!r}))
+sim.integrator.step(sim.state, sim.dt)  # compile (cached kernels load) and warm the caches
+sim.reset()
 before = dict(sim.stats)
+steps = int(round({duration} / sim.dt))
 start = time.perf_counter()
 sim.step(steps)
 wall = time.perf_counter() - start
-print(json.dumps({{"n": {n}, "particles": sim.model.num_particles, "springs": sim.model.num_springs,
-    "ms_per_step": 1e3 * wall / steps,
-    "newton_per_step": (sim.stats["newton_iterations"] - before["newton_iterations"]) / steps,
-    "cg_per_step": (sim.stats["cg_iterations"] - before["cg_iterations"]) / steps,
+st = {{key: value - before.get(key, 0) for key, value in sim.stats.items()}}
+print(json.dumps({{"case": {case!r}, "n": {n}, "particles": sim.model.num_particles,
+    "springs": sim.model.num_springs, "steps": steps, "ms_per_step": 1e3 * wall / steps,
+    "newton_per_step": st["newton_iterations"] / steps, "cg_per_step": st["cg_iterations"] / steps,
+    "ns_per_spring_cg": 1e9 * wall / max(st["cg_iterations"], 1) / sim.model.num_springs,
     "peak_mb": peak_mb()}}))
 """
-        rows.append(_subprocess_json(code))
+            rows.append(_subprocess_json(code))
     return rows
+
+
+def scaling_exponent(rows, case):
+    """p of a least-squares fit ms per step ~ particles^p over one case's rows."""
+    sel = [r for r in rows if r["case"] == case]
+    if len(sel) < 2:
+        return float("nan")
+    logn = np.log([r["particles"] for r in sel])
+    logt = np.log([r["ms_per_step"] for r in sel])
+    return float(np.polyfit(logn, logt, 1)[0])
 
 
 def run_perf(quick: bool = False) -> dict:
@@ -202,8 +243,7 @@ def run_perf(quick: bool = False) -> dict:
         rows.append(row)
     return {"machine": machine_info(), "pinning": pinning, "fused_floor_ms": fused,
             "numpy_ms": plain, "rows": rows, "startup_s": startup_seconds(),
-            "scaling": implicit_scaling(sizes=(10, 20) if quick else (10, 20, 30),
-                                        duration=0.25 if quick else 0.5),
+            "scaling": implicit_scaling(sizes=(10, 20) if quick else (10, 20, 30)),
             "duration": duration}
 
 
@@ -223,16 +263,29 @@ def format_perf(result: dict) -> str:
         lines.append(f"| {r['integrator']} | {r['dt']:.4g} | {r['ms_per_step']:.3f} | "
                      f"<= {r['target_ms']:g} ({ok}) | {r['ms_per_step'] / fused:.1f} | "
                      f"{r['frame_ms']:.2f} | {newton} |")
+    slow = [r for r in result["rows"] if "p95_ms" in r]
+    if slow:
+        lines += ["", "Implicit steps one by one (contact makes them uneven): " + "; ".join(
+            f"dt {r['dt']:.4g} s: 95th percentile {r['p95_ms']:.1f} ms, slowest {r['max_ms']:.1f} ms"
+            for r in slow) + "."]
     lines += ["", f"Fused compiled loop (one force pass + Euler + plane contact): {fused:.3f} ms per step; "
               f"plain numpy with np.add.at: {result['numpy_ms']:.3f} ms per step.", "",
               f"`softbody simulate --preset plane --duration 0`: {result['startup_s']:.2f} s "
               "(installed, numba kernels cached).", "",
-              "Implicit Euler at dt = 1/60 s against body size (each in its own process):", "",
-              "| n | particles | springs | ms per step | Newton/step | CG/step | peak memory (MB) |",
-              "|---|---|---|---|---|---|---|"]
+              "Implicit Euler at dt = 1/60 s against body size n (only n changes: 1 kg particles, "
+              "the same springs; each run in its own process). *spin*: the free preset's spinning "
+              "cube, 0.5 s, no contact. *landing*: the plane preset dropped from rest 0.35 m above "
+              "the plane, 1 s of impact, bounce and wobble.", "",
+              "| case | n | particles | springs | ms per step | Newton/step | CG/step "
+              "| ns per spring per CG iteration | peak memory (MB) |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for s in result["scaling"]:
-        lines.append(f"| {s['n']} | {s['particles']} | {s['springs']} | {s['ms_per_step']:.1f} | "
-                     f"{s['newton_per_step']:.2f} | {s['cg_per_step']:.1f} | {s['peak_mb']:.0f} |")
+        lines.append(f"| {s['case']} | {s['n']} | {s['particles']} | {s['springs']} | "
+                     f"{s['ms_per_step']:.1f} | {s['newton_per_step']:.2f} | {s['cg_per_step']:.1f} | "
+                     f"{s['ns_per_spring_cg']:.1f} | {s['peak_mb']:.0f} |")
+    cases = sorted({s["case"] for s in result["scaling"]}, reverse=True)
+    lines += ["", "Fitted ms per step ~ particles^p: " + ", ".join(
+        f"{c} p = {scaling_exponent(result['scaling'], c):.2f}" for c in cases) + "."]
     m = result["machine"]
     lines += ["", "Machine: " + ", ".join(f"{k} {v}" for k, v in m.items())]
     return "\n".join(lines) + "\n"

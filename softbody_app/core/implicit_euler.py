@@ -5,7 +5,9 @@ Newton directions come from the Baraff & Witkin system, kept as one 3x3 block pe
 spring in buffers allocated once per model and solved by filtered PCG (``pcg``); the
 same matrix as a SciPy sparse matrix is ``ImplicitEuler.hessian``, and a test checks
 the solver's directions against SciPy's sparse direct solve.  A backtracking line
-search makes every Newton iteration decrease E.  Newton starts from the inertial
+search makes every Newton iteration decrease E; where the exact Hessian is indefinite
+(compressed springs) the clamped one is used and its step, which falls short where
+springs buckle, is doubled while E keeps falling.  Newton starts from the inertial
 prediction and stops as soon as no particle's unbalanced momentum per mass exceeds
 the tolerance, so a relaxed body in free flight costs one gradient evaluation.
 
@@ -47,6 +49,7 @@ from .sparsity import hessian_matrix
 FREE, SLIDE, STICK = 0, 1, 2
 _ARMIJO = 1e-4             # sufficient-decrease constant of the line search
 _MAX_BACKTRACKS = 30
+_MAX_EXPANSION = 16.0       # longest step, in clamped Newton steps, the line search tries
 _MAX_CONTACT_ROUNDS = 3    # active-set revisions per step
 _ROUND_TOLERANCE_FACTOR = 10.0  # Newton tolerance of the active-set rounds, times the final one
 _MAX_CG_ITERATIONS = 1000
@@ -90,6 +93,7 @@ class ImplicitEuler:
         self._collider = np.full(n, -1, dtype=np.int64)
         self._last_dt = None
         self._last_output = None
+        self._clamped = False
         self._inv_mass = 1.0 / model.mass
         self._inv_mass_max = float(self._inv_mass.max())
         self.counters = {"newton_iterations": 0, "cg_iterations": 0, "line_search_backtracks": 0,
@@ -327,7 +331,7 @@ class ImplicitEuler:
         grad = self._grad
         direction = self._direction
         direction[:] = h * v0 if self.linearized else 0.0  # warm start of the first solve
-        newton = cg = backtracks = rounds = cone_solves = 0
+        newton = cg = backtracks = rounds = cone_solves = expansions = 0
         # active-set rounds only have to find which contacts hold, so they stop at a
         # looser tolerance; the last solve, with the contact set fixed, meets the user's
         final_round = not m.colliders
@@ -358,6 +362,17 @@ class ImplicitEuler:
                         backtracks += 1
                         trial = x + alpha * direction
                         trial_energy = self._objective_value(trial, x0, xhat, h)
+                    if accepted and alpha == 1.0 and self._clamped:
+                        # the clamped Hessian overstates the curvature where springs buckle,
+                        # so its step falls short there: go on while E keeps falling
+                        while alpha < _MAX_EXPANSION:
+                            longer = x + (2.0 * alpha) * direction
+                            longer_energy = self._objective_value(longer, x0, xhat, h)
+                            if longer_energy >= trial_energy:
+                                break
+                            alpha *= 2.0
+                            trial, trial_energy = longer, longer_energy
+                            expansions += 1
                 step_size = alpha * float(np.max(np.abs(direction), initial=0.0)) / h
                 if accepted:
                     x = trial
@@ -413,6 +428,7 @@ class ImplicitEuler:
         self.counters["newton_iterations"] += newton
         self.counters["cg_iterations"] += cg
         self.counters["line_search_backtracks"] += backtracks
+        self.counters["line_search_expansions"] = self.counters.get("line_search_expansions", 0) + expansions
         self.counters["contact_rounds"] += rounds
         self.last_step = {"newton_iterations": newton, "cg_iterations": cg, "converged": converged,
                           "contacts": int(contacts.size), "rounds": rounds}
@@ -434,17 +450,21 @@ class ImplicitEuler:
         # iteration to correct it, so it solves to the CG tolerance alone
         atol = 0.0 if self.linearized else 0.5 * tolerance * h
         m = self.model
+        total = 0
         for clamp in (False, True):
             self._assemble(x, h, clamp)
             direction = guess.copy()
             iterations = filtered_pcg(m.spring_ends, self._blocks, m.mass, self._diagonal, -grad,
                                       direction, self._mode, self._normal, rtol, atol,
                                       _MAX_CG_ITERATIONS)
+            total += abs(iterations)
             if iterations >= 0 and float(np.vdot(grad, direction)) < 0.0:
-                return direction, iterations
-            iterations = abs(iterations)
-            self.counters["clamped_solves"] = self.counters.get("clamped_solves", 0) + 1
-        return direction, iterations
+                self._clamped = clamp
+                return direction, total
+            if not clamp:
+                self.counters["clamped_solves"] = self.counters.get("clamped_solves", 0) + 1
+        self._clamped = True
+        return direction, total
 
     def _residual_speed(self, grad, h) -> float:
         """Largest unbalanced momentum per mass (m/s) over the unconstrained directions."""
