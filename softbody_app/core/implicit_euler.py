@@ -93,6 +93,7 @@ class ImplicitEuler:
         self._collider = np.full(n, -1, dtype=np.int64)
         self._last_dt = None
         self._last_output = None
+        self._correction = None
         self._clamped = False
         self._inv_mass = 1.0 / model.mass
         self._inv_mass_max = float(self._inv_mass.max())
@@ -330,7 +331,12 @@ class ImplicitEuler:
         x = x0.copy() if self.linearized else xhat.copy()
         grad = self._grad
         direction = self._direction
-        direction[:] = h * v0 if self.linearized else 0.0  # warm start of the first solve
+        if self.linearized:
+            direction[:] = h * v0
+        elif self._correction is not None and state is self._last_output:
+            direction[:] = self._correction  # last step's correction to the prediction
+        else:
+            direction[:] = 0.0
         newton = cg = backtracks = rounds = cone_solves = expansions = 0
         # active-set rounds only have to find which contacts hold, so they stop at a
         # looser tolerance; the last solve, with the contact set fixed, meets the user's
@@ -414,6 +420,7 @@ class ImplicitEuler:
                 inside = np.flatnonzero((phi < 0.0) & (which == c) & (self._mode == FREE))
                 if inside.size:
                     x[inside] = collider.closest_point(x[inside])
+        self._correction = x - xhat
         v = (x - x0) / h
         contacts = np.flatnonzero(self._mode != FREE)
         if contacts.size:
