@@ -184,6 +184,44 @@ def test_converged_step_satisfies_backward_euler():
     assert np.abs(residual).max() < 1e-6 * impulse_scale
 
 
+def test_relaxed_body_in_free_fall_is_solved_exactly_without_newton_iterations():
+    """A body at its rest shape moving rigidly under gravity: backward Euler's answer is
+    v1 = v0 + h g, x1 = x0 + h v1 exactly (no spring is stretched), and the solver, starting
+    at that prediction, must see that it is converged and spend no Newton iteration."""
+    model = build_model(_scene(**{"body.n": 5}, **_springs(2000.0, 60.0)))
+    h = 1 / 60
+    sim = Simulation(model, "implicit-euler", h)
+    v0 = np.array([1.0, 2.0, -0.5])
+    sim.state.v[:] = v0
+    for k in range(1, 6):
+        x_prev = sim.state.x.copy()
+        new = sim.step()
+        assert np.abs(new.v - (v0 + k * h * model.gravity)).max() < 1e-12
+        assert np.abs(new.x - (x_prev + h * new.v)).max() < 1e-12
+    assert sim.stats["newton_iterations"] == 0
+
+
+def test_every_step_meets_the_newton_tolerance():
+    """Without dampers, the backward Euler residual M (v1 - v0) - h (f(x1) + M g) per mass stays
+    below the Newton tolerance (m/s) at every step of a tumbling, wobbling body."""
+    tolerance = 1e-4
+    model = build_model(_scene(**{"body.n": 5}, **_springs(2000.0, 0.0)))
+    x0, v0 = _perturbed(model, 0.05, seed=7)
+    h = 1 / 60
+    sim = Simulation(model, "implicit-euler", h, newton_tolerance=tolerance)
+    sim.state.x[:] = x0
+    sim.state.v[:] = v0
+    worst = 0.0
+    for _ in range(20):
+        v_prev = sim.state.v.copy()
+        new = sim.step()
+        residual = (new.v - v_prev) - h * (internal_forces(model, new.x, new.v) / model.mass[:, None]
+                                           + model.gravity)
+        worst = max(worst, float(np.abs(residual).max()))
+    assert sim.stats["newton_iterations"] >= 20   # every step had work to do
+    assert worst < tolerance
+
+
 def test_implicit_euler_converges_with_order_one():
     scene = load_preset("free").with_values({"body.n": 3, "solver.duration": 0.5})
     model = build_model(scene)
