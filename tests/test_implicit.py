@@ -222,6 +222,21 @@ def test_every_step_meets_the_newton_tolerance():
     assert worst < tolerance
 
 
+def test_steps_stopped_short_of_the_tolerance_are_counted():
+    """A step capped at one Newton iteration cannot meet a 1e-9 m/s tolerance on a wobbling
+    body: every such step is counted as unconverged; with the defaults none is."""
+    model = build_model(_scene(**{"body.n": 4}, **_springs(2000.0, 60.0)))
+    x0, v0 = _perturbed(model, 0.05, seed=8)
+    counts = []
+    for options in ({"max_newton_iterations": 1, "newton_tolerance": 1e-9}, {}):
+        sim = Simulation(model, "implicit-euler", 1 / 60, **options)
+        sim.state.x[:] = x0
+        sim.state.v[:] = v0
+        sim.step(5)
+        counts.append(sim.stats["unconverged_steps"])
+    assert counts == [5, 0]
+
+
 def test_implicit_euler_converges_with_order_one():
     scene = load_preset("free").with_values({"body.n": 3, "solver.duration": 0.5})
     model = build_model(scene)

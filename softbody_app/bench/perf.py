@@ -204,6 +204,7 @@ print(json.dumps({{"case": {case!r}, "n": {n}, "particles": sim.model.num_partic
     "springs": sim.model.num_springs, "steps": steps, "ms_per_step": 1e3 * wall / steps,
     "newton_per_step": st["newton_iterations"] / steps, "cg_per_step": st["cg_iterations"] / steps,
     "ns_per_spring_cg": 1e9 * wall / max(st["cg_iterations"], 1) / sim.model.num_springs,
+    "unconverged": st["unconverged_steps"],
     "peak_mb": peak_mb()}}))
 """
             rows.append(_subprocess_json(code))
@@ -277,12 +278,13 @@ def format_perf(result: dict) -> str:
               "cube, 0.5 s, no contact. *landing*: the plane preset dropped from rest 0.35 m above "
               "the plane, 1 s of impact, bounce and wobble.", "",
               "| case | n | particles | springs | ms per step | Newton/step | CG/step "
-              "| ns per spring per CG iteration | peak memory (MB) |",
-              "|---|---|---|---|---|---|---|---|---|"]
+              "| ns per spring per CG iteration | steps short of the tolerance | peak memory (MB) |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for s in result["scaling"]:
         lines.append(f"| {s['case']} | {s['n']} | {s['particles']} | {s['springs']} | "
                      f"{s['ms_per_step']:.1f} | {s['newton_per_step']:.2f} | {s['cg_per_step']:.1f} | "
-                     f"{s['ns_per_spring_cg']:.1f} | {s['peak_mb']:.0f} |")
+                     f"{s['ns_per_spring_cg']:.1f} | {s['unconverged']} of {s['steps']} | "
+                     f"{s['peak_mb']:.0f} |")
     cases = sorted({s["case"] for s in result["scaling"]}, reverse=True)
     lines += ["", "Fitted ms per step ~ particles^p: " + ", ".join(
         f"{c} p = {scaling_exponent(result['scaling'], c):.2f}" for c in cases) + "."]

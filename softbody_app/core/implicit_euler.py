@@ -97,8 +97,8 @@ class ImplicitEuler:
         self._clamped = False
         self._inv_mass = 1.0 / model.mass
         self._inv_mass_max = float(self._inv_mass.max())
-        self.counters = {"newton_iterations": 0, "cg_iterations": 0, "line_search_backtracks": 0,
-                         "contact_rounds": 0}
+        self.counters = {"newton_iterations": 0, "cg_iterations": 0, "unconverged_steps": 0,
+                         "line_search_backtracks": 0, "contact_rounds": 0}
         self.last_step = {}
 
     # --- E and its derivatives -------------------------------------------------------
@@ -437,6 +437,7 @@ class ImplicitEuler:
         self.counters["line_search_backtracks"] += backtracks
         self.counters["line_search_expansions"] = self.counters.get("line_search_expansions", 0) + expansions
         self.counters["contact_rounds"] += rounds
+        self.counters["unconverged_steps"] += int(not converged and not self.linearized)
         self.last_step = {"newton_iterations": newton, "cg_iterations": cg, "converged": converged,
                           "contacts": int(contacts.size), "rounds": rounds}
         self._last_output = State(x, v, state.t + dt)
