@@ -145,7 +145,10 @@ def write_report(out_dir: Path, results: dict, config, machine: dict, command: s
                   "Cost: wall seconds per simulated second on one core, the median of up to "
                   f"{config.repeats} repeats for runs under 1 s. Our dt sweeps start at each method's "
                   f"predicted stability limit and halve; {_shift_text(wp['rows'], config)} Implicit "
-                  f"Euler has no limit and starts at {config.wp_implicit_start_dt:g} s. "
+                  f"Euler has no limit and starts at {config.wp_implicit_start_dt:g} s; it runs with a "
+                  f"Newton tolerance of {scene.solver.newton_tolerance:g} m/s, so that Newton's error "
+                  "stays below the method's at every dt (at the default 1e-4 m/s it sets the error of "
+                  "dts below about 0.3 ms). "
                   "solve_ivp: rtol as listed, atol = rtol/100; Radau and BDF get the analytic sparse "
                   "Jacobian; LSODA takes no sparse Jacobian (it runs non-stiff Adams here). "
                   f"A solve_ivp run over {config.run_budget:g} s is abandoned.", "",

@@ -136,8 +136,16 @@ def sweep_scipy(scene, config, progress, x_ref):
     return rows
 
 
+#: m/s; implicit Euler's Newton tolerance in the smooth sweep.  At the scene default
+#: (1e-4 m/s) Newton's error, not the method's, sets the error of the finest dts (below
+#: about 0.3 ms on the free preset); at 1e-7 the error is first order down to the last dt,
+#: for a few per cent more cost
+SMOOTH_NEWTON_TOLERANCE = 1e-7
+
+
 def smooth_scene(config):
-    return load_preset("free").with_values({"body.n": config.wp_n})
+    return load_preset("free").with_values({"body.n": config.wp_n,
+                                            "solver.newton_tolerance": SMOOTH_NEWTON_TOLERANCE})
 
 
 def run_smooth(config, integrators, progress, cache_dir):
