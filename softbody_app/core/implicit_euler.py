@@ -395,7 +395,9 @@ class ImplicitEuler:
                 converged = step_size < tolerance or residual < tolerance
                 if not accepted or self.linearized:
                     break
-                direction *= alpha  # warm start the next solve from the last step taken
+                # Newton's corrections shrink fast, so the last one is a poor start for the
+                # next solve (its residual can exceed the right-hand side): start from zero
+                direction[:] = 0.0
             rounds += 1
             if not m.colliders:
                 break
