@@ -448,16 +448,16 @@ class ImplicitEuler:
     def _newton_direction(self, x, h, grad, guess, tolerance):
         """Solve H d = -grad by filtered PCG: exact Hessian, clamped where it is indefinite.
 
-        The CG tolerance tightens when the residual is already near the Newton
-        tolerance, so that the last solve lands inside it rather than one short.
+        Inexact Newton: CG stops at the relative ``cg_tolerance``, which Newton's own
+        quadratic convergence makes up for far from the solution, or as soon as no
+        particle's linear residual exceeds half the Newton tolerance, so that the last
+        solve lands inside the tolerance rather than one short.  (Tightening the relative
+        tolerance with the residual instead over-solved the early iterations: 24 CG
+        iterations per step on the spinning cube where 12 do.)
         """
-        residual = self._residual_speed(grad, h)
         rtol = self.cg_tolerance
-        if residual > 0.0:
-            rtol = max(min(rtol, 0.5 * tolerance / residual), 1e-10)
-        # the linear residual need not be smaller than half the Newton tolerance in any
-        # particle (in momentum per mass: m/s times h); a linearised step has no later
-        # iteration to correct it, so it solves to the CG tolerance alone
+        # in momentum per mass (m/s times h); a linearised step has no later iteration to
+        # correct it, so it solves to the CG tolerance alone
         atol = 0.0 if self.linearized else 0.5 * tolerance * h
         m = self.model
         total = 0
