@@ -94,11 +94,11 @@ class ImplicitEuler:
         self._last_dt = None
         self._last_output = None
         self._correction = None
-        self._clamped = False
         self._inv_mass = 1.0 / model.mass
         self._inv_mass_max = float(self._inv_mass.max())
         self.counters = {"newton_iterations": 0, "cg_iterations": 0, "unconverged_steps": 0,
-                         "line_search_backtracks": 0, "contact_rounds": 0}
+                         "clamped_solves": 0, "line_search_backtracks": 0,
+                         "line_search_expansions": 0, "contact_rounds": 0}
         self.last_step = {}
 
     # --- E and its derivatives -------------------------------------------------------
@@ -349,7 +349,7 @@ class ImplicitEuler:
             residual = self._residual_speed(grad, h)
             converged = residual < tolerance and not self.linearized
             while not converged and newton < self.max_newton_iterations:
-                direction, iterations = self._newton_direction(x, h, grad, direction, tolerance)
+                direction, iterations, clamped = self._newton_direction(x, h, grad, direction, tolerance)
                 cg += iterations
                 newton += 1
                 slope = float(np.vdot(grad, direction))
@@ -368,7 +368,7 @@ class ImplicitEuler:
                         backtracks += 1
                         trial = x + alpha * direction
                         trial_energy = self._objective_value(trial, x0, xhat, h)
-                    if accepted and alpha == 1.0 and self._clamped:
+                    if accepted and alpha == 1.0 and clamped:
                         # the clamped Hessian overstates the curvature where springs buckle,
                         # so its step falls short there: go on while E keeps falling
                         while alpha < _MAX_EXPANSION:
@@ -437,7 +437,7 @@ class ImplicitEuler:
         self.counters["newton_iterations"] += newton
         self.counters["cg_iterations"] += cg
         self.counters["line_search_backtracks"] += backtracks
-        self.counters["line_search_expansions"] = self.counters.get("line_search_expansions", 0) + expansions
+        self.counters["line_search_expansions"] += expansions
         self.counters["contact_rounds"] += rounds
         self.counters["unconverged_steps"] += int(not converged and not self.linearized)
         self.last_step = {"newton_iterations": newton, "cg_iterations": cg, "converged": converged,
@@ -447,6 +447,9 @@ class ImplicitEuler:
 
     def _newton_direction(self, x, h, grad, guess, tolerance):
         """Solve H d = -grad by filtered PCG: exact Hessian, clamped where it is indefinite.
+
+        Returns the direction, the CG iterations of every attempt, and whether the
+        clamped Hessian gave it.
 
         Inexact Newton: CG stops at the relative ``cg_tolerance``, which Newton's own
         quadratic convergence makes up for far from the solution, or as soon as no
@@ -469,12 +472,10 @@ class ImplicitEuler:
                                       _MAX_CG_ITERATIONS)
             total += abs(iterations)
             if iterations >= 0 and float(np.vdot(grad, direction)) < 0.0:
-                self._clamped = clamp
-                return direction, total
+                return direction, total, clamp
             if not clamp:
-                self.counters["clamped_solves"] = self.counters.get("clamped_solves", 0) + 1
-        self._clamped = True
-        return direction, total
+                self.counters["clamped_solves"] += 1
+        return direction, total, True
 
     def _residual_speed(self, grad, h) -> float:
         """Largest unbalanced momentum per mass (m/s) over the unconstrained directions."""
