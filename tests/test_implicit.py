@@ -328,15 +328,21 @@ def test_restitution_rebounds_free_particles_with_e():
     assert np.allclose(rebound, 0.8 * impact, rtol=0.01)
 
 
+G = 9.8
+SLOPE = np.deg2rad(30.0)
+
+
+def _on_tilted_gravity(friction, dt):
+    """An n = 4 cube just above the plane, gravity tilted by SLOPE: a slope without a tilted mesh."""
+    return Simulation.from_scene(load_preset("plane").with_values({
+        "body.n": 4, "body.rotation": 0.0, "body.center": [0.0, 1.02, 0.0],
+        "world.gravity": [G * np.sin(SLOPE), -G * np.cos(SLOPE), 0.0], "contact.friction": friction,
+        "solver.integrator": "implicit-euler", "solver.dt": dt}))
+
+
 def test_coulomb_friction_sliding_acceleration():
     """Gravity tilted by 30 degrees, mu = 0.3: the settled cube slides at g (sin - mu cos)."""
-    g = 9.8
-    angle = np.deg2rad(30.0)
-    scene = load_preset("plane").with_values({
-        "body.n": 4, "body.rotation": 0.0, "body.center": [0.0, 1.02, 0.0],
-        "world.gravity": [g * np.sin(angle), -g * np.cos(angle), 0.0], "contact.friction": 0.3,
-        "solver.integrator": "implicit-euler", "solver.dt": 1 / 200})
-    sim = Simulation.from_scene(scene)
+    sim = _on_tilted_gravity(0.3, 1 / 200)
     sim.advance(0.6)  # settle onto the plane
     times, speeds = [], []
     for _ in range(60):
@@ -344,18 +350,12 @@ def test_coulomb_friction_sliding_acceleration():
         times.append(sim.time)
         speeds.append(sim.state.v[:, 0].mean())
     acceleration = np.polyfit(times, speeds, 1)[0]
-    expected = g * (np.sin(angle) - 0.3 * np.cos(angle))
+    expected = G * (np.sin(SLOPE) - 0.3 * np.cos(SLOPE))
     assert acceleration == pytest.approx(expected, rel=0.05)
 
 
 def test_coulomb_friction_sticks_when_mu_is_large():
-    g = 9.8
-    angle = np.deg2rad(30.0)
-    scene = load_preset("plane").with_values({
-        "body.n": 4, "body.rotation": 0.0, "body.center": [0.0, 1.02, 0.0],
-        "world.gravity": [g * np.sin(angle), -g * np.cos(angle), 0.0], "contact.friction": 1.5,
-        "solver.integrator": "implicit-euler", "solver.dt": 1 / 60})
-    sim = Simulation.from_scene(scene)
+    sim = _on_tilted_gravity(1.5, 1 / 60)
     sim.advance(1.0)
     layer = sim.state.x[:, 1] < -1.0 + 0.05
     start = sim.state.x[layer].copy()
