@@ -15,6 +15,17 @@ def _pyplot():
     return plt
 
 
+def _grid_and_legend(ax, which="both"):
+    ax.grid(True, which=which, alpha=0.3)
+    ax.legend(fontsize=8)
+
+
+def _save(plt, fig, path):
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 STYLE = {"explicit-euler": "o-", "midpoint": "s-", "rk4": "^-", "implicit-euler": "D-",
          "RK45": "o--", "DOP853": "^--", "Radau": "s--", "BDF": "v--", "LSODA": "x--"}
 
@@ -37,11 +48,8 @@ def work_precision_plot(rows, path, title):
     ax.set_xlabel("cost: wall seconds per simulated second (one core)")
     ax.set_ylabel("RMS position error at final time / edge length")
     ax.set_title(title, fontsize=10)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _grid_and_legend(ax)
+    _save(plt, fig, path)
 
 
 def contact_order_plot(rows, orders, path):
@@ -59,11 +67,8 @@ def contact_order_plot(rows, orders, path):
         ax.set_title(f"{preset}: error against the same method at a much smaller dt", fontsize=9)
         ax.set_xlabel("dt, s")
         ax.set_ylabel("RMS position error at 2 s / edge length")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+        _grid_and_legend(ax)
+    _save(plt, fig, path)
 
 
 def stability_heatmap(rows, path, n):
@@ -117,11 +122,8 @@ def implicit_damping_plot(curves, path, n):
     ax.set_xlabel("t, s")
     ax.set_ylabel("total energy / initial")
     ax.set_title(f"Implicit Euler's numerical damping: free preset, D = 0, n = {n}", fontsize=10)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _grid_and_legend(ax, which="major")
+    _save(plt, fig, path)
 
 
 def scaling_plot(rows, exponents, path):
@@ -140,8 +142,5 @@ def scaling_plot(rows, exponents, path):
     bx.set_ylabel("peak traced memory, MB")
     bx.set_title("Peak memory: model + simulation + 2 steps (tracemalloc)", fontsize=10)
     for a in (ax, bx):
-        a.grid(True, which="both", alpha=0.3)
-        a.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+        _grid_and_legend(a)
+    _save(plt, fig, path)
