@@ -44,3 +44,17 @@ def _gui_require_display(config, items):
 def pytest_collection_modifyitems(config, items):
     _gui_require_display(config, items)
 # ---- end of gui section --------------------------------------------------------------------
+
+
+# ---- render section ------------------------------------------------------------------------
+import pytest as _render_pytest
+
+
+@_render_pytest.fixture
+def close_plotters():
+    """Close every pyvista plotter after the test, even when it fails, so no X connection
+    outlives the test's Xvfb (the render test modules use it for every test)."""
+    yield
+    import pyvista
+
+    pyvista.close_all()

@@ -13,11 +13,7 @@ from softbody_app.render import SceneView, make_plotter  # noqa: E402
 from softbody_app.render.recording import VideoRecorder  # noqa: E402
 
 
-@pytest.fixture(autouse=True)
-def _close_plotters():
-    """Close every plotter even when a test fails, so no X connection outlives the test's Xvfb."""
-    yield
-    pv.close_all()
+pytestmark = pytest.mark.usefixtures("close_plotters")  # tests/conftest.py
 
 PRESETS = ["plane", "tilted-plane", "sphere", "bowl", "free"]
 SMALL = ["--n", "4", "--size", "160x120"]

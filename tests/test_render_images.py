@@ -21,11 +21,7 @@ from softbody_app.core.scene import Camera  # noqa: E402
 from softbody_app.render import DisplayOptions, SceneView, make_plotter  # noqa: E402
 
 
-@pytest.fixture(autouse=True)
-def _close_plotters():
-    """Close every plotter even when a test fails, so no X connection outlives the test's Xvfb."""
-    yield
-    pv.close_all()
+pytestmark = pytest.mark.usefixtures("close_plotters")  # tests/conftest.py
 
 REFERENCE = Path(__file__).parent / "reference_images" / "bowl_n4_160x120_t0.png"
 REFERENCE_ARGS = ["--preset", "bowl", "--n", "4", "--size", "160x120"]

@@ -10,11 +10,7 @@ from softbody_app.render import DisplayOptions, SceneView, info_text, make_plott
 from softbody_app.render.body_fields import BodyFields, speed_range  # noqa: E402
 
 
-@pytest.fixture(autouse=True)
-def _close_plotters():
-    """Close every plotter even when a test fails, so no X connection outlives the test's Xvfb."""
-    yield
-    pv.close_all()
+pytestmark = pytest.mark.usefixtures("close_plotters")  # tests/conftest.py
 
 SIZE = (160, 120)
 PRESETS = ["plane", "tilted-plane", "sphere", "bowl", "free"]
