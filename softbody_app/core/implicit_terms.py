@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .spring_forces import spring_vector
+from .spring_forces import add_to_ends, spring_vector
 
 
 @njit(cache=True, nogil=True)
@@ -61,12 +61,7 @@ def potential_and_gradient(x, x0, xhat, mass, ends, rest_length, stiffness, damp
         gx = ks * dx + kd * u0[s, 0]
         gy = ks * dy + kd * u0[s, 1]
         gz = ks * dz + kd * u0[s, 2]
-        grad[a, 0] += gx
-        grad[a, 1] += gy
-        grad[a, 2] += gz
-        grad[b, 0] -= gx
-        grad[b, 1] -= gy
-        grad[b, 2] -= gz
+        add_to_ends(grad, a, b, gx, gy, gz)
     return energy
 
 

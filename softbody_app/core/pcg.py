@@ -18,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .spring_forces import add_to_ends
+
 # reassociation and fused multiply-adds let the loops vectorise; no-NaN assumptions
 # stay off, so a NaN still propagates to the divergence check
 _FAST = {"contract", "reassoc", "arcp", "nsz"}
@@ -66,12 +68,7 @@ def hessian_product(ends, blocks, mass, p, out):
         f0 = blocks[s, 0] * d0 + blocks[s, 1] * d1 + blocks[s, 2] * d2
         f1 = blocks[s, 1] * d0 + blocks[s, 3] * d1 + blocks[s, 4] * d2
         f2 = blocks[s, 2] * d0 + blocks[s, 4] * d1 + blocks[s, 5] * d2
-        out[a, 0] += f0
-        out[a, 1] += f1
-        out[a, 2] += f2
-        out[b, 0] -= f0
-        out[b, 1] -= f1
-        out[b, 2] -= f2
+        add_to_ends(out, a, b, f0, f1, f2)
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)

@@ -28,6 +28,17 @@ def spring_vector(x, a, b):
     return dx, dy, dz, length, inv
 
 
+@njit(inline="always")
+def add_to_ends(out, a, b, f0, f1, f2):
+    """out[a] += f, out[b] -= f: how a spring's pair of opposite contributions lands."""
+    out[a, 0] += f0
+    out[a, 1] += f1
+    out[a, 2] += f2
+    out[b, 0] -= f0
+    out[b, 1] -= f1
+    out[b, 2] -= f2
+
+
 @njit(cache=True, nogil=True)
 def add_spring_forces(x, v, ends, rest_length, stiffness, damping, force):
     """Add every spring's and damper's force (N) to ``force`` (N, 3) in place."""
@@ -43,12 +54,7 @@ def add_spring_forces(x, v, ends, rest_length, stiffness, damping, force):
         fx = magnitude * ux
         fy = magnitude * uy
         fz = magnitude * uz
-        force[a, 0] += fx
-        force[a, 1] += fy
-        force[a, 2] += fz
-        force[b, 0] -= fx
-        force[b, 1] -= fy
-        force[b, 2] -= fz
+        add_to_ends(force, a, b, fx, fy, fz)
 
 
 @njit(cache=True, nogil=True)
