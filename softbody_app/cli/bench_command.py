@@ -5,6 +5,8 @@ import shlex
 import sys
 from pathlib import Path
 
+from .failure import fail
+
 SECTION_NAMES = ("work-precision", "stability", "scaling", "perf")
 
 
@@ -28,9 +30,8 @@ def add_parser(subparsers):
     return parser
 
 
-def _fail(message: str) -> int:
-    print(f"softbody bench: {message}", file=sys.stderr)
-    return 2
+def _fail(message: str, code: int = 2) -> int:
+    return fail("bench", message, code)
 
 
 def run(args) -> int:

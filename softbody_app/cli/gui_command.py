@@ -1,10 +1,10 @@
 """``softbody gui``: the desktop app (PySide6 + pyvistaqt); Qt is imported only in ``run``."""
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 from ..core.errors import SceneError
+from .failure import fail
 from .scene_args import add_scene_arguments, scene_from_args
 
 
@@ -23,9 +23,8 @@ def add_parser(subparsers):
     return parser
 
 
-def _fail(message: str) -> int:
-    print(f"softbody gui: {message}", file=sys.stderr)
-    return 2
+def _fail(message: str, code: int = 2) -> int:
+    return fail("gui", message, code)
 
 
 def run(args) -> int:

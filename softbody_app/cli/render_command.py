@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 from ..core.errors import SceneError, SimulationDiverged
+from .failure import fail
 from .scene_args import parse_vector, add_scene_arguments, scene_from_args
 
 COLOR_MODES = ("none", "strain", "speed")
@@ -110,9 +111,8 @@ def add_parser(subparsers):
     return parser
 
 
-def _fail(message: str, code: int) -> int:
-    print(f"softbody render: {message}", file=sys.stderr)
-    return code
+def _fail(message: str, code: int = 2) -> int:
+    return fail("render", message, code)
 
 
 def _check_writable(flag: str, path: Path, suffixes) -> str | None:

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import SceneError, SimulationDiverged
+from .failure import fail
 from .scene_args import add_scene_arguments, scene_from_args
 
 
@@ -25,9 +26,8 @@ def add_parser(subparsers):
     return parser
 
 
-def _fail(message: str, code: int) -> int:
-    print(f"softbody simulate: {message}", file=sys.stderr)
-    return code
+def _fail(message: str, code: int = 2) -> int:
+    return fail("simulate", message, code)
 
 
 def run(args) -> int:
