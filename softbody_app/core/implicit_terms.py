@@ -97,7 +97,10 @@ def spring_hessian_blocks(x, mass, ends, rest_length, stiffness, damping, u0, h,
     once (``pcg.hessian_product``).
 
     With ``clamp`` the transverse spring term is clamped at zero (positive definite);
-    without it the exact Hessian is written.
+    without it the exact Hessian is written.  ``diagonal`` always takes the clamped
+    term: the preconditioner must be positive definite even where the exact Hessian is
+    not, or CG's preconditioned residual norm r . P^-1 r can vanish or turn negative
+    and stop it after an iteration or two with no progress.
     """
     for i in range(mass.shape[0]):
         diagonal[i, 0] = mass[i]
@@ -113,7 +116,8 @@ def spring_hessian_blocks(x, mass, ends, rest_length, stiffness, damping, u0, h,
         d0, d1, d2, length, inv = spring_vector(x, a, b)
         ux, uy, uz = d0 * inv, d1 * inv, d2 * inv
         transverse = 1.0 - rest_length[s] * inv if length > 0.0 else 0.0
-        if clamp and transverse < 0.0:
+        compressed = transverse < 0.0
+        if clamp and compressed:
             transverse = 0.0
         ks = h2 * stiffness[s]
         kd = h * damping[s]
@@ -133,6 +137,14 @@ def spring_hessian_blocks(x, mass, ends, rest_length, stiffness, damping, u0, h,
         blocks[s, 3] = h11
         blocks[s, 4] = h12
         blocks[s, 5] = h22
+        if compressed and not clamp:
+            # the preconditioner's share: the same block with the transverse term at zero
+            h00 = ks * ux * ux + kd * wx * wx
+            h01 = ks * ux * uy + kd * wx * wy
+            h02 = ks * ux * uz + kd * wx * wz
+            h11 = ks * uy * uy + kd * wy * wy
+            h12 = ks * uy * uz + kd * wy * wz
+            h22 = ks * uz * uz + kd * wz * wz
         for i in (a, b):
             diagonal[i, 0] += h00
             diagonal[i, 1] += h01
