@@ -135,27 +135,35 @@ def test_filtered_pcg_matches_scipy_sparse_direct_solve():
     assert np.abs(np.einsum("ij,ij->i", y[6:16], normal[6:16])).max() < 1e-12
 
 
-def test_cg_on_an_indefinite_hessian_reports_negative_curvature_or_solves_it():
-    """Squeezed to 60 %, even particles' own 3x3 blocks of the exact Hessian are indefinite.
+@pytest.mark.parametrize("squeeze, h", [(0.6, 0.1), (0.9, 0.05)])
+def test_cg_on_an_indefinite_hessian_reports_negative_curvature_or_solves_it(squeeze, h):
+    """On a squeezed cube the exact Hessian is indefinite (at 60 %, even particles' own
+    3x3 blocks are).
 
     CG must then either report the negative curvature it meets or return a true
-    solution; a preconditioner built from those indefinite blocks made it stop after an
-    iteration or two and report success with a residual as large as the right-hand side.
+    solution; a preconditioner built from indefinite blocks made it stop after an
+    iteration or two and report success with a residual as large as the right-hand
+    side.  Where it meets the negative curvature after some iterations (at 90 %), the
+    iterate reached lowers the quadratic model 1/2 y.H y - b.y, which makes it the
+    descent direction the solver then takes (truncated Newton).
     """
     from softbody_app.core.pcg import filtered_pcg
 
     model = build_model(_scene(**{"body.n": 4}, **_springs(2000.0, 60.0)))
-    x = model.rest_positions.mean(axis=0) + 0.6 * (model.rest_positions - model.rest_positions.mean(axis=0))
-    h = 0.1
+    centre = model.rest_positions.mean(axis=0)
+    x = centre + squeeze * (model.rest_positions - centre)
     solver = ImplicitEuler(model)
     spring_directions(x, model.spring_ends, solver._u0)
     H = solver.hessian(x, h, clamp=False).toarray()
+    assert np.linalg.eigvalsh(H).min() < 0.0            # the case this test is about
     n = model.num_particles
-    blocks = np.array([H[3 * i:3 * i + 3, 3 * i:3 * i + 3] for i in range(n)])
-    assert np.linalg.eigvalsh(blocks).min() < 0.0       # the case this test is about
+    if squeeze == 0.6:
+        blocks = np.array([H[3 * i:3 * i + 3, 3 * i:3 * i + 3] for i in range(n)])
+        assert np.linalg.eigvalsh(blocks).min() < 0.0
     rng = np.random.default_rng(11)
     mode = np.zeros(n, dtype=np.int8)
     normal = np.zeros((n, 3))
+    truncated = 0
     for trial in range(5):
         b = rng.standard_normal((n, 3))
         y = np.zeros_like(b)
@@ -164,10 +172,11 @@ def test_cg_on_an_indefinite_hessian_reports_negative_curvature_or_solves_it():
         if iterations >= 0:
             residual = np.linalg.norm(b.ravel() - H @ y.ravel())
             assert residual < 1e-8 * np.linalg.norm(b), (trial, iterations, residual)
-        else:
-            # the iterate reached before the negative curvature still lowers the
-            # quadratic model 1/2 y.H y - b.y (CG's iterates from zero all do)
-            assert 0.5 * y.ravel() @ H @ y.ravel() - b.ravel() @ y.ravel() <= 0.0
+        elif iterations < -1:
+            truncated += 1
+            assert 0.5 * y.ravel() @ H @ y.ravel() - b.ravel() @ y.ravel() < 0.0
+    if squeeze == 0.9:
+        assert truncated == 5
 
 
 def test_clamped_hessian_stays_positive_definite_under_compression():

@@ -6,8 +6,9 @@ spring in buffers allocated once per model and solved by filtered PCG (``pcg``);
 same matrix as a SciPy sparse matrix is ``ImplicitEuler.hessian``, and a test checks
 the solver's directions against SciPy's sparse direct solve.  A backtracking line
 search makes every Newton iteration decrease E; where the exact Hessian is indefinite
-(compressed springs) the clamped one is used and its step, which falls short where
-springs buckle, is doubled while E keeps falling.  Newton starts from the inertial
+(compressed springs) CG's iterate up to the negative curvature is the direction, or,
+if CG meets it at once, the clamped Hessian's step, which falls short where springs
+buckle and is doubled while E keeps falling.  Newton starts from the inertial
 prediction and stops as soon as no particle's unbalanced momentum per mass exceeds
 the tolerance, so a relaxed body in free flight costs one gradient evaluation.
 
@@ -448,6 +449,10 @@ class ImplicitEuler:
     def _newton_direction(self, x, h, grad, guess, tolerance):
         """Solve H d = -grad by filtered PCG: exact Hessian, clamped where it is indefinite.
 
+        Where CG on the exact Hessian meets negative curvature after its first
+        iteration, its iterate so far is the direction (truncated Newton); only where it
+        meets it at once is the clamped Hessian solved.
+
         Returns the direction, the CG iterations of every attempt, and whether the
         clamped Hessian gave it.
 
@@ -471,7 +476,11 @@ class ImplicitEuler:
                                       direction, self._mode, self._normal, rtol, atol,
                                       _MAX_CG_ITERATIONS)
             total += abs(iterations)
-            if iterations >= 0 and float(np.vdot(grad, direction)) < 0.0:
+            # negative curvature met after some progress: CG's iterate up to there
+            # (Steihaug's truncated Newton step) lowers the quadratic model and is a descent
+            # direction, usually a better one than the clamped Hessian's
+            truncated = iterations < -1
+            if (iterations >= 0 or truncated) and float(np.vdot(grad, direction)) < 0.0:
                 return direction, total, clamp
             if not clamp:
                 self.counters["clamped_solves"] += 1

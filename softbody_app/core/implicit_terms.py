@@ -14,8 +14,9 @@ linearised step (M - h df/dv - h^2 df/dx) dv = h (f0 + h df/dx v0).
 The spring Hessian block is K [u u^T + (1 - r/l)(I - u u^T)]; for a compressed spring
 (l < r) the transverse part is negative and can make the matrix indefinite.  Clamped
 at zero it gives a symmetric positive definite matrix; the exact block gives Newton
-its quadratic convergence.  The solver uses the exact one while CG finds positive
-curvature and the clamped one otherwise (see ``implicit_euler``).
+its quadratic convergence.  The solver uses the exact one, stopping CG where it meets
+negative curvature, and the clamped one only where CG meets it at once (see
+``implicit_euler``).
 """
 from __future__ import annotations
 
