@@ -214,15 +214,15 @@ class ImplicitEuler:
         if previous.any() and self._last_dt is not None:
             keep = np.flatnonzero(previous)
             phi = np.full(len(keep), np.inf)
-            vn = np.zeros(len(keep))
             for c, collider in enumerate(m.colliders):
                 sel = self._collider[keep] == c
                 if sel.any():
-                    xs = x0[keep[sel]]
-                    phi[sel] = collider.signed_distance(xs)
-                    vn[sel] = np.einsum("ij,ij->i", v0[keep[sel]], collider.normals(xs))
-            # only particles still touching their collider, and not leaving it, carry over
-            gone = keep[(phi > m.contact.tolerance) | (vn > 1e-6)]
+                    phi[sel] = collider.signed_distance(x0[keep[sel]])
+            # particles still touching their collider carry over, also those moving away:
+            # in a heavy body most bounced by restitution are pressed down again, and the
+            # first revision releases any whose contact pulls (n = 20 landing: 10.1 -> 8.3
+            # Newton iterations per step)
+            gone = keep[phi > m.contact.tolerance]
             self._mode[gone] = FREE
             self._friction[gone] = 0.0
             stick = np.flatnonzero(self._mode == STICK)
