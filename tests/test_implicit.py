@@ -384,9 +384,10 @@ def _on_tilted_gravity(friction, dt):
         "solver.integrator": "implicit-euler", "solver.dt": dt}))
 
 
-def test_coulomb_friction_sliding_acceleration():
-    """Gravity tilted by 30 degrees, mu = 0.3: the settled cube slides at g (sin - mu cos)."""
-    sim = _on_tilted_gravity(0.3, 1 / 200)
+@pytest.mark.parametrize("mu", [0.0, 0.3])
+def test_coulomb_friction_sliding_acceleration(mu):
+    """Gravity tilted by 30 degrees: the settled cube slides at g (sin - mu cos)."""
+    sim = _on_tilted_gravity(mu, 1 / 200)
     sim.advance(0.6)  # settle onto the plane
     times, speeds = [], []
     for _ in range(60):
@@ -394,7 +395,7 @@ def test_coulomb_friction_sliding_acceleration():
         times.append(sim.time)
         speeds.append(sim.state.v[:, 0].mean())
     acceleration = np.polyfit(times, speeds, 1)[0]
-    expected = G * (np.sin(SLOPE) - 0.3 * np.cos(SLOPE))
+    expected = G * (np.sin(SLOPE) - mu * np.cos(SLOPE))
     assert acceleration == pytest.approx(expected, rel=0.05)
 
 
@@ -409,11 +410,12 @@ def test_coulomb_friction_sticks_when_mu_is_large():
     assert moved < 0.01
 
 
-def test_contact_impulses_stay_inside_the_coulomb_cone():
+@pytest.mark.parametrize("mu", [0.0, 0.3])
+def test_contact_impulses_stay_inside_the_coulomb_cone(mu):
     """Without dampers, backward Euler's contact impulse is J = m (v1 - v0) - h (f(x1) + m g):
-    on the 45-degree plane its tangential part never exceeds mu times its normal part, up to
-    the lag of the friction (re-solved until it would change a velocity by < 1 mm/s)."""
-    mu = 0.3
+    on the 45-degree plane its tangential part never exceeds mu times its normal part (none
+    without friction), up to the lag of the friction (re-solved until it would change a
+    velocity by < 1 mm/s)."""
     scene = load_preset("tilted-plane").with_values({
         "body.n": 4, "body.center": [-5.0, 10.5, 0.0], "body.rotation": 20.0, **_springs(2000.0, 0.0),
         "contact.restitution": 0.0, "contact.friction": mu,
@@ -435,7 +437,8 @@ def test_contact_impulses_stay_inside_the_coulomb_cone():
         pressing = jn > 1e-3 * h * 9.8  # above a thousandth of a particle's weight impulse
         touched += int(pressing.sum())
         if pressing.any():
-            worst = max(worst, float(np.max(jt[pressing] / (mu * jn[pressing]))))
+            if mu > 0.0:
+                worst = max(worst, float(np.max(jt[pressing] / (mu * jn[pressing]))))
             # beyond the cone by more than 0.1 % of it plus 1 mm/s of a particle's velocity?
             allowed = 1e-3 * mu * jn[pressing] + model.mass[pressing] * 1e-3
             excess = max(excess, float(np.max(jt[pressing] - mu * jn[pressing] - allowed)))

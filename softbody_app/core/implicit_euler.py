@@ -154,7 +154,7 @@ class ImplicitEuler:
             self._collider[sel] = c
             self._normal[sel] = normal
             self._anchor[sel] = collider.closest_point(x0[sel])
-            sticking = speed < _STICK_SPEED
+            sticking = (speed < _STICK_SPEED) & (m.contact.friction > 0.0)  # without friction nothing sticks
             self._mode[sel] = np.where(sticking, STICK, SLIDE)
             # first guess of the normal impulse per step: stop the approach and carry the weight
             gn = -h * (normal @ m.gravity)
@@ -274,7 +274,7 @@ class ImplicitEuler:
             velocity = (x[idx] - x0[idx]) / h
             vt = velocity - np.einsum("ij,ij->i", velocity, normal)[:, None] * normal
             slow = np.linalg.norm(vt, axis=1) < _STICK_SPEED
-            reverse = (mode == SLIDE) & ~release & (
+            reverse = (mode == SLIDE) & ~release & (mu > 0.0) & (
                 slow | (np.einsum("ij,ij->i", vt, self._friction[idx]) <= 0.0))
             if release.any():
                 rel = idx[release]
