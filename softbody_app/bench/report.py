@@ -221,7 +221,8 @@ def write_report(out_dir: Path, results: dict, config, machine: dict, command: s
     if sc:
         names = list(dict.fromkeys(r["integrator"] for r in sc["rows"]))
         lines += ["## Scaling", "",
-                  "Plane preset at dt = 1 ms, median ms per step over about "
+                  "Plane preset with the cube placed flat and at rest 5 mm above the plane (so every "
+                  "integrator is timed in contact), dt = 1 ms, median ms per step over about "
                   f"{config.scaling_seconds:g} s of stepping; peak memory = tracemalloc peak (Python "
                   "and numpy allocations, not numba's or SuperLU's internals) of building the model "
                   "and taking two steps. Exponent: least-squares slope of log(ms) on log(N) for N >= 500.", "",

@@ -14,8 +14,15 @@ SCALING_DT = 0.001  #: s; stable for every integrator on the plane preset (K = 2
 FIT_FROM_PARTICLES = 500  #: fit the exponent on N >= this: smaller bodies are call-overhead bound
 
 
+#: the plane preset's cube placed flat and at rest 5 mm above the plane: it touches down
+#: within 32 ms, so every integrator is timed in contact (dropped from the preset's
+#: height, the timed steps were free flight, which costs implicit Euler no Newton step)
+SCALING_PLACEMENT = {"body.center": [0.0, 1.005, 0.0], "body.rotation": 0.0,
+                     "body.velocity": [0.0, 0.0, 0.0], "body.angular_velocity": [0.0, 0.0, 0.0]}
+
+
 def scaling_scene(n):
-    return load_preset("plane").with_values({"body.n": n})
+    return load_preset("plane").with_values({"body.n": n, **SCALING_PLACEMENT})
 
 
 def time_steps(model, integrator, options, seconds) -> dict:
