@@ -203,6 +203,7 @@ st = {{key: value - before.get(key, 0) for key, value in sim.stats.items()}}
 print(json.dumps({{"case": {case!r}, "n": {n}, "particles": sim.model.num_particles,
     "springs": sim.model.num_springs, "steps": steps, "ms_per_step": 1e3 * wall / steps,
     "newton_per_step": st["newton_iterations"] / steps, "cg_per_step": st["cg_iterations"] / steps,
+    "ms_per_newton": 1e3 * wall / max(st["newton_iterations"], 1),
     "ns_per_spring_cg": 1e9 * wall / max(st["cg_iterations"], 1) / sim.model.num_springs,
     "unconverged": st["unconverged_steps"],
     "peak_mb": peak_mb()}}))
@@ -211,13 +212,13 @@ print(json.dumps({{"case": {case!r}, "n": {n}, "particles": sim.model.num_partic
     return rows
 
 
-def scaling_exponent(rows, case):
-    """p of a least-squares fit ms per step ~ particles^p over one case's rows."""
+def scaling_exponent(rows, case, key="ms_per_step"):
+    """p of a least-squares fit rows[key] ~ particles^p over one case's rows."""
     sel = [r for r in rows if r["case"] == case]
     if len(sel) < 2:
         return float("nan")
     logn = np.log([r["particles"] for r in sel])
-    logt = np.log([r["ms_per_step"] for r in sel])
+    logt = np.log([r[key] for r in sel])
     return float(np.polyfit(logn, logt, 1)[0])
 
 
@@ -277,17 +278,19 @@ def format_perf(result: dict) -> str:
               "the same springs; each run in its own process). *spin*: the free preset's spinning "
               "cube, 0.5 s, no contact. *landing*: the plane preset dropped from rest 0.35 m above "
               "the plane, 1 s of impact, bounce and wobble.", "",
-              "| case | n | particles | springs | ms per step | Newton/step | CG/step "
+              "| case | n | particles | springs | ms per step | Newton/step | CG/step | ms per Newton "
               "| ns per spring per CG iteration | steps short of the tolerance | peak memory (MB) |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in result["scaling"]:
         lines.append(f"| {s['case']} | {s['n']} | {s['particles']} | {s['springs']} | "
                      f"{s['ms_per_step']:.1f} | {s['newton_per_step']:.2f} | {s['cg_per_step']:.1f} | "
-                     f"{s['ns_per_spring_cg']:.1f} | {s['unconverged']} of {s['steps']} | "
-                     f"{s['peak_mb']:.0f} |")
+                     f"{s['ms_per_newton']:.2f} | {s['ns_per_spring_cg']:.1f} | "
+                     f"{s['unconverged']} of {s['steps']} | {s['peak_mb']:.0f} |")
     cases = sorted({s["case"] for s in result["scaling"]}, reverse=True)
     lines += ["", "Fitted ms per step ~ particles^p: " + ", ".join(
-        f"{c} p = {scaling_exponent(result['scaling'], c):.2f}" for c in cases) + "."]
+        f"{c} p = {scaling_exponent(result['scaling'], c):.2f}" for c in cases) +
+        "; ms per Newton iteration ~ particles^p: " + ", ".join(
+        f"{c} p = {scaling_exponent(result['scaling'], c, 'ms_per_newton'):.2f}" for c in cases) + "."]
     m = result["machine"]
     lines += ["", "Machine: " + ", ".join(f"{k} {v}" for k, v in m.items())]
     return "\n".join(lines) + "\n"
