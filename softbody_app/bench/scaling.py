@@ -15,10 +15,11 @@ FIT_FROM_PARTICLES = 500  #: fit the exponent on N >= this: smaller bodies are c
 
 
 #: the plane preset's cube placed flat and at rest 5 mm above the plane: it touches down
-#: within 32 ms, so every integrator is timed in contact (dropped from the preset's
+#: after 32 ms, so every integrator is timed in contact (dropped from the preset's
 #: height, the timed steps were free flight, which costs implicit Euler no Newton step)
 SCALING_PLACEMENT = {"body.center": [0.0, 1.005, 0.0], "body.rotation": 0.0,
                      "body.velocity": [0.0, 0.0, 0.0], "body.angular_velocity": [0.0, 0.0, 0.0]}
+TOUCHDOWN_STEPS = 40  #: untimed steps before the timing: the 5 mm fall takes 32 of them
 
 
 def scaling_scene(n):
@@ -28,7 +29,9 @@ def scaling_scene(n):
 def time_steps(model, integrator, options, seconds) -> dict:
     """Median ms per step over chunks of steps filling about ``seconds`` of wall time."""
     sim = Simulation(model, integrator, SCALING_DT, **options)
-    sim.step(1)  # warm: first-call costs (pattern build, caches) are not per-step costs
+    # untimed: first-call costs (caches) are not per-step costs, and the chunk size below
+    # must come from a step in contact, not from a far cheaper one in free flight
+    sim.step(TOUCHDOWN_STEPS)
     start = time.perf_counter()
     sim.step(1)
     one = max(time.perf_counter() - start, 1e-6)
@@ -44,7 +47,7 @@ def time_steps(model, integrator, options, seconds) -> dict:
             per_step.append(wall / chunk)
     except SimulationDiverged:
         pass
-    return {"ms_per_step": 1e3 * statistics.median(per_step), "steps_timed": sim.steps - 1}
+    return {"ms_per_step": 1e3 * statistics.median(per_step), "steps_timed": sim.steps - TOUCHDOWN_STEPS}
 
 
 def peak_memory(scene, integrator, options) -> float:
