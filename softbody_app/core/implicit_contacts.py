@@ -1,0 +1,278 @@
+"""The implicit solver's contact active set: which particles touch a collider, and how.
+
+Each contacting particle is a constraint of the Newton solve, in one of two modes,
+with the rules the explicit methods apply after their step:
+
+* sliding: its normal position lies on the surface (a filtered degree of freedom)
+  and kinetic friction, mu times the normal impulse against the sliding direction,
+  enters E as a linear term (``friction``, h mu J_n t per particle, lagged over the
+  active-set rounds);
+* sticking (only where mu > 0): it stays where it was tangentially (all three
+  degrees filtered).
+
+``seed`` starts a step from the last step's contacts still touching their collider
+plus those the free-flight prediction puts inside one.  ``revise`` updates the set
+after a solve from its Lagrange multipliers (n . dE/dx_i, h times the contact
+impulse): particles that still end inside are added, those whose contact force pulls
+are released, sticking ones whose friction would leave the Coulomb cone slide, and
+sliding ones that reverse stick.  ``enforce_cone`` then brings every contact's
+friction inside the cone of its current normal impulse for the final solve.
+``ImplicitEuler.step`` runs the rounds; this class holds no Newton state.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .contact import restitution_velocity
+
+FREE, SLIDE, STICK = 0, 1, 2
+_STICK_SPEED = 1e-3        # m/s: a new contact slower than this tangentially starts sticking
+_FRICTION_SHIFT_SPEED = 1e-3  # m/s: re-solve when a lagged friction change would move a
+                              # particle faster than this
+
+
+class ActiveSet:
+    """Per particle: contact mode (FREE, SLIDE, STICK), collider, normal, stick anchor and
+    lagged friction term, in arrays allocated once per model."""
+
+    def __init__(self, model):
+        n = model.num_particles
+        self.model = model
+        self.mode = np.zeros(n, dtype=np.int8)
+        self.normal = np.zeros((n, 3))
+        self.anchor = np.zeros((n, 3))
+        self.friction = np.zeros((n, 3))  # h mu J_n t: gradient of the kinetic friction term
+        self.collider = np.full(n, -1, dtype=np.int64)
+        self.last_dt = None
+        self._inv_mass = 1.0 / model.mass
+        self._inv_mass_max = float(self._inv_mass.max())
+
+    def any(self) -> bool:
+        return bool(self.mode.any())
+
+    def distances(self, x, x0):
+        """Per particle the smallest signed distance over colliders, and which collider."""
+        phi = np.full(len(x), np.inf)
+        which = np.full(len(x), -1, dtype=np.int64)
+        for c, collider in enumerate(self.model.colliders):
+            d = collider.signed_distance(x, x0)
+            closer = d < phi
+            phi[closer] = d[closer]
+            which[closer] = c
+        return phi, which
+
+    def _add(self, idx, which, x0, velocity, h):
+        """Make particles ``idx`` contacts: sticking if barely moving sideways, else sliding."""
+        m = self.model
+        for c, collider in enumerate(m.colliders):
+            sel = idx[which == c]
+            if not sel.size:
+                continue
+            normal = collider.normals(x0[sel])
+            vn = np.einsum("ij,ij->i", velocity[sel], normal)
+            tangential = velocity[sel] - vn[:, None] * normal
+            speed = np.linalg.norm(tangential, axis=1)
+            self.collider[sel] = c
+            self.normal[sel] = normal
+            self.anchor[sel] = collider.closest_point(x0[sel])
+            sticking = (speed < _STICK_SPEED) & (m.contact.friction > 0.0)  # without friction nothing sticks
+            self.mode[sel] = np.where(sticking, STICK, SLIDE)
+            # first guess of the normal impulse per step: stop the approach and carry the weight
+            gn = -h * (normal @ m.gravity)
+            impulse = m.mass[sel] * np.maximum(0.0, -vn + gn)
+            direction = tangential / np.maximum(speed, 1e-300)[:, None]
+            self.friction[sel] = np.where(sticking[:, None], 0.0,
+                                           (h * m.contact.friction * impulse)[:, None] * direction)
+
+    def _impulses(self, idx, grad):
+        """Normal part, tangential vector and its norm of the contact impulse (times h) at idx.
+
+        At a converged solve dE/dx_i = h J_i plus the friction term's own gradient.
+        """
+        normal = self.normal[idx]
+        impulse = grad[idx] - self.friction[idx]
+        jn = np.einsum("ij,ij->i", impulse, normal)
+        jt = impulse - jn[:, None] * normal
+        return jn, jt, np.linalg.norm(jt, axis=1)
+
+    def enforce_cone(self, grad) -> bool:
+        """Bring every contact's friction inside the Coulomb cone of its current normal impulse.
+
+        Sticking contacts whose friction exceeds mu J_n slide at the cone's edge instead,
+        and sliding ones whose lagged friction exceeds mu J_n get it lowered to mu J_n.
+        True when anything changed (the caller then solves once more).
+        """
+        idx = np.flatnonzero(self.mode != FREE)
+        if not idx.size:
+            return False
+        mu = self.model.contact.friction
+        jn, jt, jt_norm = self._impulses(idx, grad)
+        jn = np.maximum(jn, 0.0)
+        changed = False
+        sticking = self.mode[idx] == STICK
+        over = sticking & (jt_norm > mu * jn * (1 + 1e-9) + 1e-12)
+        if over.any():
+            s = idx[over]
+            self.mode[s] = SLIDE
+            self.friction[s] = (mu * jn[over])[:, None] * (-jt[over] / jt_norm[over, None])
+            changed = True
+        sliding = ~sticking
+        if sliding.any():
+            s = idx[sliding]
+            lagged = np.linalg.norm(self.friction[s], axis=1)
+            cap = mu * jn[sliding]
+            high = lagged > cap * (1 + 1e-3) + 1e-12
+            if high.any():
+                scale = cap[high] / np.maximum(lagged[high], 1e-300)
+                self.friction[s[high]] *= scale[:, None]
+                changed = True
+        return changed
+
+    def seed(self, x0, v0, xhat, h):
+        """Start from last step's contacts (same mode and friction) plus the predicted new ones."""
+        m = self.model
+        previous = self.mode != FREE
+        if previous.any() and self.last_dt is not None:
+            keep = np.flatnonzero(previous)
+            phi = np.full(len(keep), np.inf)
+            for c, collider in enumerate(m.colliders):
+                sel = self.collider[keep] == c
+                if sel.any():
+                    phi[sel] = collider.signed_distance(x0[keep[sel]])
+            # particles still touching their collider carry over, also those moving away:
+            # in a heavy body most bounced by restitution are pressed down again, and the
+            # first revision releases any whose contact pulls (n = 20 landing: 10.1 -> 8.3
+            # Newton iterations per step)
+            gone = keep[phi > m.contact.tolerance]
+            self.mode[gone] = FREE
+            self.friction[gone] = 0.0
+            stick = np.flatnonzero(self.mode == STICK)
+            for c, collider in enumerate(m.colliders):
+                sel = stick[self.collider[stick] == c]
+                if sel.size:
+                    self.anchor[sel] = collider.closest_point(x0[sel])
+            self.friction *= (h / self.last_dt) ** 2  # h mu J_n with a resting J_n ~ h
+        else:
+            self.mode[:] = FREE
+            self.friction[:] = 0.0
+        self.last_dt = h
+        phi, which = self.distances(xhat, x0)
+        hit = np.flatnonzero((phi < 0.0) & (self.mode == FREE))
+        if hit.size:
+            self._add(hit, which[hit], x0, v0, h)
+
+    def reset(self):
+        """Forget the carried-over contact set (call when the state is replaced)."""
+        self.mode[:] = FREE
+        self.friction[:] = 0.0
+        self.last_dt = None
+
+    def project(self, x):
+        """Sliding contacts onto their surface, sticking ones onto their anchor."""
+        sticking = self.mode == STICK
+        x[sticking] = self.anchor[sticking]
+        idx = np.flatnonzero(self.mode == SLIDE)
+        for c, collider in enumerate(self.model.colliders):
+            sel = idx[self.collider[idx] == c]
+            if sel.size:
+                x[sel] = collider.closest_point(x[sel])
+                self.normal[sel] = collider.normals(x[sel])
+
+    def revise(self, x, x0, grad, h) -> bool:
+        """One active-set revision after a converged solve; True when anything changed."""
+        m = self.model
+        mu = m.contact.friction
+        changed = False
+        active = self.mode != FREE
+        idx = np.flatnonzero(active)
+        if idx.size:
+            normal = self.normal[idx]
+            jn, jt, jt_norm = self._impulses(idx, grad)
+            release = jn < 0.0
+            mode = self.mode[idx]
+            # a sticking contact whose friction would leave the Coulomb cone starts to slide
+            slip = (mode == STICK) & ~release & (jt_norm > mu * jn * (1 + 1e-9) + 1e-12)
+            velocity = (x[idx] - x0[idx]) / h
+            vt = velocity - np.einsum("ij,ij->i", velocity, normal)[:, None] * normal
+            slow = np.linalg.norm(vt, axis=1) < _STICK_SPEED
+            reverse = (mode == SLIDE) & ~release & (mu > 0.0) & (
+                slow | (np.einsum("ij,ij->i", vt, self.friction[idx]) <= 0.0))
+            if release.any():
+                rel = idx[release]
+                self.mode[rel] = FREE
+                self.friction[rel] = 0.0
+                changed = True
+            if slip.any():
+                s = idx[slip]
+                self.mode[s] = SLIDE
+                # it slides the way the constraint was holding it back from
+                self.friction[s] = mu * jn[slip, None] * (-jt[slip] / jt_norm[slip, None])
+                changed = True
+            if reverse.any():
+                r = idx[reverse]
+                self.mode[r] = STICK
+                self.anchor[r] = x[r] - h * vt[reverse]
+                self.friction[r] = 0.0
+                changed = True
+            sliding = (mode == SLIDE) & ~release & ~reverse
+            if sliding.any():
+                s = idx[sliding]
+                speed = np.linalg.norm(vt[sliding], axis=1)
+                moving = speed > 0.0
+                new = mu * jn[sliding, None] * vt[sliding] / np.maximum(speed, 1e-300)[:, None]
+                new[~moving] = self.friction[s][~moving]
+                old = self.friction[s]
+                # a change dL of the friction term shifts the particle by about dL / m
+                shift_speed = np.linalg.norm(new - old, axis=1) / (m.mass[s] * h)
+                moved = shift_speed > _FRICTION_SHIFT_SPEED
+                self.friction[s] = new
+                changed |= bool(moved.any())
+        phi, which = self.distances(x, x0)
+        new = (self.mode == FREE) & (phi < 0.0)
+        if new.any():
+            ids = np.flatnonzero(new)
+            self._add(ids, which[ids], x0, (x - x0) / h, h)
+            changed = True
+        return changed
+
+    # --- the step ----------------------------------------------------------------------
+    def residual_speed(self, grad, h) -> float:
+        """Largest unbalanced momentum per mass (m/s) over the unconstrained directions."""
+        if not self.mode.any():
+            return float(np.max(np.abs(grad), initial=0.0)) * self._inv_mass_max / h
+        r = grad * self._inv_mass[:, None]
+        sliding = self.mode == SLIDE
+        r[sliding] -= np.einsum("ij,ij->i", r[sliding], self.normal[sliding])[:, None] * self.normal[sliding]
+        r[self.mode == STICK] = 0.0
+        return float(np.max(np.abs(r), initial=0.0)) / h
+
+    def curved_sliding(self) -> bool:
+        return bool((self.mode == SLIDE).any()) and any(
+            c.kind != "plane" for c in self.model.colliders)
+
+
+    def lift_out(self, x, x0):
+        """Lift free particles left inside a collider (an active-set round cap can leave a
+        late contact slightly inside) onto its surface."""
+        phi, which = self.distances(x, x0)
+        for c, collider in enumerate(self.model.colliders):
+            inside = np.flatnonzero((phi < 0.0) & (which == c) & (self.mode == FREE))
+            if inside.size:
+                x[inside] = collider.closest_point(x[inside])
+
+    def apply_restitution(self, x0, xhat, v, h) -> int:
+        """Set the normal velocity of the contacts' fast impacts to -e v_approach; returns
+        the number of contacts.
+
+        The approach speed is each particle's own free-flight one: the impulse of the
+        solve also carries the momentum of the body behind it, which must not bounce.
+        It changes no position, so it cannot load a spring.
+        """
+        contacts = np.flatnonzero(self.mode != FREE)
+        if contacts.size:
+            normal = self.normal[contacts]
+            approach = np.minimum(np.einsum("ij,ij->i", xhat[contacts] - x0[contacts], normal) / h, 0.0)
+            vn = np.einsum("ij,ij->i", v[contacts], normal)
+            vn_new = restitution_velocity(vn, approach, self.model.contact)
+            v[contacts] += (vn_new - vn)[:, None] * normal
+        return int(contacts.size)
