@@ -33,7 +33,7 @@ import numpy as np
 from .implicit_contacts import ActiveSet
 from .implicit_terms import potential, potential_and_gradient, spring_directions, spring_hessian_blocks
 from .model import State
-from .pcg import filtered_pcg
+from .pcg import dot, filtered_pcg
 from .sparsity import hessian_matrix
 
 _ARMIJO = 1e-4             # sufficient-decrease constant of the line search
@@ -89,12 +89,12 @@ class ImplicitEuler:
         mass, ends, rest, k, d = self._args()
         energy = potential_and_gradient(x, x0, xhat, mass, ends, rest, k, d, self._u0, h, grad)
         grad += self.contacts.friction
-        return energy + float(np.vdot(self.contacts.friction, x))
+        return energy + dot(self.contacts.friction, x)
 
     def _objective_value(self, x, x0, xhat, h):
         mass, ends, rest, k, d = self._args()
         return (potential(x, x0, xhat, mass, ends, rest, k, d, self._u0, h)
-                + float(np.vdot(self.contacts.friction, x)))
+                + dot(self.contacts.friction, x))
 
     def _assemble(self, x, h, clamp):
         mass, ends, rest, k, d = self._args()
@@ -145,7 +145,7 @@ class ImplicitEuler:
                 direction, iterations, clamped = self._newton_direction(x, h, grad, direction, tolerance)
                 cg += iterations
                 newton += 1
-                slope = float(np.vdot(grad, direction))
+                slope = dot(grad, direction)
                 alpha = 1.0
                 accepted = False
                 if slope < 0.0:
@@ -259,7 +259,7 @@ class ImplicitEuler:
             # (Steihaug's truncated Newton step) lowers the quadratic model and is a descent
             # direction, usually a better one than the clamped Hessian's
             truncated = iterations < -1
-            if (iterations >= 0 or truncated) and float(np.vdot(grad, direction)) < 0.0:
+            if (iterations >= 0 or truncated) and dot(grad, direction) < 0.0:
                 return direction, total, clamp
             if not clamp:
                 self.counters["clamped_solves"] += 1

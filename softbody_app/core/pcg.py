@@ -97,7 +97,9 @@ def _invert_diagonal(diagonal, out):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _dot(a, b):
+def dot(a, b):
+    """Sum of a * b over (N, 3) arrays, in this thread (np.vdot of large arrays wakes
+    OpenBLAS's thread pool, which then spins on the other cores for no gain)."""
     total = 0.0
     for i in range(a.shape[0]):
         total += a[i, 0] * b[i, 0] + a[i, 1] * b[i, 1] + a[i, 2] * b[i, 2]
@@ -178,7 +180,7 @@ def filtered_pcg(ends, blocks, mass, diagonal, b, y, constrained, normal, rtol, 
     rb = b.copy()
     _filter(rb, constrained, normal)
     _precondition(inv_diag, rb, s, constrained, normal)
-    reference = _dot(rb, s)
+    reference = dot(rb, s)
     if reference <= 0.0 or _largest_per_mass(rb, inv_mass) <= atol:
         y[:] = 0.0
         return 0
@@ -188,7 +190,7 @@ def filtered_pcg(ends, blocks, mass, diagonal, b, y, constrained, normal, rtol, 
             r[i, k] = b[i, k] - q[i, k]
     _filter(r, constrained, normal)
     _precondition(inv_diag, r, c, constrained, normal)
-    delta = _dot(r, c)
+    delta = dot(r, c)
     largest = _largest_per_mass(r, inv_mass)
     target = rtol * rtol * reference
     it = 0
