@@ -137,6 +137,8 @@ class ImplicitEuler:
         while True:
             if self.contacts.any():
                 self.contacts.project(x)
+            # the contact modes hold for the whole round: only a revision changes them
+            curved = self.contacts.curved_sliding()
             energy = self._objective(x, x0, xhat, h, grad)
             tolerance = self.newton_tolerance * (1.0 if final_round else _ROUND_TOLERANCE_FACTOR)
             residual = self.contacts.residual_speed(grad, h)
@@ -175,13 +177,13 @@ class ImplicitEuler:
                 step_size = alpha * float(np.max(np.abs(direction), initial=0.0)) / h
                 if accepted:
                     x = trial
-                    if alpha == 1.0 and not self.contacts.curved_sliding():
+                    if alpha == 1.0 and not curved:
                         energy = trial_energy
                         # swap the buffers (the step keeps using the local name ``grad``)
                         self._grad, self._trial_grad = self._trial_grad, self._grad
                         grad = self._grad
                     else:
-                        if self.contacts.curved_sliding():
+                        if curved:
                             self.contacts.project(x)  # back onto the curved surface the step left tangentially
                         energy = self._objective(x, x0, xhat, h, grad)
                     residual = self.contacts.residual_speed(grad, h)
