@@ -160,26 +160,39 @@ def startup_seconds() -> float:
     return time.perf_counter() - start
 
 
-#: the two scaling runs: a smooth solve without contact, and the default scene's landing
+#: the scaling runs: a smooth solve without contact, the default scene's landing, and the
+#: same landing with the body's self-weight strain held at n = 10's
 SCALING_CASES = {
     # the free preset's spinning cube: no contact, every step a real Newton solve
     "spin": ("free", {}, 0.5),
     # the plane preset dropped from rest 0.35 m above the plane: impact, bounce, wobble
     "landing": ("plane", {"body.center": [0.0, 2.5, 0.0], "body.velocity": [0.0, 0.0, 0.0]}, 1.0),
+    # the same drop under gravity 9.8 x 10 / n m/s^2: with 1 kg particles and the same springs a
+    # column of n particles loads the springs under it in proportion to n g, so this holds the
+    # static load at the default cube's while n grows, and so separates the solver's scaling
+    # from the heavier body's harder, more nonlinear problem
+    "landing (n g fixed)": ("plane", {"body.center": [0.0, 2.5, 0.0], "body.velocity": [0.0, 0.0, 0.0],
+                                     "world.gravity": lambda n: [0.0, -9.8 * 10 / n, 0.0]}, 1.0),
 }
 
 
-def implicit_scaling(sizes=(10, 20, 30), cases=("spin", "landing")):
+def _case_values(values: dict, n: int) -> dict:
+    return {key: value(n) if callable(value) else value for key, value in values.items()}
+
+
+def implicit_scaling(sizes=(10, 20, 30), cases=tuple(SCALING_CASES)):
     """ms per step, Newton and CG iterations per step of implicit Euler at 1/60 s against the
-    lattice size n (only n changes: 1 kg particles, the same springs), each run in its own
-    process so that peak memory is the model's own."""
+    lattice size n (1 kg particles, the same springs), each run in its own process so that
+    peak memory is the model's own; also how far its springs are squeezed (the 99th
+    percentile of 1 - l / r, largest in the run), a measure of how nonlinear its problem is."""
     rows = []
     for case in cases:
         preset, values, duration = SCALING_CASES[case]
         for n in sizes:
-            values_n = {**values, "body.n": n, "solver.integrator": "implicit-euler", "solver.dt": 1 / 60}
+            values_n = {**_case_values(values, n), "body.n": n, "solver.integrator": "implicit-euler", "solver.dt": 1 / 60}
             code = f"""
 import json, time
+import numpy as np
 from softbody_app.core import Simulation, load_preset
 
 def peak_mb():
@@ -196,16 +209,23 @@ sim.integrator.step(sim.state, sim.dt)  # compile (cached kernels load) and warm
 sim.reset()
 before = dict(sim.stats)
 steps = int(round({duration} / sim.dt))
-start = time.perf_counter()
-sim.step(steps)
-wall = time.perf_counter() - start
+ends, rest = sim.model.spring_ends, sim.model.rest_length
+wall = compression = 0.0
+for _ in range(steps):
+    start = time.perf_counter()
+    sim.step(1)
+    wall += time.perf_counter() - start
+    # outside the timing: how far the springs are squeezed, 1 - l / r: its 99th percentile
+    # over the springs (the largest alone is one crushed corner spring), largest in the run
+    length = np.linalg.norm(sim.state.x[ends[:, 0]] - sim.state.x[ends[:, 1]], axis=1)
+    compression = max(compression, float(np.percentile(1.0 - length / rest, 99)))
 st = {{key: value - before.get(key, 0) for key, value in sim.stats.items()}}
 print(json.dumps({{"case": {case!r}, "n": {n}, "particles": sim.model.num_particles,
     "springs": sim.model.num_springs, "steps": steps, "ms_per_step": 1e3 * wall / steps,
     "newton_per_step": st["newton_iterations"] / steps, "cg_per_step": st["cg_iterations"] / steps,
     "ms_per_newton": 1e3 * wall / max(st["newton_iterations"], 1),
     "ns_per_spring_cg": 1e9 * wall / max(st["cg_iterations"], 1) / sim.model.num_springs,
-    "unconverged": st["unconverged_steps"],
+    "unconverged": st["unconverged_steps"], "peak_compression": compression,
     "peak_mb": peak_mb()}}))
 """
             rows.append(_subprocess_json(code))
@@ -274,19 +294,26 @@ def format_perf(result: dict) -> str:
               f"plain numpy with np.add.at: {result['numpy_ms']:.3f} ms per step.", "",
               f"`softbody simulate --preset plane --duration 0`: {result['startup_s']:.2f} s "
               "(installed, numba kernels cached).", "",
-              "Implicit Euler at dt = 1/60 s against body size n (only n changes: 1 kg particles, "
-              "the same springs; each run in its own process). *spin*: the free preset's spinning "
-              "cube, 0.5 s, no contact. *landing*: the plane preset dropped from rest 0.35 m above "
-              "the plane, 1 s of impact, bounce and wobble.", "",
+              "Implicit Euler at dt = 1/60 s against body size n (1 kg particles, the same springs; "
+              "each run in its own process). *spin*: the free preset's spinning cube, 0.5 s, no "
+              "contact. *landing*: the plane preset dropped from rest 0.35 m above the plane, 1 s "
+              "of impact, bounce and wobble; only n changes, so the body weighs n^3 kg and the "
+              "static load on its bottom springs grows in proportion to n. *landing (n g fixed)*: "
+              "the same drop under gravity 9.8 x 10 / n m/s^2, which holds that load at the "
+              "default cube's while n grows (and lands more gently: the drop is the same). Compression: the 99th "
+              "percentile over the springs of 1 - l / r (l length, r rest length), largest in the "
+              "run.", "",
               "| case | n | particles | springs | ms per step | Newton/step | CG/step | ms per Newton "
-              "| ns per spring per CG iteration | steps short of the tolerance | peak memory (MB) |",
-              "|---|---|---|---|---|---|---|---|---|---|---|"]
+              "| ns per spring per CG iteration | steps short of the tolerance | compression "
+              "| peak memory (MB) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in result["scaling"]:
         lines.append(f"| {s['case']} | {s['n']} | {s['particles']} | {s['springs']} | "
                      f"{s['ms_per_step']:.1f} | {s['newton_per_step']:.2f} | {s['cg_per_step']:.1f} | "
                      f"{s['ms_per_newton']:.2f} | {s['ns_per_spring_cg']:.1f} | "
-                     f"{s['unconverged']} of {s['steps']} | {s['peak_mb']:.0f} |")
-    cases = sorted({s["case"] for s in result["scaling"]}, reverse=True)
+                     f"{s['unconverged']} of {s['steps']} | {100 * s['peak_compression']:.0f} % | "
+                     f"{s['peak_mb']:.0f} |")
+    cases = list(dict.fromkeys(s["case"] for s in result["scaling"]))
     lines += ["", "Fitted ms per step ~ particles^p: " + ", ".join(
         f"{c} p = {scaling_exponent(result['scaling'], c):.2f}" for c in cases) +
         "; ms per Newton iteration ~ particles^p: " + ", ".join(
