@@ -161,7 +161,7 @@ def startup_seconds() -> float:
 
 
 #: the scaling runs: a smooth solve without contact, the default scene's landing, and the
-#: same landing with the body's self-weight strain held at n = 10's
+#: same landing under a gravity that holds the weight's load on the springs at n = 10's
 SCALING_CASES = {
     # the free preset's spinning cube: no contact, every step a real Newton solve
     "spin": ("free", {}, 0.5),
@@ -169,10 +169,11 @@ SCALING_CASES = {
     "landing": ("plane", {"body.center": [0.0, 2.5, 0.0], "body.velocity": [0.0, 0.0, 0.0]}, 1.0),
     # the same drop under gravity 9.8 x 10 / n m/s^2: with 1 kg particles and the same springs a
     # column of n particles loads the springs under it in proportion to n g, so this holds the
-    # static load at the default cube's while n grows, and so separates the solver's scaling
-    # from the heavier body's harder, more nonlinear problem
+    # weight's load at the default cube's while n grows (it also lands more gently); set
+    # against the landing it separates the solver's own scaling from the harder, more
+    # nonlinear problem that a heavier body is
     "landing (n g fixed)": ("plane", {"body.center": [0.0, 2.5, 0.0], "body.velocity": [0.0, 0.0, 0.0],
-                                     "world.gravity": lambda n: [0.0, -9.8 * 10 / n, 0.0]}, 1.0),
+                                      "world.gravity": lambda n: [0.0, -9.8 * 10 / n, 0.0]}, 1.0),
 }
 
 
@@ -300,7 +301,7 @@ def format_perf(result: dict) -> str:
               "of impact, bounce and wobble; only n changes, so the body weighs n^3 kg and the "
               "static load on its bottom springs grows in proportion to n. *landing (n g fixed)*: "
               "the same drop under gravity 9.8 x 10 / n m/s^2, which holds that load at the "
-              "default cube's while n grows (and lands more gently: the drop is the same). Compression: the 99th "
+              "default cube's while n grows (the impact is gentler too: 2.6 m/s x (10 / n)^1/2). Compression: the 99th "
               "percentile over the springs of 1 - l / r (l length, r rest length), largest in the "
               "run.", "",
               "| case | n | particles | springs | ms per step | Newton/step | CG/step | ms per Newton "
