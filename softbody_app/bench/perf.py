@@ -210,24 +210,29 @@ sim.integrator.step(sim.state, sim.dt)  # compile (cached kernels load) and warm
 sim.reset()
 before = dict(sim.stats)
 steps = int(round({duration} / sim.dt))
+start = time.perf_counter()
+sim.step(steps)
+wall = time.perf_counter() - start
+st = {{key: value - before.get(key, 0) for key, value in sim.stats.items()}}
+memory = peak_mb()
+# untimed, the same run again: how far the springs are squeezed, 1 - l / r, its 99th
+# percentile over the springs (the largest alone is one crushed corner spring), largest
+# in the run (working on the springs between timed steps would evict the solver's
+# buffers from the caches: n = 30 read 18-24 % slower)
+sim.reset()
 ends, rest = sim.model.spring_ends, sim.model.rest_length
-wall = compression = 0.0
+compression = 0.0
 for _ in range(steps):
-    start = time.perf_counter()
     sim.step(1)
-    wall += time.perf_counter() - start
-    # outside the timing: how far the springs are squeezed, 1 - l / r: its 99th percentile
-    # over the springs (the largest alone is one crushed corner spring), largest in the run
     length = np.linalg.norm(sim.state.x[ends[:, 0]] - sim.state.x[ends[:, 1]], axis=1)
     compression = max(compression, float(np.percentile(1.0 - length / rest, 99)))
-st = {{key: value - before.get(key, 0) for key, value in sim.stats.items()}}
 print(json.dumps({{"case": {case!r}, "n": {n}, "particles": sim.model.num_particles,
     "springs": sim.model.num_springs, "steps": steps, "ms_per_step": 1e3 * wall / steps,
     "newton_per_step": st["newton_iterations"] / steps, "cg_per_step": st["cg_iterations"] / steps,
     "ms_per_newton": 1e3 * wall / max(st["newton_iterations"], 1),
     "ns_per_spring_cg": 1e9 * wall / max(st["cg_iterations"], 1) / sim.model.num_springs,
     "unconverged": st["unconverged_steps"], "peak_compression": compression,
-    "peak_mb": peak_mb()}}))
+    "peak_mb": memory}}))
 """
             rows.append(_subprocess_json(code))
     return rows
