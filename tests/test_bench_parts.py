@@ -86,3 +86,16 @@ def test_first_contact_time_matches_a_simulated_drop():
     # a body at rest in its lattice falls rigidly: the gap closes as g t^2 / 2
     assert 1.0 < predicted < 3.0
     assert sim.time == pytest.approx(predicted, abs=0.002)
+
+
+def test_each_contact_step_solves_again_to_itself_from_its_final_contact_set():
+    """The contact set a step ends with is the one its returned positions solve: repeated
+    from the same state with that set given (no search), the step lands on the same
+    positions, with fewer Newton iterations. A step returned from before its last change
+    of the set (a cone correction not solved again, say) lands elsewhere."""
+    from softbody_app.bench.contact_search import LANDING, contact_search_cost
+
+    preset, values, duration = LANDING
+    row = contact_search_cost(preset, {**values, "body.n": 6, "solver.dt": 1 / 60}, duration)
+    assert row["compared"] >= 30 and row["elsewhere"] == 0
+    assert row["newton_given"] < row["newton_searched"]

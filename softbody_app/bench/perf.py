@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit
 
 from ..core import Simulation, build_model, load_preset
+from .contact_search import LANDING, format_contact_search, run_contact_search
 
 #: (integrator, dt s, target ms per step) from issue 6
 TARGETS = (
@@ -166,7 +167,7 @@ SCALING_CASES = {
     # the free preset's spinning cube: no contact, every step a real Newton solve
     "spin": ("free", {}, 0.5),
     # the plane preset dropped from rest 0.35 m above the plane: impact, bounce, wobble
-    "landing": ("plane", {"body.center": [0.0, 2.5, 0.0], "body.velocity": [0.0, 0.0, 0.0]}, 1.0),
+    "landing": LANDING,
     # the same drop under gravity 9.8 x 10 / n m/s^2: with 1 kg particles and the same springs a
     # column of n particles loads the springs under it in proportion to n g, so this holds the
     # weight's load at the default cube's while n grows (it also lands more gently); set
@@ -272,6 +273,7 @@ def run_perf(quick: bool = False) -> dict:
     return {"machine": machine_info(), "pinning": pinning, "fused_floor_ms": fused,
             "numpy_ms": plain, "rows": rows, "startup_s": startup_seconds(),
             "scaling": implicit_scaling(sizes=(10, 20) if quick else (10, 20, 30)),
+            "contact_search": run_contact_search(sizes=(10, 20) if quick else (10, 20, 30)),
             "duration": duration}
 
 
@@ -324,6 +326,14 @@ def format_perf(result: dict) -> str:
         f"{c} p = {scaling_exponent(result['scaling'], c):.2f}" for c in cases) +
         "; ms per Newton iteration ~ particles^p: " + ", ".join(
         f"{c} p = {scaling_exponent(result['scaling'], c, 'ms_per_newton'):.2f}" for c in cases) + "."]
+    if result.get("contact_search"):
+        lines += ["", "How much of the landing's Newton work is finding the contact set: each contact "
+                  "step solved again from the same state with the contact set its solve ended with "
+                  "given from the start (no revisions, no cone solves; `bench/contact_search.py`). "
+                  "Compared only where both solves land on the same step (within 10 x the Newton "
+                  "tolerance); where springs buckle E is not convex, and the given set can hold "
+                  "another solution of the step (last column).", "",
+                  format_contact_search(result["contact_search"]).rstrip()]
     m = result["machine"]
     lines += ["", "Machine: " + ", ".join(f"{k} {v}" for k, v in m.items())]
     return "\n".join(lines) + "\n"
