@@ -40,7 +40,7 @@ class GivenContacts(ActiveSet):
     def revise(self, x, x0, grad, h) -> bool:
         return False
 
-    def enforce_cone(self, grad) -> bool:
+    def enforce_cone(self, grad, x, x0, h) -> bool:
         return False
 
 

@@ -15,9 +15,11 @@ plus those the free-flight prediction puts inside one.  ``revise`` updates the s
 after a solve from its Lagrange multipliers (n . dE/dx_i, h times the contact
 impulse): particles that still end inside are added, those whose contact force pulls
 are released, sticking ones whose friction would leave the Coulomb cone slide, and
-sliding ones that reverse stick.  ``enforce_cone`` then brings every contact's
-friction inside the cone of its current normal impulse for the final solve.
-``ImplicitEuler.step`` runs the rounds; this class holds no Newton state.
+sliding ones stick where friction could stop them.  The others' friction then opposes
+the momentum it would have to stop, the lagged term plus the particle's sliding
+momentum (a proximal update), not the sliding velocity alone.  ``enforce_cone`` then
+brings every contact's friction inside the cone of its current normal impulse for
+the final solve.  ``ImplicitEuler.step`` runs the rounds; this class holds no Newton state.
 """
 from __future__ import annotations
 
@@ -95,12 +97,24 @@ class ActiveSet:
         jt = impulse - jn[:, None] * normal
         return jn, jt, np.linalg.norm(jt, axis=1)
 
-    def enforce_cone(self, grad) -> bool:
+    def _stopping(self, idx, vt, h):
+        """The friction term that would stop each contact's sliding, were it alone: the lagged
+        term plus its tangential momentum over the step (times h), and its norm.
+
+        Kinetic friction points along it, not along the sliding velocity: where friction is
+        strong the velocity mostly answers the lagged term's own error, and following the
+        velocity swung the term by up to 90 degrees a round and left it pushing particles
+        along their sliding (a proximal update, where that was a fixed-point one)."""
+        stopping = self.friction[idx] + (self.model.mass[idx] * h)[:, None] * vt
+        return stopping, np.linalg.norm(stopping, axis=1)
+
+    def enforce_cone(self, grad, x, x0, h) -> bool:
         """Bring every contact's friction inside the Coulomb cone of its current normal impulse.
 
         Sticking contacts whose friction exceeds mu J_n slide at the cone's edge instead,
-        and sliding ones whose lagged friction exceeds mu J_n get it lowered to mu J_n.
-        True when anything changed (the caller then solves once more).
+        sliding ones whose lagged friction exceeds mu J_n get it lowered to mu J_n, and
+        sliding ones whose friction pushes them along their sliding (x - x0 over h) stick or
+        turn.  True when anything changed (the caller then solves once more).
         """
         idx = np.flatnonzero(self.mode != FREE)
         if not idx.size:
@@ -126,6 +140,25 @@ class ActiveSet:
                 scale = cap[high] / np.maximum(lagged[high], 1e-300)
                 self.friction[s[high]] *= scale[:, None]
                 changed = True
+            if mu > 0.0:
+                # kinetic friction opposes sliding: where the last solve left a lagged term
+                # pushing its particle along its sliding, the contact sticks if friction could
+                # stop it, else its friction turns as in ``revise``
+                normal = self.normal[s]
+                vt = (x[s] - x0[s]) / h
+                vt -= np.einsum("ij,ij->i", vt, normal)[:, None] * normal
+                pushing = (np.einsum("ij,ij->i", self.friction[s], vt) < 0.0) & (
+                    np.linalg.norm(vt, axis=1) > _STICK_SPEED)
+                if pushing.any():
+                    p = s[pushing]
+                    stopping, stopping_norm = self._stopping(p, vt[pushing], h)
+                    hold = stopping_norm <= cap[pushing]
+                    self.mode[p[hold]] = STICK
+                    self.anchor[p[hold]] = x[p[hold]] - h * vt[pushing][hold]
+                    self.friction[p[hold]] = 0.0
+                    turn = ~hold
+                    self.friction[p[turn]] = (cap[pushing][turn] / stopping_norm[turn])[:, None] * stopping[turn]
+                    changed = True
         return changed
 
     def seed(self, x0, v0, xhat, h):
@@ -195,8 +228,9 @@ class ActiveSet:
             velocity = (x[idx] - x0[idx]) / h
             vt = velocity - np.einsum("ij,ij->i", velocity, normal)[:, None] * normal
             slow = np.linalg.norm(vt, axis=1) < _STICK_SPEED
-            reverse = (mode == SLIDE) & ~release & (mu > 0.0) & (
-                slow | (np.einsum("ij,ij->i", vt, self.friction[idx]) <= 0.0))
+            stopping, stopping_norm = self._stopping(idx, vt, h)
+            # a sliding contact sticks where friction could stop it within the cone
+            reverse = (mode == SLIDE) & ~release & (mu > 0.0) & (slow | (stopping_norm <= mu * jn))
             if release.any():
                 rel = idx[release]
                 self.mode[rel] = FREE
@@ -217,10 +251,7 @@ class ActiveSet:
             sliding = (mode == SLIDE) & ~release & ~reverse
             if sliding.any():
                 s = idx[sliding]
-                speed = np.linalg.norm(vt[sliding], axis=1)
-                moving = speed > 0.0
-                new = mu * jn[sliding, None] * vt[sliding] / np.maximum(speed, 1e-300)[:, None]
-                new[~moving] = self.friction[s][~moving]
+                new = (mu * jn[sliding] / np.maximum(stopping_norm[sliding], 1e-300))[:, None] * stopping[sliding]
                 old = self.friction[s]
                 # a change dL of the friction term shifts the particle by about dL / m
                 shift_speed = np.linalg.norm(new - old, axis=1) / (m.mass[s] * h)

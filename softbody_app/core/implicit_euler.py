@@ -20,8 +20,9 @@ sticking (``implicit_contacts``).  The active set is seeded from the last step's
 contacts and the free-flight prediction x0 + h v0 + h^2 g and revised after each
 solve (each converged to ten times the tolerance: these rounds only have to find
 the contact set).  After the last revision every contact's friction is brought
-inside the Coulomb cone of its normal impulse, and a final solve (at most two)
-meets the tolerance, so no tangential impulse exceeds mu times the normal one.
+inside the Coulomb cone of its normal impulse (and turned where it would push a
+particle along its sliding), and a final solve (at most two) meets the tolerance,
+so no tangential impulse exceeds mu times the normal one.
 After the solve, restitution sets the normal velocity of fast impacts to
 ``-e v_approach``, with the particle's own free-flight approach velocity; it changes no
 position, so it cannot load a spring.
@@ -206,7 +207,7 @@ class ImplicitEuler:
             # round cap can stop a stick/slip flip-flop there), so any that would slides
             # at the cone's edge, and no lagged friction may exceed mu times the normal
             # impulse of the solve; a last solve (rarely two) then meets the full tolerance
-            if not self.contacts.enforce_cone(grad) and (self.linearized or residual < self.newton_tolerance):
+            if not self.contacts.enforce_cone(grad, x, x0, h) and (self.linearized or residual < self.newton_tolerance):
                 break
             cone_solves += 1
 
