@@ -447,6 +447,40 @@ def test_contact_impulses_stay_inside_the_coulomb_cone(mu):
     assert worst <= 1.05
 
 
+@pytest.mark.parametrize("preset", ["plane", "bowl"])
+def test_kinetic_friction_does_not_push_particles_along_their_sliding(preset):
+    """Coulomb friction opposes sliding. Without dampers a backward Euler step's contact
+    impulse is J = m (v1 - v0) - h (f(x1) + m g); at a pressing contact sliding faster than
+    1 cm/s its tangential part must not point along the sliding velocity. Allowed: 5 % of
+    sliding contact steps, for the lag of the friction over at most three active-set rounds.
+    (Turning the friction along the sliding velocity instead: 16 % on the plane, 10 % in
+    the bowl.)"""
+    sim = Simulation.from_scene(load_preset(preset).with_values({
+        **_springs(2000.0, 0.0), "solver.integrator": "implicit-euler", "solver.dt": 1 / 60}))
+    model = sim.model
+    collider = model.colliders[0]
+    h = sim.dt
+    m = model.mass[:, None]
+    sliding = pushing = 0
+    for _ in range(180):
+        v0 = sim.state.v.copy()
+        new = sim.step()
+        impulse = m * (new.v - v0) - h * (internal_forces(model, new.x, new.v) + m * model.gravity)
+        normal = collider.normals(new.x)
+        jn = np.einsum("ij,ij->i", impulse, normal)
+        jt = impulse - jn[:, None] * normal
+        vt = new.v - np.einsum("ij,ij->i", new.v, normal)[:, None] * normal
+        speed = np.linalg.norm(vt, axis=1)
+        contact = (jn > 1e-3 * h * 9.8) & (speed > 1e-2)
+        along = np.einsum("ij,ij->i", jt[contact], vt[contact]) / speed[contact]
+        # more than a tenth of J_t along the sliding, and J_t well above the Newton tolerance
+        jt_norm = np.linalg.norm(jt[contact], axis=1)
+        pushing += int(((along > 0.1 * jt_norm) & (jt_norm > 1e-3)).sum())
+        sliding += int(contact.sum())
+    assert sliding > 500                          # the cube really slid on its collider
+    assert pushing <= 0.05 * sliding
+
+
 @pytest.mark.parametrize("tolerance", [1e-4, 1e-3])
 def test_sliding_down_the_slope_does_not_depend_on_the_newton_tolerance(tolerance):
     """mu = 0.3 < tan 45: the cube must slide down, whatever the (sensible) Newton tolerance."""
