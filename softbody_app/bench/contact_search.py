@@ -4,9 +4,8 @@ Each step of a run is solved as usual, then solved again from the same state wit
 the contact set the first solve ended with given from the start: the same modes,
 normals, stick anchors and friction terms, no revisions and no cone solves.  The
 second solve's Newton iterations are what the nonlinear solve alone costs once the
-contacts are known; the rest of the first's are the active-set search.  Both solves
-must land on the same step (the deviation is reported), or the comparison means
-nothing.
+contacts are known; the rest of the first's are the active-set search.  Only steps
+where both solves land on the same solution are compared; the others are counted.
 
 ``python -m softbody_app.bench.contact_search`` prints it for the perf bench's
 landing at n = 10, 20, 30; ``softbody bench --only perf`` includes it.

@@ -173,8 +173,8 @@ SCALING_CASES = {
     # weight's load at the default cube's while n grows (it also lands more gently); set
     # against the landing it separates the solver's own scaling from the harder, more
     # nonlinear problem that a heavier body is
-    "landing (n g fixed)": ("plane", {"body.center": [0.0, 2.5, 0.0], "body.velocity": [0.0, 0.0, 0.0],
-                                      "world.gravity": lambda n: [0.0, -9.8 * 10 / n, 0.0]}, 1.0),
+    "landing (n g fixed)": (LANDING[0], {**LANDING[1], "world.gravity": lambda n: [0.0, -9.8 * 10 / n, 0.0]},
+                            LANDING[2]),
 }
 
 

@@ -108,6 +108,23 @@ class ActiveSet:
         stopping = self.friction[idx] + (self.model.mass[idx] * h)[:, None] * vt
         return stopping, np.linalg.norm(stopping, axis=1)
 
+    def _sliding_velocity(self, idx, x, x0, h):
+        """Tangential velocity (m/s) of contacts idx over the step from x0 to x."""
+        normal = self.normal[idx]
+        velocity = (x[idx] - x0[idx]) / h
+        return velocity - np.einsum("ij,ij->i", velocity, normal)[:, None] * normal
+
+    def _stick(self, ids, x, vt, h):
+        """Contacts ids stick where they were at the step's start (x - h vt tangentially)."""
+        self.mode[ids] = STICK
+        self.anchor[ids] = x[ids] - h * vt
+        self.friction[ids] = 0.0
+
+    @staticmethod
+    def _turned(stopping, stopping_norm, cap):
+        """Kinetic friction at the cone's edge cap, along the friction that would stop it."""
+        return (cap / np.maximum(stopping_norm, 1e-300))[:, None] * stopping
+
     def enforce_cone(self, grad, x, x0, h) -> bool:
         """Bring every contact's friction inside the Coulomb cone of its current normal impulse.
 
@@ -144,20 +161,17 @@ class ActiveSet:
                 # kinetic friction opposes sliding: where the last solve left a lagged term
                 # pushing its particle along its sliding, the contact sticks if friction could
                 # stop it, else its friction turns as in ``revise``
-                normal = self.normal[s]
-                vt = (x[s] - x0[s]) / h
-                vt -= np.einsum("ij,ij->i", vt, normal)[:, None] * normal
+                vt = self._sliding_velocity(s, x, x0, h)
                 pushing = (np.einsum("ij,ij->i", self.friction[s], vt) < 0.0) & (
                     np.linalg.norm(vt, axis=1) > _STICK_SPEED)
                 if pushing.any():
                     p = s[pushing]
                     stopping, stopping_norm = self._stopping(p, vt[pushing], h)
                     hold = stopping_norm <= cap[pushing]
-                    self.mode[p[hold]] = STICK
-                    self.anchor[p[hold]] = x[p[hold]] - h * vt[pushing][hold]
-                    self.friction[p[hold]] = 0.0
+                    self._stick(p[hold], x, vt[pushing][hold], h)
                     turn = ~hold
-                    self.friction[p[turn]] = (cap[pushing][turn] / stopping_norm[turn])[:, None] * stopping[turn]
+                    self.friction[p[turn]] = self._turned(stopping[turn], stopping_norm[turn],
+                                                          cap[pushing][turn])
                     changed = True
         return changed
 
@@ -219,14 +233,12 @@ class ActiveSet:
         active = self.mode != FREE
         idx = np.flatnonzero(active)
         if idx.size:
-            normal = self.normal[idx]
             jn, jt, jt_norm = self._impulses(idx, grad)
             release = jn < 0.0
             mode = self.mode[idx]
             # a sticking contact whose friction would leave the Coulomb cone starts to slide
             slip = (mode == STICK) & ~release & (jt_norm > mu * jn * (1 + 1e-9) + 1e-12)
-            velocity = (x[idx] - x0[idx]) / h
-            vt = velocity - np.einsum("ij,ij->i", velocity, normal)[:, None] * normal
+            vt = self._sliding_velocity(idx, x, x0, h)
             slow = np.linalg.norm(vt, axis=1) < _STICK_SPEED
             stopping, stopping_norm = self._stopping(idx, vt, h)
             # a sliding contact sticks where friction could stop it within the cone
@@ -243,15 +255,12 @@ class ActiveSet:
                 self.friction[s] = mu * jn[slip, None] * (-jt[slip] / jt_norm[slip, None])
                 changed = True
             if reverse.any():
-                r = idx[reverse]
-                self.mode[r] = STICK
-                self.anchor[r] = x[r] - h * vt[reverse]
-                self.friction[r] = 0.0
+                self._stick(idx[reverse], x, vt[reverse], h)
                 changed = True
             sliding = (mode == SLIDE) & ~release & ~reverse
             if sliding.any():
                 s = idx[sliding]
-                new = (mu * jn[sliding] / np.maximum(stopping_norm[sliding], 1e-300))[:, None] * stopping[sliding]
+                new = self._turned(stopping[sliding], stopping_norm[sliding], mu * jn[sliding])
                 old = self.friction[s]
                 # a change dL of the friction term shifts the particle by about dL / m
                 shift_speed = np.linalg.norm(new - old, axis=1) / (m.mass[s] * h)
