@@ -18,11 +18,14 @@ and pumps energy into the body; correcting friction after the solve does the sam
 sideways.  So each contacting particle is a constraint of the solve, sliding or
 sticking (``implicit_contacts``).  The active set is seeded from the last step's
 contacts and the free-flight prediction x0 + h v0 + h^2 g and revised after each
-solve (each converged to ten times the tolerance: these rounds only have to find
-the contact set).  After the last revision every contact's friction is brought
-inside the Coulomb cone of its normal impulse (and turned where it would push a
-particle along its sliding), and a final solve (at most two) meets the tolerance,
-so no tangential impulse exceeds mu times the normal one.
+round, which is a single Newton iteration: the rounds only have to find the contact
+set, and one iteration's contact impulses find it about as well as a converged
+solve's at a fraction of the cost (landing cube, 1/60 s: n = 10 3.60 -> 2.67 and
+n = 30 11.6 -> 6.2 Newton iterations per step).  After the last revision every
+contact's friction is brought inside the Coulomb cone of its normal impulse (and
+turned where it would push a particle along its sliding), and a final solve (at
+most two) meets the tolerance, so no tangential impulse exceeds mu times the
+normal one.
 After the solve, restitution sets the normal velocity of fast impacts to
 ``-e v_approach``, with the particle's own free-flight approach velocity; it changes no
 position, so it cannot load a spring.
@@ -41,7 +44,8 @@ _ARMIJO = 1e-4             # sufficient-decrease constant of the line search
 _MAX_BACKTRACKS = 30
 _MAX_EXPANSION = 16.0       # longest step, in clamped Newton steps, the line search tries
 _MAX_CONTACT_ROUNDS = 3    # active-set revisions per step
-_ROUND_TOLERANCE_FACTOR = 10.0  # Newton tolerance of the active-set rounds, times the final one
+_ROUND_NEWTON_ITERATIONS = 1  # per active-set round
+_ROUND_TOLERANCE_FACTOR = 100.0  # Newton (and CG) tolerance of the active-set rounds, times the final one
 _MAX_CG_ITERATIONS = 1000
 _MAX_CONE_SOLVES = 2      # solves after the last revision that bring friction into the cone
 
@@ -132,8 +136,10 @@ class ImplicitEuler:
         else:
             direction[:] = 0.0
         newton = cg = backtracks = rounds = cone_solves = expansions = 0
-        # active-set rounds only have to find which contacts hold, so they stop at a
-        # looser tolerance; the last solve, with the contact set fixed, meets the user's
+        # active-set rounds only have to find which contacts hold, so each is one Newton
+        # iteration at a looser tolerance; the last solve, with the contact set fixed,
+        # meets the user's.  (Converging each round to ten times the tolerance instead
+        # cost 1.35x the Newton iterations at n = 10 and 1.9x at n = 30.)
         final_round = not m.colliders
         while True:
             if self.contacts.any():
@@ -144,7 +150,10 @@ class ImplicitEuler:
             tolerance = self.newton_tolerance * (1.0 if final_round else _ROUND_TOLERANCE_FACTOR)
             residual = self.contacts.residual_speed(grad, h)
             converged = residual < tolerance and not self.linearized
-            while not converged and newton < self.max_newton_iterations:
+            round_newton = 0
+            while (not converged and newton < self.max_newton_iterations
+                   and (final_round or round_newton < _ROUND_NEWTON_ITERATIONS)):
+                round_newton += 1
                 direction, iterations, clamped = self._newton_direction(x, h, grad, direction, tolerance)
                 cg += iterations
                 newton += 1
