@@ -337,6 +337,22 @@ def test_large_steps_stay_finite_on_the_plane_and_never_gain_energy(dt, stiffnes
     assert sim.state.x[:, 1].min() < plane_y + 0.05
 
 
+@pytest.mark.parametrize("damping", [60.0, 200.0])
+def test_very_stiff_small_cube_lands_in_large_steps_without_gaining_energy(damping):
+    """The bench's hardest case (n = 5, K = 2e5 N/m, dt = 0.05 s): a particle that the last
+    solve of a step moves into the plane must become a contact of that step. Left free and
+    projected out afterwards, it loads its stiff springs: 9e5 J gained in one step."""
+    scene = load_preset("plane").with_values({
+        "body.n": 5, "solver.integrator": "implicit-euler", "solver.dt": 0.05,
+        **_springs(2e5, damping)})
+    sim = Simulation.from_scene(scene)
+    start = sim.energies()["total"]
+    top, deepest = _run_checked(sim, 2.0)
+    assert top <= start + 1e-9 * abs(start)
+    assert deepest <= sim.model.contact.tolerance
+    assert sim.state.x[:, 1].min() < -1.0 + 0.05  # it has landed
+
+
 @pytest.mark.parametrize("terrain", ["plane", "sphere"])
 def test_50_metre_per_second_impact_does_not_tunnel(terrain):
     scene = load_preset("plane").with_values({

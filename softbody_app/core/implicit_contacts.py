@@ -19,7 +19,7 @@ sliding ones stick where friction could stop them.  The others' friction then op
 the momentum it would have to stop, the lagged term plus the particle's sliding
 momentum (a proximal update), not the sliding velocity alone.  ``enforce_cone`` then
 brings every contact's friction inside the cone of its current normal impulse for
-the final solve.  ``ImplicitEuler.step`` runs the rounds; this class holds no Newton state.
+the final solve, and ``admit`` adds any particle the last solve moved into a collider.  ``ImplicitEuler.step`` runs the rounds; this class holds no Newton state.
 """
 from __future__ import annotations
 
@@ -267,13 +267,17 @@ class ActiveSet:
                 moved = shift_speed > _FRICTION_SHIFT_SPEED
                 self.friction[s] = new
                 changed |= bool(moved.any())
+        return self.admit(x, x0, h) or changed
+
+    def admit(self, x, x0, h) -> bool:
+        """Make free particles that x puts inside a collider contacts; True if there were any."""
         phi, which = self.distances(x, x0)
         new = (self.mode == FREE) & (phi < 0.0)
-        if new.any():
-            ids = np.flatnonzero(new)
-            self._add(ids, which[ids], x0, (x - x0) / h, h)
-            changed = True
-        return changed
+        if not new.any():
+            return False
+        ids = np.flatnonzero(new)
+        self._add(ids, which[ids], x0, (x - x0) / h, h)
+        return True
 
     # --- the step ----------------------------------------------------------------------
     def residual_speed(self, grad, h) -> float:

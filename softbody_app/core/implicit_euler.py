@@ -215,8 +215,13 @@ class ImplicitEuler:
             # done revising: no sticking contact may end outside the Coulomb cone (the
             # round cap can stop a stick/slip flip-flop there), so any that would slides
             # at the cone's edge, and no lagged friction may exceed mu times the normal
-            # impulse of the solve; a last solve (rarely two) then meets the full tolerance
-            if not self.contacts.enforce_cone(grad, x, x0, h) and (self.linearized or residual < self.newton_tolerance):
+            # impulse of the solve; a particle this solve moved into a collider becomes a
+            # contact too (projecting it out afterwards would load its springs: stiff
+            # springs, K = 2e5 N/m at 0.05 s, gained 9e5 J that way); a last solve (rarely
+            # two) then meets the full tolerance
+            cone = self.contacts.enforce_cone(grad, x, x0, h)
+            entered = self.contacts.admit(x, x0, h)
+            if not (cone or entered) and (self.linearized or residual < self.newton_tolerance):
                 break
             cone_solves += 1
 
