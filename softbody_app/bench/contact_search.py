@@ -42,6 +42,9 @@ class GivenContacts(ActiveSet):
     def enforce_cone(self, grad, x, x0, h) -> bool:
         return False
 
+    def admit(self, x, x0, h) -> bool:
+        return False
+
 
 def contact_search_cost(preset: str, values: dict, duration: float) -> dict:
     """Newton iterations per contact step of a run, as solved and with each step's final
