@@ -463,14 +463,16 @@ def test_contact_impulses_stay_inside_the_coulomb_cone(mu):
     assert worst <= 1.05
 
 
-@pytest.mark.parametrize("preset", ["plane", "bowl"])
+@pytest.mark.parametrize("preset", ["plane", "bowl", "sphere", "tilted-plane"])
 def test_kinetic_friction_does_not_push_particles_along_their_sliding(preset):
     """Coulomb friction opposes sliding. Without dampers a backward Euler step's contact
     impulse is J = m (v1 - v0) - h (f(x1) + m g); at a pressing contact sliding faster than
-    1 cm/s its tangential part must not point along the sliding velocity. Allowed: 5 % of
-    sliding contact steps, for the lag of the friction over at most three active-set rounds.
-    (Turning the friction along the sliding velocity instead: 16 % on the plane, 10 % in
-    the bowl.)"""
+    1 cm/s its tangential part must not point along the sliding velocity. Allowed: 1 % of
+    sliding contact steps, for the lag of the friction over the active-set rounds (now:
+    0.2 % on the plane, 0.1 % on the sphere, none in the bowl or on the slope). Turning the
+    friction along the sliding velocity instead gave 16 % on the plane and 10 % in the bowl;
+    projecting out particles that the final solve left inside the collider, rather than
+    making them contacts of the step, gave 2.4-4.2 % on the plane and 5-9 % on the sphere."""
     sim = Simulation.from_scene(load_preset(preset).with_values({
         **_springs(2000.0, 0.0), "solver.integrator": "implicit-euler", "solver.dt": 1 / 60}))
     model = sim.model
@@ -494,7 +496,7 @@ def test_kinetic_friction_does_not_push_particles_along_their_sliding(preset):
         pushing += int(((along > 0.1 * jt_norm) & (jt_norm > 1e-3)).sum())
         sliding += int(contact.sum())
     assert sliding > 500                          # the cube really slid on its collider
-    assert pushing <= 0.05 * sliding
+    assert pushing <= 0.01 * sliding
 
 
 @pytest.mark.parametrize("tolerance", [1e-4, 1e-3])
