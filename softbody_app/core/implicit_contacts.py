@@ -19,7 +19,8 @@ sliding ones stick where friction could stop them.  The others' friction then op
 the momentum it would have to stop, the lagged term plus the particle's sliding
 momentum (a proximal update), not the sliding velocity alone.  ``enforce_cone`` then
 brings every contact's friction inside the cone of its current normal impulse for
-the final solve, and ``admit`` adds any particle the last solve moved into a collider.  ``ImplicitEuler.step`` runs the rounds; this class holds no Newton state.
+the final solve, and ``admit`` adds any particle the last solve moved into a
+collider.  ``ImplicitEuler.step`` runs the rounds; this class holds no Newton state.
 """
 from __future__ import annotations
 
@@ -296,8 +297,8 @@ class ActiveSet:
 
 
     def lift_out(self, x, x0):
-        """Lift free particles left inside a collider (an active-set round cap can leave a
-        late contact slightly inside) onto its surface."""
+        """Lift free particles left inside a collider onto its surface (the cap on solves
+        after the last revision can leave a late contact slightly inside)."""
         phi, which = self.distances(x, x0)
         for c, collider in enumerate(self.model.colliders):
             inside = np.flatnonzero((phi < 0.0) & (which == c) & (self.mode == FREE))

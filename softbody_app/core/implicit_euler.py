@@ -23,9 +23,9 @@ set, and one iteration's contact impulses find it about as well as a converged
 solve's at a fraction of the cost (landing cube, 1/60 s: n = 10 3.60 -> 2.67 and
 n = 30 11.6 -> 6.2 Newton iterations per step).  After the last revision every
 contact's friction is brought inside the Coulomb cone of its normal impulse (and
-turned where it would push a particle along its sliding), and a final solve (at
-most two) meets the tolerance, so no tangential impulse exceeds mu times the
-normal one.
+turned where it would push a particle along its sliding), any particle the last
+solve moved into a collider becomes a contact, and a final solve (at most two)
+meets the tolerance, so no tangential impulse exceeds mu times the normal one.
 After the solve, restitution sets the normal velocity of fast impacts to
 ``-e v_approach``, with the particle's own free-flight approach velocity; it changes no
 position, so it cannot load a spring.
