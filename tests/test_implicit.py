@@ -28,6 +28,13 @@ def _springs(k, d):
     return out
 
 
+def _momentum_balance(model, v0, new, h):
+    """m (v1 - v0) - h (f(x1, v1) + m g) per particle: what backward Euler leaves unbalanced,
+    zero for a free particle of a converged step, the contact impulse J for a contacting one."""
+    m = model.mass[:, None]
+    return m * (new.v - v0) - h * (internal_forces(model, new.x, new.v) + m * model.gravity)
+
+
 def _perturbed(model, scale, seed=0):
     rng = np.random.default_rng(seed)
     x = model.rest_positions + scale * rng.standard_normal(model.rest_positions.shape)
@@ -221,8 +228,7 @@ def test_converged_step_satisfies_backward_euler():
     sim.state.x[:] = x0
     sim.state.v[:] = v0
     new = sim.step()
-    residual = model.mass[:, None] * (new.v - v0) - h * (
-        internal_forces(model, new.x, new.v) + model.mass[:, None] * model.gravity)
+    residual = _momentum_balance(model, v0, new, h)
     assert np.allclose(new.x, x0 + h * new.v, atol=1e-12)
     impulse_scale = h * np.abs(internal_forces(model, new.x, new.v)).max()
     assert np.abs(residual).max() < 1e-6 * impulse_scale
@@ -440,14 +446,13 @@ def test_contact_impulses_stay_inside_the_coulomb_cone(mu):
     model = sim.model
     normal = np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0)
     h = sim.dt
-    m = model.mass[:, None]
     worst = 0.0
     excess = 0.0
     touched = 0
     for _ in range(150):
         v0 = sim.state.v.copy()
         new = sim.step()
-        impulse = m * (new.v - v0) - h * (internal_forces(model, new.x, new.v) + m * model.gravity)
+        impulse = _momentum_balance(model, v0, new, h)
         jn = impulse @ normal
         jt = np.linalg.norm(impulse - jn[:, None] * normal, axis=1)
         pressing = jn > 1e-3 * h * 9.8  # above a thousandth of a particle's weight impulse
@@ -478,12 +483,11 @@ def test_kinetic_friction_does_not_push_particles_along_their_sliding(preset):
     model = sim.model
     collider = model.colliders[0]
     h = sim.dt
-    m = model.mass[:, None]
     sliding = pushing = 0
     for _ in range(180):
         v0 = sim.state.v.copy()
         new = sim.step()
-        impulse = m * (new.v - v0) - h * (internal_forces(model, new.x, new.v) + m * model.gravity)
+        impulse = _momentum_balance(model, v0, new, h)
         normal = collider.normals(new.x)
         jn = np.einsum("ij,ij->i", impulse, normal)
         jt = impulse - jn[:, None] * normal
