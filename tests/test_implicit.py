@@ -35,6 +35,15 @@ def _momentum_balance(model, v0, new, h):
     return m * (new.v - v0) - h * (internal_forces(model, new.x, new.v) + m * model.gravity)
 
 
+def _collider_normals(model, x):
+    """Per particle the unit normal of its nearest collider at x (a preset may have two:
+    the sphere's floor catches the cube after it rolls off)."""
+    distances = np.array([c.signed_distance(x) for c in model.colliders])
+    nearest = np.argmin(distances, axis=0)
+    normals = np.array([c.normals(x) for c in model.colliders])
+    return normals[nearest, np.arange(len(x))], distances.min(axis=0)
+
+
 def _perturbed(model, scale, seed=0):
     rng = np.random.default_rng(seed)
     x = model.rest_positions + scale * rng.standard_normal(model.rest_positions.shape)
@@ -345,9 +354,9 @@ def test_large_steps_stay_finite_on_the_plane_and_never_gain_energy(dt, stiffnes
 
 @pytest.mark.parametrize("damping", [60.0, 200.0])
 def test_very_stiff_small_cube_lands_in_large_steps_without_gaining_energy(damping):
-    """The bench's hardest case (n = 5, K = 2e5 N/m, dt = 0.05 s): a particle that the last
-    solve of a step moves into the plane must become a contact of that step. Left free and
-    projected out afterwards, it loads its stiff springs: 9e5 J gained in one step."""
+    """The bench's hardest case (n = 5, K = 2e5 N/m, dt = 0.05 s): no Newton iterate may
+    leave a particle inside the plane for the end of the step to project out; that loads
+    its stiff springs with nothing to balance them: 9e5 J gained in one step."""
     scene = load_preset("plane").with_values({
         "body.n": 5, "solver.integrator": "implicit-euler", "solver.dt": 0.05,
         **_springs(2e5, damping)})
@@ -474,21 +483,20 @@ def test_kinetic_friction_does_not_push_particles_along_their_sliding(preset):
     impulse is J = m (v1 - v0) - h (f(x1) + m g); at a pressing contact sliding faster than
     1 cm/s its tangential part must not point along the sliding velocity. Allowed: 1 % of
     sliding contact steps, for the lag of the friction over the active-set rounds (now:
-    0.2 % on the plane, 0.1 % on the sphere, none in the bowl or on the slope). Turning the
+    0.1 % on the sphere, none on the plane, in the bowl or on the slope). Turning the
     friction along the sliding velocity instead gave 16 % on the plane and 10 % in the bowl;
     projecting out particles that the final solve left inside the collider, rather than
     making them contacts of the step, gave 2.4-4.2 % on the plane and 5-9 % on the sphere."""
     sim = Simulation.from_scene(load_preset(preset).with_values({
         **_springs(2000.0, 0.0), "solver.integrator": "implicit-euler", "solver.dt": 1 / 60}))
     model = sim.model
-    collider = model.colliders[0]
     h = sim.dt
     sliding = pushing = 0
     for _ in range(180):
         v0 = sim.state.v.copy()
         new = sim.step()
         impulse = _momentum_balance(model, v0, new, h)
-        normal = collider.normals(new.x)
+        normal, _ = _collider_normals(model, new.x)
         jn = np.einsum("ij,ij->i", impulse, normal)
         jt = impulse - jn[:, None] * normal
         vt = new.v - np.einsum("ij,ij->i", new.v, normal)[:, None] * normal
@@ -501,6 +509,32 @@ def test_kinetic_friction_does_not_push_particles_along_their_sliding(preset):
         sliding += int(contact.sum())
     assert sliding > 500                          # the cube really slid on its collider
     assert pushing <= 0.01 * sliding
+
+
+@pytest.mark.parametrize("preset", ["plane", "bowl", "sphere", "tilted-plane"])
+def test_contacts_push_and_never_hold_a_particle_down(preset):
+    """Signorini's conditions, step by step: a contact impulse only pushes (J . n >= 0) and
+    no particle ends a step inside a collider. Without dampers a backward Euler step's
+    contact impulse is J = m (v1 - v0) - h (f(x1) + m g); allowed: a pull of 1 mm/s of a
+    particle's velocity, ten times the Newton tolerance. Freeing pulling contacts only
+    between active-set rounds left 11-21 of these 180 steps in the bowl, on the sphere
+    and on the slope ending with contacts pulling by up to 7-9 m/s; anchoring a sticking
+    contact on the tangent, not on the curved surface, left it 14 um inside the bowl."""
+    sim = Simulation.from_scene(load_preset(preset).with_values({
+        **_springs(2000.0, 0.0), "solver.integrator": "implicit-euler", "solver.dt": 1 / 60}))
+    model = sim.model
+    h = sim.dt
+    pressed = 0
+    for _ in range(180):
+        v0 = sim.state.v.copy()
+        new = sim.step()
+        impulse = _momentum_balance(model, v0, new, h)
+        normal, distance = _collider_normals(model, new.x)
+        jn = np.einsum("ij,ij->i", impulse, normal) / model.mass
+        assert (-jn).max() <= 1e-3
+        assert distance.min() >= -1e-9
+        pressed += int((jn > 1e-3).sum())
+    assert pressed > 1000  # the cube really landed: contact particle-steps
 
 
 @pytest.mark.parametrize("tolerance", [1e-4, 1e-3])

@@ -42,7 +42,10 @@ class GivenContacts(ActiveSet):
     def enforce_cone(self, grad, x, x0, h) -> bool:
         return False
 
-    def admit(self, x, x0, h) -> bool:
+    def press(self, x, x0, grad, h, speed) -> bool:
+        return False
+
+    def release(self, grad, h, speed) -> bool:
         return False
 
 

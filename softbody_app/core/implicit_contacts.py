@@ -11,16 +11,19 @@ with the rules the explicit methods apply after their step:
   degrees filtered).
 
 ``seed`` starts a step from the last step's contacts still touching their collider
-plus those the free-flight prediction puts inside one.  ``revise`` updates the set
-after a solve from its Lagrange multipliers (n . dE/dx_i, h times the contact
-impulse): particles that still end inside are added, those whose contact force pulls
-are released, sticking ones whose friction would leave the Coulomb cone slide, and
-sliding ones stick where friction could stop them.  The others' friction then opposes
-the momentum it would have to stop, the lagged term plus the particle's sliding
-momentum (a proximal update), not the sliding velocity alone.  ``enforce_cone`` then
-brings every contact's friction inside the cone of its current normal impulse for
-the final solve, and ``admit`` adds any particle the last solve moved into a
-collider.  ``ImplicitEuler.step`` runs the rounds; this class holds no Newton state.
+plus those the free-flight prediction puts inside one.  Newton's iterates never
+enter a collider: ``clip`` puts a free particle that a trial point moves inside onto
+the surface, and ``press`` then makes it a contact where E presses it into the
+surface; ``release`` frees a contact whose normal impulse pulls, at a converged
+iterate, where the multipliers are exact (see ``ImplicitEuler.step``).  ``revise``
+updates the set after an active-set round from its Lagrange multipliers
+(n . dE/dx_i, h times the contact impulse): contacts that pull are released, sticking
+ones whose friction would leave the Coulomb cone slide, and sliding ones stick where
+friction could stop them.  The others' friction then opposes the momentum it would
+have to stop, the lagged term plus the particle's sliding momentum (a proximal
+update), not the sliding velocity alone.  ``enforce_cone`` then brings every
+contact's friction inside the cone of its current normal impulse for the final
+solve.  ``ImplicitEuler.step`` runs the rounds; this class holds no Newton state.
 """
 from __future__ import annotations
 
@@ -32,6 +35,8 @@ FREE, SLIDE, STICK = 0, 1, 2
 _STICK_SPEED = 1e-3        # m/s: a new contact slower than this tangentially starts sticking
 _FRICTION_SHIFT_SPEED = 1e-3  # m/s: re-solve when a lagged friction change would move a
                               # particle faster than this
+_SURFACE = 1e-9            # m: a free particle this close to a collider lies on its surface
+_MAX_RELEASES = 3          # release events per step (each costs a re-solve)
 
 
 class ActiveSet:
@@ -47,6 +52,7 @@ class ActiveSet:
         self.friction = np.zeros((n, 3))  # h mu J_n t: gradient of the kinetic friction term
         self.collider = np.full(n, -1, dtype=np.int64)
         self.last_dt = None
+        self.releases = 0  # release events this step
         self._inv_mass = 1.0 / model.mass
         self._inv_mass_max = float(self._inv_mass.max())
 
@@ -116,9 +122,15 @@ class ActiveSet:
         return velocity - np.einsum("ij,ij->i", velocity, normal)[:, None] * normal
 
     def _stick(self, ids, x, vt, h):
-        """Contacts ids stick where they were at the step's start (x - h vt tangentially)."""
+        """Contacts ids stick where they were at the step's start (x - h vt tangentially,
+        put back onto a curved surface, which the tangent leaves)."""
         self.mode[ids] = STICK
-        self.anchor[ids] = x[ids] - h * vt
+        start = x[ids] - h * vt
+        for c, collider in enumerate(self.model.colliders):
+            sel = self.collider[ids] == c
+            if sel.any():
+                start[sel] = collider.closest_point(start[sel])
+        self.anchor[ids] = start
         self.friction[ids] = 0.0
 
     @staticmethod
@@ -204,6 +216,7 @@ class ActiveSet:
             self.mode[:] = FREE
             self.friction[:] = 0.0
         self.last_dt = h
+        self.releases = 0
         phi, which = self.distances(xhat, x0)
         hit = np.flatnonzero((phi < 0.0) & (self.mode == FREE))
         if hit.size:
@@ -268,16 +281,60 @@ class ActiveSet:
                 moved = shift_speed > _FRICTION_SHIFT_SPEED
                 self.friction[s] = new
                 changed |= bool(moved.any())
-        return self.admit(x, x0, h) or changed
+        return changed
 
-    def admit(self, x, x0, h) -> bool:
-        """Make free particles that x puts inside a collider contacts; True if there were any."""
+    def clip(self, x, x0):
+        """Free particles that x puts inside a collider onto its surface, in place.
+
+        Newton's trial points pass through here, so no iterate is ever inside: a particle
+        projected out after the solve instead would load its springs with nothing to
+        balance them (stiff springs, K = 2e5 N/m at 0.05 s, gained 9e5 J that way).
+        """
         phi, which = self.distances(x, x0)
-        new = (self.mode == FREE) & (phi < 0.0)
-        if not new.any():
+        inside = (phi < 0.0) & (self.mode == FREE)
+        if not inside.any():
+            return
+        for c, collider in enumerate(self.model.colliders):
+            sel = np.flatnonzero(inside & (which == c))
+            if sel.size:
+                x[sel] = collider.closest_point(x[sel])
+
+    def press(self, x, x0, grad, h, speed) -> bool:
+        """Make contacts of the free particles on a surface that E presses into it by more
+        than ``speed`` (m/s of the particle's velocity); True if there were any."""
+        phi, which = self.distances(x, x0)
+        on = np.flatnonzero((self.mode == FREE) & (phi <= _SURFACE))
+        if not on.size:
             return False
-        ids = np.flatnonzero(new)
+        pressed = np.zeros(on.size, dtype=bool)
+        for c, collider in enumerate(self.model.colliders):
+            sel = which[on] == c
+            if sel.any():
+                ids = on[sel]
+                inward = np.einsum("ij,ij->i", grad[ids], collider.normals(x[ids]))
+                pressed[sel] = inward * self._inv_mass[ids] > speed * h
+        if not pressed.any():
+            return False
+        ids = on[pressed]
         self._add(ids, which[ids], x0, (x - x0) / h, h)
+        return True
+
+    def release(self, grad, h, speed) -> bool:
+        """Free the contacts whose normal impulse pulls by more than ``speed`` (m/s of the
+        particle's velocity); True if there were any.  At most ``_MAX_RELEASES`` times a
+        step: freeing some can make their neighbours pull in turn."""
+        if self.releases >= _MAX_RELEASES:
+            return False
+        idx = np.flatnonzero(self.mode != FREE)
+        if not idx.size:
+            return False
+        jn, _jt, _ = self._impulses(idx, grad)
+        pulling = idx[-jn * self._inv_mass[idx] > speed * h]
+        if not pulling.size:
+            return False
+        self.mode[pulling] = FREE
+        self.friction[pulling] = 0.0
+        self.releases += 1
         return True
 
     # --- the step ----------------------------------------------------------------------
@@ -294,16 +351,6 @@ class ActiveSet:
     def curved_sliding(self) -> bool:
         return bool((self.mode == SLIDE).any()) and any(
             c.kind != "plane" for c in self.model.colliders)
-
-
-    def lift_out(self, x, x0):
-        """Lift free particles left inside a collider onto its surface (the cap on solves
-        after the last revision can leave a late contact slightly inside)."""
-        phi, which = self.distances(x, x0)
-        for c, collider in enumerate(self.model.colliders):
-            inside = np.flatnonzero((phi < 0.0) & (which == c) & (self.mode == FREE))
-            if inside.size:
-                x[inside] = collider.closest_point(x[inside])
 
     def apply_restitution(self, x0, xhat, v, h) -> int:
         """Set the normal velocity of the contacts' fast impacts to -e v_approach; returns

@@ -23,9 +23,17 @@ set, and one iteration's contact impulses find it about as well as a converged
 solve's at a fraction of the cost (landing cube, 1/60 s: n = 10 3.60 -> 2.67 and
 n = 30 11.6 -> 6.2 Newton iterations per step).  After the last revision every
 contact's friction is brought inside the Coulomb cone of its normal impulse (and
-turned where it would push a particle along its sliding), any particle the last
-solve moved into a collider becomes a contact, and a final solve (at most two)
-meets the tolerance, so no tangential impulse exceeds mu times the normal one.
+turned where it would push a particle along its sliding), and a final solve (at
+most two) meets the tolerance, so no tangential impulse exceeds mu times the normal
+one.
+
+The normal part of the contact set is also kept right inside every Newton solve.
+The line search never moves a free particle into a collider (trial points are
+clipped to the surface), a clipped particle that E presses into the surface becomes
+a contact at once, and at a converged iterate any contact whose normal impulse
+pulls is freed and the solve goes on: a step ends with no particle inside a collider
+and no contact holding a particle down (without that, 10-17 % of the contact steps
+on the bowl, sphere and slope ended with contacts pulling by up to 9 m/s).
 After the solve, restitution sets the normal velocity of fast impacts to
 ``-e v_approach``, with the particle's own free-flight approach velocity; it changes no
 position, so it cannot load a spring.
@@ -163,7 +171,7 @@ class ImplicitEuler:
                 if slope < 0.0:
                     # the full step is almost always taken: evaluate it with its gradient,
                     # so that the accepted point needs no second pass
-                    trial = x + direction
+                    trial = self._feasible(x + direction, x0)
                     trial_energy = self._objective(trial, x0, xhat, h, self._trial_grad)
                     for _ in range(_MAX_BACKTRACKS):
                         if trial_energy <= energy + _ARMIJO * alpha * slope:
@@ -171,13 +179,13 @@ class ImplicitEuler:
                             break
                         alpha *= 0.5
                         backtracks += 1
-                        trial = x + alpha * direction
+                        trial = self._feasible(x + alpha * direction, x0)
                         trial_energy = self._objective_value(trial, x0, xhat, h)
                     if accepted and alpha == 1.0 and clamped:
                         # the clamped Hessian overstates the curvature where springs buckle,
                         # so its step falls short there: go on while E keeps falling
                         while alpha < _MAX_EXPANSION:
-                            longer = x + (2.0 * alpha) * direction
+                            longer = self._feasible(x + (2.0 * alpha) * direction, x0)
                             longer_energy = self._objective_value(longer, x0, xhat, h)
                             if longer_energy >= trial_energy:
                                 break
@@ -197,7 +205,14 @@ class ImplicitEuler:
                             self.contacts.project(x)  # back onto the curved surface the step left tangentially
                         energy = self._objective(x, x0, xhat, h, grad)
                     residual = self.contacts.residual_speed(grad, h)
-                converged = step_size < tolerance or residual < tolerance
+                    changed = bool(m.colliders) and self._update_normal_contacts(x, x0, grad, h, tolerance, residual)
+                    if changed:
+                        self.contacts.project(x)
+                        energy = self._objective(x, x0, xhat, h, grad)
+                        residual = self.contacts.residual_speed(grad, h)
+                else:
+                    changed = False
+                converged = not changed and (step_size < tolerance or residual < tolerance)
                 if not accepted or self.linearized:
                     break
                 # Newton's corrections shrink fast, so the last one is a poor start for the
@@ -215,18 +230,12 @@ class ImplicitEuler:
             # done revising: no sticking contact may end outside the Coulomb cone (the
             # round cap can stop a stick/slip flip-flop there), so any that would slides
             # at the cone's edge, and no lagged friction may exceed mu times the normal
-            # impulse of the solve; a particle this solve moved into a collider becomes a
-            # contact too (projecting it out afterwards would load its springs: stiff
-            # springs, K = 2e5 N/m at 0.05 s, gained 9e5 J that way); a last solve (rarely
-            # two) then meets the full tolerance
+            # impulse of the solve; a last solve (rarely two) then meets the full tolerance
             cone = self.contacts.enforce_cone(grad, x, x0, h)
-            entered = self.contacts.admit(x, x0, h)
-            if not (cone or entered) and (self.linearized or residual < self.newton_tolerance):
+            if not cone and (self.linearized or residual < self.newton_tolerance):
                 break
             cone_solves += 1
 
-        if m.colliders:
-            self.contacts.lift_out(x, x0)
         self._correction = x - xhat
         v = (x - x0) / h
         contacts = self.contacts.apply_restitution(x0, xhat, v, h)
@@ -241,6 +250,20 @@ class ImplicitEuler:
                           "contacts": contacts, "rounds": rounds}
         self._last_output = State(x, v, state.t + dt)
         return self._last_output
+
+    def _feasible(self, x, x0):
+        """The trial point x (in place) with no free particle inside a collider."""
+        if self.model.colliders:
+            self.contacts.clip(x, x0)
+        return x
+
+    def _update_normal_contacts(self, x, x0, grad, h, tolerance, residual) -> bool:
+        """After an accepted Newton iteration: particles E presses into a surface become
+        contacts; once the iterate meets the tolerance, its multipliers are exact, and
+        contacts that pull are freed.  True if the set changed (the solve goes on)."""
+        pressed = self.contacts.press(x, x0, grad, h, tolerance)
+        released = residual < tolerance and self.contacts.release(grad, h, tolerance)
+        return pressed or released
 
     def _newton_direction(self, x, h, grad, guess, tolerance):
         """Solve H d = -grad by filtered PCG: exact Hessian, clamped where it is indefinite.
