@@ -32,7 +32,7 @@ The line search never moves a free particle into a collider (trial points are
 clipped to the surface), a clipped particle that E presses into the surface becomes
 a contact at once, and at a converged iterate any contact whose normal impulse
 pulls is freed and the solve goes on: a step ends with no particle inside a collider
-and no contact holding a particle down (without that, 10-17 % of the contact steps
+and no contact holding a particle down (without that, 13-17 % of the contact steps
 on the bowl, sphere and slope ended with contacts pulling by up to 9 m/s).
 After the solve, restitution sets the normal velocity of fast impacts to
 ``-e v_approach``, with the particle's own free-flight approach velocity; it changes no
