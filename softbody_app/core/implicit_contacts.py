@@ -133,6 +133,11 @@ class ActiveSet:
         self.anchor[ids] = start
         self.friction[ids] = 0.0
 
+    def _free(self, ids):
+        """Particles ids are no longer contacts (and carry no friction term)."""
+        self.mode[ids] = FREE
+        self.friction[ids] = 0.0
+
     @staticmethod
     def _turned(stopping, stopping_norm, cap):
         """Kinetic friction at the cone's edge cap, along the friction that would stop it."""
@@ -204,8 +209,7 @@ class ActiveSet:
             # first revision releases any whose contact pulls (n = 20 landing: 10.1 -> 8.3
             # Newton iterations per step)
             gone = keep[phi > m.contact.tolerance]
-            self.mode[gone] = FREE
-            self.friction[gone] = 0.0
+            self._free(gone)
             stick = np.flatnonzero(self.mode == STICK)
             for c, collider in enumerate(m.colliders):
                 sel = stick[self.collider[stick] == c]
@@ -258,9 +262,7 @@ class ActiveSet:
             # a sliding contact sticks where friction could stop it within the cone
             reverse = (mode == SLIDE) & ~release & (mu > 0.0) & (slow | (stopping_norm <= mu * jn))
             if release.any():
-                rel = idx[release]
-                self.mode[rel] = FREE
-                self.friction[rel] = 0.0
+                self._free(idx[release])
                 changed = True
             if slip.any():
                 s = idx[slip]
@@ -332,8 +334,7 @@ class ActiveSet:
         pulling = idx[-jn * self._inv_mass[idx] > speed * h]
         if not pulling.size:
             return False
-        self.mode[pulling] = FREE
-        self.friction[pulling] = 0.0
+        self._free(pulling)
         self.releases += 1
         return True
 
