@@ -99,3 +99,47 @@ def test_each_contact_step_solves_again_to_itself_from_its_final_contact_set():
     row = contact_search_cost(preset, {**values, "body.n": 6, "solver.dt": 1 / 60}, duration)
     assert row["compared"] >= 30 and row["elsewhere"] == 0
     assert row["newton_given"] < row["newton_searched"]
+
+
+def _lowest_elastic_frequency(model):
+    """rad/s: the smallest non-rigid omega of K v = omega^2 M v at the rest pose, where each
+    spring's stiffness matrix is k u u^T along its rest direction u."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import eigsh
+
+    x, (a, b) = model.rest_positions, model.spring_ends.T
+    u = (x[a] - x[b]) / model.rest_length[:, None]
+    block = model.spring_stiffness[:, None, None] * u[:, :, None] * u[:, None, :]  # (S, 3, 3)
+    dof = 3 * model.spring_ends[:, :, None] + np.arange(3)  # (S, 2, 3)
+    rows, cols, vals = [], [], []
+    for i, j, sign in ((0, 0, 1.0), (1, 1, 1.0), (0, 1, -1.0), (1, 0, -1.0)):
+        rows.append(np.broadcast_to(dof[:, i, :, None], block.shape).ravel())
+        cols.append(np.broadcast_to(dof[:, j, None, :], block.shape).ravel())
+        vals.append(sign * block.ravel())
+    size = 3 * len(x)
+    stiffness = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                              shape=(size, size))
+    mass = sp.diags(np.repeat(model.mass, 3)).tocsc()
+    omega2 = np.sort(eigsh(stiffness, k=8, M=mass, sigma=-1.0, which="LM")[0])
+    assert np.all(np.abs(omega2[:6]) < 1e-6 * omega2[6])  # six rigid modes
+    return float(np.sqrt(omega2[6]))
+
+
+def test_same_jelly_scaling_case_keeps_the_cubes_mass_and_material():
+    """The bench's finer-lattice landing is the same body: its mass and its slowest elastic
+    vibration (set by the material's wave speed over the edge) stay put as n grows, where
+    the default constants' cube gets heavier and softer (omega ~ 1 / n)."""
+    from softbody_app.bench.perf import SCALING_CASES, _case_values
+
+    def model(case, n):
+        preset, values, _ = SCALING_CASES[case]
+        return build_model(load_preset(preset).with_values({**_case_values(values, n), "body.n": n}))
+
+    coarse, fine = model("landing (same jelly)", 6), model("landing (same jelly)", 10)
+    assert fine.mass.sum() == pytest.approx(coarse.mass.sum()) == pytest.approx(1000.0)
+    same = _lowest_elastic_frequency(fine) / _lowest_elastic_frequency(coarse)
+    assert same == pytest.approx(1.0, abs=0.07)  # discretisation error only (1.054)
+    # the default constants' wave speed is spacing x (K / m)^1/2, so omega falls about as the
+    # spacing, 5 / 9 (0.66 with the same discretisation error)
+    default = _lowest_elastic_frequency(model("landing", 10)) / _lowest_elastic_frequency(model("landing", 6))
+    assert default < 0.75

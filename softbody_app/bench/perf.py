@@ -161,8 +161,14 @@ def startup_seconds() -> float:
     return time.perf_counter() - start
 
 
-#: the scaling runs: a smooth solve without contact, the default scene's landing, and the
-#: same landing under a gravity that holds the weight's load on the springs at n = 10's
+def _per_spacing(value: float):
+    """``value`` at n = 10, scaled with the lattice spacing 4 / (n - 1) m at n."""
+    return lambda n: value * (10 - 1) / (n - 1)
+
+
+#: the scaling runs: a smooth solve without contact, the default scene's landing, the same
+#: landing under a gravity that holds the weight's load on the springs at n = 10's, and the
+#: same jelly cube on a finer lattice
 SCALING_CASES = {
     # the free preset's spinning cube: no contact, every step a real Newton solve
     "spin": ("free", {}, 0.5),
@@ -175,6 +181,16 @@ SCALING_CASES = {
     # nonlinear problem that a heavier body is
     "landing (n g fixed)": (LANDING[0], {**LANDING[1], "world.gravity": lambda n: [0.0, -9.8 * 10 / n, 0.0]},
                             LANDING[2]),
+    # the same drop of the same jelly on a finer lattice: the 4 m cube keeps its 1000 kg and
+    # its material, so each particle weighs 1000 / n^3 kg and each spring and damper scales
+    # with the spacing, (10 - 1) / (n - 1) (a lattice's Young's modulus and viscosity go as
+    # K / spacing and D / spacing); its strains are then the default cube's at every n, and
+    # what grows is h^2 K / m, the stiffness of a step: the linear solves' conditioning
+    "landing (same jelly)": (LANDING[0], {**LANDING[1], "body.mass": lambda n: 1000.0 / n ** 3,
+                                          **{f"springs.{kind}.{term}": _per_spacing(value)
+                                             for kind in ("structural", "shear", "bending")
+                                             for term, value in (("stiffness", 2000.0), ("damping", 60.0))}},
+                             LANDING[2]),
 }
 
 
@@ -184,7 +200,8 @@ def _case_values(values: dict, n: int) -> dict:
 
 def implicit_scaling(sizes=(10, 20, 30), cases=tuple(SCALING_CASES)):
     """ms per step, Newton and CG iterations per step of implicit Euler at 1/60 s against the
-    lattice size n (1 kg particles, the same springs), each run in its own process so that
+    lattice size n (1 kg particles and the same springs unless the case scales them), each
+    run in its own process so that
     peak memory is the model's own; also how far its springs are squeezed (the 99th
     percentile of 1 - l / r, largest in the run), a measure of how nonlinear its problem is."""
     rows = []
@@ -302,23 +319,27 @@ def format_perf(result: dict) -> str:
               f"plain numpy with np.add.at: {result['numpy_ms']:.3f} ms per step.", "",
               f"`softbody simulate --preset plane --duration 0`: {result['startup_s']:.2f} s "
               "(installed, numba kernels cached).", "",
-              "Implicit Euler at dt = 1/60 s against body size n (1 kg particles, the same springs; "
+              "Implicit Euler at dt = 1/60 s against body size n (1 kg particles and the same springs but in the last case; "
               "each run in its own process). *spin*: the free preset's spinning cube, 0.5 s, no "
               "contact. *landing*: the plane preset dropped from rest 0.35 m above the plane, 1 s "
               "of impact, bounce and wobble; only n changes, so the body weighs n^3 kg and the "
               "static load on its bottom springs grows in proportion to n. *landing (n g fixed)*: "
               "the same drop under gravity 9.8 x 10 / n m/s^2, which holds that load at the "
-              "default cube's while n grows (the impact is gentler too: 2.6 m/s x (10 / n)^1/2). Compression: the 99th "
+              "default cube's while n grows (the impact is gentler too: 2.6 m/s x (10 / n)^1/2). "
+              "*landing (same jelly)*: the same drop of the same 4 m, 1000 kg jelly on a finer "
+              "lattice: particles of 1000 / n^3 kg, springs and dampers scaled with the spacing "
+              "(K = 2000 x 9 / (n - 1) N/m, D = 60 x 9 / (n - 1) N s/m), so that its material and "
+              "its strains are the default cube's at every n. Compression: the 99th "
               "percentile over the springs of 1 - l / r (l length, r rest length), largest in the "
               "run.", "",
-              "| case | n | particles | springs | ms per step | Newton/step | CG/step | ms per Newton "
-              "| ns per spring per CG iteration | steps short of the tolerance | compression "
-              "| peak memory (MB) |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "| case | n | particles | springs | ms per step | Newton/step | CG/step | CG per Newton "
+              "| ms per Newton | ns per spring per CG iteration | steps short of the tolerance "
+              "| compression | peak memory (MB) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in result["scaling"]:
         lines.append(f"| {s['case']} | {s['n']} | {s['particles']} | {s['springs']} | "
                      f"{s['ms_per_step']:.1f} | {s['newton_per_step']:.2f} | {s['cg_per_step']:.1f} | "
-                     f"{s['ms_per_newton']:.2f} | {s['ns_per_spring_cg']:.1f} | "
+                     f"{s['cg_per_step'] / max(s['newton_per_step'], 1e-300):.1f} | {s['ms_per_newton']:.2f} | {s['ns_per_spring_cg']:.1f} | "
                      f"{s['unconverged']} of {s['steps']} | {100 * s['peak_compression']:.0f} % | "
                      f"{s['peak_mb']:.0f} |")
     cases = list(dict.fromkeys(s["case"] for s in result["scaling"]))
