@@ -99,12 +99,15 @@ def run_contact_search(sizes=(10, 20, 30)) -> list:
 
 
 def format_contact_search(rows) -> str:
-    lines = ["| n | contact steps compared | Newton per contact step | with the contact set given "
-             "| the search's share | steps that found another solution |",
-             "|---|---|---|---|---|---|"]
+    """The table; with a ``case`` column where the rows name their case."""
+    cased = any("case" in r for r in rows)
+    lines = [("| case " if cased else "") + "| n | contact steps compared | Newton per contact step "
+             "| with the contact set given | the search's share | steps that found another solution |",
+             ("|---" if cased else "") + "|---|---|---|---|---|---|"]
     for r in rows:
         share = 1.0 - r["newton_given"] / r["newton_searched"] if r["compared"] else float("nan")
-        lines.append(f"| {r['n']} | {r['compared']} | {r['newton_searched']:.2f} | {r['newton_given']:.2f} | "
+        lines.append((f"| {r.get('case', '')} " if cased else "") +
+                     f"| {r['n']} | {r['compared']} | {r['newton_searched']:.2f} | {r['newton_given']:.2f} | "
                      f"{100 * share:.0f} % | {r['elsewhere']} |")
     return "\n".join(lines) + "\n"
 

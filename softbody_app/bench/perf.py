@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from ..core import Simulation, build_model, load_preset
-from .contact_search import LANDING, format_contact_search, run_contact_search
+from .contact_search import LANDING, contact_search_cost, format_contact_search
 
 #: (integrator, dt s, target ms per step) from issue 6
 TARGETS = (
@@ -256,6 +256,17 @@ print(json.dumps({{"case": {case!r}, "n": {n}, "particles": sim.model.num_partic
     return rows
 
 
+def contact_search(sizes=(10, 20, 30), cases=("landing", "landing (same jelly)")):
+    """``contact_search.contact_search_cost`` of the scaling cases with contact."""
+    rows = []
+    for case in cases:
+        preset, values, duration = SCALING_CASES[case]
+        for n in sizes:
+            values_n = {**_case_values(values, n), "body.n": n, "solver.dt": 1 / 60}
+            rows.append({"case": case, **contact_search_cost(preset, values_n, duration)})
+    return rows
+
+
 def scaling_exponent(rows, case, key="ms_per_step"):
     """p of a least-squares fit rows[key] ~ particles^p over one case's rows."""
     sel = [r for r in rows if r["case"] == case]
@@ -290,7 +301,7 @@ def run_perf(quick: bool = False) -> dict:
     return {"machine": machine_info(), "pinning": pinning, "fused_floor_ms": fused,
             "numpy_ms": plain, "rows": rows, "startup_s": startup_seconds(),
             "scaling": implicit_scaling(sizes=(10, 20) if quick else (10, 20, 30)),
-            "contact_search": run_contact_search(sizes=(10, 20) if quick else (10, 20, 30)),
+            "contact_search": contact_search(sizes=(10, 20) if quick else (10, 20, 30)),
             "duration": duration}
 
 
@@ -348,7 +359,7 @@ def format_perf(result: dict) -> str:
         "; ms per Newton iteration ~ particles^p: " + ", ".join(
         f"{c} p = {scaling_exponent(result['scaling'], c, 'ms_per_newton'):.2f}" for c in cases) + "."]
     if result.get("contact_search"):
-        lines += ["", "How much of the landing's Newton work is finding the contact set: each contact "
+        lines += ["", "How much of the landings' Newton work is finding the contact set: each contact "
                   "step solved again from the same state with the contact set its solve ended with "
                   "given from the start (no revisions, no cone solves; `bench/contact_search.py`). "
                   "Compared only where both solves land on the same step (within 10 x the Newton "
