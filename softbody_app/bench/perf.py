@@ -348,9 +348,10 @@ def format_perf(result: dict) -> str:
               "| compression | peak memory (MB) |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in result["scaling"]:
+        cg_per_newton = s["cg_per_step"] / s["newton_per_step"] if s["newton_per_step"] else float("nan")
         lines.append(f"| {s['case']} | {s['n']} | {s['particles']} | {s['springs']} | "
                      f"{s['ms_per_step']:.1f} | {s['newton_per_step']:.2f} | {s['cg_per_step']:.1f} | "
-                     f"{s['cg_per_step'] / max(s['newton_per_step'], 1e-300):.1f} | {s['ms_per_newton']:.2f} | {s['ns_per_spring_cg']:.1f} | "
+                     f"{cg_per_newton:.1f} | {s['ms_per_newton']:.2f} | {s['ns_per_spring_cg']:.1f} | "
                      f"{s['unconverged']} of {s['steps']} | {100 * s['peak_compression']:.0f} % | "
                      f"{s['peak_mb']:.0f} |")
     cases = list(dict.fromkeys(s["case"] for s in result["scaling"]))
