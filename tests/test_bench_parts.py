@@ -102,23 +102,13 @@ def test_each_contact_step_solves_again_to_itself_from_its_final_contact_set():
 
 
 def _lowest_elastic_frequency(model):
-    """rad/s: the smallest non-rigid omega of K v = omega^2 M v at the rest pose, where each
-    spring's stiffness matrix is k u u^T along its rest direction u."""
+    """rad/s: the smallest non-rigid omega of K v = omega^2 M v at the rest pose."""
     import scipy.sparse as sp
     from scipy.sparse.linalg import eigsh
 
-    x, (a, b) = model.rest_positions, model.spring_ends.T
-    u = (x[a] - x[b]) / model.rest_length[:, None]
-    block = model.spring_stiffness[:, None, None] * u[:, :, None] * u[:, None, :]  # (S, 3, 3)
-    dof = 3 * model.spring_ends[:, :, None] + np.arange(3)  # (S, 2, 3)
-    rows, cols, vals = [], [], []
-    for i, j, sign in ((0, 0, 1.0), (1, 1, 1.0), (0, 1, -1.0), (1, 0, -1.0)):
-        rows.append(np.broadcast_to(dof[:, i, :, None], block.shape).ravel())
-        cols.append(np.broadcast_to(dof[:, j, None, :], block.shape).ravel())
-        vals.append(sign * block.ravel())
-    size = 3 * len(x)
-    stiffness = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                              shape=(size, size))
+    from softbody_app.core.stability import rest_matrices
+
+    stiffness = rest_matrices(model)[0].tocsc()
     mass = sp.diags(np.repeat(model.mass, 3)).tocsc()
     omega2 = np.sort(eigsh(stiffness, k=8, M=mass, sigma=-1.0, which="LM")[0])
     assert np.all(np.abs(omega2[:6]) < 1e-6 * omega2[6])  # six rigid modes
