@@ -7,8 +7,9 @@ second solve's Newton iterations are what the nonlinear solve alone costs once t
 contacts are known; the rest of the first's are the active-set search.  Only steps
 where both solves land on the same solution are compared; the others are counted.
 
-``python -m softbody_app.bench.contact_search`` prints it for the perf bench's
-landing at n = 10, 20, 30; ``softbody bench --only perf`` includes it.
+``python -m softbody_app.bench.contact_search`` prints it for the perf bench's two
+landings (``perf.contact_search``) at n = 10, 20, 30; ``softbody bench --only perf``
+includes it.
 """
 from __future__ import annotations
 
@@ -92,12 +93,6 @@ def contact_search_cost(preset: str, values: dict, duration: float) -> dict:
 LANDING = ("plane", {"body.center": [0.0, 2.5, 0.0], "body.velocity": [0.0, 0.0, 0.0]}, 1.0)
 
 
-def run_contact_search(sizes=(10, 20, 30)) -> list:
-    preset, values, duration = LANDING
-    return [contact_search_cost(preset, {**values, "body.n": n, "solver.dt": 1 / 60}, duration)
-            for n in sizes]
-
-
 def format_contact_search(rows) -> str:
     """The table; with a ``case`` column where the rows name their case."""
     cased = any("case" in r for r in rows)
@@ -115,7 +110,8 @@ def format_contact_search(rows) -> str:
 def main(argv=None) -> int:
     args = argv if argv is not None else sys.argv[1:]
     sizes = tuple(int(a) for a in args) or (10, 20, 30)
-    print(format_contact_search(run_contact_search(sizes)))
+    from .perf import contact_search  # its cases live with the perf bench, which imports this
+    print(format_contact_search(contact_search(sizes)))
     return 0
 
 

@@ -201,9 +201,9 @@ def _case_values(values: dict, n: int) -> dict:
 def implicit_scaling(sizes=(10, 20, 30), cases=tuple(SCALING_CASES)):
     """ms per step, Newton and CG iterations per step of implicit Euler at 1/60 s against the
     lattice size n (1 kg particles and the same springs unless the case scales them), each
-    run in its own process so that
-    peak memory is the model's own; also how far its springs are squeezed (the 99th
-    percentile of 1 - l / r, largest in the run), a measure of how nonlinear its problem is."""
+    run in its own process so that peak memory is the model's own; also how far its springs
+    are squeezed (the 99th percentile of 1 - l / r, largest in the run), a measure of how
+    nonlinear its problem is."""
     rows = []
     for case in cases:
         preset, values, duration = SCALING_CASES[case]
