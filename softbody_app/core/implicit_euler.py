@@ -2,7 +2,8 @@
 
 One step solves  min_x E(x)  subject to contact (see ``implicit_terms`` for E):
 Newton directions come from the Baraff & Witkin system, kept as one 3x3 block per
-spring in buffers allocated once per model and solved by filtered PCG (``pcg``); the
+spring in buffers allocated once per model and solved by filtered PCG (``pcg``, with a
+coarse level where a step is stiff against the masses, ``coarse_level``); the
 same matrix as a SciPy sparse matrix is ``ImplicitEuler.hessian``, and a test checks
 the solver's directions against SciPy's sparse direct solve.  A backtracking line
 search makes every Newton iteration decrease E; where the exact Hessian is indefinite
@@ -42,10 +43,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from .coarse_level import CoarseLevel
 from .implicit_contacts import ActiveSet
 from .implicit_terms import potential, potential_and_gradient, spring_directions, spring_hessian_blocks
 from .model import State
-from .pcg import dot, filtered_pcg
+from .pcg import NO_COARSE_LEVEL, dot, filtered_pcg
 from .sparsity import hessian_matrix
 
 _ARMIJO = 1e-4             # sufficient-decrease constant of the line search
@@ -56,6 +58,9 @@ _ROUND_NEWTON_ITERATIONS = 1  # per active-set round
 _ROUND_TOLERANCE_FACTOR = 100.0  # Newton (and CG) tolerance of the active-set rounds, times the final one
 _MAX_CG_ITERATIONS = 1000
 _MAX_CONE_SOLVES = 2      # solves after the last revision that bring friction into the cone
+#: h^2 k / m (largest over the particles, k summed over a particle's springs) above which
+#: "auto" adds the coarse level to block Jacobi (see ``coarse_level``)
+COARSE_STIFFNESS_RATIO = 40.0
 
 
 class ImplicitEuler:
@@ -66,14 +71,20 @@ class ImplicitEuler:
     cg_tolerance: relative (preconditioned) residual of each linear solve.
     linearized: a single Newton iteration per active-set round; without contact this
     is exactly Baraff & Witkin's linearised step.
+    coarse_level: "auto", "on" or "off": whether CG's block-Jacobi preconditioner gets
+    the two-level coarse correction (``coarse_level``); "auto" adds it where a step's
+    stiffness ratio h^2 k / m exceeds COARSE_STIFFNESS_RATIO, where it pays.
     """
 
     name = "implicit-euler"
     order = 1
 
     def __init__(self, model, newton_tolerance: float = 1e-4, max_newton_iterations: int = 50,
-                 cg_tolerance: float = 1e-3, linearized: bool = False):
+                 cg_tolerance: float = 1e-3, linearized: bool = False, coarse_level: str = "auto"):
+        if coarse_level not in ("auto", "on", "off"):
+            raise ValueError(f"coarse_level: must be one of auto, on, off (got {coarse_level!r})")
         self.model = model
+        self.coarse_level = coarse_level
         self.newton_tolerance = newton_tolerance
         self.max_newton_iterations = max_newton_iterations
         self.cg_tolerance = cg_tolerance
@@ -86,11 +97,18 @@ class ImplicitEuler:
         self._trial_grad = np.zeros((n, 3))
         self._direction = np.zeros((n, 3))
         self.contacts = ActiveSet(model)
+        stiffness = np.bincount(model.spring_ends.ravel(), np.repeat(model.spring_stiffness, 2),
+                                minlength=n)
+        self._stiffness_per_mass = float(np.max(stiffness / model.mass, initial=0.0))  # 1/s^2
+        self._coarse = None        # CoarseLevel, built on first use
+        self._coarse_blocks = None
+        self._coarse_due = False   # the coarse matrix is rebuilt once per step
+        self._coarse_step = False
         self._last_output = None
         self._correction = None
         self.counters = {"newton_iterations": 0, "cg_iterations": 0, "unconverged_steps": 0,
                          "clamped_solves": 0, "line_search_backtracks": 0,
-                         "line_search_expansions": 0, "contact_rounds": 0}
+                         "line_search_expansions": 0, "contact_rounds": 0, "coarse_level_steps": 0}
         self.last_step = {}
 
     # --- E and its derivatives -------------------------------------------------------
@@ -144,6 +162,8 @@ class ImplicitEuler:
         else:
             direction[:] = 0.0
         newton = cg = backtracks = rounds = cone_solves = expansions = 0
+        self._coarse_due = self.uses_coarse_level(h)
+        self._coarse_step = False  # set once this step's coarse matrix is built
         # active-set rounds only have to find which contacts hold, so each is one Newton
         # iteration at a looser tolerance; the last solve, with the contact set fixed,
         # meets the user's.  (Converging each round to ten times the tolerance instead
@@ -245,6 +265,7 @@ class ImplicitEuler:
         self.counters["line_search_backtracks"] += backtracks
         self.counters["line_search_expansions"] += expansions
         self.counters["contact_rounds"] += rounds
+        self.counters["coarse_level_steps"] += int(self._coarse_step)
         self.counters["unconverged_steps"] += int(not converged and not self.linearized)
         self.last_step = {"newton_iterations": newton, "cg_iterations": cg, "converged": converged,
                           "contacts": contacts, "rounds": rounds}
@@ -264,6 +285,38 @@ class ImplicitEuler:
         pressed = self.contacts.press(x, x0, grad, h, tolerance)
         released = residual < tolerance and self.contacts.release(grad, h, tolerance)
         return pressed or released
+
+    def stiffness_ratio(self, dt: float) -> float:
+        """h^2 k / m of a step of dt: its largest over the particles, with k summed over
+        each particle's springs (N/m) and m its mass (kg).  Block Jacobi's CG iterations
+        grow about as its square root."""
+        return dt * dt * self._stiffness_per_mass
+
+    def uses_coarse_level(self, dt: float) -> bool:
+        """Whether a step of dt uses the two-level preconditioner."""
+        if self.coarse_level != "auto":
+            return self.coarse_level == "on"
+        return self.stiffness_ratio(dt) > COARSE_STIFFNESS_RATIO
+
+    def _coarse_arrays(self, x, h):
+        """The coarse level's arrays for filtered_pcg, its matrix rebuilt at the step's
+        first solve; empty arrays where the step uses block Jacobi alone."""
+        if self._coarse_due:
+            m = self.model
+            if self._coarse is None:
+                self._coarse = CoarseLevel(m)
+                self._coarse_blocks = np.zeros_like(self._blocks)
+                self._coarse_diagonal = np.zeros_like(self._diagonal)
+            mass, ends, rest, k, d = self._args()
+            spring_hessian_blocks(x, mass, ends, rest, k, d, self._u0, h, True,
+                                  self._coarse_blocks, self._coarse_diagonal)
+            self._coarse.update(m, self._coarse_blocks, self.contacts.mode, self.contacts.normal)
+            self._coarse_due = False
+            self._coarse_step = True
+        if self._coarse is None or not self._coarse_step:
+            return NO_COARSE_LEVEL
+        c = self._coarse
+        return c.aggregate, c.factor, c.rhs, c.solution
 
     def _newton_direction(self, x, h, grad, guess, tolerance):
         """Solve H d = -grad by filtered PCG: exact Hessian, clamped where it is indefinite.
@@ -288,12 +341,13 @@ class ImplicitEuler:
         atol = 0.0 if self.linearized else 0.5 * tolerance * h
         m = self.model
         total = 0
+        coarse = self._coarse_arrays(x, h)
         for clamp in (False, True):
             self._assemble(x, h, clamp)
             direction = guess.copy()
             iterations = filtered_pcg(m.spring_ends, self._blocks, m.mass, self._diagonal, -grad,
                                       direction, self.contacts.mode, self.contacts.normal, rtol, atol,
-                                      _MAX_CG_ITERATIONS)
+                                      _MAX_CG_ITERATIONS, *coarse)
             total += abs(iterations)
             # negative curvature met after some progress: CG's iterate up to there
             # (Steihaug's truncated Newton step) lowers the quadratic model and is a descent

@@ -11,18 +11,23 @@ surface (mode 1, normal motion prescribed) and 0 for one sticking (mode 2); CG t
 solves S A S y = S b within the filtered subspace, so the constraints hold exactly at
 every iterate.  The preconditioner is block Jacobi: the inverse of each particle's
 3x3 diagonal block, filtered on both sides, which is symmetric positive definite on
-the subspace and so keeps CG's guarantees.
+the subspace and so keeps CG's guarantees.  Where a step is stiff against the masses,
+a coarse correction over aggregates of the lattice is added to it (``coarse_level``).
 """
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
 
+from .coarse_level import coarse_solve
 from .spring_forces import add_to_ends
 
 # reassociation and fused multiply-adds let the loops vectorise; no-NaN assumptions
 # stay off, so a NaN still propagates to the divergence check
 _FAST = {"contract", "reassoc", "arcp", "nsz"}
+
+#: filtered_pcg's last four arguments for block Jacobi alone (no coarse level)
+NO_COARSE_LEVEL = (np.zeros(0, dtype=np.int64), np.zeros((0, 0)), np.zeros(0), np.zeros(0))
 
 
 @njit(inline="always")
@@ -97,6 +102,43 @@ def _invert_diagonal(diagonal, out):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
+def _restrict(r, aggregate, rhs):
+    """rhs = Z^T r: the sum of each aggregate's (already filtered) residuals."""
+    rhs[:] = 0.0
+    for i in range(r.shape[0]):
+        g = 3 * aggregate[i]
+        rhs[g] += r[i, 0]
+        rhs[g + 1] += r[i, 1]
+        rhs[g + 2] += r[i, 2]
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _coarse_correction(r, aggregate, factor, rhs, solution):
+    """Solve the coarse system for residual r; returns r . S Z A_c^-1 Z^T r (0 without
+    a coarse level)."""
+    if factor.shape[0] == 0:
+        return 0.0
+    _restrict(r, aggregate, rhs)
+    return coarse_solve(factor, rhs, solution)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _new_direction(c, s, beta, aggregate, solution, coarse, constrained, normal):
+    """c = s + S Z u + beta c, with u the coarse solution (left out without a coarse level)."""
+    for i in range(c.shape[0]):
+        s0, s1, s2 = s[i, 0], s[i, 1], s[i, 2]
+        if coarse:
+            g = 3 * aggregate[i]
+            u0, u1, u2 = _filtered(i, solution[g], solution[g + 1], solution[g + 2], constrained, normal)
+            s0 += u0
+            s1 += u1
+            s2 += u2
+        c[i, 0] = s0 + beta * c[i, 0]
+        c[i, 1] = s1 + beta * c[i, 1]
+        c[i, 2] = s2 + beta * c[i, 2]
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def dot(a, b):
     """Sum of a * b over (N, 3) arrays, in this thread (np.vdot of large arrays wakes
     OpenBLAS's thread pool, which then spins on the other cores for no gain)."""
@@ -132,10 +174,14 @@ def _filter_dot(q, c, constrained, normal):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass, constrained, normal):
-    """y += alpha c, r -= alpha q, s = S P^-1 r; returns r . s and max |r_i| / m_i (one pass)."""
+def _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass, constrained, normal, aggregate, rhs):
+    """y += alpha c, r -= alpha q, s = S D^-1 r and, with a coarse level (``rhs`` not
+    empty), rhs = Z^T r; returns r . s and max |r_i| / m_i (one pass)."""
     total = 0.0
     largest = 0.0
+    coarse = rhs.shape[0] > 0
+    if coarse:
+        rhs[:] = 0.0
     for i in range(r.shape[0]):
         for k in range(3):
             y[i, k] += alpha * c[i, k]
@@ -146,6 +192,11 @@ def _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass, constrained, 
         r0 = r[i, 0]
         r1 = r[i, 1]
         r2 = r[i, 2]
+        if coarse:
+            g = 3 * aggregate[i]
+            rhs[g] += r0
+            rhs[g + 1] += r1
+            rhs[g + 2] += r2
         s0, s1, s2 = _preconditioned(inv_diag, i, r0, r1, r2, constrained, normal)
         s[i, 0] = s0
         s[i, 1] = s1
@@ -155,11 +206,15 @@ def _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass, constrained, 
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def filtered_pcg(ends, blocks, mass, diagonal, b, y, constrained, normal, rtol, atol, max_iterations):
+def filtered_pcg(ends, blocks, mass, diagonal, b, y, constrained, normal, rtol, atol, max_iterations,
+                 aggregate, factor, rhs, solution):
     """Solve S H S y = S b for y in the filtered subspace, starting from ``y`` (in place).
 
     H is the spring-block Hessian (``ends``, ``blocks``, ``mass``) and ``diagonal`` its
     particles' 3x3 diagonal blocks (6 entries each), the block-Jacobi preconditioner.
+    With a coarse level, ``aggregate`` maps particles to aggregates, ``factor`` is the
+    Cholesky factor of A_c = Z^T S H S Z and ``rhs``, ``solution`` are its work vectors;
+    an empty ``factor`` means block Jacobi alone.
 
     Stops when the preconditioned residual norm falls below ``rtol`` times that of
     the right-hand side, or when no particle's residual exceeds ``atol`` times its
@@ -176,11 +231,11 @@ def filtered_pcg(ends, blocks, mass, diagonal, b, y, constrained, normal, rtol, 
     r = np.empty((n, 3))
     q = np.empty((n, 3))
     s = np.empty((n, 3))
-    c = np.empty((n, 3))
+    c = np.zeros((n, 3))
     rb = b.copy()
     _filter(rb, constrained, normal)
     _precondition(inv_diag, rb, s, constrained, normal)
-    reference = dot(rb, s)
+    reference = dot(rb, s) + _coarse_correction(rb, aggregate, factor, rhs, solution)
     if reference <= 0.0 or _largest_per_mass(rb, inv_mass) <= atol:
         y[:] = 0.0
         return 0
@@ -189,8 +244,12 @@ def filtered_pcg(ends, blocks, mass, diagonal, b, y, constrained, normal, rtol, 
         for k in range(3):
             r[i, k] = b[i, k] - q[i, k]
     _filter(r, constrained, normal)
-    _precondition(inv_diag, r, c, constrained, normal)
-    delta = dot(r, c)
+    _precondition(inv_diag, r, s, constrained, normal)
+    coarse = factor.shape[0] > 0
+    if not coarse:
+        rhs = rhs[:0]  # tells the fused update pass there is no coarse level
+    delta = dot(r, s) + _coarse_correction(r, aggregate, factor, rhs, solution)
+    _new_direction(c, s, 0.0, aggregate, solution, coarse, constrained, normal)
     largest = _largest_per_mass(r, inv_mass)
     target = rtol * rtol * reference
     it = 0
@@ -201,11 +260,11 @@ def filtered_pcg(ends, blocks, mass, diagonal, b, y, constrained, normal, rtol, 
             return -(it + 1)
         alpha = delta / curvature
         new_delta, largest = _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass,
-                                                  constrained, normal)
+                                                  constrained, normal, aggregate, rhs)
+        if coarse:
+            new_delta += coarse_solve(factor, rhs, solution)
         beta = new_delta / delta
         delta = new_delta
-        for i in range(n):
-            for k in range(3):
-                c[i, k] = s[i, k] + beta * c[i, k]
+        _new_direction(c, s, beta, aggregate, solution, coarse, constrained, normal)
         it += 1
     return it
