@@ -62,6 +62,7 @@ BAD_VALUES = [
     ("solver.cg_tolerance", -1e-3, [NUMBER_GT0]),
     ("solver.linearized", "yes", ["true or false"]),
     ("solver.linearized", 1, ["true or false"]),
+    ("solver.coarse_level", "always", ["one of auto, on, off"]),
     ("contact.restitution", -0.1, ["a number in [0, 1]"]),
     ("contact.restitution", 1.1, ["a number in [0, 1]"]),
     ("contact.friction", -0.3, [NUMBER_GE0]),

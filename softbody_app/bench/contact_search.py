@@ -58,7 +58,7 @@ def contact_search_cost(preset: str, values: dict, duration: float) -> dict:
         {**values, "solver.integrator": "implicit-euler"}))
     solver, dt = sim.integrator, sim.dt
     given = ImplicitEuler(sim.model, solver.newton_tolerance, solver.max_newton_iterations,
-                          solver.cg_tolerance)
+                          solver.cg_tolerance, coarse_level=solver.coarse_level)
     given.contacts = GivenContacts(sim.model)
     agree = 10.0 * solver.newton_tolerance
     state = sim.state

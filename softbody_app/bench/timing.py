@@ -13,7 +13,7 @@ REPEAT_BELOW_SECONDS = 1.0
 def implicit_options(scene) -> dict:
     s = scene.solver
     return {"newton_tolerance": s.newton_tolerance, "max_newton_iterations": s.max_newton_iterations,
-            "cg_tolerance": s.cg_tolerance, "linearized": s.linearized}
+            "cg_tolerance": s.cg_tolerance, "linearized": s.linearized, "coarse_level": s.coarse_level}
 
 
 def available_integrators(names) -> tuple:

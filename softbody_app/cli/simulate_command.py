@@ -86,7 +86,8 @@ def run(args) -> int:
         "diverged": diverged is not None,
     }
     stats = sim.stats
-    for key in ("newton_iterations", "cg_iterations", "unconverged_steps", "force_evaluations"):
+    for key in ("newton_iterations", "cg_iterations", "unconverged_steps", "coarse_level_steps",
+                "force_evaluations"):
         if key in stats:
             summary[key] = stats[key]
     if diverged is not None:

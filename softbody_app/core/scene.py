@@ -102,6 +102,8 @@ class Solver:
     cg_tolerance: float = _num(1e-3, low=0.0, low_open=True,
                                doc="implicit: relative residual at which each CG solve stops")
     linearized: bool = _bool(False, doc="implicit: one Newton iteration, Baraff & Witkin's linearised step")
+    coarse_level: str = _choice("auto", ("auto", "on", "off"),
+                                doc="implicit: two-level CG preconditioner; auto uses it where h^2 k/m > 40")
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ class Simulation:
     """Steps a ``State`` with a constant ``Model``; the GUI, renderer and CLI drive this.
 
     ``implicit_options`` are ``newton_tolerance``, ``max_newton_iterations``,
-    ``cg_tolerance`` and ``linearized`` (see ``ImplicitEuler``).
+    ``cg_tolerance``, ``linearized`` and ``coarse_level`` (see ``ImplicitEuler``).
     """
 
     def __init__(self, model, integrator: str = "explicit-euler", dt: float = 0.001,
@@ -51,7 +51,7 @@ class Simulation:
         return cls(build_model(scene), s.integrator, s.dt,
                    newton_tolerance=s.newton_tolerance,
                    max_newton_iterations=s.max_newton_iterations,
-                   cg_tolerance=s.cg_tolerance, linearized=s.linearized)
+                   cg_tolerance=s.cg_tolerance, linearized=s.linearized, coarse_level=s.coarse_level)
 
     # --- control --------------------------------------------------------------------
     def set_integrator(self, name: str, **implicit_options):

@@ -17,7 +17,7 @@ from .energy_history import EnergyHistory
 #: needs a new model and restarts the run; solver and camera values apply at once.
 MODEL_SECTIONS = ("body", "springs", "colliders", "contact", "world")
 #: implicit-solver options ``Simulation.set_integrator`` accepts
-IMPLICIT_KEYS = ("newton_tolerance", "max_newton_iterations", "cg_tolerance", "linearized")
+IMPLICIT_KEYS = ("newton_tolerance", "max_newton_iterations", "cg_tolerance", "linearized", "coarse_level")
 
 #: longest wall gap (s) one real-time frame catches up; a stall (dialog, drag) is not replayed
 MAX_CATCH_UP = 0.25
