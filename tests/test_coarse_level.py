@@ -153,11 +153,13 @@ def test_a_step_with_the_coarse_level_lands_where_block_jacobi_does():
     assert np.abs(ends["on"] - ends["off"]).max() < 1e-6
 
 
-@pytest.mark.parametrize("n, dt, expected", [(10, 1 / 60, False), (10, 0.005, False), (30, 1 / 60, True)])
+@pytest.mark.parametrize("n, dt, expected", [(10, 1 / 60, False), (10, 0.005, False), (10, 0.1, False),
+                                             (12, 1 / 60, False), (16, 1 / 60, True), (30, 1 / 60, True)])
 def test_auto_adds_the_coarse_level_where_a_step_is_stiff_against_the_masses(n, dt, expected):
-    """h^2 k / m: 17.8 for the default cube at 1/60 s, 1.6 at 5 ms (block Jacobi needs
-    ~10 CG iterations per Newton iteration there, and the coarse level costs more than it
-    saves), 149 for the same jelly at n = 30 (block Jacobi: 34)."""
+    """h^2 k / m of the same jelly: 17.8 at n = 10 and 1/60 s, 1.6 at 5 ms (block Jacobi
+    needs ~10 CG iterations per Newton iteration there, and the coarse level costs more
+    than it saves), 25 at n = 12, 44 at n = 16, 149 at n = 30 (block Jacobi: 34).  At
+    0.1 s the n = 10 cube is stiff (640) but small: its coarse solve costs what it saves."""
     model = _jelly(n)
     solver = ImplicitEuler(model)
     interior = (6 + 20 + 6) * 2000.0   # an inner particle's structural, shear and bending springs

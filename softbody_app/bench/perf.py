@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit
 
 from ..core import Simulation, build_model, load_preset
+from ..core.implicit_euler import COARSE_MIN_PARTICLES, COARSE_STIFFNESS_RATIO
 from .contact_search import LANDING, contact_search_cost, format_contact_search
 
 #: (integrator, dt s, target ms per step) from issue 6
@@ -192,6 +193,9 @@ SCALING_CASES = {
                                              for term, value in (("stiffness", 2000.0), ("damping", 60.0))}},
                              LANDING[2]),
 }
+# the same jelly with block Jacobi alone: what the two-level preconditioner buys
+SCALING_CASES["landing (same jelly), block Jacobi"] = (
+    LANDING[0], {**SCALING_CASES["landing (same jelly)"][1], "solver.coarse_level": "off"}, LANDING[2])
 
 
 def _case_values(values: dict, n: int) -> dict:
@@ -250,6 +254,7 @@ print(json.dumps({{"case": {case!r}, "n": {n}, "particles": sim.model.num_partic
     "ms_per_newton": 1e3 * wall / max(st["newton_iterations"], 1),
     "ns_per_spring_cg": 1e9 * wall / max(st["cg_iterations"], 1) / sim.model.num_springs,
     "unconverged": st["unconverged_steps"], "peak_compression": compression,
+    "coarse_steps": st["coarse_level_steps"], "stiffness_ratio": sim.integrator.stiffness_ratio(sim.dt),
     "peak_mb": memory}}))
 """
             rows.append(_subprocess_json(code))
@@ -340,20 +345,25 @@ def format_perf(result: dict) -> str:
               "*landing (same jelly)*: the same drop of the same 4 m, 1000 kg jelly on a finer "
               "lattice: particles of 1000 / n^3 kg, springs and dampers scaled with the spacing "
               "(K = 2000 x 9 / (n - 1) N/m, D = 60 x 9 / (n - 1) N s/m), so that its material and "
-              "its strains are the default cube's at every n. Compression: the 99th "
+              "its strains are the default cube's at every n; its h^2 k / m grows as n^2. "
+              "*landing (same jelly), block Jacobi*: the same with the two-level preconditioner "
+              "off (`coarse_level = \"off\"`). Compression: the 99th "
               "percentile over the springs of 1 - l / r (l length, r rest length), largest in the "
-              "run.", "",
+              "run. h^2 k/m: the step's stiffness against the masses (largest over the particles, "
+              f"k summed over a particle's springs); above {COARSE_STIFFNESS_RATIO:g}, on a body of at least "
+              f"{COARSE_MIN_PARTICLES} particles, CG's block-Jacobi preconditioner gets the coarse level (`coarse_level = \"auto\"`); two-level steps: the "
+              "steps that used it (steps without a Newton iteration need none).", "",
               "| case | n | particles | springs | ms per step | Newton/step | CG/step | CG per Newton "
               "| ms per Newton | ns per spring per CG iteration | steps short of the tolerance "
-              "| compression | peak memory (MB) |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "| compression | h^2 k/m | two-level steps | peak memory (MB) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in result["scaling"]:
         cg_per_newton = s["cg_per_step"] / s["newton_per_step"] if s["newton_per_step"] else float("nan")
         lines.append(f"| {s['case']} | {s['n']} | {s['particles']} | {s['springs']} | "
                      f"{s['ms_per_step']:.1f} | {s['newton_per_step']:.2f} | {s['cg_per_step']:.1f} | "
                      f"{cg_per_newton:.1f} | {s['ms_per_newton']:.2f} | {s['ns_per_spring_cg']:.1f} | "
                      f"{s['unconverged']} of {s['steps']} | {100 * s['peak_compression']:.0f} % | "
-                     f"{s['peak_mb']:.0f} |")
+                     f"{s['stiffness_ratio']:.0f} | {s['coarse_steps']} | {s['peak_mb']:.0f} |")
     cases = list(dict.fromkeys(s["case"] for s in result["scaling"]))
     lines += ["", "Fitted ms per step ~ particles^p: " + ", ".join(
         f"{c} p = {scaling_exponent(result['scaling'], c):.2f}" for c in cases) +

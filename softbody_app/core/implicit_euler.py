@@ -58,9 +58,16 @@ _ROUND_NEWTON_ITERATIONS = 1  # per active-set round
 _ROUND_TOLERANCE_FACTOR = 100.0  # Newton (and CG) tolerance of the active-set rounds, times the final one
 _MAX_CG_ITERATIONS = 1000
 _MAX_CONE_SOLVES = 2      # solves after the last revision that bring friction into the cone
-#: h^2 k / m (largest over the particles, k summed over a particle's springs) above which
-#: "auto" adds the coarse level to block Jacobi (see ``coarse_level``)
+#: "auto" adds the coarse level to block Jacobi (see ``coarse_level``) where a step's
+#: h^2 k / m (largest over the particles, k summed over a particle's springs) exceeds this
+#: and the body has at least COARSE_MIN_PARTICLES.  Measured, ms per step block Jacobi ->
+#: two-level: same jelly landing (1/60 s) n = 12 (h^2k/m 25) 8.1 -> 8.4, n = 16 (44) 25.3 ->
+#: 22.9, n = 30 (149) 470 -> 301; default cube n = 10 at 1/30 s (71) 6.9 -> 8.0, at 0.1 s
+#: (640) 27.9 -> 26.9; n = 13 at 1/30 s 12.8 -> 13.5, n = 16 at 1/30 s 34.0 -> 33.0.  On a
+#: small body the coarse solve (dense, 3 unknowns per aggregate) costs as much as the
+#: fine iterations it saves.
 COARSE_STIFFNESS_RATIO = 40.0
+COARSE_MIN_PARTICLES = 16 ** 3
 
 
 class ImplicitEuler:
@@ -72,8 +79,9 @@ class ImplicitEuler:
     linearized: a single Newton iteration per active-set round; without contact this
     is exactly Baraff & Witkin's linearised step.
     coarse_level: "auto", "on" or "off": whether CG's block-Jacobi preconditioner gets
-    the two-level coarse correction (``coarse_level``); "auto" adds it where a step's
-    stiffness ratio h^2 k / m exceeds COARSE_STIFFNESS_RATIO, where it pays.
+    the two-level coarse correction (``coarse_level``); "auto" adds it where it pays: a
+    step's stiffness ratio h^2 k / m above COARSE_STIFFNESS_RATIO on a body of at least
+    COARSE_MIN_PARTICLES.
     """
 
     name = "implicit-euler"
@@ -296,7 +304,8 @@ class ImplicitEuler:
         """Whether a step of dt uses the two-level preconditioner."""
         if self.coarse_level != "auto":
             return self.coarse_level == "on"
-        return self.stiffness_ratio(dt) > COARSE_STIFFNESS_RATIO
+        return (self.model.num_particles >= COARSE_MIN_PARTICLES
+                and self.stiffness_ratio(dt) > COARSE_STIFFNESS_RATIO)
 
     def _coarse_arrays(self, x, h):
         """The coarse level's arrays for filtered_pcg, its matrix rebuilt at the step's

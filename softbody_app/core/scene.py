@@ -103,7 +103,7 @@ class Solver:
                                doc="implicit: relative residual at which each CG solve stops")
     linearized: bool = _bool(False, doc="implicit: one Newton iteration, Baraff & Witkin's linearised step")
     coarse_level: str = _choice("auto", ("auto", "on", "off"),
-                                doc="implicit: two-level CG preconditioner; auto uses it where h^2 k/m > 40")
+                                doc="implicit: two-level CG preconditioner; auto: where h^2 k/m > 40 and n >= 16")
 
 
 @dataclass(frozen=True)
