@@ -7,7 +7,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from softbody_app.core import Simulation, build_model, load_preset
-from softbody_app.core.coarse_level import CoarseLevel, coarse_matrix, lattice_aggregates
+from softbody_app.core.coarse_level import (CoarseLevel, banded_to_dense, coarse_bandwidth, coarse_matrix,
+                                            lattice_aggregates)
 from softbody_app.core.implicit_euler import ImplicitEuler
 from softbody_app.core.implicit_terms import spring_directions
 from softbody_app.core.pcg import NO_COARSE_LEVEL, filtered_pcg
@@ -63,13 +64,18 @@ def test_coarse_matrix_is_the_galerkin_product_of_the_filtered_hessian():
     cols = np.repeat(3 * aggregate, 3) + np.tile(np.arange(3), model.num_particles)
     Z = sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(3 * model.num_particles, 3 * count))
     expected = (Z.T @ S @ H @ S @ Z).toarray()
-    out = np.zeros((3 * count, 3 * count))
-    coarse_matrix(model.spring_ends, solver._blocks, model.mass, aggregate, mode, normal, out)
+    # its lower triangle by columns, as wide as the bandwidth the lattice allows
+    width = coarse_bandwidth(5, 2) + 1
+    assert np.all(expected[np.abs(np.subtract.outer(np.arange(3 * count), np.arange(3 * count))) >= width] == 0)
+    band = np.zeros((3 * count, width))
+    coarse_matrix(model.spring_ends, solver._blocks, model.mass, aggregate, mode, normal, band)
+    out = banded_to_dense(band)
     assert np.abs(out - expected).max() < 1e-10 * np.abs(expected).max()
     # without contact only the springs between aggregates load it: the body's translation
     # (every aggregate moving together) sees the mass alone
     free = np.zeros_like(mode)
-    coarse_matrix(model.spring_ends, solver._blocks, model.mass, aggregate, free, normal, out)
+    coarse_matrix(model.spring_ends, solver._blocks, model.mass, aggregate, free, normal, band)
+    out = banded_to_dense(band)
     together = np.tile(np.eye(3), (count, 1))
     assert np.allclose(together.T @ out @ together, model.mass.sum() * np.eye(3), rtol=1e-10)
 
@@ -100,10 +106,11 @@ def test_two_level_pcg_matches_the_sparse_direct_solve_in_fewer_iterations():
     assert counts["two"] < 0.7 * counts["one"], counts
 
 
-def _rest_pose_iterations(n, coarse):
+def _rest_pose_iterations(n, edge):
     """PCG iterations to a relative residual of 1e-6 on M + h^2 K + h D at the rest pose of
     the same jelly on an n-lattice (h = 1/60 s), for a smooth right-hand side: gravity's
-    impulse plus a slow shear, the slow errors block Jacobi is poor at."""
+    impulse plus a slow shear, the slow errors block Jacobi is poor at.  ``edge``: the
+    coarse level's aggregate edge, or None for block Jacobi alone."""
     model = _jelly(n)
     solver = ImplicitEuler(model)
     x = model.rest_positions
@@ -114,8 +121,8 @@ def _rest_pose_iterations(n, coarse):
     mode = np.zeros(model.num_particles, dtype=np.int8)
     normal = np.zeros((model.num_particles, 3))
     level = NO_COARSE_LEVEL
-    if coarse:
-        c = CoarseLevel(model)
+    if edge is not None:
+        c = CoarseLevel(model, edge)
         c.update(model, solver._blocks, mode, normal)
         level = (c.aggregate, c.factor, c.rhs, c.solution)
     y = np.zeros_like(b)
@@ -123,18 +130,18 @@ def _rest_pose_iterations(n, coarse):
                         mode, normal, 1e-6, 0.0, 1000, *level)
 
 
-def test_coarse_level_cuts_cg_iterations_by_more_the_finer_the_same_jelly():
-    """h^2 k / m grows as n^2 on a refined jelly, and block Jacobi's iterations with it
-    (about as n: 24, 50, 75, 93 at n = 8, 16, 24, 30).  The coarse correction removes the
-    slow errors that cross aggregates (15, 27, 36, 43); its aggregates grow with n (the
-    coarse system is kept at most 5^3 of them), so its iterations still grow, but it
-    saves more the finer the lattice."""
-    one = {n: _rest_pose_iterations(n, False) for n in (8, 16)}
-    two = {n: _rest_pose_iterations(n, True) for n in (8, 16)}
-    assert one[16] > 1.6 * one[8], one                       # the problem the coarse level is for
-    assert two[8] < 0.7 * one[8], (one, two)
+def test_coarse_level_holds_cg_iterations_nearly_flat_as_the_same_jelly_is_refined():
+    """h^2 k / m grows as n^2 on a refined jelly, and block Jacobi's iterations with it,
+    about as n (50 and 93 at n = 16 and 30).  The coarse correction over aggregates of a
+    fixed 4^3 particles removes the slow errors that cross them; what is left is the
+    error inside an aggregate, the same at every n, so its iterations hardly grow (27
+    and 33)."""
+    one = {n: _rest_pose_iterations(n, None) for n in (16, 30)}
+    two = {n: _rest_pose_iterations(n, 4) for n in (16, 30)}
+    assert one[30] > 1.6 * one[16], one                      # the problem the coarse level is for
     assert two[16] < 0.6 * one[16], (one, two)
-    assert two[16] / one[16] < 0.95 * two[8] / one[8], (one, two)
+    assert two[30] < 0.45 * one[30], (one, two)
+    assert two[30] < 1.35 * two[16], (one, two)
 
 
 def test_a_step_with_the_coarse_level_lands_where_block_jacobi_does():

@@ -11,7 +11,8 @@ The coarse level removes those slow errors at once.  The body's lattice is cut i
 cubes of ``edge``^3 particles (aggregates); the coarse space Z moves each aggregate
 as a rigid translation, filtered by each particle's contact constraint (S Z), and
 the coarse matrix is the Galerkin product  A_c = Z^T S H S Z  (3 unknowns per
-aggregate, a few hundred in all), factorised by dense Cholesky.  The preconditioner
+aggregate, about 6^3 aggregates), factorised by banded Cholesky (aggregates are
+numbered in lattice order, so A_c is banded).  The preconditioner
 becomes  P^-1 = S D^-1 S + S Z A_c^-1 Z^T S  (block Jacobi plus the coarse
 correction, "additive two-level"), symmetric positive definite on the filtered
 subspace like block Jacobi alone, so CG keeps its guarantees.
@@ -24,27 +25,40 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from scipy.linalg import cholesky_banded
 
 
-#: aggregates per lattice edge at most.  Its dense factor and solves cost (3G)^3 / 3 per
-#: step and 2 (3G)^2 per CG iteration for G aggregates; measured on the same-jelly landing
-#: (ms per step): n = 16 edge 3 (216 aggregates) 32.8, edge 4 (64) 22.9, edge 6 25.3;
-#: n = 30 edge 5 (216) 303, edge 6 (125) 310, edge 8 339, edge 3 (1000) 1023
-MAX_AGGREGATES_PER_EDGE = 5
+#: aggregates per lattice edge, about, and particles per aggregate edge at least.  Smaller
+#: aggregates take fewer CG iterations, but the coarse system (banded, half-bandwidth
+#: b ~ 3 m^2 for m aggregates per edge) then costs more: its factor about 3 m^3 b^2 per
+#: step and its solves 4 b per unknown per CG iteration, read from memory each time.
+#: Measured on the same-jelly landing at n = 30 (ms per step, CG per Newton): edge 3 374
+#: (11.4), 4 334 (13.7), 5 297 (15.2), 6 314 (16.8); at n = 16 edge 3 32.8, 4 22.9, 6 25.3
+AGGREGATES_PER_EDGE = 6
+MIN_AGGREGATE_EDGE = 4
 
 
 def aggregate_edge(n: int) -> int:
-    """Particles per aggregate edge for an n-lattice: about n / 5, at least 2."""
-    return max(2, -(-n // MAX_AGGREGATES_PER_EDGE))
+    """Particles per aggregate edge for an n-lattice: about n / AGGREGATES_PER_EDGE, at
+    least MIN_AGGREGATE_EDGE."""
+    return max(MIN_AGGREGATE_EDGE, round(n / AGGREGATES_PER_EDGE))
 
 
 def lattice_aggregates(n: int, edge: int) -> tuple[np.ndarray, int]:
     """Aggregate of each particle of the n^3 lattice (flat index (a n + b) n + c), cubes
-    of edge^3 particles (smaller at the far faces), and the number of aggregates."""
+    of edge^3 particles (smaller at the far faces), and the number of aggregates,
+    numbered in lattice order so that neighbours are near in number."""
     per_edge = -(-n // edge)
     idx = np.arange(n) // edge
     a, b, c = np.meshgrid(idx, idx, idx, indexing="ij")
     return ((a * per_edge + b) * per_edge + c).reshape(-1).astype(np.int64), per_edge ** 3
+
+
+def coarse_bandwidth(n: int, edge: int) -> int:
+    """Half-bandwidth of A_c: aggregates joined by a spring are at most one apart along
+    each lattice axis (springs span at most 2 particles), m^2 + m + 1 apart in number."""
+    m = -(-n // edge)
+    return 3 * (m * m + m + 1) + 2
 
 
 @njit(inline="always")
@@ -64,19 +78,22 @@ def filter_matrix(i, constrained, normal, out):
 
 @njit(cache=True, nogil=True, fastmath={"contract", "reassoc", "arcp", "nsz"})
 def coarse_solve(factor, rhs, solution):
-    """solution = A_c^-1 rhs by the Cholesky factor L (forward, then backward along L's
-    rows); returns rhs . solution.  An empty factor (no coarse level) returns 0."""
+    """solution = A_c^-1 rhs by its banded Cholesky factor L, stored by columns:
+    factor[j, k] = L[j + k, j]; returns rhs . solution."""
     size = rhs.shape[0]
-    for i in range(size):
-        total = rhs[i]
-        for j in range(i):
-            total -= factor[i, j] * solution[j]
-        solution[i] = total / factor[i, i]
-    for i in range(size - 1, -1, -1):
-        solution[i] /= factor[i, i]
-        value = solution[i]
-        for j in range(i):
-            solution[j] -= factor[i, j] * value
+    width = factor.shape[1]
+    for j in range(size):
+        solution[j] = rhs[j]
+    for j in range(size):  # L y = rhs, a column at a time
+        value = solution[j] / factor[j, 0]
+        solution[j] = value
+        for k in range(1, min(width, size - j)):
+            solution[j + k] -= factor[j, k] * value
+    for j in range(size - 1, -1, -1):  # L^T u = y
+        total = solution[j]
+        for k in range(1, min(width, size - j)):
+            total -= factor[j, k] * solution[j + k]
+        solution[j] = total / factor[j, 0]
     total = 0.0
     for i in range(size):
         total += rhs[i] * solution[i]
@@ -84,10 +101,19 @@ def coarse_solve(factor, rhs, solution):
 
 
 @njit(inline="always")
+def _add(out, row, col, value):
+    """A_c[row, col] += value, kept only in the lower triangle: out[col, row - col]."""
+    if row >= col:
+        out[col, row - col] += value
+
+
+@njit(inline="always")
 def _add_sandwich(out, row, col, sign, H, S, T):
-    """out[row:row+3, col:col+3] += sign * S^T H T (S, T symmetric 3x3 as 9 entries)."""
+    """A_c[row:row+3, col:col+3] += sign * S^T H T (S, T symmetric 3x3 as 9 entries)."""
     for i in range(3):
         for j in range(3):
+            if row + i < col + j:
+                continue
             total = 0.0
             for k in range(3):
                 sk = S[3 * k + i]
@@ -95,13 +121,14 @@ def _add_sandwich(out, row, col, sign, H, S, T):
                     continue
                 for m in range(3):
                     total += sk * H[3 * k + m] * T[3 * m + j]
-            out[row + i, col + j] += sign * total
+            out[col + j, row + i - col - j] += sign * total
 
 
 @njit(cache=True, nogil=True)
 def coarse_matrix(ends, blocks, mass, aggregate, constrained, normal, out):
-    """out = Z^T S H S Z (3G x 3G, overwritten) for H = M + sum_s G_s^T H_s G_s with
-    ``blocks`` the (positive semi-definite) spring blocks H_s as 6 entries."""
+    """The lower triangle of A_c = Z^T S H S Z, banded by columns (out[j, i - j] = A_c[i, j],
+    overwritten), for H = M + sum_s G_s^T H_s G_s with ``blocks`` the (positive
+    semi-definite) spring blocks H_s as 6 entries."""
     out[:, :] = 0.0
     n = mass.shape[0]
     S = np.empty((n, 9))
@@ -109,8 +136,8 @@ def coarse_matrix(ends, blocks, mass, aggregate, constrained, normal, out):
         filter_matrix(i, constrained, normal, S[i])
         g = 3 * aggregate[i]
         for r in range(3):
-            for c in range(3):
-                out[g + r, g + c] += mass[i] * S[i, 3 * r + c]  # S^T M S = m S for a projector
+            for c in range(r + 1):
+                out[g + c, r - c] += mass[i] * S[i, 3 * r + c]  # S^T M S = m S for a projector
     H = np.empty(9)
     for s in range(ends.shape[0]):
         a = ends[s, 0]
@@ -127,16 +154,27 @@ def coarse_matrix(ends, blocks, mass, aggregate, constrained, normal, out):
             for r in range(3):
                 for c in range(3):
                     value = H[3 * r + c]
-                    out[ga + r, ga + c] += value
-                    out[gb + r, gb + c] += value
-                    out[ga + r, gb + c] -= value
-                    out[gb + r, ga + c] -= value
+                    _add(out, ga + r, ga + c, value)
+                    _add(out, gb + r, gb + c, value)
+                    _add(out, ga + r, gb + c, -value)
+                    _add(out, gb + r, ga + c, -value)
             continue
         # the spring couples (S_a Z_a - S_b Z_b): S_a H S_a, S_b H S_b, -S_a H S_b, -S_b H S_a
         _add_sandwich(out, ga, ga, 1.0, H, S[a], S[a])
         _add_sandwich(out, gb, gb, 1.0, H, S[b], S[b])
         _add_sandwich(out, ga, gb, -1.0, H, S[a], S[b])
         _add_sandwich(out, gb, ga, -1.0, H, S[b], S[a])
+
+
+def banded_to_dense(band: np.ndarray) -> np.ndarray:
+    """The symmetric matrix whose lower triangle ``band`` holds by columns (for checks)."""
+    size, width = band.shape
+    dense = np.zeros((size, size))
+    for k in range(width):
+        j = np.arange(size - k)
+        dense[j + k, j] = band[j, k]
+        dense[j, j + k] = band[j, k]
+    return dense
 
 
 class CoarseLevel:
@@ -146,28 +184,31 @@ class CoarseLevel:
         self.edge = aggregate_edge(model.n) if edge is None else int(edge)
         self.aggregate, self.num_aggregates = lattice_aggregates(model.n, self.edge)
         size = 3 * self.num_aggregates
-        self.matrix = np.zeros((size, size))
-        self.factor = np.zeros((size, size))  # lower Cholesky factor of A_c
+        width = min(size, coarse_bandwidth(model.n, self.edge) + 1)
+        self.matrix = np.zeros((size, width))  # lower triangle of A_c by columns
+        self.factor = np.zeros((size, width))  # its Cholesky factor, stored alike
         self.rhs = np.zeros(size)
         self.solution = np.zeros(size)
 
     def update(self, model, blocks, constrained, normal):
         """A_c = Z^T S H S Z for the positive semi-definite spring ``blocks`` and the
-        contact filter, and its Cholesky factor."""
+        contact filter, and its banded Cholesky factor."""
         coarse_matrix(model.spring_ends, blocks, model.mass, self.aggregate, constrained, normal, self.matrix)
-        a = self.matrix
-        diag = np.diag(a).copy()
+        band = self.matrix
+        diag = band[:, 0].copy()
         # an aggregate whose particles all stick (or all slide on one plane) has no motion
         # there: its coarse unknown is empty, so make it a decoupled identity row
-        empty = diag <= 1e-12 * diag.max()
-        if empty.any():
-            a[empty, :] = 0.0
-            a[:, empty] = 0.0
-            a[empty, empty] = 1.0
+        empty = np.flatnonzero(diag <= 1e-12 * diag.max())
+        if empty.size:
+            band[empty, :] = 0.0                       # column j below the diagonal
+            for k in range(1, band.shape[1]):          # row j left of the diagonal
+                rows = empty[empty >= k]
+                band[rows - k, k] = 0.0
+            band[empty, 0] = 1.0
         try:
-            self.factor[:] = np.linalg.cholesky(a)
+            self.factor[:] = cholesky_banded(band.T, lower=True).T
         except np.linalg.LinAlgError:
             # semi-definite by rounding (constraints that nearly remove a direction):
             # a shift of 1e-10 of the largest diagonal entry leaves the preconditioner SPD
-            a[np.diag_indices_from(a)] += 1e-10 * diag.max()
-            self.factor[:] = np.linalg.cholesky(a)
+            band[:, 0] += 1e-10 * diag.max()
+            self.factor[:] = cholesky_banded(band.T, lower=True).T
