@@ -130,14 +130,14 @@ def coarse_matrix(ends, blocks, mass, aggregate, constrained, normal, out):
     overwritten), for H = M + sum_s G_s^T H_s G_s with ``blocks`` the (positive
     semi-definite) spring blocks H_s as 6 entries."""
     out[:, :] = 0.0
-    n = mass.shape[0]
-    S = np.empty((n, 9))
-    for i in range(n):
-        filter_matrix(i, constrained, normal, S[i])
+    Sa = np.empty(9)
+    Sb = np.empty(9)
+    for i in range(mass.shape[0]):
+        filter_matrix(i, constrained, normal, Sa)
         g = 3 * aggregate[i]
         for r in range(3):
             for c in range(r + 1):
-                out[g + c, r - c] += mass[i] * S[i, 3 * r + c]  # S^T M S = m S for a projector
+                out[g + c, r - c] += mass[i] * Sa[3 * r + c]  # S^T M S = m S for a projector
     H = np.empty(9)
     for s in range(ends.shape[0]):
         a = ends[s, 0]
@@ -160,10 +160,12 @@ def coarse_matrix(ends, blocks, mass, aggregate, constrained, normal, out):
                     _add(out, gb + r, ga + c, -value)
             continue
         # the spring couples (S_a Z_a - S_b Z_b): S_a H S_a, S_b H S_b, -S_a H S_b, -S_b H S_a
-        _add_sandwich(out, ga, ga, 1.0, H, S[a], S[a])
-        _add_sandwich(out, gb, gb, 1.0, H, S[b], S[b])
-        _add_sandwich(out, ga, gb, -1.0, H, S[a], S[b])
-        _add_sandwich(out, gb, ga, -1.0, H, S[b], S[a])
+        filter_matrix(a, constrained, normal, Sa)
+        filter_matrix(b, constrained, normal, Sb)
+        _add_sandwich(out, ga, ga, 1.0, H, Sa, Sa)
+        _add_sandwich(out, gb, gb, 1.0, H, Sb, Sb)
+        _add_sandwich(out, ga, gb, -1.0, H, Sa, Sb)
+        _add_sandwich(out, gb, ga, -1.0, H, Sb, Sa)
 
 
 def banded_to_dense(band: np.ndarray) -> np.ndarray:

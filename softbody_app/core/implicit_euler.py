@@ -109,7 +109,6 @@ class ImplicitEuler:
                                 minlength=n)
         self._stiffness_per_mass = float(np.max(stiffness / model.mass, initial=0.0))  # 1/s^2
         self._coarse = None        # CoarseLevel, built on first use
-        self._coarse_blocks = None
         self._coarse_due = False   # the coarse matrix is rebuilt once per step
         self._coarse_step = False
         self._last_output = None
@@ -309,17 +308,13 @@ class ImplicitEuler:
 
     def _coarse_arrays(self, x, h):
         """The coarse level's arrays for filtered_pcg, its matrix rebuilt at the step's
-        first solve; empty arrays where the step uses block Jacobi alone."""
+        first solve; empty arrays where the step uses block Jacobi alone.  (It assembles
+        the clamped blocks into the solver's own buffers, which the solve then overwrites.)"""
         if self._coarse_due:
-            m = self.model
             if self._coarse is None:
-                self._coarse = CoarseLevel(m)
-                self._coarse_blocks = np.zeros_like(self._blocks)
-                self._coarse_diagonal = np.zeros_like(self._diagonal)
-            mass, ends, rest, k, d = self._args()
-            spring_hessian_blocks(x, mass, ends, rest, k, d, self._u0, h, True,
-                                  self._coarse_blocks, self._coarse_diagonal)
-            self._coarse.update(m, self._coarse_blocks, self.contacts.mode, self.contacts.normal)
+                self._coarse = CoarseLevel(self.model)
+            self._assemble(x, h, True)
+            self._coarse.update(self.model, self._blocks, self.contacts.mode, self.contacts.normal)
             self._coarse_due = False
             self._coarse_step = True
         if self._coarse is None or not self._coarse_step:
