@@ -11,7 +11,7 @@ from softbody_app.core.coarse_level import (CoarseLevel, banded_to_dense, coarse
                                             lattice_aggregates)
 from softbody_app.core.implicit_euler import ImplicitEuler
 from softbody_app.core.implicit_terms import spring_directions
-from softbody_app.core.pcg import NO_COARSE_LEVEL, filtered_pcg
+from softbody_app.core.pcg import NO_COARSE_LEVEL, FilteredPCG
 from softbody_app.core.scene import Scene
 
 SPRING_KINDS = ("structural", "shear", "bending")
@@ -97,8 +97,8 @@ def test_two_level_pcg_matches_the_sparse_direct_solve_in_fewer_iterations():
     for name, level in (("one", NO_COARSE_LEVEL),
                         ("two", (coarse.aggregate, coarse.factor, coarse.rhs, coarse.solution))):
         y = np.zeros_like(b)
-        counts[name] = filtered_pcg(model.spring_ends, solver._blocks, model.mass, solver._diagonal, b, y,
-                                    mode, normal, 1e-12, 0.0, 1000, *level)
+        counts[name] = FilteredPCG(model).solve(solver._blocks, solver._diagonal, b, y,
+                                    mode, normal, 1e-12, 0.0, 1000, level)
         assert 0 < counts[name] < 1000
         assert np.abs(y - expected).max() < 1e-9 * np.abs(expected).max(), name
         assert np.abs(y[:9]).max() == 0.0
@@ -126,8 +126,8 @@ def _rest_pose_iterations(n, edge):
         c.update(model, solver._blocks, mode, normal)
         level = (c.aggregate, c.factor, c.rhs, c.solution)
     y = np.zeros_like(b)
-    return filtered_pcg(model.spring_ends, solver._blocks, model.mass, solver._diagonal, b, y,
-                        mode, normal, 1e-6, 0.0, 1000, *level)
+    return FilteredPCG(model).solve(solver._blocks, solver._diagonal, b, y,
+                        mode, normal, 1e-6, 0.0, 1000, level)
 
 
 def test_coarse_level_holds_cg_iterations_nearly_flat_as_the_same_jelly_is_refined():

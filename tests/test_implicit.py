@@ -113,7 +113,7 @@ def test_filtered_pcg_matches_scipy_sparse_direct_solve():
     """The solver's matrix-free PCG on the spring blocks solves the same filtered system
     S H S y = S b as SciPy's sparse LU on the assembled matrix (some particles sticking,
     some sliding on tilted planes)."""
-    from softbody_app.core.pcg import NO_COARSE_LEVEL, filtered_pcg, hessian_product
+    from softbody_app.core.pcg import FilteredPCG, hessian_product
 
     model = build_model(_scene(**{"body.n": 4}, **_springs(2000.0, 60.0)))
     x, _ = _perturbed(model, 0.05, seed=4)
@@ -143,8 +143,8 @@ def test_filtered_pcg_matches_scipy_sparse_direct_solve():
     A = (S @ H @ S + sp.identity(3 * n) - S).tocsc()
     expected = spla.spsolve(A, S @ b.ravel()).reshape(-1, 3)
     y = np.zeros_like(b)
-    iterations = filtered_pcg(model.spring_ends, solver._blocks, model.mass, solver._diagonal, b, y,
-                              mode, normal, 1e-12, 0.0, 1000, *NO_COARSE_LEVEL)
+    iterations = FilteredPCG(model).solve(solver._blocks, solver._diagonal, b, y,
+                              mode, normal, 1e-12, 0.0, 1000)
     assert 0 < iterations < 1000
     assert np.abs(y - expected).max() < 1e-9 * np.abs(expected).max()
     assert np.abs(y[:6]).max() == 0.0
@@ -163,7 +163,7 @@ def test_cg_on_an_indefinite_hessian_reports_negative_curvature_or_solves_it(squ
     iterate reached lowers the quadratic model 1/2 y.H y - b.y, which makes it the
     descent direction the solver then takes (truncated Newton).
     """
-    from softbody_app.core.pcg import NO_COARSE_LEVEL, filtered_pcg
+    from softbody_app.core.pcg import FilteredPCG
 
     model = build_model(_scene(**{"body.n": 4}, **_springs(2000.0, 60.0)))
     centre = model.rest_positions.mean(axis=0)
@@ -183,8 +183,8 @@ def test_cg_on_an_indefinite_hessian_reports_negative_curvature_or_solves_it(squ
     for trial in range(5):
         b = rng.standard_normal((n, 3))
         y = np.zeros_like(b)
-        iterations = filtered_pcg(model.spring_ends, solver._blocks, model.mass, solver._diagonal, b, y,
-                                  mode, normal, 1e-10, 0.0, 1000, *NO_COARSE_LEVEL)
+        iterations = FilteredPCG(model).solve(solver._blocks, solver._diagonal, b, y,
+                                  mode, normal, 1e-10, 0.0, 1000)
         if iterations >= 0:
             residual = np.linalg.norm(b.ravel() - H @ y.ravel())
             assert residual < 1e-8 * np.linalg.norm(b), (trial, iterations, residual)

@@ -47,7 +47,7 @@ from .coarse_level import CoarseLevel
 from .implicit_contacts import ActiveSet
 from .implicit_terms import potential, potential_and_gradient, spring_directions, spring_hessian_blocks
 from .model import State
-from .pcg import NO_COARSE_LEVEL, dot, filtered_pcg
+from .pcg import NO_COARSE_LEVEL, FilteredPCG, dot
 from .sparsity import hessian_matrix
 
 _ARMIJO = 1e-4             # sufficient-decrease constant of the line search
@@ -104,7 +104,9 @@ class ImplicitEuler:
         self._grad = np.zeros((n, 3))
         self._trial_grad = np.zeros((n, 3))
         self._direction = np.zeros((n, 3))
+        self._rhs = np.zeros((n, 3))
         self.contacts = ActiveSet(model)
+        self._pcg = FilteredPCG(model)
         stiffness = np.bincount(model.spring_ends.ravel(), np.repeat(model.spring_stiffness, 2),
                                 minlength=n)
         self._stiffness_per_mass = float(np.max(stiffness / model.mass, initial=0.0))  # 1/s^2
@@ -343,15 +345,14 @@ class ImplicitEuler:
         # in momentum per mass (m/s times h); a linearised step has no later iteration to
         # correct it, so it solves to the CG tolerance alone
         atol = 0.0 if self.linearized else 0.5 * tolerance * h
-        m = self.model
         total = 0
         coarse = self._coarse_arrays(x, h)
+        rhs = np.negative(grad, out=self._rhs)
         for clamp in (False, True):
             self._assemble(x, h, clamp)
             direction = guess.copy()
-            iterations = filtered_pcg(m.spring_ends, self._blocks, m.mass, self._diagonal, -grad,
-                                      direction, self.contacts.mode, self.contacts.normal, rtol, atol,
-                                      _MAX_CG_ITERATIONS, *coarse)
+            iterations = self._pcg.solve(self._blocks, self._diagonal, rhs, direction, self.contacts.mode,
+                                         self.contacts.normal, rtol, atol, _MAX_CG_ITERATIONS, coarse)
             total += abs(iterations)
             # negative curvature met after some progress: CG's iterate up to there
             # (Steihaug's truncated Newton step) lowers the quadratic model and is a descent

@@ -206,15 +206,16 @@ def _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass, constrained, 
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def filtered_pcg(ends, blocks, mass, diagonal, b, y, constrained, normal, rtol, atol, max_iterations,
-                 aggregate, factor, rhs, solution):
+def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constrained, normal, rtol, atol,
+                 max_iterations, aggregate, factor, rhs, solution, work):
     """Solve S H S y = S b for y in the filtered subspace, starting from ``y`` (in place).
 
     H is the spring-block Hessian (``ends``, ``blocks``, ``mass``) and ``diagonal`` its
     particles' 3x3 diagonal blocks (6 entries each), the block-Jacobi preconditioner.
     With a coarse level, ``aggregate`` maps particles to aggregates, ``factor`` is the
     Cholesky factor of A_c = Z^T S H S Z and ``rhs``, ``solution`` are its work vectors;
-    an empty ``factor`` means block Jacobi alone.
+    an empty ``factor`` means block Jacobi alone.  ``inv_mass`` (N,) holds 1 / mass,
+    ``inv_diag`` (N, 6) and ``work`` (4, N, 3) are buffers (``FilteredPCG`` owns them).
 
     Stops when the preconditioned residual norm falls below ``rtol`` times that of
     the right-hand side, or when no particle's residual exceeds ``atol`` times its
@@ -224,19 +225,18 @@ def filtered_pcg(ends, blocks, mass, diagonal, b, y, constrained, normal, rtol, 
     ``y`` then holds the iterate reached before it).
     """
     n = b.shape[0]
-    inv_diag = np.empty((n, 6))
     _invert_diagonal(diagonal, inv_diag)
-    inv_mass = 1.0 / mass
     _filter(y, constrained, normal)
-    r = np.empty((n, 3))
-    q = np.empty((n, 3))
-    s = np.empty((n, 3))
-    c = np.zeros((n, 3))
-    rb = b.copy()
-    _filter(rb, constrained, normal)
-    _precondition(inv_diag, rb, s, constrained, normal)
-    reference = dot(rb, s) + _coarse_correction(rb, aggregate, factor, rhs, solution)
-    if reference <= 0.0 or _largest_per_mass(rb, inv_mass) <= atol:
+    r = work[0]
+    q = work[1]
+    s = work[2]
+    c = work[3]
+    c[:] = 0.0
+    r[:] = b  # first S b, for the reference norm
+    _filter(r, constrained, normal)
+    _precondition(inv_diag, r, s, constrained, normal)
+    reference = dot(r, s) + _coarse_correction(r, aggregate, factor, rhs, solution)
+    if reference <= 0.0 or _largest_per_mass(r, inv_mass) <= atol:
         y[:] = 0.0
         return 0
     hessian_product(ends, blocks, mass, y, q)
@@ -268,3 +268,23 @@ def filtered_pcg(ends, blocks, mass, diagonal, b, y, constrained, normal, rtol, 
         _new_direction(c, s, beta, aggregate, solution, coarse, constrained, normal)
         it += 1
     return it
+
+
+class FilteredPCG:
+    """``filtered_pcg`` with its buffers, allocated once per model."""
+
+    def __init__(self, model):
+        n = model.num_particles
+        self.model = model
+        self.inv_mass = 1.0 / model.mass
+        self.inv_diag = np.zeros((n, 6))
+        self.work = np.zeros((4, n, 3))
+
+    def solve(self, blocks, diagonal, b, y, constrained, normal, rtol, atol, max_iterations,
+              coarse=NO_COARSE_LEVEL):
+        """Solve S H S y = S b from ``y`` (in place); ``coarse`` is the coarse level's
+        (aggregate, factor, rhs, solution) or NO_COARSE_LEVEL.  Returns what
+        ``filtered_pcg`` returns."""
+        m = self.model
+        return filtered_pcg(m.spring_ends, blocks, m.mass, self.inv_mass, diagonal, self.inv_diag, b, y,
+                            constrained, normal, rtol, atol, max_iterations, *coarse, self.work)
