@@ -125,6 +125,27 @@ def test_each_integrator_applies_at_once_and_runs(make_window):
             assert not np.array_equal(finals[names[i]], finals[names[j]]), (names[i], names[j])
 
 
+def test_cg_preconditioner_choice_reaches_the_implicit_solver(make_window):
+    """The solver panel's preconditioner box sets solver.coarse_level, and the implicit
+    solver then uses the coarse level on a step that needs Newton iterations (a spinning
+    cube); it is disabled for the explicit integrators, which solve nothing."""
+    window = make_window(small_scene(**{"solver.integrator": "implicit-euler", "solver.dt": 1 / 60,
+                                        "body.angular_velocity": [0.0, 2.0, 0.0]}))
+    combo = window.solver_panel.coarse_level
+    assert combo.isEnabled() and combo.currentData() == "auto"
+    combo.setCurrentIndex(combo.findData("on"))
+    combo.activated.emit(combo.currentIndex())
+    sim = window.session.sim
+    assert window.session.scene.solver.coarse_level == "on" and sim.integrator.coarse_level == "on"
+    window.step()
+    assert sim.integrator.counters["newton_iterations"] > 0
+    assert sim.integrator.counters["coarse_level_steps"] == sim.steps
+    integrators = window.solver_panel.integrator
+    integrators.setCurrentIndex(integrators.findData("rk4"))
+    integrators.activated.emit(integrators.currentIndex())
+    assert not combo.isEnabled()
+
+
 def test_play_pause_step_and_reset_from_the_keyboard(make_window, qtbot):
     from PySide6.QtCore import Qt
 

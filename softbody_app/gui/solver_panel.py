@@ -12,6 +12,8 @@ from .fields import integer_field, number_field, set_quietly
 
 INTEGRATOR_LABELS = {"explicit-euler": "Explicit Euler", "midpoint": "Midpoint (RK2)",
                      "rk4": "Runge-Kutta 4", "implicit-euler": "Implicit Euler (backward)"}
+COARSE_LEVEL_LABELS = {"auto": "auto (two-level where it pays)", "on": "two-level",
+                       "off": "block Jacobi"}
 
 
 class SolverPanel(QGroupBox):
@@ -69,6 +71,15 @@ class SolverPanel(QGroupBox):
         self.linearized = QCheckBox("one Newton iteration (Baraff && Witkin)")
         self.linearized.toggled.connect(lambda on: self.edited.emit({"solver.linearized": bool(on)}))
         form.addRow("Implicit", self.linearized)
+        self.coarse_level = QComboBox()
+        for name, label in COARSE_LEVEL_LABELS.items():
+            self.coarse_level.addItem(label, name)
+        self.coarse_level.setToolTip("Implicit Euler: CG's preconditioner. Two-level adds a coarse "
+                                     "correction over blocks of the lattice to block Jacobi; auto "
+                                     "uses it where h^2 k/m > 40 on bodies of n >= 16")
+        self.coarse_level.activated.connect(
+            lambda _i: self.edited.emit({"solver.coarse_level": self.coarse_level.currentData()}))
+        form.addRow("CG preconditioner", self.coarse_level)
         self.refresh(scene)
 
     def _realtime(self, on: bool):
@@ -81,9 +92,11 @@ class SolverPanel(QGroupBox):
         set_quietly(self.dt, solver.dt * 1e3)
         set_quietly(self.newton, solver.newton_tolerance)
         set_quietly(self.linearized, solver.linearized)
+        set_quietly(self.coarse_level, solver.coarse_level)
         implicit = solver.integrator == "implicit-euler"
         self.newton.setEnabled(implicit)
         self.linearized.setEnabled(implicit)
+        self.coarse_level.setEnabled(implicit)
 
     def show_limits(self, limit: float, suggested: float, dt: float, implicit: bool = False) -> None:
         """Stable limit and suggestion (s), coloured red when dt is above the limit."""
