@@ -62,10 +62,10 @@ _MAX_CONE_SOLVES = 2      # solves after the last revision that bring friction i
 #: h^2 k / m (largest over the particles, k summed over a particle's springs) exceeds this
 #: and the body has at least COARSE_MIN_PARTICLES.  Measured, ms per step block Jacobi ->
 #: two-level: same jelly landing (1/60 s) n = 12 (h^2k/m 25) 8.1 -> 8.4, n = 16 (44) 25.3 ->
-#: 22.9, n = 30 (149) 470 -> 301; default cube n = 10 at 1/30 s (71) 6.9 -> 8.0, at 0.1 s
+#: 22.9, n = 30 (149) 429 -> 295; default cube n = 10 at 1/30 s (71) 6.9 -> 8.0, at 0.1 s
 #: (640) 27.9 -> 26.9; n = 13 at 1/30 s 12.8 -> 13.5, n = 16 at 1/30 s 34.0 -> 33.0.  On a
-#: small body the coarse solve (dense, 3 unknowns per aggregate) costs as much as the
-#: fine iterations it saves.
+#: small body the coarse solve (a few hundred unknowns, however small the body) costs as
+#: much as the fine iterations it saves.
 COARSE_STIFFNESS_RATIO = 40.0
 COARSE_MIN_PARTICLES = 16 ** 3
 
