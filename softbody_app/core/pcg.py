@@ -174,12 +174,11 @@ def _filter_dot(q, c, constrained, normal):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass, constrained, normal, aggregate, rhs):
-    """y += alpha c, r -= alpha q, s = S D^-1 r and, with a coarse level (``rhs`` not
-    empty), rhs = Z^T r; returns r . s and max |r_i| / m_i (one pass)."""
+def _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass, constrained, normal, aggregate, rhs, coarse):
+    """y += alpha c, r -= alpha q, s = S D^-1 r and, with a ``coarse`` level, rhs = Z^T r;
+    returns r . s and max |r_i| / m_i (one pass)."""
     total = 0.0
     largest = 0.0
-    coarse = rhs.shape[0] > 0
     if coarse:
         rhs[:] = 0.0
     for i in range(r.shape[0]):
@@ -231,8 +230,11 @@ def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constra
     q = work[1]
     s = work[2]
     c = work[3]
-    c[:] = 0.0
-    r[:] = b  # first S b, for the reference norm
+    # explicit loops, not slice assignments: numba took 2.5 s longer to compile those
+    for i in range(n):
+        for k in range(3):
+            c[i, k] = 0.0
+            r[i, k] = b[i, k]  # first S b, for the reference norm
     _filter(r, constrained, normal)
     _precondition(inv_diag, r, s, constrained, normal)
     reference = dot(r, s) + _coarse_correction(r, aggregate, factor, rhs, solution)
@@ -246,8 +248,6 @@ def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constra
     _filter(r, constrained, normal)
     _precondition(inv_diag, r, s, constrained, normal)
     coarse = factor.shape[0] > 0
-    if not coarse:
-        rhs = rhs[:0]  # tells the fused update pass there is no coarse level
     delta = dot(r, s) + _coarse_correction(r, aggregate, factor, rhs, solution)
     _new_direction(c, s, 0.0, aggregate, solution, coarse, constrained, normal)
     largest = _largest_per_mass(r, inv_mass)
@@ -260,7 +260,7 @@ def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constra
             return -(it + 1)
         alpha = delta / curvature
         new_delta, largest = _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass,
-                                                  constrained, normal, aggregate, rhs)
+                                                  constrained, normal, aggregate, rhs, coarse)
         if coarse:
             new_delta += coarse_solve(factor, rhs, solution)
         beta = new_delta / delta
