@@ -144,18 +144,24 @@ def test_coarse_level_holds_cg_iterations_nearly_flat_as_the_same_jelly_is_refin
     assert two[30] < 1.35 * two[16], (one, two)
 
 
-def test_a_step_with_the_coarse_level_lands_where_block_jacobi_does():
-    """The preconditioner changes how CG gets there, not the step: the same contact step
-    of the same-jelly cube pressed onto the plane, solved tightly, agrees either way."""
-    scene = load_preset("plane").with_values({"body.n": 8, "body.center": [0.0, 2.0, 0.0],
-                                              "body.velocity": [0.0, -3.0, 0.0], "body.mass": 1000.0 / 512,
-                                              "solver.integrator": "implicit-euler", "solver.dt": 1 / 60})
+@pytest.mark.parametrize("preset, start", [("plane", {"body.center": [0.0, 2.0, 0.0]}), ("bowl", {})])
+def test_a_run_with_the_coarse_level_lands_where_block_jacobi_does(preset, start):
+    """The preconditioner changes how CG gets there, not the steps: a cube of 1000 kg on
+    a 8^3 lattice pressed onto the plane, or dropped into the bowl (contact normals that
+    differ from particle to particle), solved tightly, ends in the same state either way
+    after 30 steps, contact steps among them."""
+    scene = load_preset(preset).with_values({"body.n": 8, "body.mass": 1000.0 / 512, "body.velocity": [0.0, -3.0, 0.0],
+                                             "solver.integrator": "implicit-euler", "solver.dt": 1 / 60, **start})
     ends = {}
     for level in ("on", "off"):
         sim = Simulation.from_scene(scene)
         sim.set_integrator("implicit-euler", newton_tolerance=1e-8, cg_tolerance=1e-10, coarse_level=level)
-        sim.step(30)
-        assert sim.integrator.last_step["contacts"] > 0
+        contact_steps = 0
+        for _ in range(30):
+            sim.step(1)
+            contact_steps += sim.integrator.last_step["contacts"] > 0
+        assert contact_steps >= 5
+        assert (sim.integrator.counters["coarse_level_steps"] > 0) == (level == "on")
         ends[level] = sim.state.x
     assert np.abs(ends["on"] - ends["off"]).max() < 1e-6
 
