@@ -106,6 +106,40 @@ def test_two_level_pcg_matches_the_sparse_direct_solve_in_fewer_iterations():
     assert counts["two"] < 0.7 * counts["one"], counts
 
 
+def test_aggregates_held_by_contact_leave_the_coarse_level_well_posed():
+    """An aggregate whose particles all stick has no coarse motion, and one whose particles
+    all slide on one plane has none along its normal: A_c is then singular, and the coarse
+    level must drop those unknowns rather than fail or divide by zero.  PCG then still
+    solves the filtered system exactly."""
+    model = _jelly(8)
+    solver, H, rng = _system(model, 3)
+    n = model.num_particles
+    aggregate, _ = lattice_aggregates(8, 2)
+    mode = np.zeros(n, dtype=np.int8)
+    normal = np.zeros((n, 3))
+    mode[aggregate == 0] = 2                      # the whole corner aggregate sticks
+    mode[aggregate == 1] = 1                      # its neighbour slides on the plane y = const
+    normal[aggregate == 1] = [0.0, 1.0, 0.0]
+    S = np.repeat(np.eye(3)[None], n, axis=0)
+    S[mode == 2] = 0.0
+    S[mode == 1] -= normal[mode == 1, :, None] * normal[mode == 1, None, :]
+    S = sp.block_diag(list(S), format="csr")
+    coarse = CoarseLevel(model, edge=2)
+    coarse.update(model, solver._blocks, mode, normal)
+    # well conditioned, not merely factorisable (a shift of the singular A_c would be)
+    pivots = coarse.factor[:, 0]
+    assert np.all(np.isfinite(coarse.factor)) and pivots.min() > 1e-3 * pivots.max()
+    b = rng.standard_normal((n, 3))
+    A = (S @ H @ S + sp.identity(3 * n) - S).tocsc()
+    expected = spla.spsolve(A, S @ b.ravel()).reshape(-1, 3)
+    y = np.zeros_like(b)
+    iterations = FilteredPCG(model).solve(solver._blocks, solver._diagonal, b, y, mode, normal, 1e-12, 0.0,
+                                          1000, (coarse.aggregate, coarse.factor, coarse.rhs, coarse.solution))
+    assert 0 < iterations < 1000
+    assert np.abs(y - expected).max() < 1e-9 * np.abs(expected).max()
+    assert np.abs(y[mode == 2]).max() == 0.0 and np.abs(y[mode == 1, 1]).max() < 1e-12
+
+
 def _rest_pose_iterations(n, edge):
     """PCG iterations to a relative residual of 1e-6 on M + h^2 K + h D at the rest pose of
     the same jelly on an n-lattice (h = 1/60 s), for a smooth right-hand side: gravity's
