@@ -32,8 +32,9 @@ from scipy.linalg import cholesky_banded
 #: aggregates take fewer CG iterations, but the coarse system (banded, half-bandwidth
 #: b ~ 3 m^2 for m aggregates per edge) then costs more: its factor about 3 m^3 b^2 per
 #: step and its solves 4 b per unknown per CG iteration, read from memory each time.
-#: Measured on the same-jelly landing at n = 30 (ms per step, CG per Newton): edge 3 374
-#: (11.4), 4 334 (13.7), 5 297 (15.2), 6 314 (16.8); at n = 16 edge 3 32.8, 4 22.9, 6 25.3
+#: Measured on the same-jelly landing at n = 30, back to back on one core (ms per step, CG
+#: per Newton, ms per CG iteration): edge 4 281 (13.7, 2.70), 5 267 (15.2, 2.37), 6 279
+#: (16.8, 2.27), and edge 3 374 (11.4) in another run; at n = 16 edge 3 32.8, 4 22.9, 6 25.3
 AGGREGATES_PER_EDGE = 6
 MIN_AGGREGATE_EDGE = 4
 
