@@ -28,6 +28,14 @@ def _jelly(n, **values):
                                             "body.mass": 1000.0 / n ** 3, **springs, **values}))
 
 
+def _filter_matrix(mode, normal):
+    """The contact filter S as a sparse (3N, 3N) matrix: I free, I - n n^T sliding, 0 sticking."""
+    S = np.repeat(np.eye(3)[None], len(mode), axis=0)
+    S[mode == 2] = 0.0
+    S[mode == 1] -= normal[mode == 1, :, None] * normal[mode == 1, None, :]
+    return sp.block_diag(list(S), format="csr")
+
+
 def _filter(n, rng):
     """Contact modes and normals for n particles: some sticking, some sliding on tilted planes."""
     mode = np.zeros(n, dtype=np.int8)
@@ -36,10 +44,7 @@ def _filter(n, rng):
     mode[9:30] = 1
     tilted = rng.standard_normal((21, 3)) + [0.0, 3.0, 0.0]
     normal[9:30] = tilted / np.linalg.norm(tilted, axis=1)[:, None]
-    S = np.repeat(np.eye(3)[None], n, axis=0)
-    S[mode == 2] = 0.0
-    S[9:30] -= normal[9:30, :, None] * normal[9:30, None, :]
-    return mode, normal, sp.block_diag(list(S), format="csr")
+    return mode, normal, _filter_matrix(mode, normal)
 
 
 def _system(model, seed):
@@ -98,7 +103,7 @@ def test_two_level_pcg_matches_the_sparse_direct_solve_in_fewer_iterations():
                         ("two", (coarse.aggregate, coarse.factor, coarse.rhs, coarse.solution))):
         y = np.zeros_like(b)
         counts[name] = FilteredPCG(model).solve(solver._blocks, solver._diagonal, b, y,
-                                    mode, normal, 1e-12, 0.0, 1000, level)
+                                                mode, normal, 1e-12, 0.0, 1000, level)
         assert 0 < counts[name] < 1000
         assert np.abs(y - expected).max() < 1e-9 * np.abs(expected).max(), name
         assert np.abs(y[:9]).max() == 0.0
@@ -120,10 +125,7 @@ def test_aggregates_held_by_contact_leave_the_coarse_level_well_posed():
     mode[aggregate == 0] = 2                      # the whole corner aggregate sticks
     mode[aggregate == 1] = 1                      # its neighbour slides on the plane y = const
     normal[aggregate == 1] = [0.0, 1.0, 0.0]
-    S = np.repeat(np.eye(3)[None], n, axis=0)
-    S[mode == 2] = 0.0
-    S[mode == 1] -= normal[mode == 1, :, None] * normal[mode == 1, None, :]
-    S = sp.block_diag(list(S), format="csr")
+    S = _filter_matrix(mode, normal)
     coarse = CoarseLevel(model, edge=2)
     coarse.update(model, solver._blocks, mode, normal)
     # well conditioned, not merely factorisable (a shift of the singular A_c would be)
@@ -161,7 +163,7 @@ def _rest_pose_iterations(n, edge):
         level = (c.aggregate, c.factor, c.rhs, c.solution)
     y = np.zeros_like(b)
     return FilteredPCG(model).solve(solver._blocks, solver._diagonal, b, y,
-                        mode, normal, 1e-6, 0.0, 1000, level)
+                                    mode, normal, 1e-6, 0.0, 1000, level)
 
 
 def test_coarse_level_holds_cg_iterations_nearly_flat_as_the_same_jelly_is_refined():

@@ -144,7 +144,7 @@ def test_filtered_pcg_matches_scipy_sparse_direct_solve():
     expected = spla.spsolve(A, S @ b.ravel()).reshape(-1, 3)
     y = np.zeros_like(b)
     iterations = FilteredPCG(model).solve(solver._blocks, solver._diagonal, b, y,
-                              mode, normal, 1e-12, 0.0, 1000)
+                                          mode, normal, 1e-12, 0.0, 1000)
     assert 0 < iterations < 1000
     assert np.abs(y - expected).max() < 1e-9 * np.abs(expected).max()
     assert np.abs(y[:6]).max() == 0.0
@@ -184,7 +184,7 @@ def test_cg_on_an_indefinite_hessian_reports_negative_curvature_or_solves_it(squ
         b = rng.standard_normal((n, 3))
         y = np.zeros_like(b)
         iterations = FilteredPCG(model).solve(solver._blocks, solver._diagonal, b, y,
-                                  mode, normal, 1e-10, 0.0, 1000)
+                                              mode, normal, 1e-10, 0.0, 1000)
         if iterations >= 0:
             residual = np.linalg.norm(b.ravel() - H @ y.ravel())
             assert residual < 1e-8 * np.linalg.norm(b), (trial, iterations, residual)

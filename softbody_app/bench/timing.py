@@ -5,15 +5,14 @@ import statistics
 import time
 
 from ..core import Simulation, SimulationDiverged
+from ..core.simulation import implicit_options as solver_options
 
 #: runs shorter than this (s) are repeated to take a median; longer ones are timed once
 REPEAT_BELOW_SECONDS = 1.0
 
 
 def implicit_options(scene) -> dict:
-    s = scene.solver
-    return {"newton_tolerance": s.newton_tolerance, "max_newton_iterations": s.max_newton_iterations,
-            "cg_tolerance": s.cg_tolerance, "linearized": s.linearized, "coarse_level": s.coarse_level}
+    return solver_options(scene.solver)
 
 
 def available_integrators(names) -> tuple:

@@ -48,6 +48,7 @@ from .implicit_contacts import ActiveSet
 from .implicit_terms import potential, potential_and_gradient, spring_directions, spring_hessian_blocks
 from .model import State
 from .pcg import NO_COARSE_LEVEL, FilteredPCG, dot
+from .scene import COARSE_LEVELS
 from .sparsity import hessian_matrix
 
 _ARMIJO = 1e-4             # sufficient-decrease constant of the line search
@@ -89,8 +90,8 @@ class ImplicitEuler:
 
     def __init__(self, model, newton_tolerance: float = 1e-4, max_newton_iterations: int = 50,
                  cg_tolerance: float = 1e-3, linearized: bool = False, coarse_level: str = "auto"):
-        if coarse_level not in ("auto", "on", "off"):
-            raise ValueError(f"coarse_level: must be one of auto, on, off (got {coarse_level!r})")
+        if coarse_level not in COARSE_LEVELS:
+            raise ValueError(f"coarse_level: must be one of {', '.join(COARSE_LEVELS)} (got {coarse_level!r})")
         self.model = model
         self.coarse_level = coarse_level
         self.newton_tolerance = newton_tolerance
@@ -111,8 +112,7 @@ class ImplicitEuler:
                                 minlength=n)
         self._stiffness_per_mass = float(np.max(stiffness / model.mass, initial=0.0))  # 1/s^2
         self._coarse = None        # CoarseLevel, built on first use
-        self._coarse_due = False   # the coarse matrix is rebuilt once per step
-        self._coarse_step = False
+        self._coarse_step = False  # this step's coarse matrix is built (once per step)
         self._last_output = None
         self._correction = None
         self.counters = {"newton_iterations": 0, "cg_iterations": 0, "unconverged_steps": 0,
@@ -171,8 +171,7 @@ class ImplicitEuler:
         else:
             direction[:] = 0.0
         newton = cg = backtracks = rounds = cone_solves = expansions = 0
-        self._coarse_due = self.uses_coarse_level(h)
-        self._coarse_step = False  # set once this step's coarse matrix is built
+        self._coarse_step = False
         # active-set rounds only have to find which contacts hold, so each is one Newton
         # iteration at a looser tolerance; the last solve, with the contact set fixed,
         # meets the user's.  (Converging each round to ten times the tolerance instead
@@ -312,15 +311,14 @@ class ImplicitEuler:
         """The coarse level's arrays for filtered_pcg, its matrix rebuilt at the step's
         first solve; empty arrays where the step uses block Jacobi alone.  (It assembles
         the clamped blocks into the solver's own buffers, which the solve then overwrites.)"""
-        if self._coarse_due:
-            if self._coarse is None:
-                self._coarse = CoarseLevel(self.model)
+        if not self.uses_coarse_level(h):
+            return NO_COARSE_LEVEL
+        if self._coarse is None:
+            self._coarse = CoarseLevel(self.model)
+        if not self._coarse_step:
             self._assemble(x, h, True)
             self._coarse.update(self.model, self._blocks, self.contacts.mode, self.contacts.normal)
-            self._coarse_due = False
             self._coarse_step = True
-        if self._coarse is None or not self._coarse_step:
-            return NO_COARSE_LEVEL
         c = self._coarse
         return c.aggregate, c.factor, c.rhs, c.solution
 

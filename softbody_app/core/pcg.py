@@ -114,10 +114,7 @@ def _restrict(r, aggregate, rhs):
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _coarse_correction(r, aggregate, factor, rhs, solution):
-    """Solve the coarse system for residual r; returns r . S Z A_c^-1 Z^T r (0 without
-    a coarse level)."""
-    if factor.shape[0] == 0:
-        return 0.0
+    """Solve the coarse system for residual r; returns r . S Z A_c^-1 Z^T r."""
     _restrict(r, aggregate, rhs)
     return coarse_solve(factor, rhs, solution)
 
@@ -224,6 +221,7 @@ def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constra
     ``y`` then holds the iterate reached before it).
     """
     n = b.shape[0]
+    coarse = factor.shape[0] > 0
     _invert_diagonal(diagonal, inv_diag)
     _filter(y, constrained, normal)
     r = work[0]
@@ -237,7 +235,9 @@ def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constra
             r[i, k] = b[i, k]  # first S b, for the reference norm
     _filter(r, constrained, normal)
     _precondition(inv_diag, r, s, constrained, normal)
-    reference = dot(r, s) + _coarse_correction(r, aggregate, factor, rhs, solution)
+    reference = dot(r, s)
+    if coarse:
+        reference += _coarse_correction(r, aggregate, factor, rhs, solution)
     if reference <= 0.0 or _largest_per_mass(r, inv_mass) <= atol:
         y[:] = 0.0
         return 0
@@ -247,8 +247,9 @@ def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constra
             r[i, k] = b[i, k] - q[i, k]
     _filter(r, constrained, normal)
     _precondition(inv_diag, r, s, constrained, normal)
-    coarse = factor.shape[0] > 0
-    delta = dot(r, s) + _coarse_correction(r, aggregate, factor, rhs, solution)
+    delta = dot(r, s)
+    if coarse:
+        delta += _coarse_correction(r, aggregate, factor, rhs, solution)
     _new_direction(c, s, 0.0, aggregate, solution, coarse, constrained, normal)
     largest = _largest_per_mass(r, inv_mass)
     target = rtol * rtol * reference

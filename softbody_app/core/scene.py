@@ -20,6 +20,8 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 from .errors import SceneError
 
 INTEGRATOR_NAMES = ("explicit-euler", "midpoint", "rk4", "implicit-euler")
+#: implicit Euler's CG preconditioner (``ImplicitEuler.coarse_level``)
+COARSE_LEVELS = ("auto", "on", "off")
 TERRAIN_NAMES = ("plane", "tilted-plane", "sphere", "bowl")
 SPRING_TYPE_NAMES = ("structural", "shear", "bending")
 
@@ -102,7 +104,7 @@ class Solver:
     cg_tolerance: float = _num(1e-3, low=0.0, low_open=True,
                                doc="implicit: relative residual at which each CG solve stops")
     linearized: bool = _bool(False, doc="implicit: one Newton iteration, Baraff & Witkin's linearised step")
-    coarse_level: str = _choice("auto", ("auto", "on", "off"),
+    coarse_level: str = _choice("auto", COARSE_LEVELS,
                                 doc="implicit: two-level CG preconditioner; auto: where h^2 k/m > 40 and n >= 16")
 
 

@@ -13,6 +13,13 @@ from .stability import fastest_mode, stable_dt_limit, suggest_dt
 
 #: |v| above this (m/s) counts as divergence (the template used |v|^2 > 1e6).
 SPEED_LIMIT = 1000.0
+#: the implicit-solver options (``ImplicitEuler`` arguments, scene ``[solver]`` keys)
+IMPLICIT_OPTIONS = ("newton_tolerance", "max_newton_iterations", "cg_tolerance", "linearized", "coarse_level")
+
+
+def implicit_options(solver) -> dict:
+    """The implicit-solver options of a scene's ``solver`` section."""
+    return {key: getattr(solver, key) for key in IMPLICIT_OPTIONS}
 
 
 def make_integrator(name: str, model, **options):
@@ -29,8 +36,7 @@ def make_integrator(name: str, model, **options):
 class Simulation:
     """Steps a ``State`` with a constant ``Model``; the GUI, renderer and CLI drive this.
 
-    ``implicit_options`` are ``newton_tolerance``, ``max_newton_iterations``,
-    ``cg_tolerance``, ``linearized`` and ``coarse_level`` (see ``ImplicitEuler``).
+    ``implicit_options`` are IMPLICIT_OPTIONS (see ``ImplicitEuler``).
     """
 
     def __init__(self, model, integrator: str = "explicit-euler", dt: float = 0.001,
@@ -48,10 +54,7 @@ class Simulation:
     @classmethod
     def from_scene(cls, scene):
         s = scene.solver
-        return cls(build_model(scene), s.integrator, s.dt,
-                   newton_tolerance=s.newton_tolerance,
-                   max_newton_iterations=s.max_newton_iterations,
-                   cg_tolerance=s.cg_tolerance, linearized=s.linearized, coarse_level=s.coarse_level)
+        return cls(build_model(scene), s.integrator, s.dt, **implicit_options(s))
 
     # --- control --------------------------------------------------------------------
     def set_integrator(self, name: str, **implicit_options):

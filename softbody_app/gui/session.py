@@ -11,13 +11,12 @@ import math
 import time
 
 from ..core import Simulation, SimulationDiverged
+from ..core.simulation import IMPLICIT_OPTIONS
 from .energy_history import EnergyHistory
 
 #: scene sections whose values are baked into the constant ``Model``: changing one
 #: needs a new model and restarts the run; solver and camera values apply at once.
 MODEL_SECTIONS = ("body", "springs", "colliders", "contact", "world")
-#: implicit-solver options ``Simulation.set_integrator`` accepts
-IMPLICIT_KEYS = ("newton_tolerance", "max_newton_iterations", "cg_tolerance", "linearized", "coarse_level")
 
 #: longest wall gap (s) one real-time frame catches up; a stall (dialog, drag) is not replayed
 MAX_CATCH_UP = 0.25
@@ -86,7 +85,7 @@ class Session:
         solver = scene.solver
         if "solver.dt" in values:
             self.sim.dt = solver.dt
-        options = {k: getattr(solver, k) for k in IMPLICIT_KEYS if f"solver.{k}" in values}
+        options = {k: getattr(solver, k) for k in IMPLICIT_OPTIONS if f"solver.{k}" in values}
         if "solver.integrator" in values or options:
             self.sim.set_integrator(solver.integrator, **options)
         if sections & {"solver"}:

@@ -8,6 +8,7 @@ from PySide6.QtWidgets import (QCheckBox, QComboBox, QFormLayout, QGroupBox, QHB
                                QPushButton, QWidget)
 
 from ..core import INTEGRATOR_NAMES
+from ..core.scene import COARSE_LEVELS
 from .fields import integer_field, number_field, set_quietly
 
 INTEGRATOR_LABELS = {"explicit-euler": "Explicit Euler", "midpoint": "Midpoint (RK2)",
@@ -72,8 +73,8 @@ class SolverPanel(QGroupBox):
         self.linearized.toggled.connect(lambda on: self.edited.emit({"solver.linearized": bool(on)}))
         form.addRow("Implicit", self.linearized)
         self.coarse_level = QComboBox()
-        for name, label in COARSE_LEVEL_LABELS.items():
-            self.coarse_level.addItem(label, name)
+        for name in COARSE_LEVELS:
+            self.coarse_level.addItem(COARSE_LEVEL_LABELS.get(name, name), name)
         self.coarse_level.setToolTip("Implicit Euler: CG's preconditioner. Two-level adds a coarse "
                                      "correction over blocks of the lattice to block Jacobi; auto "
                                      "uses it where h^2 k/m > 40 on bodies of n >= 16")
