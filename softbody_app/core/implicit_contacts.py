@@ -53,6 +53,7 @@ class ActiveSet:
         self.collider = np.full(n, -1, dtype=np.int64)
         self.last_dt = None
         self.releases = 0  # release events this step
+        self.released = np.zeros(n, dtype=bool)  # freed by ``release`` this step
         self._inv_mass = 1.0 / model.mass
         self._inv_mass_max = float(self._inv_mass.max())
 
@@ -90,6 +91,10 @@ class ActiveSet:
             gn = -h * (normal @ m.gravity)
             impulse = m.mass[sel] * np.maximum(0.0, -vn + gn)
             direction = tangential / np.maximum(speed, 1e-300)[:, None]
+            # a particle released this step was pulling a moment ago: its normal impulse is
+            # near zero, not the first guess's, and a guessed friction dragging it made it
+            # pull again (released and pressed back in turn until the release cap)
+            impulse[self.released[sel]] = 0.0
             self.friction[sel] = np.where(sticking[:, None], 0.0,
                                            (h * m.contact.friction * impulse)[:, None] * direction)
 
@@ -221,6 +226,7 @@ class ActiveSet:
             self.friction[:] = 0.0
         self.last_dt = h
         self.releases = 0
+        self.released[:] = False
         phi, which = self.distances(xhat, x0)
         hit = np.flatnonzero((phi < 0.0) & (self.mode == FREE))
         if hit.size:
@@ -335,6 +341,7 @@ class ActiveSet:
         if not pulling.size:
             return False
         self._free(pulling)
+        self.released[pulling] = True
         self.releases += 1
         return True
 

@@ -59,6 +59,7 @@ _ROUND_NEWTON_ITERATIONS = 1  # per active-set round
 _ROUND_TOLERANCE_FACTOR = 100.0  # Newton (and CG) tolerance of the active-set rounds, times the final one
 _MAX_CG_ITERATIONS = 1000
 _MAX_CONE_SOLVES = 2      # solves after the last revision that bring friction into the cone
+_MAX_EARLY_CONES = 4      # cone enforcements inside the final solves, before they converge
 #: "auto" adds the coarse level to block Jacobi (see ``coarse_level``) where a step's
 #: h^2 k / m (largest over the particles, k summed over a particle's springs) exceeds this
 #: and the body has at least COARSE_MIN_PARTICLES.  Measured, ms per step block Jacobi ->
@@ -115,6 +116,7 @@ class ImplicitEuler:
         self._coarse_step = False  # this step's coarse matrix is built (once per step)
         self._last_output = None
         self._correction = None
+        self._early_cones = 0
         self.counters = {"newton_iterations": 0, "cg_iterations": 0, "unconverged_steps": 0,
                          "clamped_solves": 0, "line_search_backtracks": 0,
                          "line_search_expansions": 0, "contact_rounds": 0, "coarse_level_steps": 0}
@@ -172,6 +174,7 @@ class ImplicitEuler:
             direction[:] = 0.0
         newton = cg = backtracks = rounds = cone_solves = expansions = 0
         self._coarse_step = False
+        self._early_cones = 0
         # active-set rounds only have to find which contacts hold, so each is one Newton
         # iteration at a looser tolerance; the last solve, with the contact set fixed,
         # meets the user's.  (Converging each round to ten times the tolerance instead
@@ -233,7 +236,8 @@ class ImplicitEuler:
                             self.contacts.project(x)  # back onto the curved surface the step left tangentially
                         energy = self._objective(x, x0, xhat, h, grad)
                     residual = self.contacts.residual_speed(grad, h)
-                    changed = bool(m.colliders) and self._update_normal_contacts(x, x0, grad, h, tolerance, residual)
+                    changed = bool(m.colliders) and self._update_contacts(x, x0, grad, h, tolerance, residual,
+                                                                          final_round)
                     if changed:
                         self.contacts.project(x)
                         energy = self._objective(x, x0, xhat, h, grad)
@@ -286,12 +290,24 @@ class ImplicitEuler:
             self.contacts.clip(x, x0)
         return x
 
-    def _update_normal_contacts(self, x, x0, grad, h, tolerance, residual) -> bool:
+    def _update_contacts(self, x, x0, grad, h, tolerance, residual, final_round) -> bool:
         """After an accepted Newton iteration: particles E presses into a surface become
-        contacts; once the iterate meets the tolerance, its multipliers are exact, and
-        contacts that pull are freed.  True if the set changed (the solve goes on)."""
+        contacts; once the iterate is within the rounds' tolerance factor of the tolerance,
+        its multipliers are close, and contacts that pull are freed; in the final round,
+        friction is brought inside the cone there too (at most _MAX_EARLY_CONES times a
+        step), before the solve has polished an iterate the change would spoil.  True if
+        anything changed (the solve goes on).
+
+        Waiting for the tolerance itself cost each release and cone change a solve's last
+        iterations: Newton per step, landing n = 20 4.47 -> 4.20 and n = 30 7.83 -> 7.27,
+        same jelly n = 20 3.82 -> 3.48."""
+        close = residual < _ROUND_TOLERANCE_FACTOR * tolerance
         pressed = self.contacts.press(x, x0, grad, h, tolerance)
-        released = residual < tolerance and self.contacts.release(grad, h, tolerance)
+        released = close and self.contacts.release(grad, h, tolerance)
+        if (final_round and close and residual >= tolerance and not (pressed or released)
+                and self._early_cones < _MAX_EARLY_CONES):
+            self._early_cones += 1
+            return self.contacts.enforce_cone(grad, x, x0, h)
         return pressed or released
 
     def stiffness_ratio(self, dt: float) -> float:
