@@ -14,8 +14,9 @@ with the rules the explicit methods apply after their step:
 plus those the free-flight prediction puts inside one.  Newton's iterates never
 enter a collider: ``clip`` puts a free particle that a trial point moves inside onto
 the surface, and ``press`` then makes it a contact where E presses it into the
-surface; ``release`` frees a contact whose normal impulse pulls, at a converged
-iterate, where the multipliers are exact (see ``ImplicitEuler.step``).  ``revise``
+surface; ``release`` frees a contact whose normal impulse pulls, at an iterate
+close to converged, where the multipliers are close (see ``ImplicitEuler.step``); one
+pressed back in the same step starts with no friction, as its impulse is near zero.  ``revise``
 updates the set after an active-set round from its Lagrange multipliers
 (n . dE/dx_i, h times the contact impulse): contacts that pull are released, sticking
 ones whose friction would leave the Coulomb cone slide, and sliding ones stick where

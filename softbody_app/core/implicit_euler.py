@@ -24,16 +24,20 @@ set, and one iteration's contact impulses find it about as well as a converged
 solve's at a fraction of the cost (landing cube, 1/60 s: n = 10 3.60 -> 2.67 and
 n = 30 11.6 -> 6.2 Newton iterations per step).  After the last revision every
 contact's friction is brought inside the Coulomb cone of its normal impulse (and
-turned where it would push a particle along its sliding), and a final solve (at
-most two) meets the tolerance, so no tangential impulse exceeds mu times the normal
-one.
+turned where it would push a particle along its sliding), also at the final solves'
+iterates within the rounds' tolerance factor, and a final solve (at most two) meets
+the tolerance.  A tangential impulse can then exceed mu times the normal one only by
+the friction's lag: over 3 s of the default presets at 1/60 s by at most 8 mm/s of
+its particle's velocity; at n = 30 (the same jelly's landing) 20 of 40 contact steps
+end beyond it by more than 1 cm/s, at worst 4 m/s (4 cone solves: 0.02 m/s, for 6 %
+more Newton iterations).
 
 The normal part of the contact set is also kept right inside every Newton solve.
 The line search never moves a free particle into a collider (trial points are
 clipped to the surface), a clipped particle that E presses into the surface becomes
-a contact at once, and at a converged iterate any contact whose normal impulse
-pulls is freed and the solve goes on: a step ends with no particle inside a collider
-and no contact holding a particle down (without that, 13-17 % of the contact steps
+a contact at once, and at an iterate within the rounds' tolerance factor of
+converged any contact whose normal impulse pulls is freed and the solve goes on: a
+step ends with no particle inside a collider and no contact holding a particle down (without that, 13-17 % of the contact steps
 on the bowl, sphere and slope ended with contacts pulling by up to 9 m/s).
 After the solve, restitution sets the normal velocity of fast impacts to
 ``-e v_approach``, with the particle's own free-flight approach velocity; it changes no
