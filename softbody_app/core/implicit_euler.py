@@ -61,6 +61,12 @@ _MAX_EXPANSION = 16.0       # longest step, in clamped Newton steps, the line se
 _MAX_CONTACT_ROUNDS = 3    # active-set revisions per step
 _ROUND_NEWTON_ITERATIONS = 1  # per active-set round
 _ROUND_TOLERANCE_FACTOR = 100.0  # Newton (and CG) tolerance of the active-set rounds, times the final one
+#: relative CG tolerance of a round's solve, times the final one.  Measured, CG per step
+#: 1 -> 10 -> 30 -> 100: landing n = 20 42.5 -> 38.6 -> 34.3 -> 35.1, same jelly n = 20
+#: 40.6 -> 34.0 -> 30.5 -> 28.8 with Newton per step 3.48 -> 3.50 -> 3.58 -> 3.78; n = 30
+#: (x 30) landing 76.6 -> 68.7 CG, 7.27 -> 7.00 Newton, same jelly 69.7 -> 53.9 CG, 4.35
+#: -> 4.50 Newton; default presets at 1/60 s 12-16 % fewer CG, Newton within 1 %
+_ROUND_CG_TOLERANCE_FACTOR = 30.0
 _MAX_CG_ITERATIONS = 1000
 _MAX_CONE_SOLVES = 2      # solves after the last revision that bring friction into the cone
 _MAX_EARLY_CONES = 4      # cone enforcements inside the final solves, before they converge
@@ -197,7 +203,8 @@ class ImplicitEuler:
             while (not converged and newton < self.max_newton_iterations
                    and (final_round or round_newton < _ROUND_NEWTON_ITERATIONS)):
                 round_newton += 1
-                direction, iterations, clamped = self._newton_direction(x, h, grad, direction, tolerance)
+                direction, iterations, clamped = self._newton_direction(x, h, grad, direction, tolerance,
+                                                                         final_round)
                 cg += iterations
                 newton += 1
                 slope = dot(grad, direction)
@@ -342,7 +349,7 @@ class ImplicitEuler:
         c = self._coarse
         return c.aggregate, c.factor, c.rhs, c.solution
 
-    def _newton_direction(self, x, h, grad, guess, tolerance):
+    def _newton_direction(self, x, h, grad, guess, tolerance, final_round=True):
         """Solve H d = -grad by filtered PCG: exact Hessian, clamped where it is indefinite.
 
         Where CG on the exact Hessian meets negative curvature after its first
@@ -357,9 +364,13 @@ class ImplicitEuler:
         particle's linear residual exceeds half the Newton tolerance, so that the last
         solve lands inside the tolerance rather than one short.  (Tightening the relative
         tolerance with the residual instead over-solved the early iterations: 24 CG
-        iterations per step on the spinning cube where 12 do.)
+        iterations per step on the spinning cube where 12 do.)  An active-set round's
+        solve, which only has to find the contact set, stops at _ROUND_CG_TOLERANCE_FACTOR
+        times the relative tolerance.
         """
         rtol = self.cg_tolerance
+        if not (final_round or self.linearized):
+            rtol *= _ROUND_CG_TOLERANCE_FACTOR
         # in momentum per mass (m/s times h); a linearised step has no later iteration to
         # correct it, so it solves to the CG tolerance alone
         atol = 0.0 if self.linearized else 0.5 * tolerance * h
