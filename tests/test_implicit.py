@@ -477,6 +477,62 @@ def test_contact_impulses_stay_inside_the_coulomb_cone(mu):
     assert worst <= 1.05
 
 
+def _step_impulse(model, old, new, h):
+    """Backward Euler's contact impulse per particle for the step old -> new, from the momentum
+    balance of E: m (v1 - v0) - h (f_spring(x1) + f_damper + m g), with each damper along its
+    spring's direction at the step start (as E freezes it) and v1 = (x1 - x0) / h, the solve's
+    own velocity (restitution afterwards changes only contacts' normal velocities)."""
+    a, b = model.spring_ends[:, 0], model.spring_ends[:, 1]
+    v1 = (new.x - old.x) / h
+    springs = internal_forces(model, new.x, np.zeros_like(v1))
+    u0 = old.x[a] - old.x[b]
+    u0 /= np.linalg.norm(u0, axis=1)[:, None]
+    closing = np.einsum("ij,ij->i", v1[a] - v1[b], u0)
+    damper = -(model.spring_damping * closing)[:, None] * u0
+    dampers = np.zeros_like(new.v)
+    np.add.at(dampers, a, damper)
+    np.add.at(dampers, b, -damper)
+    m = model.mass[:, None]
+    return m * (v1 - old.v) - h * (springs + dampers + m * model.gravity)
+
+
+def test_friction_stays_in_the_cone_under_a_large_contact_face():
+    """The default jelly (4 m, 1000 kg, the same material) on a 27^3 lattice dropped 0.35 m
+    flat onto the plane: up to a few hundred contacts of 0.05 kg particles, whose stick/slip
+    pattern the active-set rounds do not settle within their cap.  At the end of every step
+    no pressing contact's tangential impulse may exceed mu times its normal one by more than
+    1 % plus 1 mm/s of its particle's velocity (the cone check allows a lagged friction 0.1 %).
+    With at most two final solves instead of four, sticking contacts ended up to 17 % outside."""
+    n = 27
+    scale = 9.0 / (n - 1)
+    scene = load_preset("plane").with_values({
+        "body.n": n, "body.mass": 1000.0 / n ** 3, "body.center": [0.0, 2.5, 0.0],
+        "body.velocity": [0.0, 0.0, 0.0],
+        **{f"springs.{kind}.{term}": value * scale for kind in SPRING_KINDS
+           for term, value in (("stiffness", 2000.0), ("damping", 60.0))},
+        "solver.integrator": "implicit-euler", "solver.dt": 1 / 60})
+    sim = Simulation.from_scene(scene)
+    model = sim.model
+    mu = model.contact.friction
+    h = sim.dt
+    worst = 0.0
+    pressed = 0
+    for _ in range(42):
+        old = sim.state
+        new = sim.step()
+        impulse = _step_impulse(model, old, new, h)
+        jn = impulse[:, 1]                      # the plane's normal is +y
+        jt = np.linalg.norm(impulse[:, [0, 2]], axis=1)
+        pressing = jn > 1e-3 * model.mass * h * 9.8
+        pressed = max(pressed, int(pressing.sum()))
+        if pressing.any():
+            allowed = 1e-2 * mu * jn[pressing] + model.mass[pressing] * 1e-3
+            worst = max(worst, float(np.max((jt[pressing] - mu * jn[pressing] - allowed)
+                                            / (mu * jn[pressing]))))
+    assert pressed > 100                        # a large contact face, not a corner
+    assert worst <= 0.0
+
+
 @pytest.mark.parametrize("preset", ["plane", "bowl", "sphere", "tilted-plane"])
 def test_kinetic_friction_does_not_push_particles_along_their_sliding(preset):
     """Coulomb friction opposes sliding. Without dampers a backward Euler step's contact

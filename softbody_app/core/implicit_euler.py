@@ -25,12 +25,13 @@ solve's at a fraction of the cost (landing cube, 1/60 s: n = 10 3.60 -> 2.67 and
 n = 30 11.6 -> 6.2 Newton iterations per step).  After the last revision every
 contact's friction is brought inside the Coulomb cone of its normal impulse (and
 turned where it would push a particle along its sliding), also at the final solves'
-iterates within the rounds' tolerance factor, and a final solve (at most two) meets
-the tolerance.  A tangential impulse can then exceed mu times the normal one only by
-the friction's lag: over 3 s of the default presets at 1/60 s by at most 8 mm/s of
-its particle's velocity; at n = 30 (the same jelly's landing) 20 of 40 contact steps
-end beyond it by more than 1 cm/s, at worst 4 m/s (4 cone solves: 0.02 m/s, for 6 %
-more Newton iterations).
+iterates within the rounds' tolerance factor, and a final solve (at most four, one
+after each cone change) meets the tolerance.  A tangential impulse can then exceed mu
+times the normal one only by the friction's lag: over 3 s of the default presets at
+1/60 s by at most 8 mm/s of its particle's velocity; on the same jelly's landing at
+n = 30, by 0.1 % of the cone (0.02 m/s against 18-22 m/s), the slack the cone check
+allows a lagged friction.  With at most two final solves there, sticking contacts
+ended up to 25 % outside it (4.3 m/s), for 4 % fewer Newton iterations.
 
 The normal part of the contact set is also kept right inside every Newton solve.
 The line search never moves a free particle into a collider (trial points are
@@ -68,7 +69,7 @@ _ROUND_TOLERANCE_FACTOR = 100.0  # Newton (and CG) tolerance of the active-set r
 #: -> 4.50 Newton; default presets at 1/60 s 12-16 % fewer CG, Newton within 1 %
 _ROUND_CG_TOLERANCE_FACTOR = 30.0
 _MAX_CG_ITERATIONS = 1000
-_MAX_CONE_SOLVES = 2      # solves after the last revision that bring friction into the cone
+_MAX_CONE_SOLVES = 4      # solves after the last revision that bring friction into the cone
 _MAX_EARLY_CONES = 4      # cone enforcements inside the final solves, before they converge
 #: "auto" adds the coarse level to block Jacobi (see ``coarse_level``) where a step's
 #: h^2 k / m (largest over the particles, k summed over a particle's springs) exceeds this
