@@ -281,6 +281,35 @@ def test_every_step_meets_the_newton_tolerance():
     assert worst < tolerance
 
 
+@pytest.mark.parametrize("preset", ["tilted-plane", "bowl"])
+def test_every_step_in_contact_meets_the_newton_tolerance(preset):
+    """A cube landing and sliding with friction, its contact set revised many times a step:
+    at the end of every step each particle off the colliders is balanced, its backward Euler
+    residual (E's momentum balance, with the dampers along their start-of-step directions)
+    below the Newton tolerance per mass.  The solver updates E and its gradient by the
+    friction's change alone where a revision moves no particle; a stale or wrong gradient
+    there would let Newton stop with these particles unbalanced."""
+    tolerance = 1e-4
+    sim = Simulation.from_scene(load_preset(preset).with_values({
+        "body.n": 5, "contact.restitution": 0.0, "solver.integrator": "implicit-euler",
+        "solver.dt": 1 / 60, "solver.newton_tolerance": tolerance}))
+    model = sim.model
+    h = sim.dt
+    worst = 0.0
+    checked = 0
+    for _ in range(120):
+        old = sim.state
+        new = sim.step()
+        _, distance = _collider_normals(model, new.x)
+        free = distance > 1e-6
+        residual = _step_impulse(model, old, new, h)[free] / model.mass[free, None]
+        checked += int(free.sum())
+        worst = max(worst, float(np.abs(residual).max(initial=0.0)))
+    assert sim.stats["contact_rounds"] > 2 * 60    # the contact set was revised, round after round
+    assert checked > 0
+    assert worst < tolerance
+
+
 def test_steps_stopped_short_of_the_tolerance_are_counted():
     """A step capped at one Newton iteration cannot meet a 1e-9 m/s tolerance on a wobbling
     body: every such step is counted as unconverged; with the defaults none is."""

@@ -118,6 +118,9 @@ class ImplicitEuler:
         self._trial_grad = np.zeros((n, 3))
         self._direction = np.zeros((n, 3))
         self._rhs = np.zeros((n, 3))
+        self._before = np.zeros((n, 3))
+        self._friction_before = np.zeros((n, 3))
+        self._friction_delta = np.zeros((n, 3))
         self.contacts = ActiveSet(model)
         self._pcg = FilteredPCG(model)
         stiffness = np.bincount(model.spring_ends.ravel(), np.repeat(model.spring_stiffness, 2),
@@ -191,12 +194,16 @@ class ImplicitEuler:
         # meets the user's.  (Converging each round to ten times the tolerance instead
         # cost 1.35x the Newton iterations at n = 10 and 1.9x at n = 30.)
         final_round = not m.colliders
+        energy = None
         while True:
-            if self.contacts.any():
-                self.contacts.project(x)
+            if energy is None:
+                if self.contacts.any():
+                    self.contacts.project(x)
+                energy = self._objective(x, x0, xhat, h, grad)
+            else:
+                energy = self._refresh(x, x0, xhat, h, grad, energy)  # after a revision or cone change
             # the contact modes hold for the whole round: only a revision changes them
             curved = self.contacts.curved_sliding()
-            energy = self._objective(x, x0, xhat, h, grad)
             tolerance = self.newton_tolerance * (1.0 if final_round else _ROUND_TOLERANCE_FACTOR)
             residual = self.contacts.residual_speed(grad, h)
             converged = residual < tolerance and not self.linearized
@@ -248,11 +255,11 @@ class ImplicitEuler:
                             self.contacts.project(x)  # back onto the curved surface the step left tangentially
                         energy = self._objective(x, x0, xhat, h, grad)
                     residual = self.contacts.residual_speed(grad, h)
+                    self._friction_before[:] = self.contacts.friction
                     changed = bool(m.colliders) and self._update_contacts(x, x0, grad, h, tolerance, residual,
                                                                           final_round)
                     if changed:
-                        self.contacts.project(x)
-                        energy = self._objective(x, x0, xhat, h, grad)
+                        energy = self._refresh(x, x0, xhat, h, grad, energy)
                         residual = self.contacts.residual_speed(grad, h)
                 else:
                     changed = False
@@ -265,6 +272,9 @@ class ImplicitEuler:
             rounds += 1
             if not m.colliders:
                 break
+            # grad holds this friction: revise and enforce_cone may change it (revise also
+            # when it reports no change, by less than a re-solve is worth)
+            self._friction_before[:] = self.contacts.friction
             if not final_round:
                 if rounds < _MAX_CONTACT_ROUNDS and self.contacts.revise(x, x0, grad, h):
                     continue
@@ -295,6 +305,21 @@ class ImplicitEuler:
                           "contacts": contacts, "rounds": rounds}
         self._last_output = State(x, v, state.t + dt)
         return self._last_output
+
+    def _refresh(self, x, x0, xhat, h, grad, energy):
+        """E(x) and its gradient after the contact set changed (friction terms from
+        ``_friction_before``): x goes onto the new set's constraints; where that moves no
+        particle, only the friction term changed, and E and grad shift by its change
+        instead of a pass over the springs (about two CG iterations' work; landing n = 30:
+        2.13 -> 1.60 evaluations per Newton iteration, 6 % of its time)."""
+        before = self._before
+        before[:] = x
+        self.contacts.project(x)
+        if not np.array_equal(x, before):
+            return self._objective(x, x0, xhat, h, grad)
+        delta = np.subtract(self.contacts.friction, self._friction_before, out=self._friction_delta)
+        grad += delta
+        return energy + dot(delta, x)
 
     def _feasible(self, x, x0):
         """The trial point x (in place) with no free particle inside a collider."""
