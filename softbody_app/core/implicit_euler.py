@@ -38,8 +38,9 @@ The line search never moves a free particle into a collider (trial points are
 clipped to the surface), a clipped particle that E presses into the surface becomes
 a contact at once, and at an iterate within the rounds' tolerance factor of
 converged any contact whose normal impulse pulls is freed and the solve goes on: a
-step ends with no particle inside a collider and no contact holding a particle down (without that, 13-17 % of the contact steps
-on the bowl, sphere and slope ended with contacts pulling by up to 9 m/s).
+step ends with no particle inside a collider and no contact holding a particle down
+(without that, 13-17 % of the contact steps on the bowl, sphere and slope ended with
+contacts pulling by up to 9 m/s).
 After the solve, restitution sets the normal velocity of fast impacts to
 ``-e v_approach``, with the particle's own free-flight approach velocity; it changes no
 position, so it cannot load a spring.
@@ -255,9 +256,10 @@ class ImplicitEuler:
                             self.contacts.project(x)  # back onto the curved surface the step left tangentially
                         energy = self._objective(x, x0, xhat, h, grad)
                     residual = self.contacts.residual_speed(grad, h)
-                    self._friction_before[:] = self.contacts.friction
-                    changed = bool(m.colliders) and self._update_contacts(x, x0, grad, h, tolerance, residual,
-                                                                          final_round)
+                    changed = False
+                    if m.colliders:
+                        self._friction_before[:] = self.contacts.friction  # what grad holds
+                        changed = self._update_contacts(x, x0, grad, h, tolerance, residual, final_round)
                     if changed:
                         energy = self._refresh(x, x0, xhat, h, grad, energy)
                         residual = self.contacts.residual_speed(grad, h)
@@ -336,8 +338,8 @@ class ImplicitEuler:
         anything changed (the solve goes on).
 
         Waiting for the tolerance itself cost each release and cone change a solve's last
-        iterations: Newton per step, landing n = 20 4.47 -> 4.20 and n = 30 7.83 -> 7.27,
-        same jelly n = 20 3.82 -> 3.48."""
+        iterations: Newton per step (with the re-press rule of ``ActiveSet._add``), landing
+        n = 20 4.47 -> 4.20 and n = 30 7.83 -> 7.27, same jelly n = 20 3.82 -> 3.48."""
         close = residual < _ROUND_TOLERANCE_FACTOR * tolerance
         pressed = self.contacts.press(x, x0, grad, h, tolerance)
         released = close and self.contacts.release(grad, h, tolerance)
