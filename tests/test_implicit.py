@@ -35,6 +35,32 @@ def _momentum_balance(model, v0, new, h):
     return m * (new.v - v0) - h * (internal_forces(model, new.x, new.v) + m * model.gravity)
 
 
+def _steps(sim, count):
+    """The state before and after each of ``count`` steps."""
+    for _ in range(count):
+        old = sim.state
+        yield old, sim.step()
+
+
+def _step_impulse(model, old, new, h):
+    """Backward Euler's contact impulse per particle for the step old -> new, from the momentum
+    balance of E: m (v1 - v0) - h (f_spring(x1) + f_damper + m g), with each damper along its
+    spring's direction at the step start (as E freezes it) and v1 = (x1 - x0) / h, the solve's
+    own velocity (restitution afterwards changes only contacts' normal velocities)."""
+    a, b = model.spring_ends[:, 0], model.spring_ends[:, 1]
+    v1 = (new.x - old.x) / h
+    springs = internal_forces(model, new.x, np.zeros_like(v1))
+    u0 = old.x[a] - old.x[b]
+    u0 /= np.linalg.norm(u0, axis=1)[:, None]
+    closing = np.einsum("ij,ij->i", v1[a] - v1[b], u0)
+    damper = -(model.spring_damping * closing)[:, None] * u0
+    dampers = np.zeros_like(new.v)
+    np.add.at(dampers, a, damper)
+    np.add.at(dampers, b, -damper)
+    m = model.mass[:, None]
+    return m * (v1 - old.v) - h * (springs + dampers + m * model.gravity)
+
+
 def _collider_normals(model, x):
     """Per particle the unit normal of its nearest collider at x (a preset may have two:
     the sphere's floor catches the cube after it rolls off)."""
@@ -297,9 +323,7 @@ def test_every_step_in_contact_meets_the_newton_tolerance(preset):
     h = sim.dt
     worst = 0.0
     checked = 0
-    for _ in range(120):
-        old = sim.state
-        new = sim.step()
+    for old, new in _steps(sim, 120):
         _, distance = _collider_normals(model, new.x)
         free = distance > 1e-6
         residual = _step_impulse(model, old, new, h)[free] / model.mass[free, None]
@@ -506,25 +530,6 @@ def test_contact_impulses_stay_inside_the_coulomb_cone(mu):
     assert worst <= 1.05
 
 
-def _step_impulse(model, old, new, h):
-    """Backward Euler's contact impulse per particle for the step old -> new, from the momentum
-    balance of E: m (v1 - v0) - h (f_spring(x1) + f_damper + m g), with each damper along its
-    spring's direction at the step start (as E freezes it) and v1 = (x1 - x0) / h, the solve's
-    own velocity (restitution afterwards changes only contacts' normal velocities)."""
-    a, b = model.spring_ends[:, 0], model.spring_ends[:, 1]
-    v1 = (new.x - old.x) / h
-    springs = internal_forces(model, new.x, np.zeros_like(v1))
-    u0 = old.x[a] - old.x[b]
-    u0 /= np.linalg.norm(u0, axis=1)[:, None]
-    closing = np.einsum("ij,ij->i", v1[a] - v1[b], u0)
-    damper = -(model.spring_damping * closing)[:, None] * u0
-    dampers = np.zeros_like(new.v)
-    np.add.at(dampers, a, damper)
-    np.add.at(dampers, b, -damper)
-    m = model.mass[:, None]
-    return m * (v1 - old.v) - h * (springs + dampers + m * model.gravity)
-
-
 def test_friction_stays_in_the_cone_under_a_large_contact_face():
     """The default jelly (4 m, 1000 kg, the same material) on a 27^3 lattice dropped 0.35 m
     flat onto the plane: up to a few hundred contacts of 0.05 kg particles, whose stick/slip
@@ -546,9 +551,7 @@ def test_friction_stays_in_the_cone_under_a_large_contact_face():
     h = sim.dt
     worst = 0.0
     pressed = 0
-    for _ in range(42):
-        old = sim.state
-        new = sim.step()
+    for old, new in _steps(sim, 42):
         impulse = _step_impulse(model, old, new, h)
         jn = impulse[:, 1]                      # the plane's normal is +y
         jt = np.linalg.norm(impulse[:, [0, 2]], axis=1)
