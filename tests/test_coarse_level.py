@@ -6,6 +6,7 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from core_helpers import same_jelly_values
 from softbody_app.core import Simulation, build_model, load_preset
 from softbody_app.core.coarse_level import (CoarseLevel, banded_to_dense, coarse_bandwidth, coarse_matrix,
                                             lattice_aggregates)
@@ -14,18 +15,11 @@ from softbody_app.core.implicit_terms import spring_directions
 from softbody_app.core.pcg import NO_COARSE_LEVEL, FilteredPCG
 from softbody_app.core.scene import Scene
 
-SPRING_KINDS = ("structural", "shear", "bending")
-
 
 def _jelly(n, **values):
-    """The default 4 m, 1000 kg jelly on an n-lattice, free in space: particle masses
-    1000 / n^3 kg and springs and dampers scaled with the spacing (9 / (n - 1)), so the
-    material is the same at every n and h^2 k / m grows as n^2."""
-    scale = 9.0 / (n - 1)
-    springs = {f"springs.{kind}.{term}": value * scale
-               for kind in SPRING_KINDS for term, value in (("stiffness", 2000.0), ("damping", 60.0))}
-    return build_model(Scene().with_values({"colliders": [], "body.center": [0.0, 0.0, 0.0], "body.n": n,
-                                            "body.mass": 1000.0 / n ** 3, **springs, **values}))
+    """The same-jelly material on an n-lattice, free in space (``same_jelly_values``)."""
+    return build_model(Scene().with_values({"colliders": [], "body.center": [0.0, 0.0, 0.0],
+                                            **same_jelly_values(n), **values}))
 
 
 def _filter_matrix(mode, normal):

@@ -6,6 +6,7 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from core_helpers import same_jelly_values
 from softbody_app.core import Simulation, build_model, load_preset
 from softbody_app.core.implicit_euler import ImplicitEuler
 from softbody_app.core.implicit_terms import potential_and_gradient, spring_directions
@@ -537,13 +538,8 @@ def test_friction_stays_in_the_cone_under_a_large_contact_face():
     no pressing contact's tangential impulse may exceed mu times its normal one by more than
     1 % plus 1 mm/s of its particle's velocity (the cone check allows a lagged friction 0.1 %).
     With at most two final solves instead of four, sticking contacts ended up to 17 % outside."""
-    n = 27
-    scale = 9.0 / (n - 1)
     scene = load_preset("plane").with_values({
-        "body.n": n, "body.mass": 1000.0 / n ** 3, "body.center": [0.0, 2.5, 0.0],
-        "body.velocity": [0.0, 0.0, 0.0],
-        **{f"springs.{kind}.{term}": value * scale for kind in SPRING_KINDS
-           for term, value in (("stiffness", 2000.0), ("damping", 60.0))},
+        **same_jelly_values(27), "body.center": [0.0, 2.5, 0.0], "body.velocity": [0.0, 0.0, 0.0],
         "solver.integrator": "implicit-euler", "solver.dt": 1 / 60})
     sim = Simulation.from_scene(scene)
     model = sim.model
