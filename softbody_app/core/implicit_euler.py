@@ -24,9 +24,9 @@ set, and one iteration's contact impulses find it about as well as a converged
 solve's at a fraction of the cost (landing cube, 1/60 s: n = 10 3.60 -> 2.67 and
 n = 30 11.6 -> 6.2 Newton iterations per step).  After the last revision every
 contact's friction is brought inside the Coulomb cone of its normal impulse (and
-turned where it would push a particle along its sliding), also at the final solves'
-iterates within the rounds' tolerance factor, and a final solve (at most four, one
-after each cone change) meets the tolerance.  A tangential impulse can then exceed mu
+turned where it would push a particle along its sliding), also at every iterate of the
+final solves that changes no contact, and a final solve (at most four, one after each
+cone change) meets the tolerance.  A tangential impulse can then exceed mu
 times the normal one only by the friction's lag: over 3 s of the default presets at
 1/60 s by at most 8 mm/s of its particle's velocity; on the same jelly's landing at
 n = 30, by 0.1 % of the cone (0.02 m/s against 18-22 m/s), the slack the cone check
@@ -332,18 +332,22 @@ class ImplicitEuler:
     def _update_contacts(self, x, x0, grad, h, tolerance, residual, final_round) -> bool:
         """After an accepted Newton iteration: particles E presses into a surface become
         contacts; once the iterate is within the rounds' tolerance factor of the tolerance,
-        its multipliers are close, and contacts that pull are freed; in the final round,
-        friction is brought inside the cone there too (at most _MAX_EARLY_CONES times a
-        step), before the solve has polished an iterate the change would spoil.  True if
-        anything changed (the solve goes on).
+        its multipliers are close, and contacts that pull are freed; in the final round, an
+        unconverged iterate that changes no contact brings friction inside the cone (at
+        most _MAX_EARLY_CONES times a step), before the solve has polished an iterate the
+        change would spoil.  True if anything changed (the solve goes on).
 
         Waiting for the tolerance itself cost each release and cone change a solve's last
         iterations: Newton per step (with the re-press rule of ``ActiveSet._add``), landing
-        n = 20 4.47 -> 4.20 and n = 30 7.83 -> 7.27, same jelly n = 20 3.82 -> 3.48."""
+        n = 20 4.47 -> 4.20 and n = 30 7.83 -> 7.27, same jelly n = 20 3.82 -> 3.48.  The
+        cone's fixed point converges about as fast from any iterate (where a stick/slip
+        boundary moves, each change moves it about a particle), so it no longer waits for
+        the release's closeness either: Newton per step n = 30 same jelly 4.68 -> 4.22,
+        landing 7.15 -> 6.85; the default presets within 1 %."""
         close = residual < _ROUND_TOLERANCE_FACTOR * tolerance
         pressed = self.contacts.press(x, x0, grad, h, tolerance)
         released = close and self.contacts.release(grad, h, tolerance)
-        if (final_round and close and residual >= tolerance and not (pressed or released)
+        if (final_round and residual >= tolerance and not (pressed or released)
                 and self._early_cones < _MAX_EARLY_CONES):
             self._early_cones += 1
             return self.contacts.enforce_cone(grad, x, x0, h)
