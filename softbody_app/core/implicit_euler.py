@@ -69,6 +69,15 @@ _ROUND_TOLERANCE_FACTOR = 100.0  # Newton (and CG) tolerance of the active-set r
 #: (x 30) landing 76.6 -> 68.7 CG, 7.27 -> 7.00 Newton, same jelly 69.7 -> 53.9 CG, 4.35
 #: -> 4.50 Newton; default presets at 1/60 s 12-16 % fewer CG, Newton within 1 %
 _ROUND_CG_TOLERANCE_FACTOR = 30.0
+#: a final solve whose residual still exceeds this many times the Newton tolerance solves
+#: at the rounds' looser CG tolerance too: its cone changes and Newton's next iterations
+#: correct the direction anyway (inexact Newton).  Measured, CG
+#: (Newton) per step, full -> loose above 3000 tolerances: n = 30 same jelly 49.4 (4.22)
+#: -> 43.2 (4.40), landing 64.3 (6.85) -> 52.0 (7.00); n = 20 same jelly 30.0 (3.55) ->
+#: 27.7 (3.63), landing 34.6 (4.18) -> 32.2 (4.23); default plane, 3 s at 1/60 s, 2879
+#: (366) -> 2869 (370).  Above 1000 tolerances: n = 30 42.4 (4.43) and 50.6 (7.02), plane
+#: 2872 (375); above 10^4: 43.8 (4.35) and 56.6 (7.00)
+_LOOSE_SOLVE_RESIDUAL = 3000.0
 _MAX_CG_ITERATIONS = 1000
 _MAX_CONE_SOLVES = 4      # solves after the last revision that bring friction into the cone
 _MAX_EARLY_CONES = 4      # cone enforcements inside the final solves, before they converge
@@ -212,8 +221,9 @@ class ImplicitEuler:
             while (not converged and newton < self.max_newton_iterations
                    and (final_round or round_newton < _ROUND_NEWTON_ITERATIONS)):
                 round_newton += 1
+                precise = final_round and residual < _LOOSE_SOLVE_RESIDUAL * tolerance
                 direction, iterations, clamped = self._newton_direction(x, h, grad, direction, tolerance,
-                                                                         final_round)
+                                                                         precise)
                 cg += iterations
                 newton += 1
                 slope = dot(grad, direction)
@@ -381,7 +391,7 @@ class ImplicitEuler:
         c = self._coarse
         return c.aggregate, c.factor, c.rhs, c.solution
 
-    def _newton_direction(self, x, h, grad, guess, tolerance, final_round=True):
+    def _newton_direction(self, x, h, grad, guess, tolerance, precise=True):
         """Solve H d = -grad by filtered PCG: exact Hessian, clamped where it is indefinite.
 
         Where CG on the exact Hessian meets negative curvature after its first
@@ -396,12 +406,13 @@ class ImplicitEuler:
         particle's linear residual exceeds half the Newton tolerance, so that the last
         solve lands inside the tolerance rather than one short.  (Tightening the relative
         tolerance with the residual instead over-solved the early iterations: 24 CG
-        iterations per step on the spinning cube where 12 do.)  An active-set round's
-        solve, which only has to find the contact set, stops at _ROUND_CG_TOLERANCE_FACTOR
-        times the relative tolerance.
+        iterations per step on the spinning cube where 12 do.)  Unless ``precise``, it
+        stops at _ROUND_CG_TOLERANCE_FACTOR times the relative tolerance: an active-set
+        round's solve only has to find the contact set, and a final solve far from
+        converged (_LOOSE_SOLVE_RESIDUAL) has its cone changes still to come.
         """
         rtol = self.cg_tolerance
-        if not (final_round or self.linearized):
+        if not (precise or self.linearized):
             rtol *= _ROUND_CG_TOLERANCE_FACTOR
         # in momentum per mass (m/s times h); a linearised step has no later iteration to
         # correct it, so it solves to the CG tolerance alone
