@@ -29,13 +29,6 @@ def _springs(k, d):
     return out
 
 
-def _momentum_balance(model, v0, new, h):
-    """m (v1 - v0) - h (f(x1, v1) + m g) per particle: what backward Euler leaves unbalanced,
-    zero for a free particle of a converged step, the contact impulse J for a contacting one."""
-    m = model.mass[:, None]
-    return m * (new.v - v0) - h * (internal_forces(model, new.x, new.v) + m * model.gravity)
-
-
 def _steps(sim, count):
     """The state before and after each of ``count`` steps."""
     for _ in range(count):
@@ -44,10 +37,11 @@ def _steps(sim, count):
 
 
 def _step_impulse(model, old, new, h):
-    """Backward Euler's contact impulse per particle for the step old -> new, from the momentum
-    balance of E: m (v1 - v0) - h (f_spring(x1) + f_damper + m g), with each damper along its
-    spring's direction at the step start (as E freezes it) and v1 = (x1 - x0) / h, the solve's
-    own velocity (restitution afterwards changes only contacts' normal velocities)."""
+    """What backward Euler leaves unbalanced in the step old -> new, per particle: zero for a
+    free particle of a converged step, the contact impulse J for a contacting one.  From the
+    momentum balance of E, m (v1 - v0) - h (f_spring(x1) + f_damper + m g), with each damper
+    along its spring's direction at the step start (as E freezes it) and v1 = (x1 - x0) / h,
+    the solve's own velocity (restitution afterwards changes only contacts' normal velocities)."""
     a, b = model.spring_ends[:, 0], model.spring_ends[:, 1]
     v1 = (new.x - old.x) / h
     springs = internal_forces(model, new.x, np.zeros_like(v1))
@@ -263,8 +257,9 @@ def test_converged_step_satisfies_backward_euler():
     sim = Simulation(model, "implicit-euler", h, newton_tolerance=1e-9, cg_tolerance=1e-10)
     sim.state.x[:] = x0
     sim.state.v[:] = v0
+    old = sim.state
     new = sim.step()
-    residual = _momentum_balance(model, v0, new, h)
+    residual = _step_impulse(model, old, new, h)
     assert np.allclose(new.x, x0 + h * new.v, atol=1e-12)
     impulse_scale = h * np.abs(internal_forces(model, new.x, new.v)).max()
     assert np.abs(residual).max() < 1e-6 * impulse_scale
@@ -512,10 +507,8 @@ def test_contact_impulses_stay_inside_the_coulomb_cone(mu):
     worst = 0.0
     excess = 0.0
     touched = 0
-    for _ in range(150):
-        v0 = sim.state.v.copy()
-        new = sim.step()
-        impulse = _momentum_balance(model, v0, new, h)
+    for old, new in _steps(sim, 150):
+        impulse = _step_impulse(model, old, new, h)
         jn = impulse @ normal
         jt = np.linalg.norm(impulse - jn[:, None] * normal, axis=1)
         pressing = jn > 1e-3 * h * 9.8  # above a thousandth of a particle's weight impulse
@@ -576,10 +569,8 @@ def test_kinetic_friction_does_not_push_particles_along_their_sliding(preset):
     model = sim.model
     h = sim.dt
     sliding = pushing = 0
-    for _ in range(180):
-        v0 = sim.state.v.copy()
-        new = sim.step()
-        impulse = _momentum_balance(model, v0, new, h)
+    for old, new in _steps(sim, 180):
+        impulse = _step_impulse(model, old, new, h)
         normal, _ = _collider_normals(model, new.x)
         jn = np.einsum("ij,ij->i", impulse, normal)
         jt = impulse - jn[:, None] * normal
@@ -609,10 +600,8 @@ def test_contacts_push_and_never_hold_a_particle_down(preset):
     model = sim.model
     h = sim.dt
     pressed = 0
-    for _ in range(180):
-        v0 = sim.state.v.copy()
-        new = sim.step()
-        impulse = _momentum_balance(model, v0, new, h)
+    for old, new in _steps(sim, 180):
+        impulse = _step_impulse(model, old, new, h)
         normal, distance = _collider_normals(model, new.x)
         jn = np.einsum("ij,ij->i", impulse, normal) / model.mass
         assert (-jn).max() <= 1e-3
