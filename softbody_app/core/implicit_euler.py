@@ -54,7 +54,7 @@ from .implicit_contacts import ActiveSet
 from .implicit_terms import potential, potential_and_gradient, spring_directions, spring_hessian_blocks
 from .model import State
 from .pcg import NO_COARSE_LEVEL, FilteredPCG, dot
-from .scene import COARSE_LEVELS
+from .scene import COARSE_LEVELS, COARSE_MIN_PARTICLES, COARSE_STIFFNESS_RATIO
 from .sparsity import hessian_matrix
 
 _ARMIJO = 1e-4             # sufficient-decrease constant of the line search
@@ -81,16 +81,15 @@ _LOOSE_SOLVE_RESIDUAL = 3000.0
 _MAX_CG_ITERATIONS = 1000
 _MAX_CONE_SOLVES = 4      # solves after the last revision that bring friction into the cone
 _MAX_EARLY_CONES = 4      # cone enforcements inside the final solves, before they converge
-#: "auto" adds the coarse level to block Jacobi (see ``coarse_level``) where a step's
-#: h^2 k / m (largest over the particles, k summed over a particle's springs) exceeds this
-#: and the body has at least COARSE_MIN_PARTICLES.  Measured, ms per step block Jacobi ->
-#: two-level: same jelly landing (1/60 s) n = 12 (h^2k/m 25) 8.1 -> 8.4, n = 16 (44) 25.3 ->
-#: 22.9, n = 30 (149) 429 -> 295; default cube n = 10 at 1/30 s (71) 6.9 -> 8.0, at 0.1 s
-#: (640) 27.9 -> 26.9; n = 13 at 1/30 s 12.8 -> 13.5, n = 16 at 1/30 s 34.0 -> 33.0.  On a
-#: small body the coarse solve (a few hundred unknowns, however small the body) costs as
-#: much as the fine iterations it saves.
-COARSE_STIFFNESS_RATIO = 40.0
-COARSE_MIN_PARTICLES = 16 ** 3
+# "auto" adds the coarse level to block Jacobi (see ``coarse_level``) where a step's
+# h^2 k / m (largest over the particles, k summed over a particle's springs) exceeds
+# COARSE_STIFFNESS_RATIO and the body has at least COARSE_MIN_PARTICLES (both in ``scene``,
+# whose "auto" they define).  Measured, ms per step block Jacobi ->
+# two-level: same jelly landing (1/60 s) n = 12 (h^2k/m 25) 8.1 -> 8.4, n = 16 (44) 25.3 ->
+# 22.9, n = 30 (149) 429 -> 295; default cube n = 10 at 1/30 s (71) 6.9 -> 8.0, at 0.1 s
+# (640) 27.9 -> 26.9; n = 13 at 1/30 s 12.8 -> 13.5, n = 16 at 1/30 s 34.0 -> 33.0.  On a
+# small body the coarse solve (a few hundred unknowns, however small the body) costs as
+# much as the fine iterations it saves.
 
 
 class ImplicitEuler:

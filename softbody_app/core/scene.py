@@ -22,6 +22,11 @@ from .errors import SceneError
 INTEGRATOR_NAMES = ("explicit-euler", "midpoint", "rk4", "implicit-euler")
 #: implicit Euler's CG preconditioner (``ImplicitEuler.coarse_level``)
 COARSE_LEVELS = ("auto", "on", "off")
+#: "auto" adds the coarse level where a step's h^2 k / m (largest over the particles, k
+#: summed over a particle's springs) exceeds this on a body of at least COARSE_MIN_PARTICLES
+#: (applied, and its measurements, in ``implicit_euler``)
+COARSE_STIFFNESS_RATIO = 40.0
+COARSE_MIN_PARTICLES = 16 ** 3
 TERRAIN_NAMES = ("plane", "tilted-plane", "sphere", "bowl")
 SPRING_TYPE_NAMES = ("structural", "shear", "bending")
 
@@ -105,7 +110,8 @@ class Solver:
                                doc="implicit: relative residual at which each CG solve stops")
     linearized: bool = _bool(False, doc="implicit: one Newton iteration, Baraff & Witkin's linearised step")
     coarse_level: str = _choice("auto", COARSE_LEVELS,
-                                doc="implicit: two-level CG preconditioner; auto: where h^2 k/m > 40 and n >= 16")
+                                doc="implicit: two-level CG preconditioner; auto: where h^2 k/m > "
+                                    f"{COARSE_STIFFNESS_RATIO:g} and n >= {round(COARSE_MIN_PARTICLES ** (1 / 3))}")
 
 
 @dataclass(frozen=True)
