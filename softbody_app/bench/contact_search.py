@@ -37,7 +37,7 @@ class GivenContacts(ActiveSet):
             getattr(self, name)[:] = value
         self.last_dt = h
 
-    def revise(self, x, x0, grad, h) -> bool:
+    def revise(self, x, x0, grad, h, stick_within=1.0) -> bool:
         return False
 
     def enforce_cone(self, grad, x, x0, h) -> bool:

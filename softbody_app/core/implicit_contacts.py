@@ -250,8 +250,11 @@ class ActiveSet:
                 x[sel] = collider.closest_point(x[sel])
                 self.normal[sel] = collider.normals(x[sel])
 
-    def revise(self, x, x0, grad, h) -> bool:
-        """One active-set revision after a converged solve; True when anything changed."""
+    def revise(self, x, x0, grad, h, stick_within=1.0) -> bool:
+        """One active-set revision after a converged solve; True when anything changed.
+
+        A sliding contact sticks where it barely moves, or where the friction that would stop
+        it lies within ``stick_within`` times the Coulomb cone."""
         m = self.model
         mu = m.contact.friction
         changed = False
@@ -267,7 +270,7 @@ class ActiveSet:
             slow = np.linalg.norm(vt, axis=1) < _STICK_SPEED
             stopping, stopping_norm = self._stopping(idx, vt, h)
             # a sliding contact sticks where friction could stop it within the cone
-            reverse = (mode == SLIDE) & ~release & (mu > 0.0) & (slow | (stopping_norm <= mu * jn))
+            reverse = (mode == SLIDE) & ~release & (mu > 0.0) & (slow | (stopping_norm <= stick_within * mu * jn))
             if release.any():
                 self._free(idx[release])
                 changed = True

@@ -61,6 +61,19 @@ _ARMIJO = 1e-4             # sufficient-decrease constant of the line search
 _MAX_BACKTRACKS = 30
 _MAX_EXPANSION = 16.0       # longest step, in clamped Newton steps, the line search tries
 _MAX_CONTACT_ROUNDS = 3    # active-set revisions per step
+#: the last revision sticks a sliding contact only where friction could stop it within this
+#: fraction of the cone.  Sticking every contact within the whole cone at once loads their
+#: neighbours' friction beyond it: at n = 30 (same jelly) that revision stuck 35-90 sliding
+#: contacts a step, and the final solves' cone checks let 40-100 slide again, one Newton
+#: iteration per change.  A contact between the fraction and the cone keeps sliding, its
+#: friction at the cone's edge against its stopping momentum, and the cone check sticks it
+#: if that pushes it back.  Measured, Newton (CG) per step 1 -> 0.5: same jelly n = 30 4.40
+#: (43.2) -> 4.00 (39.7), n = 20 3.63 (27.7) -> 3.48 (27.3); landing n = 30 7.00 (52.0) ->
+#: 6.68 (50.0), n = 20 4.23 (32.2) -> 4.23 (32.4); n = 10 2.67 -> 2.63; default presets 3 s
+#: at 1/60 s within 0.5 % Newton and 1.7 % CG.  Applying it to every revision helped the same
+#: jelly as much but cost the landing 3-7 % Newton; 0 (only barely moving contacts stick)
+#: gave 3.90 on the same jelly and 6.80 on the landing at n = 30.
+_LAST_REVISION_STICK_WITHIN = 0.5
 _ROUND_NEWTON_ITERATIONS = 1  # per active-set round
 _ROUND_TOLERANCE_FACTOR = 100.0  # Newton (and CG) tolerance of the active-set rounds, times the final one
 #: relative CG tolerance of a round's solve, times the final one.  Measured, CG per step
@@ -287,7 +300,8 @@ class ImplicitEuler:
             # when it reports no change, by less than a re-solve is worth)
             self._friction_before[:] = self.contacts.friction
             if not final_round:
-                if rounds < _MAX_CONTACT_ROUNDS and self.contacts.revise(x, x0, grad, h):
+                stick_within = _LAST_REVISION_STICK_WITHIN if rounds == _MAX_CONTACT_ROUNDS - 1 else 1.0
+                if rounds < _MAX_CONTACT_ROUNDS and self.contacts.revise(x, x0, grad, h, stick_within):
                     continue
                 final_round = True
             elif cone_solves >= _MAX_CONE_SOLVES:
