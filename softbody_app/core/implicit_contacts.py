@@ -20,7 +20,8 @@ pressed back in the same step starts with no friction, as its impulse is near ze
 updates the set after an active-set round from its Lagrange multipliers
 (n . dE/dx_i, h times the contact impulse): contacts that pull are released, sticking
 ones whose friction would leave the Coulomb cone slide, and sliding ones stick where
-friction could stop them.  The others' friction then opposes the momentum it would
+friction could stop them (in the step's last revision, within half the cone: see
+``implicit_euler._LAST_REVISION_STICK_WITHIN``).  The others' friction then opposes the momentum it would
 have to stop, the lagged term plus the particle's sliding momentum (a proximal
 update), not the sliding velocity alone.  ``enforce_cone`` then brings every
 contact's friction inside the cone of its current normal impulse for the final

@@ -28,8 +28,8 @@ turned where it would push a particle along its sliding), also at every iterate 
 final solves that changes no contact, and a final solve (at most four, one after each
 cone change) meets the tolerance.  A tangential impulse can then exceed mu
 times the normal one only by the friction's lag: over 3 s of the default presets at
-1/60 s by at most 8 mm/s of its particle's velocity; on the same jelly's landing at
-n = 30, by 0.1 % of the cone (0.02 m/s against 18-22 m/s), the slack the cone check
+1/60 s by at most 9 mm/s of its particle's velocity; on the same jelly's landing at
+n = 30, by 0.1 % of the cone (0.02 m/s against 18-23 m/s), the slack the cone check
 allows a lagged friction.  With at most two final solves there, sticking contacts
 ended up to 25 % outside it (4.3 m/s), for 4 % fewer Newton iterations.
 
