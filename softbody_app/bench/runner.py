@@ -5,10 +5,11 @@ import time
 from pathlib import Path
 
 from ..core import Simulation, build_model, load_preset
+from ..core.simulation import implicit_options
 from . import plots, report, scaling, stability, work_precision
 from .machine import load_average, machine_info, pin_to_one_core
 from .progress import Progress
-from .timing import available_integrators, implicit_options
+from .timing import available_integrators
 
 #: a 1-min load average above this during the run means other work shared the machine
 #: (the bench itself, pinned to one core, accounts for about 1)
@@ -20,7 +21,7 @@ def warm_up(integrators):
     scene = load_preset("plane").with_values({"body.n": 3})
     model = build_model(scene)
     for name in integrators:
-        Simulation(model, name, 0.001, **implicit_options(scene)).step(2)
+        Simulation(model, name, 0.001, **implicit_options(scene.solver)).step(2)
 
 
 def run_bench(config, out_dir, cache_dir=None, progress_stream=None, show_progress=True,

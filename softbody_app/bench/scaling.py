@@ -8,7 +8,7 @@ import tracemalloc
 import numpy as np
 
 from ..core import Simulation, SimulationDiverged, build_model, load_preset
-from .timing import implicit_options
+from ..core.simulation import implicit_options
 
 SCALING_DT = 0.001  #: s; stable for every integrator on the plane preset (K = 2000, D = 60)
 FIT_FROM_PARTICLES = 500  #: fit the exponent on N >= this: smaller bodies are call-overhead bound
@@ -78,7 +78,7 @@ def run_scaling(config, integrators, progress):
     for n in config.scaling_n:
         scene = scaling_scene(n)
         model = build_model(scene)
-        options = implicit_options(scene)
+        options = implicit_options(scene.solver)
         for name in integrators:
             progress.show(f"scaling: n={n} ({model.num_particles} particles) {name}")
             t = time_steps(model, name, options, config.scaling_seconds)

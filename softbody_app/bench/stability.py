@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..core import Simulation, SimulationDiverged, build_model, energies, load_preset
-from .timing import implicit_options
+from ..core.simulation import implicit_options
 
 CHECKS_PER_RUN = 200  #: energy and penetration are checked this many times per run
 
@@ -138,7 +138,7 @@ def implicit_ladder(model, integrator, duration, options, config, progress=None,
 
 def measure(scene, integrator, config, progress=None, label="") -> dict:
     model = build_model(scene)
-    options = implicit_options(scene)
+    options = implicit_options(scene.solver)
     sim = Simulation(model, "rk4", 0.001)
     predicted = sim.stable_dt_limit(integrator)
     lam = sim.fastest_mode()
@@ -197,7 +197,7 @@ def run_implicit_damping(config, progress, reference_dt=0.001):
     """
     scene = load_preset("free").with_values({"body.n": config.damping_n})
     model = build_model(scene)
-    options = implicit_options(scene)
+    options = implicit_options(scene.solver)
     curves = []
     runs = [("implicit-euler", dt) for dt in config.damping_dts] + [("rk4", reference_dt)]
     for name, dt in runs:

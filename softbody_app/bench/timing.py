@@ -5,14 +5,9 @@ import statistics
 import time
 
 from ..core import Simulation, SimulationDiverged
-from ..core.simulation import implicit_options as solver_options
 
 #: runs shorter than this (s) are repeated to take a median; longer ones are timed once
 REPEAT_BELOW_SECONDS = 1.0
-
-
-def implicit_options(scene) -> dict:
-    return solver_options(scene.solver)
 
 
 def available_integrators(names) -> tuple:

@@ -15,10 +15,11 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from ..core import build_model, load_preset
+from ..core.simulation import implicit_options
 from ..core.stability import fastest_mode, stable_dt_limit
 from .ode_system import BudgetExceeded, FlatSystem
 from .reference import position_error, reference_final_state
-from .timing import REPEAT_BELOW_SECONDS, implicit_options, run_steps
+from .timing import REPEAT_BELOW_SECONDS, run_steps
 
 #: errors below this are at the reference's own accuracy and are left out of order fits
 ERROR_FLOOR = 1e-10
@@ -54,7 +55,7 @@ def _row(method, family, parameter, steps, wall, duration, error, status, **coun
 def sweep_ours(scene, config, integrators, progress, x_ref):
     """One row per (integrator, dt) on ``scene`` against the final reference positions."""
     model = build_model(scene)
-    options = implicit_options(scene)
+    options = implicit_options(scene.solver)
     lam = fastest_mode(model)
     duration = config.wp_duration
     rows = []
@@ -174,7 +175,7 @@ def run_contact(config, integrators, progress):
     for preset in config.contact_presets:
         scene = load_preset(preset).with_values({"body.n": config.contact_n})
         model = build_model(scene)
-        options = implicit_options(scene)
+        options = implicit_options(scene.solver)
         lam = fastest_mode(model)
         for name in integrators:
             # start at half the predicted limit so that every point runs stably
