@@ -16,14 +16,14 @@ enter a collider: ``clip`` puts a free particle that a trial point moves inside 
 the surface, and ``press`` then makes it a contact where E presses it into the
 surface; ``release`` frees a contact whose normal impulse pulls, at an iterate
 close to converged, where the multipliers are close (see ``ImplicitEuler.step``); one
-pressed back in the same step starts with no friction, as its impulse is near zero.  ``revise``
-updates the set after an active-set round from its Lagrange multipliers
+pressed back in the same step starts with no friction, as its impulse is near zero.
+``revise`` updates the set after an active-set round from its Lagrange multipliers
 (n . dE/dx_i, h times the contact impulse): contacts that pull are released, sticking
 ones whose friction would leave the Coulomb cone slide, and sliding ones stick where
 friction could stop them (in the step's last revision, within half the cone: see
-``implicit_euler._LAST_REVISION_STICK_WITHIN``).  The others' friction then opposes the momentum it would
-have to stop, the lagged term plus the particle's sliding momentum (a proximal
-update), not the sliding velocity alone.  ``enforce_cone`` then brings every
+``implicit_euler._LAST_REVISION_STICK_WITHIN``).  The others' friction then opposes
+the momentum it would have to stop, the lagged term plus the particle's sliding
+momentum (a proximal update), not the sliding velocity alone.  ``enforce_cone`` then brings every
 contact's friction inside the cone of its current normal impulse for the final
 solve.  ``ImplicitEuler.step`` runs the rounds; this class holds no Newton state.
 """
@@ -271,7 +271,8 @@ class ActiveSet:
             slow = np.linalg.norm(vt, axis=1) < _STICK_SPEED
             stopping, stopping_norm = self._stopping(idx, vt, h)
             # a sliding contact sticks where friction could stop it within the cone
-            reverse = (mode == SLIDE) & ~release & (mu > 0.0) & (slow | (stopping_norm <= stick_within * mu * jn))
+            reverse = (mode == SLIDE) & ~release & (mu > 0.0) & (
+                slow | (stopping_norm <= stick_within * mu * jn))
             if release.any():
                 self._free(idx[release])
                 changed = True

@@ -24,9 +24,10 @@ INTEGRATOR_NAMES = ("explicit-euler", "midpoint", "rk4", "implicit-euler")
 COARSE_LEVELS = ("auto", "on", "off")
 #: "auto" adds the coarse level where a step's h^2 k / m (largest over the particles, k
 #: summed over a particle's springs) exceeds this on a body of at least COARSE_MIN_PARTICLES
-#: (applied, and its measurements, in ``implicit_euler``)
+#: (n >= COARSE_MIN_EDGE; applied, and its measurements, in ``implicit_euler``)
 COARSE_STIFFNESS_RATIO = 40.0
-COARSE_MIN_PARTICLES = 16 ** 3
+COARSE_MIN_EDGE = 16
+COARSE_MIN_PARTICLES = COARSE_MIN_EDGE ** 3
 TERRAIN_NAMES = ("plane", "tilted-plane", "sphere", "bowl")
 SPRING_TYPE_NAMES = ("structural", "shear", "bending")
 
@@ -111,7 +112,7 @@ class Solver:
     linearized: bool = _bool(False, doc="implicit: one Newton iteration, Baraff & Witkin's linearised step")
     coarse_level: str = _choice("auto", COARSE_LEVELS,
                                 doc="implicit: two-level CG preconditioner; auto: where h^2 k/m > "
-                                    f"{COARSE_STIFFNESS_RATIO:g} and n >= {round(COARSE_MIN_PARTICLES ** (1 / 3))}")
+                                    f"{COARSE_STIFFNESS_RATIO:g} and n >= {COARSE_MIN_EDGE}")
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ from PySide6.QtWidgets import (QCheckBox, QComboBox, QFormLayout, QGroupBox, QHB
                                QPushButton, QWidget)
 
 from ..core import INTEGRATOR_NAMES
-from ..core.scene import COARSE_LEVELS, COARSE_MIN_PARTICLES, COARSE_STIFFNESS_RATIO
+from ..core.scene import COARSE_LEVELS, COARSE_MIN_EDGE, COARSE_STIFFNESS_RATIO
 from .fields import integer_field, number_field, set_quietly
 
 INTEGRATOR_LABELS = {"explicit-euler": "Explicit Euler", "midpoint": "Midpoint (RK2)",
@@ -78,7 +78,7 @@ class SolverPanel(QGroupBox):
         self.coarse_level.setToolTip("Implicit Euler: CG's preconditioner. Two-level adds a coarse "
                                      "correction over blocks of the lattice to block Jacobi; auto "
                                      f"uses it where h^2 k/m > {COARSE_STIFFNESS_RATIO:g} on bodies of "
-                                     f"n >= {round(COARSE_MIN_PARTICLES ** (1 / 3))}")
+                                     f"n >= {COARSE_MIN_EDGE}")
         self.coarse_level.activated.connect(
             lambda _i: self.edited.emit({"solver.coarse_level": self.coarse_level.currentData()}))
         form.addRow("CG preconditioner", self.coarse_level)
