@@ -30,6 +30,7 @@ solve.  ``ImplicitEuler.step`` runs the rounds; this class holds no Newton state
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from .contact import restitution_velocity
 
@@ -39,6 +40,28 @@ _FRICTION_SHIFT_SPEED = 1e-3  # m/s: re-solve when a lagged friction change woul
                               # particle faster than this
 _SURFACE = 1e-9            # m: a free particle this close to a collider lies on its surface
 _MAX_RELEASES = 3          # release events per step (each costs a re-solve)
+
+
+@njit(cache=True, nogil=True)
+def unbalanced_per_mass(grad, inv_mass, mode, normal):
+    """max over particles and components of grad_i / m_i with each contact's constrained
+    part removed (the normal part of a sliding one, all of a sticking one): in kg m/s
+    per kg times h.  (The numpy version, with its temporaries, took 41 us a call on the
+    default cube, called about six times a step: 6 % of the implicit step.)"""
+    largest = 0.0
+    for i in range(grad.shape[0]):
+        if mode[i] == STICK:
+            continue
+        r0 = grad[i, 0] * inv_mass[i]
+        r1 = grad[i, 1] * inv_mass[i]
+        r2 = grad[i, 2] * inv_mass[i]
+        if mode[i] == SLIDE:
+            along = r0 * normal[i, 0] + r1 * normal[i, 1] + r2 * normal[i, 2]
+            r0 -= along * normal[i, 0]
+            r1 -= along * normal[i, 1]
+            r2 -= along * normal[i, 2]
+        largest = max(largest, abs(r0), abs(r1), abs(r2))
+    return largest
 
 
 class ActiveSet:
@@ -57,7 +80,6 @@ class ActiveSet:
         self.releases = 0  # release events this step
         self.released = np.zeros(n, dtype=bool)  # freed by ``release`` this step
         self._inv_mass = 1.0 / model.mass
-        self._inv_mass_max = float(self._inv_mass.max())
 
     def any(self) -> bool:
         return bool(self.mode.any())
@@ -354,13 +376,7 @@ class ActiveSet:
     # --- the step ----------------------------------------------------------------------
     def residual_speed(self, grad, h) -> float:
         """Largest unbalanced momentum per mass (m/s) over the unconstrained directions."""
-        if not self.mode.any():
-            return float(np.max(np.abs(grad), initial=0.0)) * self._inv_mass_max / h
-        r = grad * self._inv_mass[:, None]
-        sliding = self.mode == SLIDE
-        r[sliding] -= np.einsum("ij,ij->i", r[sliding], self.normal[sliding])[:, None] * self.normal[sliding]
-        r[self.mode == STICK] = 0.0
-        return float(np.max(np.abs(r), initial=0.0)) / h
+        return unbalanced_per_mass(grad, self._inv_mass, self.mode, self.normal) / h
 
     def curved_sliding(self) -> bool:
         return bool((self.mode == SLIDE).any()) and any(
