@@ -202,12 +202,17 @@ def _case_values(values: dict, n: int) -> dict:
     return {key: value(n) if callable(value) else value for key, value in values.items()}
 
 
-def implicit_scaling(sizes=(10, 20, 30), cases=tuple(SCALING_CASES)):
+def implicit_scaling(sizes=(10, 20, 30), cases=tuple(SCALING_CASES), repeats=3):
     """ms per step, Newton and CG iterations per step of implicit Euler at 1/60 s against the
     lattice size n (1 kg particles and the same springs unless the case scales them), each
-    run in its own process so that peak memory is the model's own; also how far its springs
-    are squeezed (the 99th percentile of 1 - l / r, largest in the run), a measure of how
-    nonlinear its problem is."""
+    case and size in its own process so that peak memory is the model's own; also how far
+    its springs are squeezed (the 99th percentile of 1 - l / r, largest in the run), a
+    measure of how nonlinear its problem is.
+
+    The run is timed ``repeats`` times from the same start and the median taken: the
+    iteration counts repeat exactly, and on a shared host a single timing of one size
+    could read 20 % slow (the same jelly's n = 30 read 192-229 ms per step over one
+    session), enough to move a fitted exponent by 0.05."""
     rows = []
     for case in cases:
         preset, values, duration = SCALING_CASES[case]
@@ -229,13 +234,16 @@ def peak_mb():
 
 sim = Simulation.from_scene(load_preset({preset!r}).with_values({values_n!r}))
 sim.integrator.step(sim.state, sim.dt)  # compile (cached kernels load) and warm the caches
-sim.reset()
-before = dict(sim.stats)
 steps = int(round({duration} / sim.dt))
-start = time.perf_counter()
-sim.step(steps)
-wall = time.perf_counter() - start
-st = {{key: value - before.get(key, 0) for key, value in sim.stats.items()}}
+walls = []
+for _ in range({repeats}):
+    sim.reset()
+    before = dict(sim.stats)
+    start = time.perf_counter()
+    sim.step(steps)
+    walls.append(time.perf_counter() - start)
+st = {{key: value - before.get(key, 0) for key, value in sim.stats.items()}}  # the same every run
+wall = float(np.median(walls))
 memory = peak_mb()
 # untimed, the same run again: how far the springs are squeezed, 1 - l / r, its 99th
 # percentile over the springs (the largest alone is one crushed corner spring), largest
@@ -250,6 +258,7 @@ for _ in range(steps):
     compression = max(compression, float(np.percentile(1.0 - length / rest, 99)))
 print(json.dumps({{"case": {case!r}, "n": {n}, "particles": sim.model.num_particles,
     "springs": sim.model.num_springs, "steps": steps, "ms_per_step": 1e3 * wall / steps,
+    "ms_per_step_range": [1e3 * min(walls) / steps, 1e3 * max(walls) / steps],
     "newton_per_step": st["newton_iterations"] / steps, "cg_per_step": st["cg_iterations"] / steps,
     "ms_per_newton": 1e3 * wall / max(st["newton_iterations"], 1),
     "ns_per_spring_cg": 1e9 * wall / max(st["cg_iterations"], 1) / sim.model.num_springs,
@@ -297,6 +306,7 @@ def run_perf(quick: bool = False) -> dict:
     model = build_model(scene)
     repeats = 3 if quick else 5
     duration = 1.5 if quick else 3.0
+    scaling_repeats = 1 if quick else 3
     fused, plain = floor_ms(model, repeats=repeats)
     rows = []
     for integrator, dt, target in TARGETS:
@@ -305,9 +315,18 @@ def run_perf(quick: bool = False) -> dict:
         rows.append(row)
     return {"machine": machine_info(), "pinning": pinning, "fused_floor_ms": fused,
             "numpy_ms": plain, "rows": rows, "startup_s": startup_seconds(),
-            "scaling": implicit_scaling(sizes=(10, 20) if quick else (10, 20, 30)),
+            "scaling": implicit_scaling(sizes=(10, 20) if quick else (10, 20, 30), repeats=scaling_repeats),
+            "scaling_repeats": scaling_repeats,
             "contact_search": contact_search(sizes=(10, 20) if quick else (10, 20, 30)),
             "duration": duration}
+
+
+def _ms_with_range(row) -> str:
+    """Median ms per step, with the fastest and slowest run where it was timed more than once."""
+    low, high = row.get("ms_per_step_range", (row["ms_per_step"],) * 2)
+    if high <= low:
+        return f"{row['ms_per_step']:.1f}"
+    return f"{row['ms_per_step']:.1f} ({low:.1f}-{high:.1f})"
 
 
 def format_perf(result: dict) -> str:
@@ -336,7 +355,9 @@ def format_perf(result: dict) -> str:
               f"`softbody simulate --preset plane --duration 0`: {result['startup_s']:.2f} s "
               "(installed, numba kernels cached).", "",
               "Implicit Euler at dt = 1/60 s against body size n (1 kg particles and the same springs but in the last case; "
-              "each run in its own process). *spin*: the free preset's spinning cube, 0.5 s, no "
+              f"each case and size in its own process, its run timed {result.get('scaling_repeats', 1)} "
+              "times from the same start: ms per step is the median, the fastest and slowest run in "
+              "brackets; the iteration counts repeat exactly). *spin*: the free preset's spinning cube, 0.5 s, no "
               "contact. *landing*: the plane preset dropped from rest 0.35 m above the plane, 1 s "
               "of impact, bounce and wobble; only n changes, so the body weighs n^3 kg and the "
               "static load on its bottom springs grows in proportion to n. *landing (n g fixed)*: "
@@ -360,7 +381,7 @@ def format_perf(result: dict) -> str:
     for s in result["scaling"]:
         cg_per_newton = s["cg_per_step"] / s["newton_per_step"] if s["newton_per_step"] else float("nan")
         lines.append(f"| {s['case']} | {s['n']} | {s['particles']} | {s['springs']} | "
-                     f"{s['ms_per_step']:.1f} | {s['newton_per_step']:.2f} | {s['cg_per_step']:.1f} | "
+                     f"{_ms_with_range(s)} | {s['newton_per_step']:.2f} | {s['cg_per_step']:.1f} | "
                      f"{cg_per_newton:.1f} | {s['ms_per_newton']:.2f} | {s['ns_per_spring_cg']:.1f} | "
                      f"{s['unconverged']} of {s['steps']} | {100 * s['peak_compression']:.0f} % | "
                      f"{s['stiffness_ratio']:.0f} | {s['coarse_steps']} | {s['peak_mb']:.0f} |")
@@ -368,7 +389,10 @@ def format_perf(result: dict) -> str:
     lines += ["", "Fitted ms per step ~ particles^p: " + ", ".join(
         f"{c} p = {scaling_exponent(result['scaling'], c):.2f}" for c in cases) +
         "; ms per Newton iteration ~ particles^p: " + ", ".join(
-        f"{c} p = {scaling_exponent(result['scaling'], c, 'ms_per_newton'):.2f}" for c in cases) + "."]
+        f"{c} p = {scaling_exponent(result['scaling'], c, 'ms_per_newton'):.2f}" for c in cases) + ".",
+        "", "The same fit of the iteration counts, which do not depend on the host: " + "; ".join(
+        f"{c} Newton p = {scaling_exponent(result['scaling'], c, 'newton_per_step'):.2f}, "
+        f"CG p = {scaling_exponent(result['scaling'], c, 'cg_per_step'):.2f}" for c in cases) + "."]
     if result.get("contact_search"):
         lines += ["", "How much of the landings' Newton work is finding the contact set: each contact "
                   "step solved again from the same state with the contact set its solve ended with "
