@@ -202,23 +202,10 @@ def _case_values(values: dict, n: int) -> dict:
     return {key: value(n) if callable(value) else value for key, value in values.items()}
 
 
-def implicit_scaling(sizes=(10, 20, 30), cases=tuple(SCALING_CASES), repeats=3):
-    """ms per step, Newton and CG iterations per step of implicit Euler at 1/60 s against the
-    lattice size n (1 kg particles and the same springs unless the case scales them), each
-    case and size in its own process so that peak memory is the model's own; also how far
-    its springs are squeezed (the 99th percentile of 1 - l / r, largest in the run), a
-    measure of how nonlinear its problem is.
-
-    The run is timed ``repeats`` times from the same start and the median taken: the
-    iteration counts repeat exactly, and on a shared host a single timing of one size
-    could read 20 % slow (the same jelly's n = 30 read 192-229 ms per step over one
-    session), enough to move a fitted exponent by 0.05."""
-    rows = []
-    for case in cases:
-        preset, values, duration = SCALING_CASES[case]
-        for n in sizes:
-            values_n = {**_case_values(values, n), "body.n": n, "solver.integrator": "implicit-euler", "solver.dt": 1 / 60}
-            code = f"""
+def _scaling_run_code(preset, values_n, duration, measure_compression) -> str:
+    """A scaling run for a fresh process: one timed run after a warm-up step, its counts and
+    peak memory, and (``measure_compression``) how far its springs are squeezed."""
+    return f"""
 import json, time
 import numpy as np
 from softbody_app.core import Simulation, load_preset
@@ -234,39 +221,75 @@ def peak_mb():
 
 sim = Simulation.from_scene(load_preset({preset!r}).with_values({values_n!r}))
 sim.integrator.step(sim.state, sim.dt)  # compile (cached kernels load) and warm the caches
-steps = int(round({duration} / sim.dt))
-walls = []
-for _ in range({repeats}):
-    sim.reset()
-    before = dict(sim.stats)
-    start = time.perf_counter()
-    sim.step(steps)
-    walls.append(time.perf_counter() - start)
-st = {{key: value - before.get(key, 0) for key, value in sim.stats.items()}}  # the same every run
-wall = float(np.median(walls))
-memory = peak_mb()
-# untimed, the same run again: how far the springs are squeezed, 1 - l / r, its 99th
-# percentile over the springs (the largest alone is one crushed corner spring), largest
-# in the run (working on the springs between timed steps would evict the solver's
-# buffers from the caches: n = 30 read 18-24 % slower)
 sim.reset()
-ends, rest = sim.model.spring_ends, sim.model.rest_length
-compression = 0.0
-for _ in range(steps):
-    sim.step(1)
-    length = np.linalg.norm(sim.state.x[ends[:, 0]] - sim.state.x[ends[:, 1]], axis=1)
-    compression = max(compression, float(np.percentile(1.0 - length / rest, 99)))
-print(json.dumps({{"case": {case!r}, "n": {n}, "particles": sim.model.num_particles,
-    "springs": sim.model.num_springs, "steps": steps, "ms_per_step": 1e3 * wall / steps,
-    "ms_per_step_range": [1e3 * min(walls) / steps, 1e3 * max(walls) / steps],
-    "newton_per_step": st["newton_iterations"] / steps, "cg_per_step": st["cg_iterations"] / steps,
-    "ms_per_newton": 1e3 * wall / max(st["newton_iterations"], 1),
-    "ns_per_spring_cg": 1e9 * wall / max(st["cg_iterations"], 1) / sim.model.num_springs,
+before = dict(sim.stats)
+steps = int(round({duration} / sim.dt))
+start = time.perf_counter()
+sim.step(steps)
+wall = time.perf_counter() - start
+st = {{key: value - before.get(key, 0) for key, value in sim.stats.items()}}
+memory = peak_mb()
+compression = float("nan")
+if {measure_compression!r}:
+    # untimed, the same run again: how far the springs are squeezed, 1 - l / r, its 99th
+    # percentile over the springs (the largest alone is one crushed corner spring), largest
+    # in the run (working on the springs between timed steps would evict the solver's
+    # buffers from the caches: n = 30 read 18-24 % slower)
+    sim.reset()
+    ends, rest = sim.model.spring_ends, sim.model.rest_length
+    compression = 0.0
+    for _ in range(steps):
+        sim.step(1)
+        length = np.linalg.norm(sim.state.x[ends[:, 0]] - sim.state.x[ends[:, 1]], axis=1)
+        compression = max(compression, float(np.percentile(1.0 - length / rest, 99)))
+print(json.dumps({{"particles": sim.model.num_particles, "springs": sim.model.num_springs,
+    "steps": steps, "wall": wall, "newton": st["newton_iterations"], "cg": st["cg_iterations"],
     "unconverged": st["unconverged_steps"], "peak_compression": compression,
     "coarse_steps": st["coarse_level_steps"], "stiffness_ratio": sim.integrator.stiffness_ratio(sim.dt),
     "peak_mb": memory}}))
 """
-            rows.append(_subprocess_json(code))
+
+
+def implicit_scaling(sizes=(10, 20, 30), cases=tuple(SCALING_CASES), repeats=3):
+    """ms per step, Newton and CG iterations per step of implicit Euler at 1/60 s against the
+    lattice size n (1 kg particles and the same springs unless the case scales them), each
+    run in its own process so that peak memory is the model's own; also how far its springs
+    are squeezed (the 99th percentile of 1 - l / r, largest in the run), a measure of how
+    nonlinear its problem is.
+
+    Every case and size runs ``repeats`` times, in as many passes over the whole table, and
+    ms per step is the median.  The counts repeat exactly, but on this shared host the
+    wall time of the larger bodies, whose buffers live in the shared cache and memory,
+    swings with the neighbours' load for minutes at a time (the same jelly at n = 20: 40-83
+    ms per step within one hour, n = 10 steady at 3.7), so repeats back to back would share
+    one slow spell; passes spread them over the run."""
+    runs = {}
+    for repeat in range(repeats):
+        for case in cases:
+            preset, values, duration = SCALING_CASES[case]
+            for n in sizes:
+                values_n = {**_case_values(values, n), "body.n": n, "solver.integrator": "implicit-euler",
+                            "solver.dt": 1 / 60}
+                code = _scaling_run_code(preset, values_n, duration, measure_compression=repeat == 0)
+                runs.setdefault((case, n), []).append(_subprocess_json(code))
+    rows = []
+    for (case, n), results in runs.items():
+        first = results[0]
+        steps = first["steps"]
+        walls = [r["wall"] for r in results]
+        wall = float(np.median(walls))
+        rows.append({"case": case, "n": n, "particles": first["particles"], "springs": first["springs"],
+                     "steps": steps, "ms_per_step": 1e3 * wall / steps,
+                     "ms_per_step_range": [1e3 * min(walls) / steps, 1e3 * max(walls) / steps],
+                     "newton_per_step": first["newton"] / steps, "cg_per_step": first["cg"] / steps,
+                     # the solve is deterministic: a run that counted differently is a finding
+                     "counts_repeat": all((r["newton"], r["cg"]) == (first["newton"], first["cg"])
+                                          for r in results),
+                     "ms_per_newton": 1e3 * wall / max(first["newton"], 1),
+                     "ns_per_spring_cg": 1e9 * wall / max(first["cg"], 1) / first["springs"],
+                     "unconverged": first["unconverged"], "peak_compression": first["peak_compression"],
+                     "coarse_steps": first["coarse_steps"], "stiffness_ratio": first["stiffness_ratio"],
+                     "peak_mb": max(r["peak_mb"] for r in results)})
     return rows
 
 
@@ -321,6 +344,15 @@ def run_perf(quick: bool = False) -> dict:
             "duration": duration}
 
 
+def _counts_note(rows) -> str:
+    """Whether the repeated runs counted the same iterations (they should: the solve is
+    deterministic)."""
+    if len(rows) and all(r.get("counts_repeat", True) for r in rows):
+        return "; the iteration counts repeat exactly"
+    differing = ", ".join(f"{r['case']} n = {r['n']}" for r in rows if not r.get("counts_repeat", True))
+    return f"; iteration counts differed between runs of {differing} (the first run's are shown)"
+
+
 def _ms_with_range(row) -> str:
     """Median ms per step, with the fastest and slowest run where it was timed more than once."""
     low, high = row.get("ms_per_step_range", (row["ms_per_step"],) * 2)
@@ -355,9 +387,9 @@ def format_perf(result: dict) -> str:
               f"`softbody simulate --preset plane --duration 0`: {result['startup_s']:.2f} s "
               "(installed, numba kernels cached).", "",
               "Implicit Euler at dt = 1/60 s against body size n (1 kg particles and the same springs but in the last case; "
-              f"each case and size in its own process, its run timed {result.get('scaling_repeats', 1)} "
-              "times from the same start: ms per step is the median, the fastest and slowest run in "
-              "brackets; the iteration counts repeat exactly). *spin*: the free preset's spinning cube, 0.5 s, no "
+              f"each run in its own process, {result.get('scaling_repeats', 1)} passes over the table: "
+              "ms per step is the median, the fastest and slowest run in brackets"
+              f"{_counts_note(result['scaling'])}). *spin*: the free preset's spinning cube, 0.5 s, no "
               "contact. *landing*: the plane preset dropped from rest 0.35 m above the plane, 1 s "
               "of impact, bounce and wobble; only n changes, so the body weighs n^3 kg and the "
               "static load on its bottom springs grows in proportion to n. *landing (n g fixed)*: "
