@@ -34,7 +34,12 @@ from scipy.linalg import cholesky_banded
 #: step and its solves 4 b per unknown per CG iteration, read from memory each time.
 #: Measured on the same-jelly landing at n = 30, back to back on one core (ms per step, CG
 #: per Newton, ms per CG iteration): edge 4 281 (13.7, 2.70), 5 267 (15.2, 2.37), 6 279
-#: (16.8, 2.27), and edge 3 374 (11.4) in another run; at n = 16 edge 3 32.8, 4 22.9, 6 25.3
+#: (16.8, 2.27), and edge 3 374 (11.4) in another run; at n = 16 edge 3 32.8, 4 22.9, 6 25.3.
+#: Again with the contact solve of 63d9fa3: edge 5 218 ms (9.93 CG per Newton), 4 212 (8.96), 3 240
+#: (7.42).  At edge 3 (3000 unknowns, half-bandwidth 335) the coarse matrix costs 8 ms and its
+#: banded factor 12 ms a step and a coarse solve 0.94 ms a CG iteration; SciPy's sparse LU
+#: (SuperLU, minimum-degree ordering) factors it in 55 ms and solves in 0.86 ms, so a
+#: general sparse factor does not make smaller aggregates pay either.
 AGGREGATES_PER_EDGE = 6
 MIN_AGGREGATE_EDGE = 4
 

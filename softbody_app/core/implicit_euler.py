@@ -60,7 +60,10 @@ from .sparsity import hessian_matrix
 _ARMIJO = 1e-4             # sufficient-decrease constant of the line search
 _MAX_BACKTRACKS = 30
 _MAX_EXPANSION = 16.0       # longest step, in clamped Newton steps, the line search tries
-_MAX_CONTACT_ROUNDS = 3    # active-set revisions per step
+#: active-set revisions per step.  Measured, Newton per step at 2 rounds against 3: landing
+#: n = 10 2.38 against 2.63 and same jelly n = 20 3.27 against 3.48, but landing n = 30 7.35
+#: against 6.68; at 4 rounds n = 10 takes 3.00 and the landing n = 20 4.62 (against 4.23)
+_MAX_CONTACT_ROUNDS = 3
 #: the last revision sticks a sliding contact only where friction could stop it within this
 #: fraction of the cone.  Sticking every contact within the whole cone at once loads their
 #: neighbours' friction beyond it: at n = 30 (same jelly) that revision stuck 35-90 sliding
@@ -198,7 +201,10 @@ class ImplicitEuler:
 
         # Newton starts at x0, where its first step is Baraff & Witkin's linearised one;
         # a full solve starts at the inertial prediction xhat, which is nearer the answer
-        # (exactly it for a relaxed body in free flight, which then costs no iteration)
+        # (exactly it for a relaxed body in free flight, which then costs no iteration).
+        # Starting at xhat plus the last step's correction instead, or at whichever of the
+        # two has the lower E, cost more: landing n = 10 2.63 -> 2.68 and n = 20 4.23 -> 4.48-4.53
+        # Newton iterations per step (the contact rounds, not the start, set the count)
         x = x0.copy() if self.linearized else xhat.copy()
         grad = self._grad
         direction = self._direction
@@ -441,7 +447,12 @@ class ImplicitEuler:
             total += abs(iterations)
             # negative curvature met after some progress: CG's iterate up to there
             # (Steihaug's truncated Newton step) lowers the quadratic model and is a descent
-            # direction, usually a better one than the clamped Hessian's
+            # direction, usually a better one than the clamped Hessian's (measured, Newton
+            # per step on the landing at n = 30: 6.68; the clamped Hessian wherever CG meets
+            # negative curvature 8.75, the clamped Hessian always 18.25 with 8 steps short of
+            # the tolerance).  Its buckling steps are long, up to 160 m/s at n = 30, and are
+            # still worth it: cut to one rest length (a trust region) they cost 6.80, to half
+            # of one 7.78
             truncated = iterations < -1
             if (iterations >= 0 or truncated) and dot(grad, direction) < 0.0:
                 return direction, total, clamp
