@@ -250,7 +250,7 @@ print(json.dumps({{"particles": sim.model.num_particles, "springs": sim.model.nu
 """
 
 
-def implicit_scaling(sizes=(10, 20, 30), cases=tuple(SCALING_CASES), repeats=3):
+def implicit_scaling(sizes=(10, 20, 30), cases=tuple(SCALING_CASES), repeats=3, before_pass=None):
     """ms per step, Newton and CG iterations per step of implicit Euler at 1/60 s against the
     lattice size n (1 kg particles and the same springs unless the case scales them), each
     run in its own process so that peak memory is the model's own; also how far its springs
@@ -262,9 +262,12 @@ def implicit_scaling(sizes=(10, 20, 30), cases=tuple(SCALING_CASES), repeats=3):
     wall time of the larger bodies, whose buffers live in the shared cache and memory,
     swings with the neighbours' load for minutes at a time (the same jelly at n = 20: 40-83
     ms per step within one hour, n = 10 steady at 3.7), so repeats back to back would share
-    one slow spell; passes spread them over the run."""
+    one slow spell; passes spread them over the run.  ``before_pass(k)``, if given, runs
+    before pass k (the per-step table's own passes)."""
     runs = {}
     for repeat in range(repeats):
+        if before_pass is not None:
+            before_pass(repeat)
         for case in cases:
             preset, values, duration = SCALING_CASES[case]
             for n in sizes:
@@ -329,17 +332,34 @@ def run_perf(quick: bool = False) -> dict:
     model = build_model(scene)
     repeats = 3 if quick else 5
     duration = 1.5 if quick else 3.0
-    scaling_repeats = 1 if quick else 3
-    fused, plain = floor_ms(model, repeats=repeats)
+    passes = 1 if quick else 3
+    samples = []
+
+    def per_step_pass(_pass):
+        # the fused loop and every integrator, timed together, once before each scaling pass:
+        # a slow spell of the shared host then falls on one pass, not on every sample of a row
+        fused, plain = floor_ms(model, repeats=repeats)
+        rows = [integrator_cost(scene, integrator, dt, duration, repeats if "implicit" not in integrator else 1)
+                for integrator, dt, _target in TARGETS]
+        samples.append((fused, plain, rows))
+
+    scaling = implicit_scaling(sizes=(10, 20) if quick else (10, 20, 30), repeats=passes,
+                               before_pass=per_step_pass)
+    fused = statistics.median(sample[0] for sample in samples)
+    plain = statistics.median(sample[1] for sample in samples)
     rows = []
-    for integrator, dt, target in TARGETS:
-        row = integrator_cost(scene, integrator, dt, duration, repeats if "implicit" not in integrator else 1 if quick else 3)
+    for i, (_integrator, _dt, target) in enumerate(TARGETS):
+        runs = sorted((sample[2][i] for sample in samples), key=lambda row: row["ms_per_step"])
+        row = dict(runs[(len(runs) - 1) // 2])  # the median pass's run, its percentiles with it
         row["target_ms"] = target
+        row["ms_per_step_range"] = [runs[0]["ms_per_step"], runs[-1]["ms_per_step"]]
+        # against the fused loop of its own pass (the issue asks for the ratio in the same run)
+        row["fused_ratio"] = statistics.median(sample[2][i]["ms_per_step"] / sample[0] for sample in samples)
         rows.append(row)
     return {"machine": machine_info(), "pinning": pinning, "fused_floor_ms": fused,
-            "numpy_ms": plain, "rows": rows, "startup_s": startup_seconds(),
-            "scaling": implicit_scaling(sizes=(10, 20) if quick else (10, 20, 30), repeats=scaling_repeats),
-            "scaling_repeats": scaling_repeats,
+            "fused_floor_range": [min(sample[0] for sample in samples), max(sample[0] for sample in samples)],
+            "numpy_ms": plain, "rows": rows, "passes": passes, "startup_s": startup_seconds(),
+            "scaling": scaling, "scaling_repeats": passes,
             "contact_search": contact_search(sizes=(10, 20) if quick else (10, 20, 30)),
             "duration": duration}
 
@@ -353,19 +373,29 @@ def _counts_note(rows) -> str:
     return f"; iteration counts differed between runs of {differing} (the first run's are shown)"
 
 
-def _ms_with_range(row) -> str:
+def _ms_with_range(row, digits=1) -> str:
     """Median ms per step, with the fastest and slowest run where it was timed more than once."""
     low, high = row.get("ms_per_step_range", (row["ms_per_step"],) * 2)
     if high <= low:
-        return f"{row['ms_per_step']:.1f}"
-    return f"{row['ms_per_step']:.1f} ({low:.1f}-{high:.1f})"
+        return f"{row['ms_per_step']:.{digits}f}"
+    return f"{row['ms_per_step']:.{digits}f} ({low:.{digits}f}-{high:.{digits}f})"
+
+
+def _passes_text(result) -> str:
+    passes = result.get("passes", 1)
+    if passes <= 1:
+        return "one pass"
+    return (f"{passes} passes spread over the bench, one before each scaling pass: each row is the "
+            "median pass, the fastest and slowest in brackets, and its ratio to the fused loop is "
+            "taken against the loop timed in the same pass")
 
 
 def format_perf(result: dict) -> str:
     fused = result["fused_floor_ms"]
     lines = ["## Per-step cost (issue 6)", "",
              f"Default plane scene (1000 particles, 12876 springs), contact included, "
-             f"{result['duration']:g} s runs from the drop, one core ({result['pinning']}).", "",
+             f"{result['duration']:g} s runs from the drop, one core ({result['pinning']}), "
+             f"{_passes_text(result)}.", "",
              "| integrator | dt (s) | ms per step | target | x fused loop | ms per 60 Hz frame "
              "| Newton/step | CG/step | ms per Newton |",
              "|---|---|---|---|---|---|---|---|---|"]
@@ -374,15 +404,17 @@ def format_perf(result: dict) -> str:
         newton = (f"{r['newton_per_step']:.2f} | {r['cg_per_step']:.1f} | {r['ms_per_newton']:.2f}"
                   f" ({'ok' if r['ms_per_newton'] <= NEWTON_TARGET_MS else 'MISSED'} <= 4)"
                   if "newton_per_step" in r else "- | - | -")
-        lines.append(f"| {r['integrator']} | {r['dt']:.4g} | {r['ms_per_step']:.3f} | "
-                     f"<= {r['target_ms']:g} ({ok}) | {r['ms_per_step'] / fused:.1f} | "
+        lines.append(f"| {r['integrator']} | {r['dt']:.4g} | {_ms_with_range(r, 3)} | "
+                     f"<= {r['target_ms']:g} ({ok}) | {r.get('fused_ratio', r['ms_per_step'] / fused):.1f} | "
                      f"{r['frame_ms']:.2f} | {newton} |")
     slow = [r for r in result["rows"] if "p95_ms" in r]
     if slow:
         lines += ["", "Implicit steps one by one (contact makes them uneven): " + "; ".join(
             f"dt {r['dt']:.4g} s: 95th percentile {r['p95_ms']:.1f} ms, slowest {r['max_ms']:.1f} ms"
             for r in slow) + "."]
-    lines += ["", f"Fused compiled loop (one force pass + Euler + plane contact): {fused:.3f} ms per step; "
+    low, high = result.get("fused_floor_range", (fused, fused))
+    spread = f" ({low:.3f}-{high:.3f} over the passes)" if high > low else ""
+    lines += ["", f"Fused compiled loop (one force pass + Euler + plane contact): {fused:.3f} ms per step{spread}; "
               f"plain numpy with np.add.at: {result['numpy_ms']:.3f} ms per step.", "",
               f"`softbody simulate --preset plane --duration 0`: {result['startup_s']:.2f} s "
               "(installed, numba kernels cached).", "",
