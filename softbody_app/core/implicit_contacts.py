@@ -80,6 +80,7 @@ class ActiveSet:
         self.releases = 0  # release events this step
         self.released = np.zeros(n, dtype=bool)  # freed by ``release`` this step
         self._inv_mass = 1.0 / model.mass
+        self._clipped = None  # (x, distances, colliders) of clip's last point
 
     def any(self) -> bool:
         return bool(self.mode.any())
@@ -327,9 +328,12 @@ class ActiveSet:
         balance them (stiff springs, K = 2e5 N/m at 0.05 s, gained 9e5 J that way).
         """
         phi, which = self.distances(x, x0)
+        # ``press`` at the accepted trial point reads these instead of measuring again
+        self._clipped = (x, phi, which)
         inside = (phi < 0.0) & (self.mode == FREE)
         if not inside.any():
             return
+        phi[inside] = 0.0  # now on the surface
         for c, collider in enumerate(self.model.colliders):
             sel = np.flatnonzero(inside & (which == c))
             if sel.size:
@@ -337,8 +341,14 @@ class ActiveSet:
 
     def press(self, x, x0, grad, h, speed) -> bool:
         """Make contacts of the free particles on a surface that E presses into it by more
-        than ``speed`` (m/s of the particle's velocity); True if there were any."""
-        phi, which = self.distances(x, x0)
+        than ``speed`` (m/s of the particle's velocity); True if there were any.
+
+        Where x is the last point ``clip`` returned, its distances are reused: only contacts
+        move between the two (onto their surfaces), and press looks at free particles alone."""
+        if self._clipped is not None and self._clipped[0] is x:
+            phi, which = self._clipped[1], self._clipped[2]
+        else:
+            phi, which = self.distances(x, x0)
         on = np.flatnonzero((self.mode == FREE) & (phi <= _SURFACE))
         if not on.size:
             return False
