@@ -1,7 +1,8 @@
 """Per-step cost of every integrator on the default scene, against a fused compiled loop.
 
 ``python -m softbody_app.bench.perf`` (or ``softbody bench --only perf``) prints the
-issue-6 table: ms per step (median of repeats after warm-up, contact included), the
+issue-6 table: ms per step (the median of passes spread over the run, each after
+warm-up, contact included), the
 per-frame cost at 60 Hz, implicit Euler's cost per Newton iteration and its scaling
 with particle count, start-up time and peak memory, and the ratio to a single fused
 numba loop (one force evaluation plus an Euler update with plane contact), which is
@@ -260,8 +261,8 @@ def implicit_scaling(sizes=(10, 20, 30), cases=tuple(SCALING_CASES), repeats=3, 
     Every case and size runs ``repeats`` times, in as many passes over the whole table, and
     ms per step is the median.  The counts repeat exactly, but on this shared host the
     wall time of the larger bodies, whose buffers live in the shared cache and memory,
-    swings with the neighbours' load for minutes at a time (the same jelly at n = 20: 40-83
-    ms per step within one hour, n = 10 steady at 3.7), so repeats back to back would share
+    swings with the neighbours' load for minutes at a time (the same jelly at n = 20: 40-105
+    ms per step within one hour, n = 10 steady at 3.5-4.1), so repeats back to back would share
     one slow spell; passes spread them over the run.  ``before_pass(k)``, if given, runs
     before pass k (the per-step table's own passes)."""
     runs = {}
