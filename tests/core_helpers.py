@@ -56,18 +56,6 @@ def resting_cube_scene(n: int = 4, gap: float = 0.02, **values) -> Scene:
     return cube_scene(n, **{"body.center": [0.0, PLANE_HEIGHT + size / 2 + gap, 0.0], **values})
 
 
-def same_jelly_values(n: int) -> dict:
-    """Scene values for the default 4 m, 1000 kg jelly on an n-lattice: particles of
-    1000 / n^3 kg, springs and dampers scaled with the spacing (9 / (n - 1)), so the
-    material is the same at every n and h^2 k / m grows as n^2 (the perf bench's
-    "same jelly" case)."""
-    scale = 9.0 / (n - 1)
-    return {"body.n": n, "body.mass": 1000.0 / n ** 3,
-            **{f"springs.{kind}.{term}": value * scale
-               for kind in ("structural", "shear", "bending")
-               for term, value in (("stiffness", 2000.0), ("damping", 60.0))}}
-
-
 def center_of_mass(model, x) -> np.ndarray:
     m = model.mass
     return (m[:, None] * x).sum(axis=0) / m.sum()

@@ -6,7 +6,7 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from core_helpers import same_jelly_values
+from softbody_app.bench.perf import same_jelly_values
 from softbody_app.core import Simulation, build_model, load_preset
 from softbody_app.core.coarse_level import (CoarseLevel, banded_to_dense, coarse_bandwidth, coarse_matrix,
                                             lattice_aggregates)

@@ -6,7 +6,7 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from core_helpers import same_jelly_values
+from softbody_app.bench.perf import same_jelly_values
 from softbody_app.core import Simulation, build_model, load_preset
 from softbody_app.core.implicit_euler import ImplicitEuler
 from softbody_app.core.implicit_terms import potential_and_gradient, spring_directions

@@ -163,14 +163,22 @@ def startup_seconds() -> float:
     return time.perf_counter() - start
 
 
-def _per_spacing(value: float):
-    """``value`` at n = 10, scaled with the lattice spacing 4 / (n - 1) m at n."""
-    return lambda n: value * (10 - 1) / (n - 1)
+def same_jelly_values(n: int) -> dict:
+    """Scene values for the default 4 m, 1000 kg jelly on an n-lattice: particles of
+    1000 / n^3 kg, springs and dampers scaled with the spacing, (10 - 1) / (n - 1) (a
+    lattice's Young's modulus and viscosity go as K / spacing and D / spacing), so the
+    material is the same at every n and h^2 k / m grows as n^2.  The tests build their
+    same-jelly bodies from it too."""
+    return {"body.n": n, "body.mass": 1000.0 / n ** 3,
+            **{f"springs.{kind}.{term}": value * (10 - 1) / (n - 1)
+               for kind in ("structural", "shear", "bending")
+               for term, value in (("stiffness", 2000.0), ("damping", 60.0))}}
 
 
 #: the scaling runs: a smooth solve without contact, the default scene's landing, the same
 #: landing under a gravity that holds the weight's load on the springs at n = 10's, and the
-#: same jelly cube on a finer lattice
+#: same jelly cube on a finer lattice.  A case is (preset, values, duration); its values
+#: are a dict, any entry of which may be a function of n, or a function of n giving the dict
 SCALING_CASES = {
     # the free preset's spinning cube: no contact, every step a real Newton solve
     "spin": ("free", {}, 0.5),
@@ -183,23 +191,19 @@ SCALING_CASES = {
     # nonlinear problem that a heavier body is
     "landing (n g fixed)": (LANDING[0], {**LANDING[1], "world.gravity": lambda n: [0.0, -9.8 * 10 / n, 0.0]},
                             LANDING[2]),
-    # the same drop of the same jelly on a finer lattice: the 4 m cube keeps its 1000 kg and
-    # its material, so each particle weighs 1000 / n^3 kg and each spring and damper scales
-    # with the spacing, (10 - 1) / (n - 1) (a lattice's Young's modulus and viscosity go as
-    # K / spacing and D / spacing); its strains are then the default cube's at every n, and
-    # what grows is h^2 K / m, the stiffness of a step: the linear solves' conditioning
-    "landing (same jelly)": (LANDING[0], {**LANDING[1], "body.mass": lambda n: 1000.0 / n ** 3,
-                                          **{f"springs.{kind}.{term}": _per_spacing(value)
-                                             for kind in ("structural", "shear", "bending")
-                                             for term, value in (("stiffness", 2000.0), ("damping", 60.0))}},
-                             LANDING[2]),
+    # the same drop of the same jelly on a finer lattice (``same_jelly_values``): its strains
+    # are the default cube's at every n, and what grows is h^2 K / m, the stiffness of a
+    # step: the linear solves' conditioning
+    "landing (same jelly)": (LANDING[0], lambda n: {**LANDING[1], **same_jelly_values(n)}, LANDING[2]),
+    # the same jelly with block Jacobi alone: what the two-level preconditioner buys
+    "landing (same jelly), block Jacobi": (
+        LANDING[0], lambda n: {**LANDING[1], **same_jelly_values(n), "solver.coarse_level": "off"}, LANDING[2]),
 }
-# the same jelly with block Jacobi alone: what the two-level preconditioner buys
-SCALING_CASES["landing (same jelly), block Jacobi"] = (
-    LANDING[0], {**SCALING_CASES["landing (same jelly)"][1], "solver.coarse_level": "off"}, LANDING[2])
 
 
-def _case_values(values: dict, n: int) -> dict:
+def _case_values(values, n: int) -> dict:
+    if callable(values):
+        return values(n)
     return {key: value(n) if callable(value) else value for key, value in values.items()}
 
 
