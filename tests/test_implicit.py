@@ -8,6 +8,7 @@ import scipy.sparse.linalg as spla
 
 from softbody_app.bench.perf import same_jelly_values
 from softbody_app.core import Simulation, build_model, load_preset
+from softbody_app.core.implicit_contacts import STICK
 from softbody_app.core.implicit_euler import ImplicitEuler
 from softbody_app.core.implicit_terms import potential_and_gradient, spring_directions
 from softbody_app.core.scene import Scene
@@ -619,3 +620,29 @@ def test_sliding_down_the_slope_does_not_depend_on_the_newton_tolerance(toleranc
     sim.advance(3.0)
     com = sim.state.x.mean(axis=0)
     assert com[0] > 10.0 and com[1] < -6.0     # explicit Euler at 1 ms: (11.9, -8.0)
+
+
+def test_cube_at_rest_on_the_plane_keeps_its_contact_set():
+    """Static equilibrium is a fixed point of the active set: once the cube rests on the plane
+    its whole bottom face sticks, and no contact is pressed, released, revised or turned,
+    step after step.  A stick/slip or press/release chatter shows up here as contact changes,
+    each of which costs a Newton iteration.  (In the bowl three particles at the rim of the
+    resting contact patch do chatter: each step seeds them from their predicted fall and
+    frees them as pulling, 3 Newton iterations a step at rest against the plane's 2.)"""
+    sim = Simulation.from_scene(load_preset("plane").with_values({
+        "solver.integrator": "implicit-euler", "solver.dt": 1 / 60}))
+    sim.advance(7.0)  # lands at 1 s, settles by 6 s
+    model = sim.model
+    contacts = sim.integrator.contacts
+    modes = contacts.mode.copy()
+    changes = sim.stats["contact_changes"]
+    newton = sim.stats["newton_iterations"]
+    for _ in range(60):
+        sim.step()
+        assert np.array_equal(contacts.mode, modes)
+    kinetic = 0.5 * float(np.sum(model.mass[:, None] * sim.state.v ** 2))
+    assert kinetic < 1e-3                                 # J: the 1000 kg cube is at rest
+    assert np.count_nonzero(modes == STICK) == 100        # its bottom face, all sticking
+    assert np.count_nonzero(modes) == 100
+    assert sim.stats["contact_changes"] == changes
+    assert sim.stats["newton_iterations"] - newton <= 2 * 60  # one round and one final solve

@@ -249,7 +249,8 @@ if {measure_compression!r}:
         compression = max(compression, float(np.percentile(1.0 - length / rest, 99)))
 print(json.dumps({{"particles": sim.model.num_particles, "springs": sim.model.num_springs,
     "steps": steps, "wall": wall, "newton": st["newton_iterations"], "cg": st["cg_iterations"],
-    "unconverged": st["unconverged_steps"], "peak_compression": compression,
+    "unconverged": st["unconverged_steps"], "contact_changes": st["contact_changes"],
+    "peak_compression": compression,
     "coarse_steps": st["coarse_level_steps"], "stiffness_ratio": sim.integrator.stiffness_ratio(sim.dt),
     "peak_mb": memory}}))
 """
@@ -290,6 +291,7 @@ def implicit_scaling(sizes=(10, 20, 30), cases=tuple(SCALING_CASES), repeats=3, 
                      "steps": steps, "ms_per_step": 1e3 * wall / steps,
                      "ms_per_step_range": [1e3 * min(walls) / steps, 1e3 * max(walls) / steps],
                      "newton_per_step": first["newton"] / steps, "cg_per_step": first["cg"] / steps,
+                     "contact_changes_per_step": first["contact_changes"] / steps,
                      # the solve is deterministic: a run that counted differently is a finding
                      "counts_repeat": all((r["newton"], r["cg"]) == (first["newton"], first["cg"])
                                           for r in results),
@@ -439,19 +441,23 @@ def format_perf(result: dict) -> str:
               "*landing (same jelly), block Jacobi*: the same with the two-level preconditioner "
               "off (`coarse_level = \"off\"`). Compression: the 99th "
               "percentile over the springs of 1 - l / r (l length, r rest length), largest in the "
-              "run. h^2 k/m: the step's stiffness against the masses (largest over the particles, "
+              "run. Contact changes: the times a step's solve went on because its contact set or "
+              "friction changed (a revision, a cone change, a press or a release); in the landings "
+              "about one Newton iteration follows each. "
+              "h^2 k/m: the step's stiffness against the masses (largest over the particles, "
               f"k summed over a particle's springs); above {COARSE_STIFFNESS_RATIO:g}, on a body of at least "
               f"{COARSE_MIN_PARTICLES} particles, CG's block-Jacobi preconditioner gets the coarse level (`coarse_level = \"auto\"`); two-level steps: the "
               "steps that used it (steps without a Newton iteration need none).", "",
               "| case | n | particles | springs | ms per step | Newton/step | CG/step | CG per Newton "
-              "| ms per Newton | ns per spring per CG iteration | steps short of the tolerance "
-              "| compression | h^2 k/m | two-level steps | peak memory (MB) |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "| contact changes/step | ms per Newton | ns per spring per CG iteration "
+              "| steps short of the tolerance | compression | h^2 k/m | two-level steps | peak memory (MB) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in result["scaling"]:
         cg_per_newton = s["cg_per_step"] / s["newton_per_step"] if s["newton_per_step"] else float("nan")
         lines.append(f"| {s['case']} | {s['n']} | {s['particles']} | {s['springs']} | "
                      f"{_ms_with_range(s)} | {s['newton_per_step']:.2f} | {s['cg_per_step']:.1f} | "
-                     f"{cg_per_newton:.1f} | {s['ms_per_newton']:.2f} | {s['ns_per_spring_cg']:.1f} | "
+                     f"{cg_per_newton:.1f} | {s['contact_changes_per_step']:.2f} | "
+                     f"{s['ms_per_newton']:.2f} | {s['ns_per_spring_cg']:.1f} | "
                      f"{s['unconverged']} of {s['steps']} | {100 * s['peak_compression']:.0f} % | "
                      f"{s['stiffness_ratio']:.0f} | {s['coarse_steps']} | {s['peak_mb']:.0f} |")
     cases = list(dict.fromkeys(s["case"] for s in result["scaling"]))
@@ -462,6 +468,12 @@ def format_perf(result: dict) -> str:
         "", "The same fit of the iteration counts, which do not depend on the host: " + "; ".join(
         f"{c} Newton p = {scaling_exponent(result['scaling'], c, 'newton_per_step'):.2f}, "
         f"CG p = {scaling_exponent(result['scaling'], c, 'cg_per_step'):.2f}" for c in cases) + "."]
+    with_contact = [c for c in cases if all(s["contact_changes_per_step"] > 0
+                                            for s in result["scaling"] if s["case"] == c)]
+    if with_contact:
+        lines[-1] = lines[-1][:-1] + "; contact changes per step " + ", ".join(
+            f"{c} p = {scaling_exponent(result['scaling'], c, 'contact_changes_per_step'):.2f}"
+            for c in with_contact) + "."
     if result.get("contact_search"):
         lines += ["", "How much of the landings' Newton work is finding the contact set: each contact "
                   "step solved again from the same state with the contact set its solve ended with "

@@ -87,7 +87,7 @@ def run(args) -> int:
     }
     stats = sim.stats
     for key in ("newton_iterations", "cg_iterations", "unconverged_steps", "coarse_level_steps",
-                "force_evaluations"):
+                "contact_changes", "force_evaluations"):
         if key in stats:
             summary[key] = stats[key]
     if diverged is not None:

@@ -158,7 +158,8 @@ class ImplicitEuler:
         self._early_cones = 0
         self.counters = {"newton_iterations": 0, "cg_iterations": 0, "unconverged_steps": 0,
                          "clamped_solves": 0, "line_search_backtracks": 0,
-                         "line_search_expansions": 0, "contact_rounds": 0, "coarse_level_steps": 0}
+                         "line_search_expansions": 0, "contact_rounds": 0, "contact_changes": 0,
+                         "coarse_level_steps": 0}
         self.last_step = {}
 
     # --- E and its derivatives -------------------------------------------------------
@@ -215,6 +216,7 @@ class ImplicitEuler:
         else:
             direction[:] = 0.0
         newton = cg = backtracks = rounds = cone_solves = expansions = 0
+        changes = 0  # contact set or friction changed and the solve went on
         self._coarse_step = False
         self._early_cones = 0
         # active-set rounds only have to find which contacts hold, so each is one Newton
@@ -289,6 +291,7 @@ class ImplicitEuler:
                         self._friction_before[:] = self.contacts.friction  # what grad holds
                         changed = self._update_contacts(x, x0, grad, h, tolerance, residual, final_round)
                     if changed:
+                        changes += 1
                         energy = self._refresh(x, x0, xhat, h, grad, energy)
                         residual = self.contacts.residual_speed(grad, h)
                 else:
@@ -308,6 +311,7 @@ class ImplicitEuler:
             if not final_round:
                 stick_within = _LAST_REVISION_STICK_WITHIN if rounds == _MAX_CONTACT_ROUNDS - 1 else 1.0
                 if rounds < _MAX_CONTACT_ROUNDS and self.contacts.revise(x, x0, grad, h, stick_within):
+                    changes += 1
                     continue
                 final_round = True
             elif cone_solves >= _MAX_CONE_SOLVES:
@@ -320,6 +324,7 @@ class ImplicitEuler:
             if not cone and (self.linearized or residual < self.newton_tolerance):
                 break
             cone_solves += 1
+            changes += int(cone)
 
         self._correction = x - xhat
         v = (x - x0) / h
@@ -330,10 +335,12 @@ class ImplicitEuler:
         self.counters["line_search_backtracks"] += backtracks
         self.counters["line_search_expansions"] += expansions
         self.counters["contact_rounds"] += rounds
+        self.counters["contact_changes"] += changes
         self.counters["coarse_level_steps"] += int(self._coarse_step)
         self.counters["unconverged_steps"] += int(not converged and not self.linearized)
         self.last_step = {"newton_iterations": newton, "cg_iterations": cg, "converged": converged,
-                          "contacts": contacts, "rounds": rounds}
+                          "contacts": contacts, "rounds": rounds,
+                          "contact_changes": changes}
         self._last_output = State(x, v, state.t + dt)
         return self._last_output
 
