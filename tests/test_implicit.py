@@ -622,16 +622,17 @@ def test_sliding_down_the_slope_does_not_depend_on_the_newton_tolerance(toleranc
     assert com[0] > 10.0 and com[1] < -6.0     # explicit Euler at 1 ms: (11.9, -8.0)
 
 
-def test_cube_at_rest_on_the_plane_keeps_its_contact_set():
-    """Static equilibrium is a fixed point of the active set: once the cube rests on the plane
-    its whole bottom face sticks, and no contact is pressed, released, revised or turned,
-    step after step.  A stick/slip or press/release chatter shows up here as contact changes,
-    each of which costs a Newton iteration.  (In the bowl three particles at the rim of the
-    resting contact patch do chatter: each step seeds them from their predicted fall and
-    frees them as pulling, 3 Newton iterations a step at rest against the plane's 2.)"""
-    sim = Simulation.from_scene(load_preset("plane").with_values({
+@pytest.mark.parametrize("preset, settle, face", [("plane", 7.0, 100), ("bowl", 16.0, None)])
+def test_cube_at_rest_keeps_its_contact_set(preset, settle, face):
+    """Static equilibrium is a fixed point of the active set: once the cube rests, all its
+    contacts stick, and no contact is pressed, released, revised or turned, step after
+    step.  A stick/slip or press/release chatter shows up here as contact changes, each of
+    which costs a Newton iteration: in the bowl, particles at the rim of the resting patch
+    were seeded from their predicted fall and freed as pulling at every step (60 changes
+    a second, 3 Newton iterations a step) until the seed took what held them back."""
+    sim = Simulation.from_scene(load_preset(preset).with_values({
         "solver.integrator": "implicit-euler", "solver.dt": 1 / 60}))
-    sim.advance(7.0)  # lands at 1 s, settles by 6 s
+    sim.advance(settle)  # lands, bounces (rocks in the bowl) and comes to rest
     model = sim.model
     contacts = sim.integrator.contacts
     modes = contacts.mode.copy()
@@ -642,7 +643,9 @@ def test_cube_at_rest_on_the_plane_keeps_its_contact_set():
         assert np.array_equal(contacts.mode, modes)
     kinetic = 0.5 * float(np.sum(model.mass[:, None] * sim.state.v ** 2))
     assert kinetic < 1e-3                                 # J: the 1000 kg cube is at rest
-    assert np.count_nonzero(modes == STICK) == 100        # its bottom face, all sticking
-    assert np.count_nonzero(modes) == 100
+    assert np.count_nonzero(modes) > 0
+    assert np.all(modes[modes != 0] == STICK)
+    if face is not None:
+        assert np.count_nonzero(modes) == face            # the plane: its whole bottom face
     assert sim.stats["contact_changes"] == changes
     assert sim.stats["newton_iterations"] - newton <= 2 * 60  # one round and one final solve

@@ -32,7 +32,7 @@ class GivenContacts(ActiveSet):
         super().__init__(model)
         self.given = {}
 
-    def seed(self, x0, v0, xhat, h):
+    def seed(self, x0, v0, xhat, h, correction=None):
         for name, value in self.given.items():
             getattr(self, name)[:] = value
         self.last_dt = h

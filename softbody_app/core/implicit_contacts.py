@@ -11,7 +11,8 @@ with the rules the explicit methods apply after their step:
   degrees filtered).
 
 ``seed`` starts a step from the last step's contacts still touching their collider
-plus those the free-flight prediction puts inside one.  Newton's iterates never
+plus those the free-flight prediction puts inside one (for a resting particle, the
+prediction plus what held it back last step).  Newton's iterates never
 enter a collider: ``clip`` puts a free particle that a trial point moves inside onto
 the surface, and ``press`` then makes it a contact where E presses it into the
 surface; ``release`` frees a contact whose normal impulse pulls, at an iterate
@@ -223,8 +224,18 @@ class ActiveSet:
                     changed = True
         return changed
 
-    def seed(self, x0, v0, xhat, h):
-        """Start from last step's contacts (same mode and friction) plus the predicted new ones."""
+    def seed(self, x0, v0, xhat, h, correction=None):
+        """Start from last step's contacts (same mode and friction) plus the predicted new ones:
+        free particles that the inertial prediction xhat puts inside a collider, where a
+        barely moving one (slower than _STICK_SPEED) is predicted at xhat plus ``correction``,
+        last step's x - xhat, if given.
+
+        What held a resting particle back last step (its springs, against its fall) holds it
+        now; without it, particles at the rim of the bowl's resting contact patch were seeded
+        from their fall and freed as pulling at every step, one Newton iteration each (the
+        bowl, 20 s at 1/60 s: 3973 -> 3405 Newton and 22536 -> 15948 CG iterations).  A moving
+        particle's correction lags its motion: applied to all, it cost the landing at n = 20
+        4.23 -> 4.38 Newton iterations per step."""
         m = self.model
         previous = self.mode != FREE
         if previous.any() and self.last_dt is not None:
@@ -252,7 +263,11 @@ class ActiveSet:
         self.last_dt = h
         self.releases = 0
         self.released[:] = False
-        phi, which = self.distances(xhat, x0)
+        predicted = xhat
+        if correction is not None:
+            resting = np.einsum("ij,ij->i", v0, v0) < _STICK_SPEED ** 2
+            predicted = xhat + resting[:, None] * correction
+        phi, which = self.distances(predicted, x0)
         hit = np.flatnonzero((phi < 0.0) & (self.mode == FREE))
         if hit.size:
             self._add(hit, which[hit], x0, v0, h)

@@ -18,7 +18,8 @@ after a large step compresses the springs above them with nothing to balance the
 and pumps energy into the body; correcting friction after the solve does the same
 sideways.  So each contacting particle is a constraint of the solve, sliding or
 sticking (``implicit_contacts``).  The active set is seeded from the last step's
-contacts and the free-flight prediction x0 + h v0 + h^2 g and revised after each
+contacts and the free-flight prediction x0 + h v0 + h^2 g (for a resting particle, plus
+what held it back last step) and revised after each
 round, which is a single Newton iteration: the rounds only have to find the contact
 set, and one iteration's contact impulses find it about as well as a converged
 solve's at a fraction of the cost (landing cube, 1/60 s: n = 10 3.60 -> 2.67 and
@@ -198,7 +199,8 @@ class ImplicitEuler:
         spring_directions(x0, m.spring_ends, self._u0)
         xhat = x0 + h * v0 + (h * h) * m.gravity
         if m.colliders:
-            self.contacts.seed(x0, v0, xhat, h)
+            warm = self._correction is not None and state is self._last_output
+            self.contacts.seed(x0, v0, xhat, h, self._correction if warm else None)
 
         # Newton starts at x0, where its first step is Baraff & Witkin's linearised one;
         # a full solve starts at the inertial prediction xhat, which is nearer the answer
