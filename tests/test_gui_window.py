@@ -351,3 +351,28 @@ def test_divergence_banner_offers_implicit_euler_which_runs_at_the_same_dt(make_
     assert session.divergence is None
     # resting on the plane at y = -1: no particle more than the contact tolerance below it
     assert session.state.x[:, 1].min() > -1.0 - 0.02
+
+
+def test_implicit_euler_offers_one_step_per_displayed_frame(make_window):
+    """Implicit Euler has no stability limit to suggest; the solver panel's button offers the
+    step it is for instead, one per displayed frame (1/60 s), applied live: the run goes on
+    from its state, and a frame then takes a single step."""
+    window = make_window(small_scene())
+    panel = window.solver_panel
+    assert panel.use.text() == "Use"               # explicit Euler: its suggested stable dt
+    combo = panel.integrator
+    combo.setCurrentIndex(combo.findData("implicit-euler"))
+    combo.activated.emit(combo.currentIndex())
+    assert panel.use.isEnabled() and panel.use.text() == "Use 16.7 ms"
+    window.step()
+    time, x = window.session.time, window.session.state.x.copy()
+    panel.use.click()
+    sim = window.session.sim
+    assert sim.dt == pytest.approx(1 / 60, rel=1e-12) and panel.dt.value() == pytest.approx(1e3 / 60, abs=1e-3)
+    assert window.session.time == time and np.array_equal(window.session.state.x, x)
+    assert not panel.use.isEnabled()              # already one step per frame
+    assert window.session.step_frame() == 1
+    assert window.session.time == pytest.approx(time + 1 / 60, rel=1e-12)
+    combo.setCurrentIndex(combo.findData("rk4"))
+    combo.activated.emit(combo.currentIndex())
+    assert panel.use.text() == "Use"               # back to the explicit suggestion

@@ -24,6 +24,8 @@ MAX_CATCH_UP = 0.25
 MAX_STEP_BUDGET = 0.1
 #: s of simulated time between energy samples within one frame
 ENERGY_INTERVAL = 0.01
+#: s: one step per frame of a 60 Hz display, the large step implicit Euler is for
+DISPLAY_STEP = 1 / 60
 
 
 class Session:
@@ -135,6 +137,13 @@ class Session:
         self.reset()
         self.play()
         return f"dt = {dt:.4g} s (suggested stable step): run reset to t = 0 and playing"
+
+    def apply_display_step(self) -> str:
+        """dt = DISPLAY_STEP, one step per frame of a 60 Hz display, applied live (the run
+        goes on)."""
+        self.change({"solver.dt": DISPLAY_STEP})
+        return (f"dt = {DISPLAY_STEP * 1e3:.3g} ms: one {self.sim.integrator_name} step per "
+                "60 Hz frame")
 
     def frame_steps(self, wall_elapsed: float | None = None) -> int:
         """How many steps the next frame takes (see the class docstring)."""

@@ -22,6 +22,7 @@ class SolverPanel(QGroupBox):
     realtime_changed = Signal(bool)
     steps_changed = Signal(int)
     use_suggested = Signal()
+    use_frame_step = Signal()        # implicit Euler: dt of one step per 60 Hz frame
 
     def __init__(self, scene, parent=None):
         super().__init__("Solver", parent)
@@ -47,7 +48,8 @@ class SolverPanel(QGroupBox):
                               "fastest mode of the rest-pose linearisation (core.stability)")
         self.use = QPushButton("Use")
         self.use.setToolTip("Set dt to the suggested stable step (0.8 x the limit)")
-        self.use.clicked.connect(self.use_suggested)
+        self.use.clicked.connect(self._use_clicked)
+        self._implicit = False
         row.addWidget(self.limit, 1)
         row.addWidget(self.use)
         form.addRow("Stable dt", limit_row)
@@ -84,6 +86,9 @@ class SolverPanel(QGroupBox):
         form.addRow("CG preconditioner", self.coarse_level)
         self.refresh(scene)
 
+    def _use_clicked(self):
+        (self.use_frame_step if self._implicit else self.use_suggested).emit()
+
     def _realtime(self, on: bool):
         self.steps.setEnabled(not on)
         self.realtime_changed.emit(bool(on))
@@ -100,12 +105,22 @@ class SolverPanel(QGroupBox):
         self.linearized.setEnabled(implicit)
         self.coarse_level.setEnabled(implicit)
 
-    def show_limits(self, limit: float, suggested: float, dt: float, implicit: bool = False) -> None:
-        """Stable limit and suggestion (s), coloured red when dt is above the limit."""
+    def show_limits(self, limit: float, suggested: float, dt: float, implicit: bool = False,
+                    frame_dt: float = 1 / 60) -> None:
+        """Stable limit and suggestion (s), coloured red when dt is above the limit.  For
+        implicit Euler, which has no limit, the button offers frame_dt (s), one step per
+        displayed frame of a 60 Hz display: the large step it is there for."""
+        self._implicit = implicit
+        self.use.setText("Use")
+        self.use.setToolTip("Set dt to the suggested stable step (0.8 x the limit)")
         if not math.isfinite(limit):
             self.limit.setText("unconditionally stable (linear)" if implicit else "no springs: no limit")
             self.limit.setStyleSheet("")
-            self.use.setEnabled(False)
+            if implicit:
+                self.use.setText(f"Use {frame_dt * 1e3:.3g} ms")
+                self.use.setToolTip("Set dt to one step per displayed frame, the large step implicit "
+                                    "Euler is for (the run continues)")
+            self.use.setEnabled(implicit and not math.isclose(dt, frame_dt, rel_tol=1e-9))
             return
         above = dt > limit
         self.limit.setText(f"≤ {limit * 1e3:.3g} ms · use {suggested * 1e3:.3g} ms")
