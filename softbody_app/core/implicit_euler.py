@@ -79,7 +79,12 @@ _MAX_CONTACT_ROUNDS = 3
 #: gave 3.90 on the same jelly and 6.80 on the landing at n = 30.
 _LAST_REVISION_STICK_WITHIN = 0.5
 _ROUND_NEWTON_ITERATIONS = 1  # per active-set round
-_ROUND_TOLERANCE_FACTOR = 100.0  # Newton (and CG) tolerance of the active-set rounds, times the final one
+#: Newton (and CG) tolerance of the active-set rounds, times the final one.  A resting body
+#: still takes two iterations a step (the round's, whose warm start, last step's correction,
+#: lands within 1-2 tolerances with no CG iteration, and a final one); solving the first round
+#: to the full tolerance where the contact set carried over unchanged cost more: the plane
+#: preset, 20 s at 1/60 s, 2427 -> 2656 Newton and 8258 -> 12050 CG iterations
+_ROUND_TOLERANCE_FACTOR = 100.0
 #: relative CG tolerance of a round's solve, times the final one.  Measured, CG per step
 #: 1 -> 10 -> 30 -> 100: landing n = 20 42.5 -> 38.6 -> 34.3 -> 35.1, same jelly n = 20
 #: 40.6 -> 34.0 -> 30.5 -> 28.8 with Newton per step 3.48 -> 3.50 -> 3.58 -> 3.78; n = 30
