@@ -82,6 +82,8 @@ class ActiveSet:
         self.released = np.zeros(n, dtype=bool)  # freed by ``release`` this step
         self._inv_mass = 1.0 / model.mass
         self._clipped = None  # (x, distances, colliders) of clip's last point
+        self._predicted = np.zeros((n, 3))  # seed's predicted end of the step
+        self._speed2 = np.zeros(n)
 
     def any(self) -> bool:
         return bool(self.mode.any())
@@ -265,8 +267,10 @@ class ActiveSet:
         self.released[:] = False
         predicted = xhat
         if correction is not None:
-            resting = np.einsum("ij,ij->i", v0, v0) < _STICK_SPEED ** 2
-            predicted = xhat + resting[:, None] * correction
+            predicted = self._predicted
+            speed2 = np.einsum("ij,ij->i", v0, v0, out=self._speed2)
+            np.multiply(speed2[:, None] < _STICK_SPEED ** 2, correction, out=predicted)
+            predicted += xhat
         phi, which = self.distances(predicted, x0)
         hit = np.flatnonzero((phi < 0.0) & (self.mode == FREE))
         if hit.size:
