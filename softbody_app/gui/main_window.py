@@ -26,7 +26,7 @@ from .energy_plot import EnergyPlot
 from .guard import guarded
 from .material_panel import MaterialPanel
 from .scene_panel import ScenePanel
-from .session import DISPLAY_STEP, Session
+from .session import Session
 from .solver_panel import SolverPanel
 
 FRAME_MS = 16        # frame timer period: about 60 Hz
@@ -108,7 +108,7 @@ class MainWindow(QMainWindow):
         self.solver_panel.realtime_changed.connect(self._set_realtime)
         self.solver_panel.steps_changed.connect(self._set_steps_per_frame)
         self.solver_panel.use_suggested.connect(self._use_suggested)
-        self.solver_panel.use_frame_step.connect(self._use_frame_step)
+        self.solver_panel.use_display_step.connect(self._use_display_step)
         self.material_panel.edited.connect(self.apply_values)
         self.display_panel.changed.connect(self._display_changed)
         self.display_panel.reset_camera.connect(self._reset_camera)
@@ -252,8 +252,7 @@ class MainWindow(QMainWindow):
         self.material_panel.refresh(scene)
         sim = self.session.sim
         self.solver_panel.show_limits(sim.stable_dt_limit(), sim.suggested_dt(), sim.dt,
-                                      implicit=sim.integrator_name == "implicit-euler",
-                                      frame_dt=DISPLAY_STEP)
+                                      implicit=sim.integrator_name == "implicit-euler")
         self._sync_play()
         if self.session.divergence is None and self.banner.kind == "divergence":
             self.banner.clear()
@@ -381,7 +380,7 @@ class MainWindow(QMainWindow):
         self.statusBar().showMessage(message, 8000)
 
     @guarded
-    def _use_frame_step(self):
+    def _use_display_step(self):
         message = self.session.apply_display_step()
         self._sync_widgets()
         self.statusBar().showMessage(message, 8000)

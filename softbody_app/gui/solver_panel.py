@@ -10,6 +10,7 @@ from PySide6.QtWidgets import (QCheckBox, QComboBox, QFormLayout, QGroupBox, QHB
 from ..core import INTEGRATOR_NAMES
 from ..core.scene import COARSE_LEVELS, COARSE_MIN_EDGE, COARSE_STIFFNESS_RATIO
 from .fields import integer_field, number_field, set_quietly
+from .session import DISPLAY_STEP
 
 INTEGRATOR_LABELS = {"explicit-euler": "Explicit Euler", "midpoint": "Midpoint (RK2)",
                      "rk4": "Runge-Kutta 4", "implicit-euler": "Implicit Euler (backward)"}
@@ -22,7 +23,7 @@ class SolverPanel(QGroupBox):
     realtime_changed = Signal(bool)
     steps_changed = Signal(int)
     use_suggested = Signal()
-    use_frame_step = Signal()        # implicit Euler: dt of one step per 60 Hz frame
+    use_display_step = Signal()      # implicit Euler: dt = DISPLAY_STEP, a step per 60 Hz frame
 
     def __init__(self, scene, parent=None):
         super().__init__("Solver", parent)
@@ -87,7 +88,7 @@ class SolverPanel(QGroupBox):
         self.refresh(scene)
 
     def _use_clicked(self):
-        (self.use_frame_step if self._implicit else self.use_suggested).emit()
+        (self.use_display_step if self._implicit else self.use_suggested).emit()
 
     def _realtime(self, on: bool):
         self.steps.setEnabled(not on)
@@ -105,11 +106,10 @@ class SolverPanel(QGroupBox):
         self.linearized.setEnabled(implicit)
         self.coarse_level.setEnabled(implicit)
 
-    def show_limits(self, limit: float, suggested: float, dt: float, implicit: bool = False,
-                    frame_dt: float = 1 / 60) -> None:
+    def show_limits(self, limit: float, suggested: float, dt: float, implicit: bool = False) -> None:
         """Stable limit and suggestion (s), coloured red when dt is above the limit.  For
-        implicit Euler, which has no limit, the button offers frame_dt (s), one step per
-        displayed frame of a 60 Hz display: the large step it is there for."""
+        implicit Euler, which has no limit, the button offers DISPLAY_STEP, one step per
+        frame of a 60 Hz display: the large step it is there for."""
         self._implicit = implicit
         self.use.setText("Use")
         self.use.setToolTip("Set dt to the suggested stable step (0.8 x the limit)")
@@ -117,10 +117,10 @@ class SolverPanel(QGroupBox):
             self.limit.setText("unconditionally stable (linear)" if implicit else "no springs: no limit")
             self.limit.setStyleSheet("")
             if implicit:
-                self.use.setText(f"Use {frame_dt * 1e3:.3g} ms")
+                self.use.setText(f"Use {DISPLAY_STEP * 1e3:.3g} ms")
                 self.use.setToolTip("Set dt to one step per displayed frame, the large step implicit "
                                     "Euler is for (the run continues)")
-            self.use.setEnabled(implicit and not math.isclose(dt, frame_dt, rel_tol=1e-9))
+            self.use.setEnabled(implicit and not math.isclose(dt, DISPLAY_STEP, rel_tol=1e-9))
             return
         above = dt > limit
         self.limit.setText(f"≤ {limit * 1e3:.3g} ms · use {suggested * 1e3:.3g} ms")
