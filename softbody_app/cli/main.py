@@ -11,6 +11,7 @@ SUBCOMMANDS = {
     "render": "render_command",
     "gui": "gui_command",
     "bench": "bench_command",
+    "sweep": "sweep_command",
 }
 
 
@@ -38,6 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # the exact command, for sweep.toml
     try:
         return int(args.run(args) or 0)
     except KeyboardInterrupt:

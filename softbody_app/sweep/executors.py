@@ -1,0 +1,158 @@
+"""Where the points run: local worker processes (standard library) or a Dask cluster.
+
+Each executor takes ``(index, scene)`` tasks and yields the points' records as they finish,
+in any order (the table is sorted by grid index afterwards).  Workers are warm: one process
+per core lives for the whole sweep, pays the imports and the compiled kernels' load once
+(``point.warm_up``) and runs point after point.
+"""
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import signal
+import uuid
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+
+from .columns import RECORD_COLUMNS
+from .point import run_point, warm_up
+
+EXECUTOR_NAMES = ("processes", "dask")
+#: one point per core: the numerical libraries' own thread pools would only compete with it
+#: (Dask's nanny sets the same for its workers)
+SINGLE_THREADED = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+class SweepAborted(RuntimeError):
+    """The executor itself failed (a worker process died); finished points are kept."""
+
+
+def default_workers() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def _error_record(index: int, message: str) -> dict:
+    record = dict.fromkeys(RECORD_COLUMNS)
+    record.update(index=index, status="error", error=message)
+    return record
+
+
+@contextlib.contextmanager
+def _environment(values: dict):
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+
+def _init_worker(integrators):
+    # Ctrl-C goes to the whole process group: the parent stops the sweep and ends the workers
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for name in integrators:
+        warm_up(name)
+
+
+def run_processes(tasks, workers: int | None = None):
+    """Yield records from ``workers`` spawned processes (default: every usable core)."""
+    tasks = list(tasks)
+    if not tasks:
+        return
+    workers = max(1, min(workers or default_workers(), len(tasks)))
+    integrators = sorted({scene.solver.integrator for _i, scene in tasks})
+    # spawn, not fork: the caller may hold threads (a GUI, a Dask client), which fork copies badly
+    context = multiprocessing.get_context("spawn")
+    with _environment(SINGLE_THREADED):
+        pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
+                                   initargs=(integrators,))
+        # at most two points per worker queued, so a Ctrl-C leaves little to cancel
+        pending = {}
+        queue = iter(tasks)
+
+        def top_up():
+            for task in queue:
+                pending[pool.submit(run_point, task)] = task[0]
+                if len(pending) >= 2 * workers:
+                    break
+        try:
+            top_up()
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    index = pending.pop(future)
+                    try:
+                        yield future.result()
+                    except BrokenProcessPool as exc:
+                        raise SweepAborted(f"a worker process died while running point {index} "
+                                           f"({exc})") from None
+                top_up()
+        finally:
+            _stop(pool)
+
+
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """End the workers now, running points and all (a sweep that stops keeps only finished points)."""
+    processes = list(getattr(pool, "_processes", {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    terminate = getattr(pool, "terminate_workers", None)  # Python 3.14+
+    if terminate is not None:
+        terminate()
+        return
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    for process in processes:
+        process.join(5)
+
+
+def dask_available() -> bool:
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def run_dask(tasks, scheduler: str | None = None, workers: int | None = None):
+    """Yield records from a Dask cluster at ``scheduler`` (or a LocalCluster of ``workers`` processes)."""
+    from distributed import Client, LocalCluster, as_completed
+
+    tasks = list(tasks)
+    if not tasks:
+        return
+    cluster = None
+    if scheduler:
+        client = Client(scheduler, timeout="30s")
+    else:
+        workers = max(1, min(workers or default_workers(), len(tasks)))
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+        client = Client(cluster)
+    futures = {}
+    token = uuid.uuid4().hex[:8]  # two sweeps may share one scheduler
+    try:
+        # pure=False: every point runs even if two scenes are equal; the key names the point
+        for task in tasks:
+            future = client.submit(run_point, task, pure=False, key=f"softbody-sweep-{token}-{task[0]}")
+            futures[future] = task[0]
+        for future in as_completed(futures):
+            index = futures[future]
+            try:
+                yield future.result()
+            except Exception as exc:  # noqa: BLE001 - a worker that died on this point (KilledWorker)
+                yield _error_record(index, f"{type(exc).__name__}: {' '.join(str(exc).split())}")
+    finally:
+        with contextlib.suppress(Exception):
+            client.cancel(list(futures))
+        client.close()
+        if cluster is not None:
+            cluster.close()

@@ -1,0 +1,98 @@
+"""Run a sweep into a folder: the manifest first, each point's record as it finishes, then the tables and plots."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import executors, plots, table
+from .columns import DEFAULT_METRIC
+from .grid import build_points
+from .manifest import write_manifest
+
+
+
+@dataclass
+class Sweep:
+    """What to run: a base scene and the varied parameters (their product is the grid)."""
+    scene: object
+    parameters: list
+    command: str = "softbody sweep"
+    argv: list = field(default_factory=list)
+
+
+def run_tasks(tasks, executor: str, workers=None, scheduler=None):
+    if executor == "processes":
+        return executors.run_processes(tasks, workers)
+    if executor == "dask":
+        return executors.run_dask(tasks, scheduler, workers)
+    raise ValueError(f"executor: must be one of {', '.join(executors.EXECUTOR_NAMES)} (got {executor!r})")
+
+
+def run_sweep(sweep: Sweep, out_dir, *, executor="processes", workers=None, scheduler=None,
+              metric=DEFAULT_METRIC, resume=False, progress=None) -> dict:
+    """Run every point not yet in ``out_dir``'s journal; write runs.csv (and .parquet) and the plot.
+
+    ``progress``: a ``SweepProgress`` factory ``(total, already) -> progress``, or None for none.
+    A KeyboardInterrupt stops the workers and propagates after the tables of the finished
+    points are written; ``resume=True`` then runs only the missing points.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    points = build_points(sweep.scene, sweep.parameters)
+    if not resume:
+        options = {"executor": executor, "metric": metric}
+        if workers:
+            options["workers"] = workers
+        if scheduler:
+            options["scheduler"] = scheduler
+        (out_dir / table.JOURNAL).write_text("", encoding="utf-8")
+        write_manifest(out_dir, command=sweep.command, argv=sweep.argv, scene=sweep.scene,
+                       parameters=sweep.parameters, options=options)
+    records = {i: r for i, r in table.read_journal(out_dir).items() if i < len(points)}
+    todo = [(p.index, p.scene) for p in points if p.index not in records]
+    bar = progress(len(points), len(records)) if progress else None
+    if bar:
+        bar.show(force=True)
+    names = [p.name for p in sweep.parameters]
+    start = time.perf_counter()
+    ran = 0
+    results = run_tasks(todo, executor, workers, scheduler)
+    try:
+        for record in results:
+            point = points[record["index"]]
+            record = {"index": point.index, **point.values, **record}
+            table.append_record(out_dir, record)
+            records[point.index] = record
+            ran += 1
+            if bar:
+                bar.record(record)
+    finally:
+        results.close()  # ends the workers now, also when a Ctrl-C arrived outside the executor
+        if bar:
+            bar.close()
+        files = write_outputs(out_dir, sweep.parameters, records, metric)
+    rows = table.sorted_rows(records, names)
+    return {"points": len(points), "ran": ran, "rows": rows, "files": files,
+            "diverged": sum(r["status"] == "diverged" for r in rows),
+            "failed": sum(r["status"] == "error" for r in rows),
+            "wall_seconds": time.perf_counter() - start}
+
+
+def write_outputs(out_dir, parameters, records, metric) -> list:
+    """runs.csv, runs.parquet (with pyarrow) and heatmap.png (two keys) or lines.png (one)."""
+    out_dir = Path(out_dir)
+    names = [p.name for p in parameters]
+    cols = table.columns(names)
+    rows = table.sorted_rows(records, names)
+    files = [out_dir / "runs.csv"]
+    table.write_csv(files[0], rows, cols)
+    if table.write_parquet(out_dir / "runs.parquet", rows, cols):
+        files.append(out_dir / "runs.parquet")
+    if rows and len(parameters) == 2:
+        files.append(out_dir / "heatmap.png")
+        plots.heat_map(rows, parameters, metric, files[-1])
+    elif rows and len(parameters) == 1:
+        files.append(out_dir / "lines.png")
+        plots.line_plot(rows, parameters[0], metric, files[-1])
+    return files
