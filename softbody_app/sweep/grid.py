@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.errors import SceneError
-from ..core.scene import TERRAIN_NAMES, Collider, Scene, scene_from_dict, scene_to_dict
-from ..core.scene import SPRING_TYPE_NAMES
+from ..core.scene import (SPRING_TYPE_NAMES, TERRAIN_NAMES, Collider, Scene, scene_from_dict,
+                          scene_to_dict)
 
 #: a generated grid value keeps this many significant digits, so 0:1:11 gives 0.3, not 0.30000000000000004
 SIGNIFICANT_DIGITS = 12

@@ -61,8 +61,9 @@ def heat_map(rows, parameters, metric, path, title="") -> None:
     ax_s.set_title("stable / diverged")
     ax_s.legend(handles=[Patch(color=c, label=s) for s, c in zip(STATUS_CODES, STATUS_COLOURS)],
                 loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
+    norm = _norm(metric_grid)
     image = ax_m.imshow(np.ma.masked_invalid(metric_grid), origin="lower", cmap="viridis",
-                        norm=_norm(metric_grid), aspect="auto", interpolation="nearest")
+                        norm=norm, aspect="auto", interpolation="nearest")
     fig.colorbar(image, ax=ax_m, label=metric)
     ax_m.set_title(f"{metric} (diverged runs: up to the divergence; grey: no value)")
     ax_m.set_facecolor("#bdbdbd")
@@ -79,8 +80,9 @@ def heat_map(rows, parameters, metric, path, title="") -> None:
             if row.get("status") == "diverged" and row.get("diverged_at") is not None:
                 ax_s.text(j, i, f"{row['diverged_at']:.2g} s", ha="center", va="center", fontsize=7)
             if math.isfinite(metric_grid[i, j]):
+                bright = float(norm(metric_grid[i, j])) > 0.6  # viridis is yellow at the top
                 ax_m.text(j, i, f"{metric_grid[i, j]:.2g}", ha="center", va="center", fontsize=7,
-                          color="white")
+                          color="black" if bright else "white")
     fig.suptitle(title or f"softbody sweep: {p_row.name} x {p_col.name}", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
