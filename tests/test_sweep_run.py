@@ -12,6 +12,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -21,7 +22,7 @@ import pytest
 from softbody_app.cli.main import main
 from softbody_app.core import Simulation, SimulationDiverged, load_preset
 from softbody_app.sweep.columns import TIMING_COLUMNS
-from softbody_app.sweep.executors import dask_available
+from softbody_app.sweep.executors import dask_available, start_method
 from softbody_app.sweep.grid import build_points, parse_vary
 from softbody_app.sweep.point import run_point
 from softbody_app.sweep.runner import Sweep, run_sweep
@@ -48,12 +49,21 @@ def physics(rows):
 def tables(tmp_path_factory):
     out = {}
     for name, executor, workers in (("processes-1", "processes", 1), ("processes-2", "processes", 2),
-                                    ("dask", "dask", 2)):
+                                    ("spawned-2", "processes", 2), ("dask", "dask", 2)):
         if executor == "dask" and not dask_available():
             continue
         folder = tmp_path_factory.mktemp(name)
-        result = run_sweep(_sweep(), folder, executor=executor, workers=workers)
-        out[name] = (folder, result)
+        # another thread alive (as in a GUI) makes the workers spawned, not forked
+        release = threading.Event()
+        other = threading.Thread(target=release.wait, daemon=True)
+        if name == "spawned-2":
+            other.start()
+        try:
+            out[name] = (folder, run_sweep(_sweep(), folder, executor=executor, workers=workers),
+                         start_method())
+        finally:
+            release.set()
+            other.join() if other.is_alive() else None
     return out
 
 
@@ -61,7 +71,8 @@ def test_the_table_is_the_same_bit_for_bit_from_every_executor(tables):
     assert dask_available(), "the tests need Dask distributed (pip install '.[test]')"
     reference = physics(tables["processes-1"][1]["rows"])
     assert [r["index"] for r in reference] == list(range(4))
-    for name, (folder, result) in tables.items():
+    assert tables["spawned-2"][2] == "spawn"
+    for name, (folder, result, _method) in tables.items():
         assert physics(result["rows"]) == reference, name
         with open(folder / "runs.csv", newline="") as f:
             csv_rows = list(csv.DictReader(f))
@@ -130,7 +141,7 @@ def _status_pixels(png):
 
 
 def test_outputs_heat_map_parquet_and_manifest(tables):
-    folder, result = tables["processes-2"]
+    folder, result, _method = tables["processes-2"]
     assert [p.name for p in result["files"]] == ["runs.csv", "runs.parquet", "heatmap.png"]
     png = folder / "heatmap.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -180,3 +191,12 @@ def test_resume_after_sigint_runs_only_the_missing_points(tmp_path, capsys):
     assert all(r["status"] == "ok" for r in rows)
     assert (out / "lines.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # one varied key: a line plot
     assert [float(r["spring-k"]) for r in rows] == list(parse_vary("spring-k=1500:3000:8").values)
+
+
+def test_bench_sweep_section_times_both_ways_and_gets_the_same_table():
+    from softbody_app.bench.sweep_bench import format_sweep_bench, run_sweep_bench
+
+    result = run_sweep_bench(n=3, duration=0.05, workers=2)
+    assert result["points"] == 36 and result["stable_points"] == 36 and result["same_table"]
+    assert result["serial_seconds"] > 0 and result["ratio"] == result["parallel_seconds"] / result["serial_seconds"]
+    assert f"Ratio {result['ratio']:.2f} (target <= 0.6" in format_sweep_bench(result)

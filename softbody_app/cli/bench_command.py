@@ -7,7 +7,7 @@ from pathlib import Path
 
 from .failure import fail
 
-SECTION_NAMES = ("work-precision", "stability", "scaling", "perf")
+SECTION_NAMES = ("work-precision", "stability", "scaling", "perf", "sweep")
 
 
 def add_parser(subparsers):
@@ -15,8 +15,9 @@ def add_parser(subparsers):
         "bench", help="measure error against cost, stability limits, scaling and per-step cost",
         description="Work-precision diagrams against scipy.integrate.solve_ivp, stable dt by "
                     "bisection against the predicted limit, ms per step against body size, and the "
-                    "per-step cost of every integrator on the default scene (perf). "
-                    "Writes report.md, perf.md, PNG plots and CSVs into --out.")
+                    "per-step cost of every integrator on the default scene (perf), and a "
+                    "36-point sweep on every core against one after another (sweep). "
+                    "Writes report.md, perf.md, sweep.md, PNG plots and CSVs into --out.")
     parser.add_argument("--quick", action="store_true",
                         help="fewer points, smaller bodies, shorter runs (about 5 minutes)")
     parser.add_argument("--only", metavar="SECTIONS",
@@ -51,7 +52,7 @@ def run(args) -> int:
     from ..bench.config import FULL, QUICK
     from ..bench.runner import run_bench
 
-    bench_sections = [s for s in sections if s != "perf"]
+    bench_sections = [s for s in sections if s not in ("perf", "sweep")]
     if bench_sections:
         config = (QUICK if args.quick else FULL).only(bench_sections)
         command = "softbody bench " + " ".join(shlex.quote(a) for a in _argv_of(args))
@@ -70,6 +71,17 @@ def run(args) -> int:
         (out / "perf.md").write_text(text)
         print(text)
         print(f"wrote {out / 'perf.md'}")
+    if "sweep" in sections:
+        from ..bench.sweep_bench import format_sweep_bench, run_sweep_bench
+
+        out.mkdir(parents=True, exist_ok=True)
+        if not args.no_progress:
+            print("softbody bench: a 36-point sweep on every core against one after another (sweep) ...",
+                  file=sys.stderr)
+        text = format_sweep_bench(run_sweep_bench(quick=args.quick))
+        (out / "sweep.md").write_text(text)
+        print(text)
+        print(f"wrote {out / 'sweep.md'}")
     return 0
 
 

@@ -3,7 +3,9 @@
 Each executor takes ``(index, scene)`` tasks and yields the points' records as they finish,
 in any order (the table is sorted by grid index afterwards).  Workers are warm: one process
 per core lives for the whole sweep, pays the imports and the compiled kernels' load once
-(``point.warm_up``) and runs point after point.
+(``point.warm_up``) and runs point after point.  Where the caller has no other thread, the
+workers are forked from it after it warmed up, so they start with everything loaded; otherwise
+(a GUI, a Dask client in the same process) they are spawned and warm up themselves.
 """
 from __future__ import annotations
 
@@ -11,6 +13,7 @@ import contextlib
 import multiprocessing
 import os
 import signal
+import threading
 import uuid
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -69,8 +72,11 @@ def run_processes(tasks, workers: int | None = None):
         return
     workers = max(1, min(workers or default_workers(), len(tasks)))
     integrators = sorted({scene.solver.integrator for _i, scene in tasks})
-    # spawn, not fork: the caller may hold threads (a GUI, a Dask client), which fork copies badly
-    context = multiprocessing.get_context("spawn")
+    method = start_method()
+    if method == "fork":  # warm once here: every forked worker inherits the loaded kernels
+        for name in integrators:
+            warm_up(name)
+    context = multiprocessing.get_context(method)
     with _environment(SINGLE_THREADED):
         pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
                                    initargs=(integrators,))
@@ -97,6 +103,18 @@ def run_processes(tasks, workers: int | None = None):
                 top_up()
         finally:
             _stop(pool)
+
+
+def start_method() -> str:
+    """fork where it is safe (no other Python thread to copy half-way), else spawn.
+
+    Forked workers start at once with the parent's imports and compiled kernels (spawned ones
+    took 1.5-4 s each to import and load them on this shared host); a thread, such as a GUI's
+    or a Dask client's, may hold a lock that a forked child would never see released.
+    """
+    if "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1:
+        return "fork"
+    return "spawn"
 
 
 def _stop(pool: ProcessPoolExecutor) -> None:
