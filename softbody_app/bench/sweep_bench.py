@@ -71,6 +71,10 @@ def run_sweep_bench(quick: bool = False, workers: int | None = None, n: int = 10
         "stable_points": sum(r["status"] == "ok" for r in serial), "same_table": same,
         # CPU seconds per wall second: how many cores each run really got on a shared host
         "serial_cores": serial_cpu / serial_seconds, "parallel_cores": parallel_cpu / parallel_seconds,
+        "serial_cpu": serial_cpu, "parallel_cpu": parallel_cpu,
+        # an estimate, not a measurement: the sweep's CPU time spread over its workers against
+        # the serial run's CPU time, as if each run had had its cores to itself
+        "cpu_ratio": parallel_cpu / workers / serial_cpu,
         "load_before": load_before, "load_after": load_average(),
     }
 
@@ -96,6 +100,10 @@ def format_sweep_bench(r: dict) -> str:
         f"workers included): one after another {r['serial_cores']:.2f}, the sweep {r['parallel_cores']:.2f} "
         f"of {r['cores']}. On a shared host the scheduler's autogroups give this session about its fair "
         f"share of the machine however many processes it runs, so with busy neighbours the sweep gets "
-        f"less than its {r['workers']} cores and the ratio is pessimistic.",
+        f"less than its {r['workers']} cores and the ratio is pessimistic. CPU time: the sweep "
+        f"{r['parallel_cpu']:.1f} s (its workers, their start-up and the outputs included), one after "
+        f"another {r['serial_cpu']:.1f} s; spread over {r['workers']} workers that is "
+        f"{r['cpu_ratio']:.2f} of the serial run (an estimate of the ratio on an otherwise idle "
+        f"machine, not a measurement).",
         "",
     ])

@@ -132,7 +132,7 @@ def run(args) -> int:
                      f"{shlex.quote(str(out))}", 1)
     except OSError as exc:
         if executor == "dask" and scheduler:
-            return _fail(f"--scheduler: cannot reach {scheduler!r} ({exc})", 1)
+            return _fail(f"--scheduler: cannot reach {scheduler!r} ({exc})", 2)
         raise
     names = ", ".join(f.name for f in result["files"])
     print(f"softbody sweep: {result['points']} points ({result['ran']} run now, "
