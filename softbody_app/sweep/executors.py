@@ -10,6 +10,7 @@ workers are forked from it after it warmed up, so they start with everything loa
 from __future__ import annotations
 
 import contextlib
+import logging
 import multiprocessing
 import os
 import signal
@@ -132,6 +133,20 @@ def _stop(pool: ProcessPoolExecutor) -> None:
         process.join(5)
 
 
+@contextlib.contextmanager
+def _sigint_ignored():
+    """Ignore Ctrl-C while worker processes start: a process started from an ignoring one keeps
+    ignoring it (Python installs its KeyboardInterrupt handler only over the default)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def dask_available() -> bool:
     try:
         import distributed  # noqa: F401
@@ -152,8 +167,10 @@ def run_dask(tasks, scheduler: str | None = None, workers: int | None = None):
         client = Client(scheduler, timeout="30s")
     else:
         workers = max(1, min(workers or default_workers(), len(tasks)))
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+        with _sigint_ignored():  # inherited by the workers: Ctrl-C stops the sweep, not them
+            # silence_logs: a stopped sweep's cancelled points are not warnings
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=logging.ERROR)
         client = Client(cluster)
     futures = {}
     token = uuid.uuid4().hex[:8]  # two sweeps may share one scheduler
