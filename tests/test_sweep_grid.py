@@ -109,3 +109,7 @@ def test_cli_bad_key_or_value_exits_2_with_one_line_and_writes_nothing(tmp_path,
     assert "is not empty" in capsys.readouterr().err
     assert main(["sweep", "--resume", str(tmp_path / "y")]) == 2
     assert "holds no sweep.toml" in capsys.readouterr().err
+    assert main(["sweep", "--resume", str(tmp_path / "full"), "--n", "4"]) == 2
+    assert "--resume: takes the scene and grid from its sweep.toml, not --n" in capsys.readouterr().err
+    assert main(["sweep", "--vary", "dt=0.001", "--out", str(tmp_path / "z"), "--workers", "0"]) == 2
+    assert "--workers: must be an integer >= 1 (got 0)" in capsys.readouterr().err

@@ -111,6 +111,8 @@ def line_plot(rows, parameter, metric, path, title="") -> None:
     finite = y[np.isfinite(y)]
     if finite.size and finite.min() > 0 and finite.max() / finite.min() > 100:
         ax.set_yscale("log")
+    else:  # values equal to 1e-16 would otherwise read as an offset and tiny differences
+        ax.ticklabel_format(axis="y", useOffset=False)
     if not numeric:
         ax.set_xticks(xs, [_label(v) for v in values], rotation=30, ha="right")
     ax.set_xlabel(parameter.name)
