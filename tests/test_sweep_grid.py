@@ -113,3 +113,17 @@ def test_cli_bad_key_or_value_exits_2_with_one_line_and_writes_nothing(tmp_path,
     assert "--resume: takes the scene and grid from its sweep.toml, not --n" in capsys.readouterr().err
     assert main(["sweep", "--vary", "dt=0.001", "--out", str(tmp_path / "z"), "--workers", "0"]) == 2
     assert "--workers: must be an integer >= 1 (got 0)" in capsys.readouterr().err
+
+
+def test_the_core_stays_free_of_the_sweep_and_its_executors():
+    from test_core_imports import loaded_modules
+
+    modules = loaded_modules(
+        "from softbody_app.core import Simulation, load_preset\n"
+        "Simulation.from_scene(load_preset('plane').with_values({'body.n': 3})).step(2)\n")
+    assert not [m for m in modules if m.startswith("softbody_app.sweep") or m.split(".")[0] in
+                ("dask", "distributed", "pyarrow")]
+    # and the command line's parser pays for neither Dask nor pyarrow
+    modules = loaded_modules("from softbody_app.cli.main import build_parser\nbuild_parser()\n")
+    assert "softbody_app.cli.sweep_command" in modules
+    assert not [m for m in modules if m.split(".")[0] in ("dask", "distributed", "pyarrow")]
