@@ -67,7 +67,11 @@ def _init_worker(integrators):
 
 
 def run_processes(tasks, workers: int | None = None):
-    """Yield records from ``workers`` spawned processes (default: every usable core)."""
+    """Yield records from ``workers`` worker processes (default: every usable core).
+
+    The single-thread environment is set for the generator's life, since spawned workers
+    may start at any submit; forked ones (all started at the first) inherit the parent's pools.
+    """
     tasks = list(tasks)
     if not tasks:
         return
