@@ -56,7 +56,8 @@ def _measure(scene, record: dict) -> None:
     steps = int(round(scene.solver.duration / scene.solver.dt))
     diverged = None
     try:
-        # every step, so the maxima are over the whole run (about 15 % of an explicit step)
+        # every step, so the maxima are over the whole run: it costs about a third of an explicit
+        # Euler step on the default cube (0.14-0.19 ms energy, 0.04-0.07 penetration, 0.51-0.60 step)
         for _state in sim.steps_in_chunks(steps, 1):
             e_max = max(e_max, sim.energies()["total"])
             deepest = max(deepest, sim.max_penetration())
