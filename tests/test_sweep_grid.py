@@ -127,3 +127,34 @@ def test_the_core_stays_free_of_the_sweep_and_its_executors():
     modules = loaded_modules("from softbody_app.cli.main import build_parser\nbuild_parser()\n")
     assert "softbody_app.cli.sweep_command" in modules
     assert not [m for m in modules if m.split(".")[0] in ("dask", "distributed", "pyarrow")]
+
+
+def test_without_pyarrow_the_table_is_csv_alone(tmp_path, monkeypatch):
+    import sys
+
+    from softbody_app.sweep.runner import write_outputs
+
+    monkeypatch.setitem(sys.modules, "pyarrow", None)  # import pyarrow now raises ImportError
+    params = [parse_vary("dt=0.001,0.002"), parse_vary("friction=0,1"), parse_vary("n=3,4")]
+    records = {0: {"index": 0, "dt": 0.001, "friction": 0.0, "n": 3, "status": "ok", "steps": 10}}
+    files = write_outputs(tmp_path, params, records, "steps")
+    assert [f.name for f in files] == ["runs.csv"] and not (tmp_path / "runs.parquet").exists()
+    header, row = (tmp_path / "runs.csv").read_text().splitlines()
+    assert header.startswith("index,dt,friction,n,status,") and row.startswith("0,0.001,0.0,3,ok,")
+
+
+def test_progress_counts_points_failures_and_time_left():
+    import io
+
+    from softbody_app.sweep.progress import SweepProgress
+
+    now = [100.0]
+    stream = io.StringIO()
+    bar = SweepProgress(10, already=4, stream=stream, clock=lambda: now[0])  # 4 done before a resume
+    now[0] = 130.0
+    bar.record({"status": "diverged"})   # 1 point run in 30 s, 5 left
+    now[0] = 160.0
+    bar.record({"status": "error"})      # 2 in 60 s, 4 left
+    lines = stream.getvalue().splitlines()
+    assert lines[0].endswith("] 5/10 points, 1 diverged, 0 failed, 30 s elapsed, about 2.5 min left")
+    assert lines[1].endswith("] 6/10 points, 1 diverged, 1 failed, 60 s elapsed, about 2.0 min left")

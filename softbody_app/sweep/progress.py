@@ -9,7 +9,8 @@ class SweepProgress:
     #: without a terminal, a line at most this often (s), so a log of a long sweep stays short
     LOG_EVERY = 10.0
 
-    def __init__(self, total: int, already: int = 0, stream=None, enabled: bool = True, width: int = 24):
+    def __init__(self, total: int, already: int = 0, stream=None, enabled: bool = True, width: int = 24,
+                 clock=time.perf_counter):
         self.total = total
         self.done = already
         self.already = already  #: finished before this run (--resume): not in the rate
@@ -18,14 +19,15 @@ class SweepProgress:
         self.stream = stream or sys.stderr
         self.enabled = enabled
         self.width = width
-        self.start = time.perf_counter()
+        self.clock = clock
+        self.start = clock()
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self._last_log = -float("inf")
 
     def line(self) -> str:
         frac = self.done / self.total if self.total else 1.0
         filled = int(round(frac * self.width))
-        elapsed = time.perf_counter() - self.start
+        elapsed = self.clock() - self.start
         ran = self.done - self.already
         if self.done >= self.total:
             left = "done"
@@ -45,7 +47,7 @@ class SweepProgress:
     def show(self, force: bool = False) -> None:
         if not self.enabled:
             return
-        now = time.perf_counter()
+        now = self.clock()
         if self.tty:
             self.stream.write("\r" + self.line().ljust(110))
         elif force or self.done >= self.total or now - self._last_log >= self.LOG_EVERY:
