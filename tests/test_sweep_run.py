@@ -175,6 +175,8 @@ def test_resume_after_sigint_runs_only_the_missing_points(tmp_path, capsys):
     before = read_journal(out)
     assert 2 <= len(before) < 8, "the sweep finished before the interrupt: make its points longer"
     assert (out / "runs.csv").exists()  # the finished points are already a table
+    with open(journal, "a") as f:
+        f.write('{"index": 7, "spring-k": 30')  # as if killed while writing a record
     capsys.readouterr()
     assert main(["sweep", "--resume", str(out), "--no-progress"]) == 0
     stdout = capsys.readouterr().out

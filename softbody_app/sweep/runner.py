@@ -49,7 +49,7 @@ def run_sweep(sweep: Sweep, out_dir, *, executor="processes", workers=None, sche
         (out_dir / table.JOURNAL).write_text("", encoding="utf-8")
         write_manifest(out_dir, command=sweep.command, argv=sweep.argv, scene=sweep.scene,
                        parameters=sweep.parameters, options=options)
-    records = {i: r for i, r in table.read_journal(out_dir).items() if i < len(points)}
+    records = {i: r for i, r in table.read_journal(out_dir, repair=True).items() if i < len(points)}
     todo = [(p.index, p.scene) for p in points if p.index not in records]
     bar = progress(len(points), len(records)) if progress else None
     if bar:

@@ -31,18 +31,27 @@ def append_record(out_dir, record: dict) -> None:
         os.fsync(f.fileno())
 
 
-def read_journal(out_dir) -> dict:
-    """Grid index -> record of every finished point (a torn last line, from a kill, is ignored)."""
+def read_journal(out_dir, repair: bool = False) -> dict:
+    """Grid index -> record of every finished point.
+
+    A torn line (the sweep killed while writing it) is skipped; ``repair=True`` also drops it
+    from the file, so that the next record does not continue it.
+    """
     path = Path(out_dir) / JOURNAL
     records = {}
     if not path.exists():
         return records
+    good = []
     for line in path.read_text(encoding="utf-8").splitlines():
         try:
             record = json.loads(line)
-        except json.JSONDecodeError:
+            index = int(record["index"])
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
             continue
-        records[int(record["index"])] = record
+        records[index] = record
+        good.append(line)
+    if repair:
+        path.write_text("".join(line + "\n" for line in good), encoding="utf-8")
     return records
 
 
