@@ -16,6 +16,7 @@ import os
 import signal
 import threading
 import uuid
+import warnings
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
@@ -95,7 +96,13 @@ def run_processes(tasks, workers: int | None = None):
                 if len(pending) >= 2 * workers:
                     break
         try:
-            top_up()
+            with warnings.catch_warnings():
+                # Python 3.12+ warns of a fork from any process with OS threads, and the BLAS
+                # pool's idle threads count; Python threads that could hold a lock do not exist
+                # here (start_method), and OpenBLAS rebuilds its pool in a forked child
+                warnings.filterwarnings("ignore", r".*fork\(\) may lead to deadlocks",
+                                        DeprecationWarning)
+                top_up()  # with fork, every worker starts here, at the first submit
             while pending:
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for future in done:
