@@ -11,22 +11,33 @@ import numpy as np
 
 from .contact import resolve_contacts
 from .model import State
+from .pins import Pins
 from .spring_forces import internal_forces
 
 
 class Accelerations:
-    """a(x, v) = f(x, v) / m + g in m/s^2, with the force buffer allocated once."""
+    """a(x, v) = f(x, v) / m + g in m/s^2, with the force buffer allocated once.
+
+    f includes the grab spring's force (``grab``, a ``GrabSpring`` or None); a pinned
+    particle's acceleration is zero (``pins``), so it stays put in every stage.
+    """
 
     def __init__(self, model):
         self.model = model
         self.inv_mass = (1.0 / model.mass)[:, None]
         self.force = np.zeros((model.num_particles, 3))
         self.evaluations = 0
+        self.pins = Pins(model.num_particles)
+        self.grab = None
 
     def __call__(self, x, v):
         internal_forces(self.model, x, v, out=self.force)
+        if self.grab is not None:
+            self.grab.add_force(x, v, self.force)
         self.evaluations += 1
-        return self.force * self.inv_mass + self.model.gravity
+        a = self.force * self.inv_mass + self.model.gravity
+        self.pins.zero_rows(a)
+        return a
 
 
 class _ExplicitMethod:
@@ -39,8 +50,26 @@ class _ExplicitMethod:
         self.model = model
         self.accel = Accelerations(model)
 
+    # the user's hand: set by ``Simulation`` (grab, pin), read by the force evaluations
+    @property
+    def pins(self) -> Pins:
+        return self.accel.pins
+
+    @pins.setter
+    def pins(self, pins: Pins) -> None:
+        self.accel.pins = pins
+
+    @property
+    def grab(self):
+        return self.accel.grab
+
+    @grab.setter
+    def grab(self, grab) -> None:
+        self.accel.grab = grab
+
     def _finish(self, state: State, x, v, dt: float) -> State:
         resolve_contacts(self.model, state.x, x, v, dt)
+        self.accel.pins.hold(x, v, state.x)  # contact must not move a pinned particle either
         return State(x, v, state.t + dt)
 
 

@@ -77,6 +77,7 @@ class ActiveSet:
         self.anchor = np.zeros((n, 3))
         self.friction = np.zeros((n, 3))  # h mu J_n t: gradient of the kinetic friction term
         self.collider = np.full(n, -1, dtype=np.int64)
+        self.fixed = np.zeros(n, dtype=bool)  # pinned particles (``pins``): never contacts
         self.last_dt = None
         self.releases = 0  # release events this step
         self.released = np.zeros(n, dtype=bool)  # freed by ``release`` this step
@@ -272,7 +273,8 @@ class ActiveSet:
             np.multiply(speed2[:, None] < _STICK_SPEED ** 2, correction, out=predicted)
             predicted += xhat
         phi, which = self.distances(predicted, x0)
-        hit = np.flatnonzero((phi < 0.0) & (self.mode == FREE))
+        self._free(np.flatnonzero(self.fixed & (self.mode != FREE)))  # pinned since last step
+        hit = np.flatnonzero((phi < 0.0) & (self.mode == FREE) & ~self.fixed)
         if hit.size:
             self._add(hit, which[hit], x0, v0, h)
 
@@ -349,7 +351,7 @@ class ActiveSet:
         phi, which = self.distances(x, x0)
         # ``press`` at the accepted trial point reads these instead of measuring again
         self._clipped = (x, phi, which)
-        inside = (phi < 0.0) & (self.mode == FREE)
+        inside = (phi < 0.0) & (self.mode == FREE) & ~self.fixed
         if not inside.any():
             return
         phi[inside] = 0.0  # now on the surface
@@ -368,7 +370,7 @@ class ActiveSet:
             phi, which = self._clipped[1], self._clipped[2]
         else:
             phi, which = self.distances(x, x0)
-        on = np.flatnonzero((self.mode == FREE) & (phi <= _SURFACE))
+        on = np.flatnonzero((self.mode == FREE) & (phi <= _SURFACE) & ~self.fixed)
         if not on.size:
             return False
         pressed = np.zeros(on.size, dtype=bool)

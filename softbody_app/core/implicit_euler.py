@@ -51,10 +51,11 @@ from __future__ import annotations
 import numpy as np
 
 from .coarse_level import CoarseLevel
-from .implicit_contacts import ActiveSet
+from .implicit_contacts import STICK, ActiveSet
 from .implicit_terms import potential, potential_and_gradient, spring_directions, spring_hessian_blocks
 from .model import State
 from .pcg import NO_COARSE_LEVEL, FilteredPCG, dot
+from .pins import Pins
 from .scene import COARSE_LEVELS, COARSE_MIN_PARTICLES, COARSE_STIFFNESS_RATIO
 from .sparsity import hessian_matrix
 
@@ -154,6 +155,13 @@ class ImplicitEuler:
         self._friction_delta = np.zeros((n, 3))
         self.contacts = ActiveSet(model)
         self._pcg = FilteredPCG(model)
+        # the user's hand (``Simulation.grab``/``pin``): the grab spring is a term of E, pins
+        # are filtered degrees of freedom like sticking contacts
+        self.grab = None
+        self._pins = None
+        self.pins = Pins(n)
+        self._hessian_mass = np.zeros(n)  # H's isotropic diagonal: m, plus h^2 k + h c where grabbed
+        self._constrained = np.zeros(n, dtype=np.int8)  # the PCG filter: contacts and pins
         stiffness = np.bincount(model.spring_ends.ravel(), np.repeat(model.spring_stiffness, 2),
                                 minlength=n)
         self._stiffness_per_mass = float(np.max(stiffness / model.mass, initial=0.0))  # 1/s^2
@@ -168,6 +176,31 @@ class ImplicitEuler:
                          "coarse_level_steps": 0}
         self.last_step = {}
 
+    @property
+    def pins(self) -> Pins:
+        return self._pins
+
+    @pins.setter
+    def pins(self, pins: Pins) -> None:
+        self._pins = pins
+        self.contacts.fixed = pins.mask  # shared: pin/unpin update it in place
+
+    def _filter_mode(self):
+        """The PCG filter's modes: the contacts', with every pinned particle sticking."""
+        if not self._pins:
+            return self.contacts.mode
+        np.copyto(self._constrained, self.contacts.mode)
+        self._constrained[self._pins.index] = STICK
+        return self._constrained
+
+    def _mass_diagonal(self, h):
+        """H's isotropic diagonal: the masses, plus the grab's h^2 k + h c at its particle."""
+        if self.grab is None:
+            return self.model.mass
+        np.copyto(self._hessian_mass, self.model.mass)
+        self._hessian_mass[self.grab.particle] += self.grab.incremental_hessian(h)
+        return self._hessian_mass
+
     # --- E and its derivatives -------------------------------------------------------
     def _args(self):
         m = self.model
@@ -177,22 +210,29 @@ class ImplicitEuler:
         mass, ends, rest, k, d = self._args()
         energy = potential_and_gradient(x, x0, xhat, mass, ends, rest, k, d, self._u0, h, grad)
         grad += self.contacts.friction
+        if self.grab is not None:
+            energy += self.grab.add_incremental(x, x0, h, grad)
+        self._pins.zero_rows(grad)  # pinned: no degree of freedom, no residual
         return energy + dot(self.contacts.friction, x)
 
     def _objective_value(self, x, x0, xhat, h):
         mass, ends, rest, k, d = self._args()
+        grab = 0.0 if self.grab is None else self.grab.incremental_value(x, x0, h)
         return (potential(x, x0, xhat, mass, ends, rest, k, d, self._u0, h)
-                + dot(self.contacts.friction, x))
+                + dot(self.contacts.friction, x) + grab)
 
     def _assemble(self, x, h, clamp):
         mass, ends, rest, k, d = self._args()
         spring_hessian_blocks(x, mass, ends, rest, k, d, self._u0, h, clamp, self._blocks, self._diagonal)
+        if self.grab is not None:
+            self._diagonal[self.grab.particle, [0, 3, 5]] += self.grab.incremental_hessian(h)
 
     def hessian(self, x, h, clamp=True):
         """The Hessian of E at x as a (3N, 3N) SciPy BSR matrix (the solver itself keeps it
-        as per-spring blocks and never forms this)."""
+        as per-spring blocks and never forms this); pins are not applied here (the solve
+        filters their rows and columns)."""
         self._assemble(x, h, clamp)
-        return hessian_matrix(self.model.spring_ends, self._blocks, self.model.mass)
+        return hessian_matrix(self.model.spring_ends, self._blocks, self._mass_diagonal(h))
 
     # --- the step ----------------------------------------------------------------------
     def step(self, state: State, dt: float) -> State:
@@ -214,6 +254,7 @@ class ImplicitEuler:
         # two has the lower E, cost more: landing n = 10 2.63 -> 2.68 and n = 20 4.23 -> 4.48-4.53
         # Newton iterations per step (the contact rounds, not the start, set the count)
         x = x0.copy() if self.linearized else xhat.copy()
+        self._pins.place(x, x0)  # a pinned particle starts (and stays) at x0
         grad = self._grad
         direction = self._direction
         if self.linearized:
@@ -419,7 +460,7 @@ class ImplicitEuler:
             self._coarse = CoarseLevel(self.model)
         if not self._coarse_step:
             self._assemble(x, h, True)
-            self._coarse.update(self.model, self._blocks, self.contacts.mode, self.contacts.normal)
+            self._coarse.update(self.model, self._blocks, self._filter_mode(), self.contacts.normal)
             self._coarse_step = True
         c = self._coarse
         return c.aggregate, c.factor, c.rhs, c.solution
@@ -453,11 +494,13 @@ class ImplicitEuler:
         total = 0
         coarse = self._coarse_arrays(x, h)
         rhs = np.negative(grad, out=self._rhs)
+        constrained, mass = self._filter_mode(), self._mass_diagonal(h)
         for clamp in (False, True):
             self._assemble(x, h, clamp)
             direction = guess.copy()
-            iterations = self._pcg.solve(self._blocks, self._diagonal, rhs, direction, self.contacts.mode,
-                                         self.contacts.normal, rtol, atol, _MAX_CG_ITERATIONS, coarse)
+            iterations = self._pcg.solve(self._blocks, self._diagonal, rhs, direction, constrained,
+                                         self.contacts.normal, rtol, atol, _MAX_CG_ITERATIONS, coarse,
+                                         mass)
             total += abs(iterations)
             # negative curvature met after some progress: CG's iterate up to there
             # (Steihaug's truncated Newton step) lowers the quadratic model and is a descent

@@ -282,10 +282,12 @@ class FilteredPCG:
         self.work = np.zeros((4, n, 3))
 
     def solve(self, blocks, diagonal, b, y, constrained, normal, rtol, atol, max_iterations,
-              coarse=NO_COARSE_LEVEL):
+              coarse=NO_COARSE_LEVEL, mass=None):
         """Solve S H S y = S b from ``y`` (in place); ``coarse`` is the coarse level's
-        (aggregate, factor, rhs, solution) or NO_COARSE_LEVEL.  Returns what
-        ``filtered_pcg`` returns."""
+        (aggregate, factor, rhs, solution) or NO_COARSE_LEVEL.  ``mass`` (N,), default the
+        model's, is H's isotropic diagonal (the grab spring adds h^2 k at its particle).
+        Returns what ``filtered_pcg`` returns."""
         m = self.model
-        return filtered_pcg(m.spring_ends, blocks, m.mass, self.inv_mass, diagonal, self.inv_diag, b, y,
+        mass = m.mass if mass is None else mass
+        return filtered_pcg(m.spring_ends, blocks, mass, self.inv_mass, diagonal, self.inv_diag, b, y,
                             constrained, normal, rtol, atol, max_iterations, *coarse, self.work)

@@ -69,6 +69,8 @@ class Body:
     rotation_axis: tuple = _vec3(_vec(1, 0, 1), nonzero=True, doc="rotation axis (normalised)")
     velocity: tuple = _vec3(_vec(0, 0, 0), unit="m/s", doc="initial linear velocity")
     angular_velocity: tuple = _vec3(_vec(0, 0, 0), unit="rad/s", doc="initial angular velocity about the centre")
+    pinned: tuple | None = field(default=None, metadata=dict(
+        kind="indices", doc="indices (a n + b) n + c of particles (lattice coordinates a, b, c along x, y, z) fixed in place"))
 
 
 @dataclass(frozen=True)
@@ -222,6 +224,12 @@ def _check_value(path: str, value, meta):
         if not isinstance(value, bool):
             raise SceneError(f"{path}: must be true or false (got {value!r})")
         return value
+    if kind == "indices":
+        ok = isinstance(value, (list, tuple)) and all(
+            isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in value)
+        if not ok:
+            raise SceneError(f"{path}: must be a list of particle indices (integers >= 0) (got {value!r})")
+        return tuple(sorted(set(int(i) for i in value)))
     if kind == "str":
         if not isinstance(value, str):
             raise SceneError(f"{path}: must be a string (got {value!r})")
@@ -247,7 +255,11 @@ def _build(cls, data, path: str):
             values[name] = _build_colliders(value, key)
         else:
             values[name] = _check_value(key, value, f.metadata)
-    return cls(**values)
+    built = cls(**values)
+    if cls is Body and built.pinned and max(built.pinned) >= built.n ** 3:
+        raise SceneError(f"{path}.pinned: particle indices must be < n^3 = {built.n ** 3} "
+                         f"(got {max(built.pinned)})")
+    return built
 
 
 def _build_colliders(value, path):

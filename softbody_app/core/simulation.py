@@ -1,13 +1,18 @@
 """A running simulation: a model, an integrator, a time step and the current state."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from .contact import max_penetration
 from .energy import energies
 from .errors import SimulationDiverged
 from .explicit import RK4, ExplicitEuler, Midpoint
+from .grab import GrabSpring, default_grab_damping, default_grab_stiffness
+from .lattice import SPRING_TYPES
 from .model import State, build_model
+from .pins import Pins
 from .scene import INTEGRATOR_NAMES
 from .stability import fastest_mode, stable_dt_limit, suggest_dt
 
@@ -36,11 +41,17 @@ def make_integrator(name: str, model, **options):
 class Simulation:
     """Steps a ``State`` with a constant ``Model``; the GUI, renderer and CLI drive this.
 
-    ``implicit_options`` are IMPLICIT_OPTIONS (see ``ImplicitEuler``).
+    ``implicit_options`` are IMPLICIT_OPTIONS (see ``ImplicitEuler``).  ``pinned``:
+    indices of particles fixed in place (``pin``).
+
+    The user's hand acts through ``grab``/``move_grab``/``release`` (a spring from one
+    particle to a target, ``core.grab``) and ``pin``/``unpin`` (constraints, ``core.pins``);
+    ``set_material`` changes the springs', particles' and contact's constants keeping the
+    state.  Every integrator honours all three.
     """
 
     def __init__(self, model, integrator: str = "explicit-euler", dt: float = 0.001,
-                 speed_limit: float = SPEED_LIMIT, **implicit_options):
+                 speed_limit: float = SPEED_LIMIT, pinned=(), **implicit_options):
         if not dt > 0:
             raise ValueError(f"dt: must be > 0 s (got {dt})")
         self.model = model
@@ -48,23 +59,169 @@ class Simulation:
         self.speed_limit = speed_limit
         self.implicit_options = implicit_options
         self._eigenvalue = None
+        self.pins = Pins(model.num_particles, pinned)
+        self.grab_spring: GrabSpring | None = None
+        #: simulated times (s) at which ``set_material`` changed the model (the energy plot marks them)
+        self.material_changes: list = []
         self.set_integrator(integrator)
         self.reset()
 
     @classmethod
     def from_scene(cls, scene):
         s = scene.solver
-        return cls(build_model(scene), s.integrator, s.dt, **implicit_options(s))
+        return cls(build_model(scene), s.integrator, s.dt, pinned=scene.body.pinned or (),
+                   **implicit_options(s))
 
     # --- control --------------------------------------------------------------------
     def set_integrator(self, name: str, **implicit_options):
         self.implicit_options.update(implicit_options)
         self.integrator = make_integrator(name, self.model, **self.implicit_options)
         self.integrator_name = name
+        self.integrator.pins = self.pins
+        self.integrator.grab = self.grab_spring
 
     def reset(self, state: State | None = None):
         self.state = self.model.initial_state() if state is None else state.copy()
+        self.pins.hold(self.state.x, self.state.v, self.state.x)  # pinned particles start at rest
+        self.release()
         self.steps = 0
+        self.material_changes = []
+
+    # --- the user's hand ---------------------------------------------------------------
+    def _particle(self, particle) -> int:
+        n = self.model.num_particles
+        if isinstance(particle, bool) or not isinstance(particle, (int, np.integer)) or not 0 <= particle < n:
+            raise ValueError(f"particle: must be an integer in [0, {n - 1}] (got {particle!r})")
+        return int(particle)
+
+    @staticmethod
+    def _point(target, name="target") -> np.ndarray:
+        point = np.asarray(target, dtype=float)
+        if point.shape != (3,) or not np.isfinite(point).all():
+            raise ValueError(f"{name}: must be 3 finite numbers [x, y, z] m (got {target!r})")
+        return point
+
+    def default_grab_stiffness(self, particle: int) -> float:
+        """N/m: ``grab.default_grab_stiffness`` for this particle's mass, dt and integrator:
+        k = m / (4 h^2) with h = dt, or for implicit Euler h = min(dt, 1 ms)."""
+        return default_grab_stiffness(self.model.mass[self._particle(particle)], self.dt,
+                                      implicit=self.integrator_name == "implicit-euler")
+
+    def grab(self, particle: int, target, stiffness: float | None = None,
+             damping: float | None = None) -> GrabSpring:
+        """Pull ``particle`` toward ``target`` (m) with a damped zero-rest-length spring.
+
+        stiffness: N/m; by default k = m / (4 h^2) with h = dt for the explicit methods and
+        h = min(dt, 1 ms) for implicit Euler (``core.grab``): the particle alone would
+        swing at half a radian a step.  damping: N s/m, relative to the hand's velocity,
+        by default half of critical for the particle alone, c = sqrt(k m).  Together they
+        keep every explicit method inside its stability region at the steps it is stable
+        at without the hand, and bring the particle onto a moved target within a few
+        steps; at 1 ms (and with implicit Euler at any dt) the default cube's 1 kg
+        particles get k = 250 kN/m, so the whole cube would hang 4 cm below the hand.
+        A new grab replaces the old one.
+        """
+        particle = self._particle(particle)
+        if stiffness is None:
+            stiffness = self.default_grab_stiffness(particle)
+        stiffness = _check_number("stiffness", stiffness, low=0.0, low_open=True)
+        if damping is None:
+            damping = default_grab_damping(stiffness, self.model.mass[particle])
+        damping = _check_number("damping", damping, low=0.0)
+        self.grab_spring = GrabSpring(particle, self._point(target), stiffness, damping,
+                                      time=self.state.t)
+        self.integrator.grab = self.grab_spring
+        return self.grab_spring
+
+    def move_grab(self, target, velocity=(0.0, 0.0, 0.0)) -> None:
+        """Move the hand to ``target`` (m) now, moving on at ``velocity`` (m/s) until the next
+        move (the GUI passes the mouse's velocity, so the target glides between frames and
+        the particle leaves with that velocity on release).  An error if nothing is grabbed."""
+        if self.grab_spring is None:
+            raise ValueError("move_grab: no particle is grabbed (call grab first)")
+        self.grab_spring.move(self._point(target), self._point(velocity, "velocity"), self.state.t)
+
+    def release(self) -> None:
+        """Let go: the spring goes, the particle keeps its velocity."""
+        self.grab_spring = None
+        if hasattr(self, "integrator"):
+            self.integrator.grab = None
+
+    @property
+    def grabbed(self) -> int | None:
+        return None if self.grab_spring is None else self.grab_spring.particle
+
+    @property
+    def pinned(self) -> list:
+        """Indices of the pinned particles, ascending."""
+        return self.pins.as_list()
+
+    def pin(self, indices) -> None:
+        """Fix particles in place from now on (a constraint: they do not move at all)."""
+        self.pins.add(indices)
+        v = self.state.v.copy()
+        self.pins.zero_rows(v)
+        self.state = State(self.state.x, v, self.state.t)
+
+    def unpin(self, indices) -> None:
+        """Free pinned particles (they start at rest where they were held)."""
+        self.pins.remove(indices)
+
+    # --- live material ---------------------------------------------------------------
+    def set_material(self, *, stiffness=None, damping=None, mass=None, friction=None,
+                     restitution=None) -> None:
+        """Change material constants keeping the state (x, v, t bit for bit) and pins and grab.
+
+        stiffness (N/m) and damping (N s/m): one number for every spring type or a dict
+        ``{type: value}``; mass: kg per particle; friction: Coulomb mu; restitution: e.
+        A spring type the model was built without (K = D = 0) cannot be given springs here:
+        that changes the springs themselves, which needs a new model (ValueError).
+        """
+        m = self.model
+        changes = {}
+        for name, value in (("spring_stiffness", stiffness), ("spring_damping", damping)):
+            if value is None:
+                continue
+            array = getattr(m, name).copy()
+            if not isinstance(value, dict):  # every spring the model has
+                array[:] = _check_number(name, value, low=0.0)
+                changes[name] = _readonly(array)
+                continue
+            for kind, number in value.items():
+                if kind not in SPRING_TYPES:
+                    raise ValueError(f"{name}: spring type must be one of {', '.join(SPRING_TYPES)} (got {kind!r})")
+                _check_number(f"{name}.{kind}", number, low=0.0)
+                of_type = m.spring_type == SPRING_TYPES.index(kind)
+                if not of_type.any():
+                    if number == 0.0:
+                        continue
+                    raise ValueError(f"{name}.{kind}: the model has no {kind} springs; a new model is needed")
+                array[of_type] = float(number)
+            changes[name] = _readonly(array)
+        if mass is not None:
+            _check_number("mass", mass, low=0.0, low_open=True)
+            changes["mass"] = _readonly(np.full(m.num_particles, float(mass)))
+        contact = {}
+        if friction is not None:
+            contact["friction"] = _check_number("friction", friction, low=0.0)
+        if restitution is not None:
+            contact["restitution"] = _check_number("restitution", restitution, low=0.0, high=1.0)
+        if contact:
+            changes["contact"] = dataclasses.replace(m.contact, **contact)
+        if not changes:
+            return
+        self.model = dataclasses.replace(m, **changes)
+        old = self.integrator
+        self._eigenvalue = None
+        self.set_integrator(self.integrator_name)
+        # the work counters run on across the change
+        counters = getattr(old, "counters", None)
+        if counters is not None:
+            self.integrator.counters = counters
+        accel = getattr(old, "accel", None)
+        if accel is not None:
+            self.integrator.accel.evaluations = accel.evaluations
+        self.material_changes.append(self.state.t)
 
     @property
     def time(self) -> float:
@@ -74,6 +231,8 @@ class Simulation:
     def step(self, steps: int = 1) -> State:
         """Advance ``steps`` steps; on divergence keep the last good state and raise."""
         for _ in range(steps):
+            if self.grab_spring is not None:
+                self.grab_spring.advance_to(self.state.t + self.dt)  # the hand at the step's end
             new = self.integrator.step(self.state, self.dt)
             reason = self._divergence(new)
             if reason:
@@ -137,3 +296,22 @@ class Simulation:
             counts["force_evaluations"] = accel.evaluations
         counts.update(getattr(self.integrator, "counters", {}))
         return counts
+
+
+def _readonly(array):
+    array.flags.writeable = False
+    return array
+
+
+def _check_number(name, value, low=None, high=None, low_open=False) -> float:
+    ok = (not isinstance(value, bool) and isinstance(value, (int, float, np.floating))
+          and np.isfinite(value))
+    if ok and low is not None:
+        ok = value > low if low_open else value >= low
+    if ok and high is not None:
+        ok = value <= high
+    if not ok:
+        allowed = (f"in [{low:g}, {high:g}]" if high is not None
+                   else f"{'>' if low_open else '>='} {low:g}")
+        raise ValueError(f"{name}: must be a number {allowed} (got {value!r})")
+    return float(value)
