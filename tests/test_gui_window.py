@@ -328,11 +328,16 @@ def test_model_changes_restart_and_say_so_solver_changes_apply_live(make_window)
     window.solver_panel.dt.setValue(0.5)  # ms
     assert window.session.sim.dt == pytest.approx(5e-4) and window.session.model is model
     assert window.session.time == t and "applied" in window.statusBar().currentMessage()
+    # a material constant applies live too (issue 23): same run, same t
     window.material_panel.k_all.setValue(750.0)
+    assert window.session.time == t and "applied live" in window.statusBar().currentMessage()
+    np.testing.assert_array_equal(window.session.model.spring_stiffness, 750.0)
+    assert [window.material_panel.k[kind].value() for kind in window.material_panel.k] == [750.0] * 3
+    # the particles themselves (n) need a new model and restart
+    window.scene_panel.n.setValue(3)
     assert window.session.model is not model and window.session.time == 0.0
     assert "new model, run reset" in window.statusBar().currentMessage()
     np.testing.assert_array_equal(window.session.model.spring_stiffness, 750.0)
-    assert [window.material_panel.k[kind].value() for kind in window.material_panel.k] == [750.0] * 3
 
 
 def test_divergence_banner_offers_implicit_euler_which_runs_at_the_same_dt(make_window, qtbot):

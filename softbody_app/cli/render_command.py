@@ -107,6 +107,9 @@ def add_parser(subparsers):
                      help="write one PNG still at time --at instead of a video")
     out.add_argument("--at", type=_seconds, default=None, metavar="S",
                      help="simulated time of the --screenshot, s (default 0)")
+    out.add_argument("--script", metavar="FILE.toml", default=None,
+                     help="replay a timed list of grabs, drags, releases and pins (TOML [[event]] "
+                          "tables: time, action, particle, target; File > Save interaction in the GUI)")
     parser.set_defaults(run=run)
     return parser
 
@@ -212,12 +215,20 @@ def run(args) -> int:
     options = DisplayOptions(springs=args.springs, particles=args.particles, color=args.color,
                              show_text=not args.no_text, color_range=args.color_range)
     sim = Simulation.from_scene(scene)
+    if args.script is not None:
+        from ..core.interaction import load_script
+
+        try:
+            sim.play(load_script(args.script, sim.model.num_particles))
+        except SceneError as exc:
+            return _fail(f"--script: {exc}", 2)
     width, height = args.frame_size
     # MSAA triples a large frame's software-rendering time, and H.264 softens edges anyway:
     # stills and small videos get it, large videos do not
     smooth = args.screenshot is not None or width * height <= SMOOTH_VIDEO_PIXELS
     plotter = make_plotter(args.frame_size, anti_aliasing=smooth)
     view = SceneView(plotter, sim.model, options, camera=scene.camera, info=info_text(sim))
+    view.follow_hand(sim)  # grab spring and pins, from the scene or a --script
     start = time.perf_counter()
     try:
         if args.screenshot is not None:

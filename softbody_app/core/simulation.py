@@ -63,6 +63,7 @@ class Simulation:
         self.grab_spring: GrabSpring | None = None
         #: simulated times (s) at which ``set_material`` changed the model (the energy plot marks them)
         self.material_changes: list = []
+        self.player = None  # an interaction script being replayed (``play``)
         self.set_integrator(integrator)
         self.reset()
 
@@ -167,6 +168,13 @@ class Simulation:
         """Free pinned particles (they start at rest where they were held)."""
         self.pins.remove(indices)
 
+    def play(self, script) -> None:
+        """Replay an ``interaction.InteractionScript`` as the simulation runs from now on:
+        each event applies at the step nearest its time (None stops replaying)."""
+        from .interaction import ScriptPlayer
+
+        self.player = None if script is None else ScriptPlayer(script)
+
     # --- live material ---------------------------------------------------------------
     def set_material(self, *, stiffness=None, damping=None, mass=None, friction=None,
                      restitution=None) -> None:
@@ -231,6 +239,8 @@ class Simulation:
     def step(self, steps: int = 1) -> State:
         """Advance ``steps`` steps; on divergence keep the last good state and raise."""
         for _ in range(steps):
+            if self.player is not None:
+                self.player.apply_due(self)
             if self.grab_spring is not None:
                 self.grab_spring.advance_to(self.state.t + self.dt)  # the hand at the step's end
             new = self.integrator.step(self.state, self.dt)

@@ -2,7 +2,8 @@
 
 The right axes shows the drift of the total from its first sample, the quantity that
 tells at a glance whether an integrator gains energy (unstable) or loses it (damping,
-contact, numerical dissipation).
+contact, numerical dissipation).  A dashed vertical line marks each live material change
+(a new K changes the spring energy of the same state: the step in the curves is that).
 
 Refreshed a few times per second.  A full matplotlib draw (ticks, labels) costs tens of
 ms, so the axes limits grow in steps and most refreshes only blit the curves onto a saved
@@ -55,6 +56,8 @@ class EnergyPlot(FigureCanvasQTAgg):
             axes.yaxis.label.set_size(9)
         self._background = None
         self._stamp = None
+        self.marks = ()          # simulated times of the material changes drawn
+        self._mark_lines = []
         self.full_draws = 0   # counters, so a test can see that blitting is used
         self.blits = 0
         self.mpl_connect("draw_event", self._on_draw)
@@ -73,11 +76,25 @@ class EnergyPlot(FigureCanvasQTAgg):
         for line in (*self.lines.values(), self.drift_line):
             line.axes.draw_artist(line)
 
-    def refresh(self, history) -> None:
-        """Show an ``EnergyHistory``; cheap when nothing changed or the limits still fit."""
+    def _set_marks(self, marks) -> bool:
+        """Dashed lines at the material changes' times; True if they changed."""
+        marks = tuple(float(t) for t in marks)
+        if marks == self.marks:
+            return False
+        for line in self._mark_lines:
+            line.remove()
+        self._mark_lines = [axes.axvline(t, color="#7a5ea8", lw=1.0, ls="--")
+                            for t in marks for axes in (self.energy_axes, self.drift_axes)]
+        self.marks = marks
+        return True
+
+    def refresh(self, history, marks=()) -> None:
+        """Show an ``EnergyHistory`` and mark the times ``marks`` (s) of material changes;
+        cheap when nothing changed or the limits still fit."""
         latest = history.latest()
+        marked = self._set_marks(marks)
         stamp = (len(history), latest["time"] if latest else None)
-        if stamp == self._stamp and self._background is not None:
+        if stamp == self._stamp and self._background is not None and not marked:
             return
         self._stamp = stamp
         data = history.arrays()
@@ -94,6 +111,7 @@ class EnergyPlot(FigureCanvasQTAgg):
         energies = np.concatenate([data[name] / 1e3 for name, _c, _w in CURVES])
         changed = _fit(self.energy_axes, t, energies, headroom=0.35)  # room for the legend
         changed |= _fit(self.drift_axes, t, drift, headroom=0.1)
+        changed |= marked  # the marks are part of the background
         if changed or self._background is None:
             self.draw_idle()  # full draw; _on_draw puts the curves on top
             return

@@ -34,6 +34,7 @@ def set_quietly(widget, value) -> None:
     widget.blockSignals(True)
     try:
         if hasattr(widget, "setValue"):
+            _fit_range(widget, value)
             widget.setValue(value)
         elif hasattr(widget, "setChecked"):
             widget.setChecked(bool(value))
@@ -42,3 +43,17 @@ def set_quietly(widget, value) -> None:
             widget.setCurrentIndex(max(index, 0))
     finally:
         widget.blockSignals(False)
+
+
+def _fit_range(box, value) -> None:
+    """Widen a spin box's range (and decimals) so that it shows ``value`` as it is: a field
+    must show the value the simulation runs (a scene file or ``--n 20`` may be outside the
+    range the arrows offer), never a clamped one."""
+    value = float(value)
+    if value < box.minimum():
+        box.setMinimum(value)
+    if value > box.maximum():
+        box.setMaximum(value)
+    if hasattr(box, "decimals") and value != 0.0:
+        while box.decimals() < 10 and abs(round(value, box.decimals()) - value) > 1e-9 * abs(value):
+            box.setDecimals(box.decimals() + 1)

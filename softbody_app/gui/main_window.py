@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 from PySide6.QtCore import Qt, QTimer
-from PySide6.QtGui import QAction, QImage, QKeySequence
+from PySide6.QtGui import QAction, QActionGroup, QImage, QKeySequence
 from PySide6.QtWidgets import (QDockWidget, QFileDialog, QInputDialog, QLabel, QMainWindow,
                                QMessageBox, QProgressBar, QScrollArea, QStyle, QVBoxLayout,
                                QWidget)
@@ -24,6 +24,7 @@ from .capture import view_pixels, window_with_view
 from .display_panel import DisplayPanel
 from .energy_plot import EnergyPlot
 from .guard import guarded
+from .hand import HandController
 from .material_panel import MaterialPanel
 from .scene_panel import ScenePanel
 from .session import Session
@@ -42,7 +43,11 @@ KEYS_HELP = """<table>
 <tr><td><b>Ctrl+M</b></td><td>record an MP4</td></tr>
 <tr><td><b>Ctrl+O / Ctrl+S</b></td><td>load / save scene TOML</td></tr>
 <tr><td>mouse</td><td>left drag rotate, right drag or wheel zoom, middle drag pan</td></tr>
+<tr><td><b>Ctrl</b>+drag or <b>G</b> (grab tool)</td><td>grab the jelly, pull, release to throw</td></tr>
+<tr><td><b>Alt</b>+click or <b>P</b> (pin tool)</td><td>pin / unpin the particle under the cursor</td></tr>
 </table>"""
+#: weight of the newest frame in the frame-time read-out's running means
+FRAME_TIME_WEIGHT = 0.1
 
 
 class MainWindow(QMainWindow):
@@ -58,6 +63,9 @@ class MainWindow(QMainWindow):
         self._readout_count = 0
         self.recorder = None          # the RecordingJob in progress
         self.last_recording_message = ""
+        #: ms per frame spent stepping, drawing the 3D view and redrawing the energy plot
+        #: (running means; the plot's spread over the frames between its redraws)
+        self.frame_times = {"step": 0.0, "render": 0.0, "plot": 0.0}
 
         # centre: banner over the 3D view
         centre = QWidget()
@@ -81,6 +89,9 @@ class MainWindow(QMainWindow):
         self._build_panels(scene)
         self.view = SceneView(self.plotter, self.session.model, self._display_options(),
                               camera=scene.camera, info=info_text(self.session.sim))
+        self.view.follow_hand(self.session.sim)
+        self.hand = HandController(self)
+        self.hand.changed.connect(lambda message: self.statusBar().showMessage(message, 5000))
         self._build_actions()
         self._build_status_bar()
         self._build_energy_dock()
@@ -184,25 +195,47 @@ class MainWindow(QMainWindow):
                                         sp.SP_DialogOpenButton)
         self.save_action = self._action("Save scene…", self._save_dialog, ["Ctrl+S"])
         self.window_image_action = self._action("Save window image…", self._window_image_dialog)
+        self.save_interaction_action = self._action(
+            "Save interaction…", self._save_interaction_dialog,
+            tip="Save what the hand did since t = 0 (grabs, drags, releases, pins) as a script "
+                "for softbody render --script")
         quit_action = self._action("Quit", self.close, ["Ctrl+Q"])
+        # the hand's tools: with neither, left drag turns the camera (Ctrl+drag still grabs,
+        # Alt+click still pins)
+        self.grab_action = self._action("Grab", lambda: self._set_tool("grab"), ["G"],
+                                        tip="Grab tool: left drag pulls the jelly, release throws")
+        self.pin_action = self._action("Pin", lambda: self._set_tool("pin"), ["P"],
+                                       tip="Pin tool: click pins or unpins a particle")
+        tools = QActionGroup(self)
+        tools.setExclusionPolicy(QActionGroup.ExclusionPolicy.ExclusiveOptional)
+        for action in (self.grab_action, self.pin_action):
+            action.setCheckable(True)
+            tools.addAction(action)
 
         toolbar = self.addToolBar("Run")
         toolbar.setObjectName("run")
         toolbar.setToolButtonStyle(Qt.ToolButtonTextBesideIcon)
         for action in (self.play_action, self.step_action, self.reset_action, None,
+                       self.grab_action, self.pin_action, None,
                        self.camera_action, self.screenshot_action, self.record_action):
             toolbar.addSeparator() if action is None else toolbar.addAction(action)
 
         menu = self.menuBar()
         file_menu = menu.addMenu("&File")
-        for action in (self.load_action, self.save_action, None, self.screenshot_action,
-                       self.window_image_action, self.record_action, None, quit_action):
+        for action in (self.load_action, self.save_action, self.save_interaction_action, None,
+                       self.screenshot_action, self.window_image_action, self.record_action, None,
+                       quit_action):
             file_menu.addSeparator() if action is None else file_menu.addAction(action)
         run_menu = menu.addMenu("&Simulation")
         for action in (self.play_action, self.step_action, self.reset_action):
             run_menu.addAction(action)
         self.view_menu = menu.addMenu("&View")
         self.view_menu.addAction(self.camera_action)
+        self.frame_times_action = QAction("Frame times", self)
+        self.frame_times_action.setCheckable(True)
+        self.frame_times_action.setToolTip("Show the ms per frame spent stepping, drawing and plotting")
+        self.frame_times_action.toggled.connect(lambda on: self.status_labels["frame"].setVisible(on))
+        self.view_menu.addAction(self.frame_times_action)
         help_menu = menu.addMenu("&Help")
         help_menu.addAction(self._action("Keyboard shortcuts", self._show_keys, ["F1"]))
 
@@ -211,12 +244,16 @@ class MainWindow(QMainWindow):
         self.status_labels = {}
         for key, tip in (("time", "simulated time"), ("rate", "simulated seconds per wall second"),
                          ("step", "wall time per step and steps per frame"),
-                         ("fps", "frames drawn per second"), ("energy", "total energy")):
+                         ("fps", "frames drawn per second"), ("energy", "total energy"),
+                         ("frame", "ms per frame spent stepping the simulation, drawing the 3D view "
+                                   "and redrawing the energy plot (running means): what makes a "
+                                   "slow frame slow")):
             label = QLabel("")
             label.setToolTip(tip)
             label.setMinimumWidth(90)
             bar.addPermanentWidget(label)
             self.status_labels[key] = label
+        self.status_labels["frame"].hide()  # View > Frame times
         self.record_progress = QProgressBar()
         self.record_progress.setMaximumWidth(260)
         self.record_progress.setTextVisible(True)
@@ -241,6 +278,7 @@ class MainWindow(QMainWindow):
         self.view.remove()
         self.view = SceneView(self.plotter, self.session.model, self._display_options(),
                               camera=self.session.scene.camera, info=info_text(self.session.sim))
+        self.view.follow_hand(self.session.sim)
         if camera is not None:
             self.plotter.camera_position = camera
         self._draw()
@@ -264,9 +302,37 @@ class MainWindow(QMainWindow):
             QStyle.StandardPixmap.SP_MediaPause if running else QStyle.StandardPixmap.SP_MediaPlay))
 
     def _draw(self) -> None:
+        start = time.perf_counter()
         self.view.update(self.session.state, info_text(self.session.sim))
         self.plotter.render()
         self._frames += 1
+        self._frame_time("render", time.perf_counter() - start)
+
+    def _frame_time(self, part: str, seconds: float) -> None:
+        ms = seconds * 1e3
+        old = self.frame_times[part]
+        self.frame_times[part] = ms if old == 0.0 else old + FRAME_TIME_WEIGHT * (ms - old)
+
+    def frame_times_text(self) -> str:
+        t = self.frame_times
+        return (f"frame: step {t['step']:.1f} + draw {t['render']:.1f} + plot {t['plot']:.1f} ms")
+
+    # --- the hand ---------------------------------------------------------------------------
+    def _set_tool(self, mode: str) -> None:
+        action = self.grab_action if mode == "grab" else self.pin_action
+        self.hand.mode = mode if action.isChecked() else "camera"
+
+    def set_tool(self, mode: str) -> None:
+        """Choose the mouse's tool: "camera", "grab" or "pin" (the toolbar's buttons)."""
+        self.grab_action.setChecked(mode == "grab")
+        self.pin_action.setChecked(mode == "pin")
+        self.hand.mode = mode
+
+    def hand_moved(self) -> None:
+        """The hand changed the grab or the pins: show it now if the run is paused."""
+        self.view.follow_hand(self.session.sim)
+        if not self.session.running:
+            self._draw()
 
     def show_error(self, title: str, message: str) -> None:
         self.banner.show_error(title, message)
@@ -300,7 +366,10 @@ class MainWindow(QMainWindow):
         if not self.session.running:
             return
         try:
+            self.hand.tick()
+            start = time.perf_counter()
             self._last_steps = self.session.advance_frame()
+            self._frame_time("step", time.perf_counter() - start)
             self._after_stepping()
             self._draw()
         except Exception:
@@ -334,19 +403,24 @@ class MainWindow(QMainWindow):
         labels["energy"].setText(f"E = {latest['total'] / 1e3:.3f} kJ" if latest else "")
         self._readout_count += 1
         if self.energy_dock.isVisible() and (self._readout_count % PLOT_EVERY == 1 or not s.running):
-            self.energy_plot.refresh(s.history)
+            start = time.perf_counter()
+            self.energy_plot.refresh(s.history, s.material_changes)
+            # the plot's cost per displayed frame: one redraw per PLOT_EVERY read-outs
+            frames = PLOT_EVERY * READOUT_MS / FRAME_MS if s.running else 1.0
+            self._frame_time("plot", (time.perf_counter() - start) / frames)
+        labels["frame"].setText(self.frame_times_text())
 
     # --- changes from the panels -----------------------------------------------------------
     @guarded
     def apply_values(self, values: dict):
-        old_model = self.session.model
+        old_sim = self.session.sim
         try:
             message = self.session.change(values)
         except SceneError as exc:
             self._sync_widgets()  # the panel shows the value still in force
             self.show_error("invalid value", str(exc))
             return
-        if self.session.model is not old_model:
+        if self.session.sim is not old_sim:  # a new model, not a live material change
             self._rebuild_view(keep_camera="colliders" not in values)
         self._sync_widgets()
         self._draw()
@@ -422,6 +496,21 @@ class MainWindow(QMainWindow):
         if path:
             save_scene(self.session.scene, path)
             self.statusBar().showMessage(f"saved {path}", 6000)
+
+    @guarded
+    def _save_interaction_dialog(self):
+        path, _ = QFileDialog.getSaveFileName(self, "Save interaction", "interaction.toml",
+                                              "Interaction script (*.toml)")
+        if path:
+            self.save_interaction(path)
+
+    def save_interaction(self, path) -> None:
+        """Write what the hand did since t = 0 as a ``render --script`` file."""
+        script = self.session.interaction_script()
+        script.save(path)
+        self.statusBar().showMessage(
+            f"saved {len(script.events)} hand events to {path} (replay: softbody render --script "
+            f"{path} with this scene)", 8000)
 
     @guarded
     def _screenshot_dialog(self):

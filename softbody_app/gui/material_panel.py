@@ -7,12 +7,12 @@ from PySide6.QtWidgets import QFormLayout, QGridLayout, QGroupBox, QLabel, QWidg
 from ..core.lattice import SPRING_TYPES
 from .fields import number_field, set_quietly
 
-K_RANGE = (0.0, 100000.0)   # N/m
-D_RANGE = (0.0, 2000.0)     # N s/m
+K_RANGE = (0.0, 1e7)        # N/m (the core: any K >= 0; the box widens to show more)
+D_RANGE = (0.0, 1e5)        # N s/m
 
 
 class MaterialPanel(QGroupBox):
-    edited = Signal(dict)   # dotted scene values; all are model constants (new model)
+    edited = Signal(dict)   # dotted scene values; the session applies them live (state kept)
 
     def __init__(self, scene, parent=None):
         super().__init__("Material", parent)

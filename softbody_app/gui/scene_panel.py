@@ -15,6 +15,9 @@ TERRAIN_CHOICES = (("plane", "Plane"), ("tilted-plane", "Tilted plane"),
                    ("custom", "Custom (from the scene file)"))
 
 
+N_MAX = 2 ** 31 - 1  # QSpinBox's largest: the core's own bound on n is only n >= 2
+
+
 class ScenePanel(QGroupBox):
     edited = Signal(dict)          # dotted scene values that need a new model
     preset_chosen = Signal(str)
@@ -53,7 +56,8 @@ class ScenePanel(QGroupBox):
         form.addRow("Scene file", files)
 
         body = scene.body
-        self.n = integer_field(body.n, 2, 16, tip="Particles per cube edge; n^3 particles")
+        # the core takes any n >= 2 (n^3 particles: n = 30 is 27 000, about 0.3 s a step)
+        self.n = integer_field(body.n, 2, N_MAX, tip="Particles per cube edge; n^3 particles")
         self.n.valueChanged.connect(lambda v: self.edited.emit({"body.n": int(v)}))
         form.addRow("Particles / edge", self.n)
         self.size = number_field(body.size, 0.5, 10.0, unit="m", decimals=2, step=0.25,

@@ -11,12 +11,19 @@ import math
 import time
 
 from ..core import Simulation, SimulationDiverged
+from ..core.interaction import InteractionRecorder
+from ..core.lattice import SPRING_TYPES
 from ..core.simulation import IMPLICIT_OPTIONS
 from .energy_history import EnergyHistory
 
 #: scene sections whose values are baked into the constant ``Model``: changing one
-#: needs a new model and restarts the run; solver and camera values apply at once.
+#: needs a new model and restarts the run; solver and camera values apply at once,
+#: and so do the material constants (MATERIAL_KEYS) and pins, keeping the state.
 MODEL_SECTIONS = ("body", "springs", "colliders", "contact", "world")
+#: dotted keys applied live by ``Simulation.set_material``: they change neither the
+#: particles nor the springs' layout, so the run goes on from the same state
+MATERIAL_KEYS = frozenset({"body.mass", "contact.friction", "contact.restitution"}
+                          | {f"springs.{t}.{c}" for t in SPRING_TYPES for c in ("stiffness", "damping")})
 
 #: longest wall gap (s) one real-time frame catches up; a stall (dialog, drag) is not replayed
 MAX_CATCH_UP = 0.25
@@ -57,12 +64,12 @@ class Session:
     def _build(self, scene) -> None:
         self.scene = scene
         self.sim = Simulation.from_scene(scene)
-        self.model = self.sim.model
         self.seconds_per_step = None
         self._restart()
 
     def _restart(self) -> None:
         self.divergence = None
+        self.recorder = InteractionRecorder()  # what the hand did since t = 0
         self.history.clear()
         self._debt = 0.0
         self._rate_window.clear()
@@ -80,6 +87,11 @@ class Session:
         """
         scene = self.scene.with_values(values)
         sections = {key.split(".", 1)[0] for key in values}
+        if set(values) == {"body.pinned"}:
+            self._set_pins(scene)
+            return f"pins: {len(self.sim.pinned)} particles, applied at t = {self.sim.time:.3f} s"
+        if set(values) <= MATERIAL_KEYS and self._apply_material(scene, values):
+            return f"{_describe(values)}: applied live at t = {self.sim.time:.3f} s"
         if sections & set(MODEL_SECTIONS):
             self._build(scene)
             return f"{_describe(values)}: new model, run reset to t = 0"
@@ -94,6 +106,79 @@ class Session:
             self.divergence = None  # a new dt or integrator may run on from the kept state
             self._debt = 0.0
         return f"{_describe(values)}: applied at t = {self.sim.time:.3f} s"
+
+    def _apply_material(self, scene, values) -> bool:
+        """Material values onto the running simulation (state kept); False where the model
+        lacks what they need (a spring type built without springs): then it is rebuilt."""
+        stiffness = {t: getattr(scene.springs, t).stiffness for t in SPRING_TYPES
+                     if f"springs.{t}.stiffness" in values}
+        damping = {t: getattr(scene.springs, t).damping for t in SPRING_TYPES
+                   if f"springs.{t}.damping" in values}
+        try:
+            self.sim.set_material(
+                stiffness=stiffness or None, damping=damping or None,
+                mass=scene.body.mass if "body.mass" in values else None,
+                friction=scene.contact.friction if "contact.friction" in values else None,
+                restitution=scene.contact.restitution if "contact.restitution" in values else None)
+        except ValueError:
+            return False
+        self.scene = scene
+        self.divergence = None  # stiffer or lighter may run on from the kept state, or diverge anew
+        return True
+
+    def _set_pins(self, scene) -> None:
+        wanted = set(scene.body.pinned or ())
+        current = set(self.sim.pinned)
+        if current - wanted:
+            self.sim.unpin(sorted(current - wanted))
+        if wanted - current:
+            self.sim.pin(sorted(wanted - current))
+        self.scene = scene
+
+    @property
+    def model(self):
+        """The running model (a live material change replaces it with one of the same
+        particles and springs; a rebuild comes with a new ``sim``)."""
+        return self.sim.model
+
+    @property
+    def material_changes(self) -> list:
+        """Simulated times (s) of the live material changes since t = 0 (the plot marks them)."""
+        return self.sim.material_changes
+
+    # --- the user's hand (the window turns mouse events into these) ------------------------
+    def grab(self, particle: int, target) -> None:
+        """Take hold of ``particle`` with the hand at ``target`` (m); see ``Simulation.grab``."""
+        self.sim.grab(particle, target)
+        self.recorder.add(self.sim.time, "grab", particle=particle, target=target)
+
+    def move_grab(self, target, velocity=(0.0, 0.0, 0.0)) -> None:
+        """Move the hand to ``target`` (m), moving at ``velocity`` (m/s, the mouse's)."""
+        if self.sim.grabbed is None:
+            return
+        self.sim.move_grab(target, velocity)
+        self.recorder.add(self.sim.time, "drag", target=target, velocity=velocity)
+
+    def release(self) -> None:
+        """Let go (the particle keeps its velocity: a throw)."""
+        if self.sim.grabbed is None:
+            return
+        self.sim.release()
+        self.recorder.add(self.sim.time, "release")
+
+    def toggle_pin(self, particle: int) -> bool:
+        """Pin ``particle`` or unpin it if it was; True if it is pinned now.  The pins are
+        scene data: saving the scene keeps them."""
+        pinned = set(self.sim.pinned)
+        now = particle not in pinned
+        pinned.symmetric_difference_update({int(particle)})
+        self._set_pins(self.scene.with_values({"body.pinned": sorted(pinned)}))
+        self.recorder.add(self.sim.time, "pin" if now else "unpin", particle=particle)
+        return now
+
+    def interaction_script(self):
+        """What the hand did since t = 0, as an ``InteractionScript`` (File > Save interaction)."""
+        return self.recorder.script()
 
     def set_terrain(self, name: str) -> str:
         return self.change({"colliders": [] if name == "none" else [{"type": name}]})
@@ -123,7 +208,7 @@ class Session:
         return self.running
 
     def reset(self) -> None:
-        """Back to the scene's initial state at t = 0 (same model)."""
+        """Back to the scene's initial state at t = 0 (same model, material as now)."""
         self.sim.reset()
         self._restart()
 

@@ -42,3 +42,7 @@ def apply_anti_aliasing(plotter) -> None:
     here), so callers decide; on a GPU it is nearly free.
     """
     plotter.enable_anti_aliasing("msaa", multi_samples=4)
+# the user's hand (grab spring, its target, pinned particles): dark, to read on the red jelly
+GRAB_LINE = dict(color="#1b1f27", line_width=3.0)
+GRAB_TARGET = dict(color="#1b1f27", point_size=11.0)
+PINS = dict(color="#f2c230", point_size=12.0)

@@ -129,11 +129,62 @@ class SceneView:
                                             color=style.TEXT_COLOR, name=f"softbody-info-{id(self)}")
         self._actors.append(self._text_actor)
 
+        self._add_hand()
         self.set_options(self.options)
         self.update(self._state, self._text)
         self.reset_camera()
 
     # --- building ---------------------------------------------------------------------
+    def _add_hand(self):
+        """The user's hand: the grab spring as a line to its target (a dot), and the pins as
+        yellow dots; hidden until ``follow_hand`` names a simulation that has them."""
+        self.hand = None  # the Simulation whose grab and pins are drawn
+        zero = np.zeros((2, 3))
+        self.grab_line = pv.PolyData(zero.copy(), lines=np.array([2, 0, 1]))
+        self.grab_target = pv.PolyData(zero[:1].copy())
+        self.pin_points = pv.PolyData(zero[:1].copy())
+        self._hand_actors = []
+        for name, mesh, look, spheres in (("grab", self.grab_line, style.GRAB_LINE, False),
+                                          ("target", self.grab_target, style.GRAB_TARGET, True),
+                                          ("pins", self.pin_points, style.PINS, True)):
+            actor = self.plotter.add_mesh(mesh, lighting=False, reset_camera=False,
+                                          render_points_as_spheres=spheres,
+                                          name=f"softbody-hand-{name}-{id(self)}", **look)
+            actor.SetVisibility(False)
+            actor.SetPickable(False)
+            self._hand_actors.append(actor)
+            self._actors.append(actor)
+
+    @property
+    def surface_actor(self):
+        """The actor of the body's surface (what the hand picks)."""
+        return self._surface_actor
+
+    def follow_hand(self, sim) -> None:
+        """Draw ``sim``'s grab spring and pins at every ``update`` (None: draw none)."""
+        self.hand = sim
+        self._update_hand(self._state.x)
+
+    def _update_hand(self, x):
+        line, target, pins = self._hand_actors
+        sim = self.hand
+        spring = None if sim is None else sim.grab_spring
+        if spring is not None:
+            self.grab_line.points[:] = spring.line_ends(x)
+            self.grab_line.Modified()
+            self.grab_target.points[:] = spring.position[None, :]
+            self.grab_target.Modified()
+        line.SetVisibility(spring is not None)
+        target.SetVisibility(spring is not None)
+        index = None if sim is None else sim.pins.index
+        if index is not None and index.size:
+            if self.pin_points.n_points != index.size:
+                self.pin_points.deep_copy(pv.PolyData(x[index].copy()))
+            else:
+                self.pin_points.points[:] = x[index]
+            self.pin_points.Modified()
+        pins.SetVisibility(index is not None and index.size > 0)
+
     def _add_colliders(self):
         self.collider_meshes = []  # (physics collider, drawn mesh) pairs
         self.collider_actors = []  # every actor drawing a collider (faces, grid lines, rim)
@@ -245,6 +296,8 @@ class SceneView:
         if o.particles:
             self.particles.points[:] = x
             self.particles.Modified()
+        if self.hand is not None:
+            self._update_hand(x)
         if text is not None:
             self._text = text
             self._text_actor.set_text("upper_left", text)

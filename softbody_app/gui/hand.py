@@ -1,0 +1,178 @@
+"""The mouse as the user's hand on the jelly: grab, drag, throw, pin (Qt binding only).
+
+An event filter on the 3D view's widget turns mouse events into ``Session`` calls; the
+physics (the grab spring, pins) is the core's and the geometry (picking, the drag plane)
+is ``render.picking``'s.  Left drag grabs with the Grab tool or with Ctrl held (so a
+plain drag still turns the camera); a click pins or unpins with the Pin tool or with Alt
+held.  The drag moves the hand in the plane through the grabbed particle facing the
+camera, and tells the core the mouse's velocity, so the target glides between frames
+and letting go throws the particle with it.
+"""
+from __future__ import annotations
+
+import collections
+import time
+
+import numpy as np
+from PySide6.QtCore import QEvent, QObject, Qt, Signal
+
+from ..render.picking import drag_point, pick_particle
+
+MODES = ("camera", "grab", "pin")
+#: s of mouse motion the hand's velocity is measured over
+VELOCITY_WINDOW = 0.08
+#: s without a mouse move after which the hand stops gliding (the mouse stopped)
+STILL_AFTER = 0.06
+#: s of simulated time the hand follows through at the mouse's velocity before it opens:
+#: the simulation lags the mouse by up to a frame or two, and a particle needs a few of the
+#: grab spring's 1/omega = 2 h to take up the hand's speed (an instant release after a quick
+#: flick threw nothing)
+FOLLOW_THROUGH = 0.03
+
+
+class HandController(QObject):
+    """Binds the mouse on ``window.plotter``'s widget to ``window.session``'s hand."""
+
+    changed = Signal(str)  # a status-bar message: grabbed, released, pinned ...
+
+    def __init__(self, window, clock=time.perf_counter):
+        super().__init__(window)
+        self.window = window
+        self.clock = clock
+        self.mode = "camera"
+        self.grabbing = False
+        self._offset = np.zeros(3)   # particle minus cursor point at the grab (no jump)
+        self._anchor = np.zeros(3)   # a point of the drag plane
+        self._samples = collections.deque()  # (wall s, target m)
+        self._gliding = False
+        self._release_at = None      # simulated time at which a pending release lets go
+        window.plotter.interactor.installEventFilter(self)
+
+    # --- geometry ------------------------------------------------------------------------
+    def _display(self, event):
+        """VTK display coordinates (pixels from the lower left) of a mouse event."""
+        widget = self.window.plotter.interactor
+        ratio = widget.devicePixelRatioF()
+        pos = event.position()
+        return pos.x() * ratio, (widget.height() - pos.y()) * ratio
+
+    def particle_at(self, event) -> int | None:
+        w = self.window
+        return pick_particle(w.plotter, w.view, *self._display(event), w.session.state.x)
+
+    def _target(self, event) -> np.ndarray:
+        return drag_point(self.window.plotter, *self._display(event), self._anchor) + self._offset
+
+    def velocity(self) -> np.ndarray:
+        """The hand's velocity (m/s) over the last VELOCITY_WINDOW of mouse motion."""
+        now = self.clock()
+        while len(self._samples) > 2 and now - self._samples[1][0] > VELOCITY_WINDOW:
+            self._samples.popleft()
+        if len(self._samples) < 2:
+            return np.zeros(3)
+        (t0, p0), (t1, p1) = self._samples[0], self._samples[-1]
+        if t1 - t0 < 1e-3 or self._still(now):
+            return np.zeros(3)
+        return (p1 - p0) / (t1 - t0)
+
+    def _still(self, now) -> bool:
+        """The mouse stopped: no move for STILL_AFTER, and for half again its own last
+        interval between moves (on a slow display events come a frame apart)."""
+        if not self._samples:
+            return True
+        last = self._samples[-1][0]
+        rhythm = last - self._samples[-2][0] if len(self._samples) > 1 else 0.0
+        return now - last > max(STILL_AFTER, 1.5 * rhythm)
+
+    # --- events ------------------------------------------------------------------------------
+    def eventFilter(self, obj, event):
+        kind = event.type()
+        if kind == QEvent.MouseButtonPress and event.button() == Qt.LeftButton:
+            mods = event.modifiers()
+            if self.mode == "pin" or mods & Qt.AltModifier:
+                return self._pin(event)
+            if self.mode == "grab" or mods & Qt.ControlModifier:
+                return self._grab(event)
+        elif kind == QEvent.MouseMove and self.grabbing:
+            self._drag(event)
+            return True
+        elif kind == QEvent.MouseButtonRelease and self.grabbing and event.button() == Qt.LeftButton:
+            self._drag(event)
+            self.release(follow_through=True)
+            return True
+        return False
+
+    def _pin(self, event) -> bool:
+        particle = self.particle_at(event)
+        if particle is None:
+            return False  # not on the body: the click goes to the camera
+        pinned = self.window.session.toggle_pin(particle)
+        self.window.hand_moved()
+        self.changed.emit(f"particle {particle} {'pinned' if pinned else 'unpinned'} "
+                          f"({len(self.window.session.sim.pinned)} pinned)")
+        return True
+
+    def _grab(self, event) -> bool:
+        particle = self.particle_at(event)
+        if particle is None:
+            return False
+        session = self.window.session
+        x = session.state.x[particle].copy()
+        self._anchor = x
+        self._offset = np.zeros(3)
+        self._offset = x - self._target(event)
+        self._let_go()  # a pending release of an earlier grab
+        session.grab(particle, x)
+        self.grabbing = True
+        self._samples.clear()
+        self._samples.append((self.clock(), x))
+        self._gliding = False
+        self.window.hand_moved()
+        self.changed.emit(f"grabbed particle {particle}: drag to pull, release to throw")
+        return True
+
+    def _drag(self, event) -> None:
+        target = self._target(event)
+        self._samples.append((self.clock(), target))
+        velocity = self.velocity()
+        self._gliding = bool(velocity.any())
+        self.window.session.move_grab(target, velocity)
+        self.window.hand_moved()
+
+    def release(self, follow_through: bool = False) -> None:
+        """Let go: the particle flies on with the velocity the hand gave it.  With
+        ``follow_through`` (the mouse button's release) on a running simulation, the hand
+        goes on at the mouse's velocity for FOLLOW_THROUGH of simulated time first."""
+        if not self.grabbing:
+            return
+        self.grabbing = False
+        session = self.window.session
+        if follow_through and session.running and self._gliding:
+            self._release_at = session.time + FOLLOW_THROUGH
+            return
+        self._let_go()
+
+    def _let_go(self) -> None:
+        session = self.window.session
+        particle = session.sim.grabbed
+        self._release_at = None
+        self._gliding = False
+        if particle is None:
+            return
+        session.release()
+        self.window.hand_moved()
+        if particle is not None:
+            speed = float(np.linalg.norm(session.state.v[particle]))
+            self.changed.emit(f"released particle {particle} at {speed:.2f} m/s")
+
+    def tick(self) -> None:
+        """Once per frame: a pending release lets go when its follow-through is over; a mouse
+        that stopped stops the hand's glide."""
+        if self._release_at is not None:
+            if self.window.session.time >= self._release_at or not self.window.session.running:
+                self._let_go()
+            return
+        if self.grabbing and self._gliding and self._still(self.clock()):
+            # back onto the cursor's own point: the glide only bridged the frames between moves
+            self.window.session.move_grab(self._samples[-1][1], (0.0, 0.0, 0.0))
+            self._gliding = False
