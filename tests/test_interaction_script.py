@@ -65,8 +65,10 @@ def test_live_material_change_in_the_session_keeps_t_and_state():
     assert session.material_changes == [state.t]
     session.change({"body.mass": 2.0, "contact.friction": 0.5})
     assert session.state is state and len(session.material_changes) == 2
+    session.toggle_pin(63)
     session.change({"body.n": 3})  # the particles themselves: a new model at t = 0
     assert session.time == 0.0 and session.material_changes == []
+    assert session.sim.pinned == [] and not session.scene.body.pinned  # other sites now
 
 
 @pytest.mark.parametrize("text, message", [

@@ -87,6 +87,8 @@ class Simulation:
         self.release()
         self.steps = 0
         self.material_changes = []
+        if self.player is not None:
+            self.player.next = 0  # a replayed script starts over with the run
 
     # --- the user's hand ---------------------------------------------------------------
     def _particle(self, particle) -> int:

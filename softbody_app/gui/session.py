@@ -85,6 +85,9 @@ class Session:
 
         Raises ``SceneError`` (validated by the core) and leaves everything unchanged then.
         """
+        if "body.n" in values and self.scene.body.pinned and "body.pinned" not in values:
+            # pins name lattice sites (a n + b) n + c: with another n they are other particles
+            values = {**values, "body.pinned": []}
         scene = self.scene.with_values(values)
         sections = {key.split(".", 1)[0] for key in values}
         if set(values) == {"body.pinned"}:
