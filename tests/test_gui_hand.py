@@ -126,10 +126,11 @@ def test_alt_click_pins_a_particle_that_holds_under_gravity(make_window, qtbot):
     p = pinned[0]
     assert window.session.scene.body.pinned == (p,)  # saved with the scene
     held = window.session.state.x[p].copy()
-    others = window.session.state.x.mean(axis=0)
+    before = window.session.state.x.copy()
     run_for(qtbot, window, 0.5)
     assert np.array_equal(window.session.state.x[p], held)
-    assert window.session.state.x.mean(axis=0)[1] < others[1] - 0.2  # the rest fell
+    # the rest sags from the pin (it bounces there: how far depends on when the run stops)
+    assert np.max(before[:, 1] - window.session.state.x[:, 1]) > 0.3
     assert window.view._hand_actors[2].GetVisibility()  # the pin is drawn
     # the pin tool unpins the same particle
     window.set_tool("pin")
