@@ -245,6 +245,28 @@ def test_material_change_keeps_the_state_with_every_integrator(name, dt):
     sim.step(10)  # and it runs on
 
 
+@pytest.mark.parametrize("name", ["explicit-euler", "midpoint", "rk4"])
+def test_after_a_material_change_the_run_is_a_fresh_run_of_the_new_material(name):
+    """The changed model is the one the new values build: from the same state, a simulation
+    built from the changed scene takes the same steps bit for bit."""
+    scene = resting_cube_scene(4, gap=0.5).with_values({"solver.integrator": name})
+    sim = Simulation.from_scene(scene)
+    sim.step(300)  # falling onto the plane
+    sim.set_material(stiffness={"structural": 3000.0, "shear": 1500.0}, damping=10.0, mass=2.0,
+                     friction=0.5, restitution=0.4)
+    fresh = Simulation.from_scene(scene.with_values({
+        "springs.structural.stiffness": 3000.0, "springs.shear.stiffness": 1500.0,
+        "springs.structural.damping": 10.0, "springs.shear.damping": 10.0,
+        "springs.bending.damping": 10.0, "body.mass": 2.0, "contact.friction": 0.5,
+        "contact.restitution": 0.4}))
+    fresh.reset(sim.state)
+    lowest = np.inf
+    for state, other in zip(sim.steps_in_chunks(400, 10), fresh.steps_in_chunks(400, 10)):
+        assert np.array_equal(state.x, other.x) and np.array_equal(state.v, other.v)
+        lowest = min(lowest, float(state.x[:, 1].min()))
+    assert lowest < -0.98  # through the landing: contact used the new friction and restitution
+
+
 def test_set_material_rejects_bad_values_and_missing_springs():
     scene = scene_from_dict({"body": {"n": 3}, "springs": {"bending": {"stiffness": 0.0, "damping": 0.0}}})
     sim = Simulation.from_scene(scene)

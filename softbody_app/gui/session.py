@@ -83,6 +83,10 @@ class Session:
     def change(self, values: dict) -> str:
         """Apply dotted scene values (``{"solver.dt": 0.002}``); a message for the status bar.
 
+        Solver values, material values (MATERIAL_KEYS) and pins apply to the running
+        simulation; other body, springs, colliders, contact and world values build a new
+        model and restart at t = 0.
+
         Raises ``SceneError`` (validated by the core) and leaves everything unchanged then.
         """
         if "body.n" in values and self.scene.body.pinned and "body.pinned" not in values:

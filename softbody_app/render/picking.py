@@ -10,13 +10,15 @@ import vtk
 
 
 def pick_particle(plotter, view, display_x: float, display_y: float, positions) -> int | None:
-    """The particle nearest the jelly's surface point under (display_x, display_y), or None
-    if the cursor is not on the body.  VTK's cell picker finds the surface point (only the
-    body's surface is pickable here); the particle is the nearest of ``positions`` (N, 3) m."""
+    """The particle nearest the body's point under (display_x, display_y), or None if the
+    cursor is not on the body.  VTK's cell picker finds the point on whatever draws the body
+    (surface, particles, springs: ``SceneView.body_actors``; the colliders are not
+    pickable here); the particle is the nearest of ``positions`` (N, 3) m."""
     picker = vtk.vtkCellPicker()
     picker.SetTolerance(0.002)
     picker.PickFromListOn()
-    picker.AddPickList(view.surface_actor)
+    for actor in view.body_actors():
+        picker.AddPickList(actor)
     if not picker.Pick(float(display_x), float(display_y), 0.0, plotter.renderer):
         return None
     point = np.array(picker.GetPickPosition())

@@ -160,6 +160,12 @@ class SceneView:
         """The actor of the body's surface (what the hand picks)."""
         return self._surface_actor
 
+    def body_actors(self) -> list:
+        """The visible actors drawing the body (surface, particles, springs): what the hand
+        can pick, whichever of them the display options show."""
+        actors = [self._surface_actor, self._particle_actor, *self._spring_actors.values()]
+        return [a for a in actors if a is not None and a.GetVisibility()]
+
     def follow_hand(self, sim) -> None:
         """Draw ``sim``'s grab spring and pins at every ``update`` (None: draw none)."""
         self.hand = sim
