@@ -99,6 +99,10 @@ def test_grabbed_particle_pulled_1_m_up_ends_within_5_cm_of_its_target(resting_c
     assert np.linalg.norm(x[p] - target) < 0.05
     assert x[p, 1] - rest.x[p, 1] > 0.95        # it did rise the metre
     assert x[:, 1].mean() > rest.x[:, 1].mean()  # and lifted the body with it
+    # the body hangs from the hand: the spring carries most of its 1000 kg's weight (87-89 %;
+    # the bottom face still rests on the plane)
+    weight = float(sim.model.mass.sum()) * 9.8
+    assert spring.stiffness * np.linalg.norm(x[p] - target) > 0.6 * weight
 
 
 @pytest.mark.parametrize("name, dt", INTEGRATORS)
