@@ -142,6 +142,22 @@ def test_release_jump_halves_with_the_step():
     assert jumps[0] / jumps[1] == pytest.approx(2.0, rel=0.1)
 
 
+def test_a_default_hand_follows_the_rule_when_dt_or_the_integrator_changes():
+    sim = Simulation.from_scene(resting_cube_scene(3).with_values(
+        {"solver.integrator": "implicit-euler", "solver.dt": 1 / 60}))
+    spring = sim.grab(0, sim.state.x[0])
+    assert spring.stiffness == 2.5e5  # implicit: h = min(dt, 1 ms)
+    sim.set_integrator("rk4")
+    sim.dt = 0.002
+    sim.step(1)
+    assert spring.stiffness == pytest.approx(0.25 / 0.002 ** 2)
+    assert spring.damping == pytest.approx((spring.stiffness * 1.0) ** 0.5)
+    given = sim.grab(0, sim.state.x[0], stiffness=1e3)
+    sim.dt = 0.001
+    sim.step(1)
+    assert given.stiffness == 1e3  # a stiffness the caller chose stays
+
+
 def test_grab_term_gradient_and_hessian_match_finite_differences():
     rng = np.random.default_rng(3)
     x0 = rng.normal(size=(5, 3))

@@ -61,6 +61,7 @@ class Simulation:
         self._eigenvalue = None
         self.pins = Pins(model.num_particles, pinned)
         self.grab_spring: GrabSpring | None = None
+        self._grab_rule = None  # (dt, integrator) of a default-stiffness grab
         #: simulated times (s) at which ``set_material`` changed the model (the energy plot marks them)
         self.material_changes: list = []
         self.player = None  # an interaction script being replayed (``play``)
@@ -122,9 +123,12 @@ class Simulation:
         at without the hand, and bring the particle onto a moved target within a few
         steps; at 1 ms (and with implicit Euler at any dt) the default cube's 1 kg
         particles get k = 250 kN/m, so the whole cube would hang 4 cm below the hand.
-        A new grab replaces the old one.
+        With both left to the rule, they follow it when dt or the integrator changes
+        during the grab.  A new grab replaces the old one.
         """
         particle = self._particle(particle)
+        # a default hand follows the rule when dt or the integrator changes while it holds
+        self._grab_rule = (self.dt, self.integrator_name) if stiffness is None and damping is None else None
         if stiffness is None:
             stiffness = self.default_grab_stiffness(particle)
         stiffness = _check_number("stiffness", stiffness, low=0.0, low_open=True)
@@ -135,6 +139,15 @@ class Simulation:
                                       time=self.state.t)
         self.integrator.grab = self.grab_spring
         return self.grab_spring
+
+    def _follow_grab_rule(self) -> None:
+        """The default stiffness and damping for the current dt and integrator (a hand set
+        for 1/60 s implicit Euler would make explicit Euler at 1 ms diverge, and one set for
+        1 ms would be needlessly soft at a larger step)."""
+        spring = self.grab_spring
+        spring.stiffness = self.default_grab_stiffness(spring.particle)
+        spring.damping = default_grab_damping(spring.stiffness, self.model.mass[spring.particle])
+        self._grab_rule = (self.dt, self.integrator_name)
 
     def move_grab(self, target, velocity=(0.0, 0.0, 0.0)) -> None:
         """Move the hand to ``target`` (m) now, moving on at ``velocity`` (m/s) until the next
@@ -244,6 +257,8 @@ class Simulation:
             if self.player is not None:
                 self.player.apply_due(self)
             if self.grab_spring is not None:
+                if self._grab_rule is not None and self._grab_rule != (self.dt, self.integrator_name):
+                    self._follow_grab_rule()
                 self.grab_spring.advance_to(self.state.t + self.dt)  # the hand at the step's end
             new = self.integrator.step(self.state, self.dt)
             reason = self._divergence(new)
