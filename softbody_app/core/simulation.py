@@ -119,9 +119,10 @@ class Simulation:
         h = min(dt, 1 ms) for implicit Euler (``core.grab``): the particle alone would
         swing at half a radian a step.  damping: N s/m, relative to the hand's velocity,
         by default half of critical for the particle alone, c = sqrt(k m).  Together they
-        keep every explicit method inside its stability region at the steps it is stable
-        at without the hand, and bring the particle onto a moved target within a few
-        steps; at 1 ms (and with implicit Euler at any dt) the default cube's 1 kg
+        keep the particle's own mode inside every explicit method's stability region and
+        bring it onto a moved target within a few steps (a fast drag, 10-20 m/s, still
+        deforms the body enough to take explicit Euler above 1 ms and RK4 at 2 ms out;
+        docs/interaction.md); at 1 ms (and with implicit Euler at any dt) the default cube's 1 kg
         particles get k = 250 kN/m, so the whole cube would hang 4 cm below the hand.
         With both left to the rule, they follow it when dt or the integrator changes
         during the grab.  A new grab replaces the old one.
