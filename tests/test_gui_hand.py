@@ -153,6 +153,21 @@ def test_live_k_change_keeps_t_and_is_marked_on_the_energy_plot(make_window, qtb
     assert window.material_panel.k_all.value() == 5000.0
 
 
+def test_the_k_slider_sweeps_k_live(make_window, qtbot):
+    window = make_window(resting_scene())
+    window.material_dock.show()
+    run_for(qtbot, window, 0.05)
+    t = window.session.time
+    slider = window.material_panel.k_slider
+    slider.setValue(slider.maximum())  # 1e5 N/m
+    assert window.session.time == t
+    assert set(window.session.sim.model.spring_stiffness) == {1e5}
+    assert window.material_panel.k_all.value() == 1e5
+    slider.setValue(slider.minimum())
+    assert set(window.session.sim.model.spring_stiffness) == {10.0}
+    assert window.session.material_changes == [t, t]
+
+
 def test_every_field_shows_the_value_the_simulation_runs(make_window):
     scene = load_preset("plane").with_values({"body.n": 20, "body.mass": 0.0002,
                                              "springs.structural.stiffness": 3e7}).replace(camera=Camera())
