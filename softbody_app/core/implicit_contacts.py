@@ -411,18 +411,22 @@ class ActiveSet:
         return bool((self.mode == SLIDE).any()) and any(
             c.kind != "plane" for c in self.model.colliders)
 
-    def apply_restitution(self, x0, xhat, v, h) -> int:
+    def apply_restitution(self, v0, v) -> int:
         """Set the normal velocity of the contacts' fast impacts to -e v_approach; returns
         the number of contacts.
 
-        The approach speed is each particle's own free-flight one: the impulse of the
-        solve also carries the momentum of the body behind it, which must not bounce.
+        The approach speed is each particle's normal velocity at the start of the step,
+        v0 . n, as in every integrator: the impulse of the solve also carries the momentum
+        of the body behind it and the step's own gravity (g h), neither of which may
+        bounce.  With the free-flight approach v0 + h g instead, a resting particle was
+        bounced at e g h every other step once g h exceeded restitution_threshold (dt above
+        0.051 s): the resting cube chattered, and each kicked-up step lost its friction.
         It changes no position, so it cannot load a spring.
         """
         contacts = np.flatnonzero(self.mode != FREE)
         if contacts.size:
             normal = self.normal[contacts]
-            approach = np.minimum(np.einsum("ij,ij->i", xhat[contacts] - x0[contacts], normal) / h, 0.0)
+            approach = np.minimum(np.einsum("ij,ij->i", v0[contacts], normal), 0.0)
             vn = np.einsum("ij,ij->i", v[contacts], normal)
             vn_new = restitution_velocity(vn, approach, self.model.contact)
             v[contacts] += (vn_new - vn)[:, None] * normal

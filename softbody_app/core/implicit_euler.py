@@ -43,8 +43,9 @@ step ends with no particle inside a collider and no contact holding a particle d
 (without that, 13-17 % of the contact steps on the bowl, sphere and slope ended with
 contacts pulling by up to 9 m/s).
 After the solve, restitution sets the normal velocity of fast impacts to
-``-e v_approach``, with the particle's own free-flight approach velocity; it changes no
-position, so it cannot load a spring.
+``-e v_approach``, with the particle's normal velocity at the start of the step (as in
+every integrator: one step of gravity is never a bounce); it changes no position, so it
+cannot load a spring.
 """
 from __future__ import annotations
 
@@ -335,7 +336,7 @@ class ImplicitEuler:
 
         self._correction = x - xhat
         v = (x - x0) / h
-        contacts = self.contacts.apply_restitution(x0, xhat, v, h)
+        contacts = self.contacts.apply_restitution(v0, v)
 
         self.counters["newton_iterations"] += newton
         self.counters["cg_iterations"] += cg
