@@ -180,7 +180,8 @@ class ActiveSet:
         """Bring every contact's friction inside the Coulomb cone of its current normal impulse.
 
         Sticking contacts whose friction exceeds mu J_n slide at the cone's edge instead,
-        sliding ones whose lagged friction exceeds mu J_n get it lowered to mu J_n, and
+        sliding ones whose lagged friction differs from mu J_n by more than 0.1 % get mu
+        J_n (Coulomb's kinetic friction is on the cone's edge, not inside it), and
         sliding ones whose friction pushes them along their sliding (x - x0 over h) stick or
         turn.  True when anything changed (the caller then solves once more).
         """
@@ -203,10 +204,16 @@ class ActiveSet:
             s = idx[sliding]
             lagged = np.linalg.norm(self.friction[s], axis=1)
             cap = mu * jn[sliding]
-            high = lagged > cap * (1 + 1e-3) + 1e-12
-            if high.any():
-                scale = cap[high] / np.maximum(lagged[high], 1e-300)
-                self.friction[s[high]] *= scale[:, None]
+            # kinetic friction is mu J_n, not at most that: a lagged term below the cone (a
+            # new contact's first guess carries only its own weight) is raised to it too
+            off = np.abs(lagged - cap) > 1e-3 * cap + 1e-12
+            if off.any():
+                vt = self._sliding_velocity(s[off], x, x0, h)
+                stopping, stopping_norm = self._stopping(s[off], vt, h)
+                scale = cap[off] / np.maximum(lagged[off], 1e-300)
+                new = np.where((lagged[off] > 0.0)[:, None], scale[:, None] * self.friction[s[off]],
+                               self._turned(stopping, stopping_norm, cap[off]))
+                self.friction[s[off]] = new
                 changed = True
             if mu > 0.0:
                 # kinetic friction opposes sliding: where the last solve left a lagged term
