@@ -9,6 +9,7 @@ import scipy.sparse.linalg as spla
 from softbody_app.bench.perf import same_jelly_values
 from softbody_app.core import Simulation, build_model, load_preset
 from softbody_app.core.implicit_contacts import STICK
+from softbody_app.core.errors import SimulationDiverged
 from softbody_app.core.implicit_euler import ImplicitEuler
 from softbody_app.core.implicit_terms import potential_and_gradient, spring_directions
 from softbody_app.core.scene import Scene
@@ -331,19 +332,39 @@ def test_every_step_in_contact_meets_the_newton_tolerance(preset):
     assert worst < tolerance
 
 
-def test_steps_stopped_short_of_the_tolerance_are_counted():
-    """A step capped at one Newton iteration cannot meet a 1e-9 m/s tolerance on a wobbling
-    body: every such step is counted as unconverged; with the defaults none is."""
+def test_a_step_that_does_not_converge_is_taken_in_halved_substeps():
+    """Capped at two Newton iterations, no 0.05 s step of the spinning cube meets the
+    tolerance: none is kept, each is taken as halved substeps that do, and the run is a
+    run of 0.025 s steps (capped alike) with each pair counted as one step of 0.05 s."""
+    model = build_model(load_preset("free").with_values({"body.n": 4}))
+    split = Simulation(model, "implicit-euler", 0.05, max_newton_iterations=2)
+    split.step(5)
+    halves = Simulation(model, "implicit-euler", 0.025, max_newton_iterations=2)
+    halves.step(10)
+    stats = split.stats
+    assert split.steps == 5 and split.time == pytest.approx(0.25, abs=1e-15)
+    assert stats["split_steps"] == 5 and stats["substeps"] >= 10
+    assert stats["unconverged_steps"] >= 5      # the solves that were not kept
+    # the same substeps as the halved run (which splits some of its own steps): ten substeps,
+    # each within the tolerance (1e-4 m/s) of the same backward Euler step of 0.025 s
+    assert np.abs(split.state.x - halves.state.x).max() < 10 * 1e-4 * 0.025
+
+
+def test_a_step_that_cannot_converge_raises_with_what_was_tried():
+    """One Newton iteration cannot meet 1e-9 m/s on a wobbling body at any substep: the
+    step raises SimulationDiverged naming the tolerance and the smallest substep, and the
+    simulation keeps its last good state."""
     model = build_model(_scene(**{"body.n": 4}, **_springs(2000.0, 60.0)))
     x0, v0 = _perturbed(model, 0.05, seed=8)
-    counts = []
-    for options in ({"max_newton_iterations": 1, "newton_tolerance": 1e-9}, {}):
-        sim = Simulation(model, "implicit-euler", 1 / 60, **options)
-        sim.state.x[:] = x0
-        sim.state.v[:] = v0
-        sim.step(5)
-        counts.append(sim.stats["unconverged_steps"])
-    assert counts == [5, 0]
+    sim = Simulation(model, "implicit-euler", 1 / 60, max_newton_iterations=1, newton_tolerance=1e-9)
+    sim.state.x[:] = x0
+    sim.state.v[:] = v0
+    with pytest.raises(SimulationDiverged) as raised:
+        sim.step()
+    message = str(raised.value)
+    assert "1e-09 m/s" in message and "halved down to 1.63e-05 s" in message
+    assert sim.steps == 0 and sim.time == 0.0
+    assert np.array_equal(sim.state.x, x0)
 
 
 def test_implicit_euler_converges_with_order_one():

@@ -86,8 +86,8 @@ def run(args) -> int:
         "diverged": diverged is not None,
     }
     stats = sim.stats
-    for key in ("newton_iterations", "cg_iterations", "unconverged_steps", "coarse_level_steps",
-                "contact_changes", "force_evaluations"):
+    for key in ("newton_iterations", "cg_iterations", "unconverged_steps", "split_steps", "substeps",
+                "coarse_level_steps", "contact_changes", "force_evaluations"):
         if key in stats:
             summary[key] = stats[key]
     if diverged is not None:
@@ -96,9 +96,9 @@ def run(args) -> int:
         print(f"{sim.integrator_name}, dt={sim.dt:g} s: {sim.steps} steps, {sim.time:.3f} s simulated "
               f"in {wall:.2f} s wall ({summary['realtime_factor'] or 0:.2f}x real time); "
               f"total energy {energy['total']:.1f} J, max penetration {summary['max_penetration']:.2e} m")
-        if stats.get("unconverged_steps"):
-            print(f"warning: {stats['unconverged_steps']} steps stopped at max_newton_iterations before "
-                  f"meeting newton_tolerance", file=sys.stderr)
+        if stats.get("split_steps"):
+            print(f"note: {stats['split_steps']} steps did not converge at dt={sim.dt:g} s and were taken "
+                  f"as {stats['substeps']} halved substeps (each counts as one step of dt)", file=sys.stderr)
         if args.output:
             print(f"wrote {len(frames_t)} frames to {args.output}")
     else:

@@ -20,5 +20,12 @@ class SimulationDiverged(RuntimeError):
         self.suggested_dt = suggested_dt
         super().__init__(
             f"simulation diverged: {integrator} with dt={dt:g} s at t={time:.4f} s ({reason}); "
-            f"try dt={suggested_dt:.3g} s or smaller, or the implicit-euler integrator"
+            f"try dt={suggested_dt:.3g} s or smaller"
+            + ("" if integrator == "implicit-euler" else ", or the implicit-euler integrator")
         )
+
+
+class StepNotConverged(RuntimeError):
+    """An implicit step whose Newton solve met its tolerance neither at the step's dt nor
+    in halved substeps; the message says what was tried.  ``Simulation.step`` reports it
+    as ``SimulationDiverged``."""

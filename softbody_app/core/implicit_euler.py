@@ -52,6 +52,7 @@ from __future__ import annotations
 import numpy as np
 
 from .coarse_level import CoarseLevel
+from .errors import StepNotConverged
 from .implicit_contacts import ActiveSet
 from .implicit_terms import potential, potential_and_gradient, spring_directions, spring_hessian_blocks
 from .model import State
@@ -104,6 +105,19 @@ _LOOSE_SOLVE_RESIDUAL = 3000.0
 _MAX_CG_ITERATIONS = 1000
 _MAX_CONE_SOLVES = 4      # solves after the last revision that bring friction into the cone
 _MAX_EARLY_CONES = 4      # cone enforcements inside the final solves, before they converge
+#: s: below this step the Newton tolerance shrinks as (dt / NEWTON_TOLERANCE_STEP)^2.
+#: Backward Euler's own error per step is O(dt^2) while a step's Newton residual stays in
+#: the velocity it leaves: at a fixed tolerance, the solve's error over a run (about the
+#: residual times the number of steps) outgrows backward Euler's as dt falls, and at
+#: 0.1 ms the default run was farther from backward Euler than backward Euler is from the
+#: true solution.  Scaled with dt^2 the ratio of the two stays where it is at this step
+#: (measured on the spinning cube, n = 10: 0.6 % at 4 ms; see docs/implicit-contact.md).
+NEWTON_TOLERANCE_STEP = 4e-3
+#: halvings a step that does not converge is retried with (down to dt / 2^10)
+MAX_HALVINGS = 10
+#: the residual (m/s) cannot be resolved below the rounding of x - xhat over h: this many
+#: machine epsilons of the largest coordinate, per step
+_ROUNDING_FLOOR = 64.0
 # "auto" adds the coarse level to block Jacobi (see ``coarse_level``) where a step's
 # h^2 k / m (largest over the particles, k summed over a particle's springs) exceeds
 # COARSE_STIFFNESS_RATIO and the body has at least COARSE_MIN_PARTICLES (both in ``scene``,
@@ -118,8 +132,13 @@ _MAX_EARLY_CONES = 4      # cone enforcements inside the final solves, before th
 class ImplicitEuler:
     """Backward Euler, order 1, unconditionally stable for the linearised springs.
 
-    newton_tolerance: m/s; Newton stops when the largest position update divided by
-    dt falls below it.  max_newton_iterations caps the iterations per step.
+    newton_tolerance: m/s; Newton stops when no particle's unbalanced momentum per mass
+    (its backward Euler residual) exceeds it, at steps of NEWTON_TOLERANCE_STEP and
+    longer; below that the tolerance shrinks as dt^2, with backward Euler's own error per
+    step (``step_tolerance``).  max_newton_iterations caps the iterations per solve; a
+    step whose solve does not converge is not kept but retried as two steps of half the
+    dt, halving down to dt / 2^MAX_HALVINGS (``last_step["substeps"]``), and only if that
+    fails raises ``StepNotConverged``.
     cg_tolerance: relative (preconditioned) residual of each linear solve.
     linearized: a single Newton iteration per active-set round; without contact this
     is exactly Baraff & Witkin's linearised step.
@@ -163,7 +182,10 @@ class ImplicitEuler:
         self._last_output = None
         self._correction = None
         self._early_cones = 0
+        # unconverged_steps: solves that missed the tolerance (none is kept: each is retried
+        # in halves); split_steps: steps of dt taken that way; substeps: the halves they took
         self.counters = {"newton_iterations": 0, "cg_iterations": 0, "unconverged_steps": 0,
+                         "split_steps": 0, "substeps": 0,
                          "clamped_solves": 0, "line_search_backtracks": 0,
                          "line_search_expansions": 0, "contact_rounds": 0, "contact_changes": 0,
                          "coarse_level_steps": 0}
@@ -196,9 +218,57 @@ class ImplicitEuler:
         return hessian_matrix(self.model.spring_ends, self._blocks, self.model.mass)
 
     # --- the step ----------------------------------------------------------------------
+    def step_tolerance(self, dt: float) -> float:
+        """The Newton tolerance (m/s) of a step of dt: newton_tolerance at steps of
+        NEWTON_TOLERANCE_STEP and above, shrinking as dt^2 below it."""
+        return self.newton_tolerance * min(1.0, (dt / NEWTON_TOLERANCE_STEP) ** 2)
+
     def step(self, state: State, dt: float) -> State:
+        """One backward Euler step of dt from ``state``, or, where its solve does not
+        converge, as many halved substeps as converge; either way one step of dt."""
+        tolerance = self.step_tolerance(dt)
+        new = self._solve(state, dt, tolerance)
+        substeps = 1
+        if not (self.last_step["converged"] or self.linearized):
+            # not kept: a shorter step is nearer its prediction and better conditioned
+            self.counters["unconverged_steps"] += 1  # solves not kept
+            new, substeps = self._halves(state, dt, tolerance, 1)
+            self.counters["split_steps"] += 1
+            self.counters["substeps"] += substeps
+        self.last_step["substeps"] = substeps
+        self._last_output = State(new.x, new.v, state.t + dt)
+        return self._last_output
+
+    def _halves(self, state, dt, tolerance, depth):
+        """Two converged steps of dt / 2 from state (each split again where it does not
+        converge, down to MAX_HALVINGS halvings of the user's step), and how many substeps
+        they took."""
+        h = 0.5 * dt
+        taken = 0
+        for _ in range(2):
+            start = state
+            state = self._solve(start, h, tolerance)
+            if self.last_step["converged"]:
+                taken += 1
+                continue
+            self.counters["unconverged_steps"] += 1  # solves not kept
+            if depth >= MAX_HALVINGS:
+                raise StepNotConverged(
+                    f"Newton did not meet its tolerance ({tolerance:.3g} m/s) within "
+                    f"{self.max_newton_iterations} iterations, neither at dt = {h * 2 ** depth:g} s "
+                    f"nor in substeps halved down to {h:.3g} s (residual {self.last_step['residual']:.3g} m/s "
+                    f"at t = {start.t:.4f} s); raise solver.max_newton_iterations or solver.newton_tolerance")
+            state, more = self._halves(start, h, tolerance, depth + 1)
+            taken += more
+        return state, taken
+
+    def _solve(self, state: State, dt: float, tolerance: float) -> State:
         m = self.model
         h = dt
+        # the residual cannot be resolved below the rounding of x - xhat over h
+        scale = float(np.max(np.abs(state.x), initial=1.0))
+        floor = _ROUNDING_FLOOR * np.finfo(float).eps * scale / h
+        self._tolerance = max(tolerance, floor)
         x0, v0 = state.x, state.v
         if state is not self._last_output:
             self.contacts.reset()  # the contacts carried over belong to another state
@@ -242,7 +312,7 @@ class ImplicitEuler:
                 energy = self._refresh(x, x0, xhat, h, grad, energy)  # after a revision or cone change
             # the contact modes hold for the whole round: only a revision changes them
             curved = self.contacts.curved_sliding()
-            tolerance = self.newton_tolerance * (1.0 if final_round else _ROUND_TOLERANCE_FACTOR)
+            tolerance = self._tolerance * (1.0 if final_round else _ROUND_TOLERANCE_FACTOR)
             residual = self.contacts.residual_speed(grad, h)
             converged = residual < tolerance and not self.linearized
             round_newton = 0
@@ -262,8 +332,12 @@ class ImplicitEuler:
                     # so that the accepted point needs no second pass
                     trial = self._feasible(x + direction, x0)
                     trial_energy = self._objective(trial, x0, xhat, h, self._trial_grad)
+                    # near the solution E's decrease falls below its own rounding and the
+                    # Armijo test can no longer tell: Newton's full step is then taken, and
+                    # the residual decides whether the solve has converged
+                    unresolved = -slope <= _ROUNDING_FLOOR * np.finfo(float).eps * abs(energy)
                     for _ in range(_MAX_BACKTRACKS):
-                        if trial_energy <= energy + _ARMIJO * alpha * slope:
+                        if trial_energy <= energy + _ARMIJO * alpha * slope or unresolved:
                             accepted = True
                             break
                         alpha *= 0.5
@@ -281,7 +355,6 @@ class ImplicitEuler:
                             alpha *= 2.0
                             trial, trial_energy = longer, longer_energy
                             expansions += 1
-                step_size = alpha * float(np.max(np.abs(direction), initial=0.0)) / h
                 if accepted:
                     x = trial
                     if alpha == 1.0 and not curved:
@@ -304,7 +377,9 @@ class ImplicitEuler:
                         residual = self.contacts.residual_speed(grad, h)
                 else:
                     changed = False
-                converged = not changed and (step_size < tolerance or residual < tolerance)
+                # the residual alone: a short update (a line search cut back) is no proof
+                # of convergence, and stopping on it left residuals 1700x the tolerance
+                converged = not changed and residual < tolerance
                 if not accepted or self.linearized:
                     break
                 # Newton's corrections shrink fast, so the last one is a poor start for the
@@ -329,7 +404,7 @@ class ImplicitEuler:
             # at the cone's edge, and no lagged friction may exceed mu times the normal
             # impulse of the solve; a last solve (rarely two) then meets the full tolerance
             cone = self.contacts.enforce_cone(grad, x, x0, h)
-            if not cone and (self.linearized or residual < self.newton_tolerance):
+            if not cone and (self.linearized or residual < self._tolerance):
                 break
             cone_solves += 1
             changes += int(cone)
@@ -345,9 +420,9 @@ class ImplicitEuler:
         self.counters["contact_rounds"] += rounds
         self.counters["contact_changes"] += changes
         self.counters["coarse_level_steps"] += int(self._coarse_step)
-        self.counters["unconverged_steps"] += int(not converged and not self.linearized)
-        self.last_step = {"newton_iterations": newton, "cg_iterations": cg, "converged": converged,
-                          "contacts": contacts, "rounds": rounds,
+        self.last_step = {"newton_iterations": newton, "cg_iterations": cg,
+                          "converged": bool(converged and residual < self._tolerance),
+                          "residual": residual, "contacts": contacts, "rounds": rounds,
                           "contact_changes": changes}
         self._last_output = State(x, v, state.t + dt)
         return self._last_output

@@ -5,7 +5,7 @@ import numpy as np
 
 from .contact import max_penetration
 from .energy import energies
-from .errors import SimulationDiverged
+from .errors import SimulationDiverged, StepNotConverged
 from .explicit import RK4, ExplicitEuler, Midpoint
 from .model import State, build_model
 from .scene import INTEGRATOR_NAMES
@@ -74,7 +74,11 @@ class Simulation:
     def step(self, steps: int = 1) -> State:
         """Advance ``steps`` steps; on divergence keep the last good state and raise."""
         for _ in range(steps):
-            new = self.integrator.step(self.state, self.dt)
+            try:
+                new = self.integrator.step(self.state, self.dt)
+            except StepNotConverged as exc:  # implicit Euler, even in halved substeps
+                raise SimulationDiverged(self.integrator_name, self.dt, self.state.t, str(exc),
+                                         self.suggested_dt()) from exc
             reason = self._divergence(new)
             if reason:
                 raise SimulationDiverged(self.integrator_name, self.dt, self.state.t, reason,
