@@ -110,9 +110,11 @@ _MAX_EARLY_CONES = 4      # cone enforcements inside the final solves, before th
 #: the velocity it leaves: at a fixed tolerance, the solve's error over a run (about the
 #: residual times the number of steps) outgrows backward Euler's as dt falls, and at
 #: 0.1 ms the default run was farther from backward Euler than backward Euler is from the
-#: true solution.  Scaled with dt^2 the ratio of the two stays where it is at this step
-#: (measured on the spinning cube, n = 10: 0.6 % at 4 ms; see docs/implicit-contact.md).
-NEWTON_TOLERANCE_STEP = 4e-3
+#: true solution.  Scaled with dt^2 the ratio of the two stays where it is at this step:
+#: on the spinning cube, 0.1 ms to 50 ms, at most 0.8 % (n = 10) and 2.1 % (n = 4, at 2
+#: ms) of backward Euler's error (docs/implicit-contact.md).  At 4 ms instead: at most
+#: 0.6 %, but the landing at 1 ms took 27 % more Newton and 55 % more CG iterations.
+NEWTON_TOLERANCE_STEP = 1e-3
 #: halvings a step that does not converge is retried with (down to dt / 2^10)
 MAX_HALVINGS = 10
 #: the residual (m/s) cannot be resolved below the rounding of x - xhat over h: this many
