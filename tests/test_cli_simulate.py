@@ -73,6 +73,20 @@ def test_json_summary_values(capsys):
     assert summary["energy"]["total"] == pytest.approx(sum(summary["energy"][k] for k in ("kinetic", "spring", "gravity")))
 
 
+def test_json_reports_the_substeps_of_steps_that_did_not_converge(capsys):
+    """Implicit Euler at dt = 1 s: the landing's steps are taken in halved substeps, each
+    split step still one step of dt in the summary; the cube ends on the plane."""
+    code, out, err = cli(["simulate", "--preset", "plane", "--n", "4", "--integrator", "implicit-euler",
+                          "--dt", "1", "--duration", "4", "--json"], capsys)
+    assert code == 0, err
+    summary = last_json(out)
+    assert summary["steps"] == 4 and summary["sim_seconds"] == pytest.approx(4.0)
+    assert 0 < summary["split_steps"] <= 4 and summary["substeps"] >= 2 * summary["split_steps"]
+    assert summary["unconverged_steps"] >= summary["split_steps"]   # the solves not kept
+    assert not summary["diverged"] and summary["max_penetration"] == 0.0
+    assert summary["energy"]["kinetic"] < 1e-3
+
+
 def test_without_json_prints_a_human_line(capsys):
     code, out, err = cli(SMALL, capsys)
     assert code == 0 and err == ""
