@@ -24,8 +24,11 @@ round, which is a single Newton iteration: the rounds only have to find the cont
 set, and one iteration's contact impulses find it about as well as a converged
 solve's at a fraction of the cost (landing cube, 1/60 s: n = 10 3.60 -> 2.67 and
 n = 30 11.6 -> 6.2 Newton iterations per step).  After the last revision every
-contact's friction is brought inside the Coulomb cone of its normal impulse (and
-turned where it would push a particle along its sliding), also at every iterate of the
+contact's friction is brought inside the Coulomb cone of its normal impulse, and a
+sliding one's onto its edge, mu J_n (a lagged term below it, such as a new contact's
+first guess, which carries only the particle's own weight, kept a stiff cube's friction
+at a quarter of mu g at 0.1 s), and turned where it would push a particle along its
+sliding, also at every iterate of the
 final solves that changes no contact, and a final solve (at most four, one after each
 cone change) meets the tolerance.  A tangential impulse can then exceed mu
 times the normal one only by the friction's lag: over 3 s of the default presets at
