@@ -261,8 +261,9 @@ class ImplicitEuler:
                 raise StepNotConverged(
                     f"Newton did not meet its tolerance ({tolerance:.3g} m/s) within "
                     f"{self.max_newton_iterations} iterations, neither at dt = {h * 2 ** depth:g} s "
-                    f"nor in substeps halved down to {h:.3g} s (residual {self.last_step['residual']:.3g} m/s "
-                    f"at t = {start.t:.4f} s); raise solver.max_newton_iterations or solver.newton_tolerance")
+                    f"nor in substeps halved down to {h:.3g} s (residual "
+                    f"{self.last_step['residual']:.3g} m/s at t = {start.t:.4f} s); raise "
+                    f"solver.max_newton_iterations or solver.newton_tolerance")
             state, more = self._halves(start, h, tolerance, depth + 1)
             taken += more
         return state, taken

@@ -105,7 +105,8 @@ class Solver:
     dt: float = _num(0.001, low=0.0, low_open=True, unit="s", doc="time step")
     duration: float = _num(5.0, low=0.0, unit="s", doc="simulated time")
     newton_tolerance: float = _num(1e-4, low=0.0, low_open=True, unit="m/s",
-                                   doc="implicit: stop Newton when the largest velocity update is below this")
+                                   doc="implicit: stop Newton when no particle's backward Euler "
+                                       "residual exceeds this (shrinking as dt^2 below dt = 1 ms)")
     max_newton_iterations: int = _int(50, low=1, doc="implicit: Newton iteration cap per step")
     cg_tolerance: float = _num(1e-3, low=0.0, low_open=True,
                                doc="implicit: relative residual at which each CG solve stops")
