@@ -181,7 +181,8 @@ class ActiveSet:
         """Bring every contact's friction inside the Coulomb cone of its current normal impulse.
 
         Sticking contacts whose friction exceeds mu J_n slide at the cone's edge instead,
-        sliding ones whose lagged friction exceeds mu J_n get it lowered to mu J_n, and
+        sliding ones whose lagged friction differs from mu J_n by more than 0.1 % get mu
+        J_n (Coulomb's kinetic friction is on the cone's edge, not inside it), and
         sliding ones whose friction pushes them along their sliding (x - x0 over h) stick or
         turn.  True when anything changed (the caller then solves once more).
         """
@@ -204,10 +205,16 @@ class ActiveSet:
             s = idx[sliding]
             lagged = np.linalg.norm(self.friction[s], axis=1)
             cap = mu * jn[sliding]
-            high = lagged > cap * (1 + 1e-3) + 1e-12
-            if high.any():
-                scale = cap[high] / np.maximum(lagged[high], 1e-300)
-                self.friction[s[high]] *= scale[:, None]
+            # kinetic friction is mu J_n, not at most that: a lagged term below the cone (a
+            # new contact's first guess carries only its own weight) is raised to it too
+            off = np.abs(lagged - cap) > 1e-3 * cap + 1e-12
+            if off.any():
+                vt = self._sliding_velocity(s[off], x, x0, h)
+                stopping, stopping_norm = self._stopping(s[off], vt, h)
+                scale = cap[off] / np.maximum(lagged[off], 1e-300)
+                new = np.where((lagged[off] > 0.0)[:, None], scale[:, None] * self.friction[s[off]],
+                               self._turned(stopping, stopping_norm, cap[off]))
+                self.friction[s[off]] = new
                 changed = True
             if mu > 0.0:
                 # kinetic friction opposes sliding: where the last solve left a lagged term
@@ -413,18 +420,22 @@ class ActiveSet:
         return bool((self.mode == SLIDE).any()) and any(
             c.kind != "plane" for c in self.model.colliders)
 
-    def apply_restitution(self, x0, xhat, v, h) -> int:
+    def apply_restitution(self, v0, v) -> int:
         """Set the normal velocity of the contacts' fast impacts to -e v_approach; returns
         the number of contacts.
 
-        The approach speed is each particle's own free-flight one: the impulse of the
-        solve also carries the momentum of the body behind it, which must not bounce.
+        The approach speed is each particle's normal velocity at the start of the step,
+        v0 . n, as in every integrator: the impulse of the solve also carries the momentum
+        of the body behind it and the step's own gravity (g h), neither of which may
+        bounce.  With the free-flight approach v0 + h g instead, a resting particle was
+        bounced at e g h every other step once g h exceeded restitution_threshold (dt above
+        0.051 s): the resting cube chattered, and each kicked-up step lost its friction.
         It changes no position, so it cannot load a spring.
         """
         contacts = np.flatnonzero(self.mode != FREE)
         if contacts.size:
             normal = self.normal[contacts]
-            approach = np.minimum(np.einsum("ij,ij->i", xhat[contacts] - x0[contacts], normal) / h, 0.0)
+            approach = np.minimum(np.einsum("ij,ij->i", v0[contacts], normal), 0.0)
             vn = np.einsum("ij,ij->i", v[contacts], normal)
             vn_new = restitution_velocity(vn, approach, self.model.contact)
             v[contacts] += (vn_new - vn)[:, None] * normal

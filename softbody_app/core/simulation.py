@@ -7,7 +7,7 @@ import numpy as np
 
 from .contact import max_penetration
 from .energy import energies
-from .errors import SimulationDiverged
+from .errors import SimulationDiverged, StepNotConverged
 from .explicit import RK4, ExplicitEuler, Midpoint
 from .grab import GrabSpring, default_grab_damping, default_grab_stiffness
 from .lattice import SPRING_TYPES
@@ -261,7 +261,11 @@ class Simulation:
                 if self._grab_rule is not None and self._grab_rule != (self.dt, self.integrator_name):
                     self._follow_grab_rule()
                 self.grab_spring.advance_to(self.state.t + self.dt)  # the hand at the step's end
-            new = self.integrator.step(self.state, self.dt)
+            try:
+                new = self.integrator.step(self.state, self.dt)
+            except StepNotConverged as exc:  # implicit Euler, even in halved substeps
+                raise SimulationDiverged(self.integrator_name, self.dt, self.state.t, str(exc),
+                                         self.suggested_dt()) from exc
             reason = self._divergence(new)
             if reason:
                 raise SimulationDiverged(self.integrator_name, self.dt, self.state.t, reason,
