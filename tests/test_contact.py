@@ -9,7 +9,7 @@ import pytest
 
 from core_helpers import (EXPLICIT, INTEGRATORS, PLANE_HEIGHT, center_of_mass, cube_scene, resting_cube_scene)
 from softbody_app.core import Bowl, Plane, Simulation, Sphere, build_model, load_preset
-from softbody_app.core.contact import resolve_contacts
+from softbody_app.core.contact import constrain_accelerations, resolve_contacts
 from softbody_app.core.model import ContactParameters
 
 G = 9.8
@@ -33,7 +33,7 @@ def explicit_params(xfail=None):
 
 # --- the response of one particle, by hand -----------------------------------------------
 class _Contacts:
-    """The two things resolve_contacts reads from a model."""
+    """The two things the contact functions read from a model."""
 
     def __init__(self, colliders, **contact):
         self.colliders = colliders
@@ -43,45 +43,86 @@ class _Contacts:
 FLOOR = _Contacts((Plane(point=(0.0, 0.0, 0.0), normal=(0.0, 1.0, 0.0)),), restitution=0.8, friction=0.3)
 
 
-def respond(model, x0, x, v, dt=0.001):
-    x0, x, v = (np.array([a], dtype=float) for a in (x0, x, v))
-    resolve_contacts(model, x0, x, v, dt)
+def respond(model, x0, v0, x, v, dt=0.001):
+    """One particle's end-of-step impact response."""
+    x0, v0, x, v = (np.array([a], dtype=float) for a in (x0, v0, x, v))
+    resolve_contacts(model, x0, v0, x, v, dt)
     return x[0], v[0]
 
 
+def stage(model, x, v, a, dt=0.001):
+    """One particle's stage acceleration with its contact force."""
+    x, v, a = (np.array([q], dtype=float) for q in (x, v, a))
+    constrain_accelerations(model, x, v, a, x, dt)
+    return a[0]
+
+
 def test_fast_approach_is_reflected_with_restitution_and_coulomb_friction():
-    # ends the step 1 cm inside the floor, moving down at 2 m/s and sideways at 3 m/s
-    x, v = respond(FLOOR, [0.0, 0.01, 0.0], [0.003, -0.01, 0.0], [3.0, -2.0, 0.0])
-    assert v[1] == pytest.approx(0.8 * 2.0)                  # -e v_n
-    impulse = (1 + 0.8) * 2.0                                # normal impulse per unit mass, m/s
+    # starts the step 1 cm above the floor falling at 2 m/s, ends 1 cm inside falling at 2.01 m/s
+    x, v = respond(FLOOR, [0.0, 0.01, 0.0], [3.0, -2.0, 0.0], [0.003, -0.01, 0.0], [3.0, -2.01, 0.0])
+    assert v[1] == pytest.approx(0.8 * 2.0)                  # -e (v0 . n): the approach at the step start
+    impulse = 0.8 * 2.0 + 2.01                               # normal impulse per unit mass, m/s
     assert v[0] == pytest.approx(3.0 - 0.3 * impulse)        # sliding: tangential loses mu * impulse
-    assert x[1] >= 0.0                                       # ends outside
-    assert x[0] == pytest.approx(0.001 * v[0])               # tangential position follows v
+    assert x[1] == pytest.approx(0.0, abs=1e-15)             # put back on the surface, not above it
+    assert x[0] == pytest.approx(0.003 - 0.001 * 0.3 * impulse)  # tangentially: dt times the velocity change
+
+
+def test_one_step_of_gravity_never_bounces():
+    # at rest on the floor at the step start; the step's gravity takes it g dt = 9.8 m/s * dt into it
+    # at dt = 0.1 s (0.98 m/s, faster than the 0.5 m/s threshold): the approach is v0 . n = 0
+    x, v = respond(FLOOR, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, -0.098, 0.0], [0.0, -0.98, 0.0], dt=0.1)
+    assert v[1] == 0.0 and x[1] == pytest.approx(0.0, abs=1e-15)
 
 
 def test_slow_approach_is_inelastic_and_sticks_without_creep():
     # approach 0.1 m/s is below the 0.5 m/s restitution threshold: resting contact
-    x, v = respond(FLOOR, [1.0, 0.005, 2.0], [1.0 + 2e-5, 0.0049, 2.0], [0.02, -0.1, 0.0])
+    x, v = respond(FLOOR, [1.0, 0.0001, 2.0], [0.02, -0.1, 0.0], [1.0 + 2e-5, -1e-4, 2.0], [0.02, -0.1, 0.0])
     assert v[1] == pytest.approx(0.0, abs=1e-15)
     # mu * impulse = 0.03 m/s > 0.02 m/s tangential: the particle sticks ...
     assert np.allclose(v, 0.0, atol=1e-15)
     # ... and does not creep: tangentially it stays where it started the step (the uncorrected
-    # step moved it 2e-5 m), normally it stays outside and is not lifted above its start
-    assert np.allclose(x[[0, 2]], [1.0, 2.0], atol=1e-15)
-    assert 0.0 <= x[1] <= 0.005
+    # step moved it 2e-5 m); normally it is on the surface
+    assert np.allclose(x, [1.0, 0.0, 2.0], atol=1e-15)
 
 
-def test_particle_leaving_the_surface_is_not_touched():
-    x, v = respond(FLOOR, [0.0, 0.005, 0.0], [0.001, 0.006, 0.0], [1.0, 1.0, 0.0])
-    assert np.allclose(v, [1.0, 1.0, 0.0]) and np.allclose(x, [0.001, 0.006, 0.0])
+def test_no_contact_band_above_the_surface():
+    # ends the step 5 mm above the floor, approaching: not in contact (the old 1 cm band caught it)
+    x, v = respond(FLOOR, [0.0, 0.01, 0.0], [1.0, -5.0, 0.0], [0.001, 0.005, 0.0], [1.0, -5.0, 0.0])
+    assert np.allclose(v, [1.0, -5.0, 0.0]) and np.allclose(x, [0.001, 0.005, 0.0])
+    a = stage(FLOOR, [0.0, 0.005, 0.0], [1.0, -5.0, 0.0], [0.0, -9.8, 0.0])
+    assert np.array_equal(a, [0.0, -9.8, 0.0])
 
 
 def test_penetrating_particle_moving_out_gets_no_friction():
     # inside by 2 mm but already separating at 0.5 m/s: no normal impulse, so no friction impulse
-    x, v = respond(FLOOR, [0.0, 0.001, 0.0], [0.001, -0.002, 0.0], [1.0, 0.5, 0.0])
-    assert x[1] >= 0.0
+    x, v = respond(FLOOR, [0.0, -0.0025, 0.0], [1.0, 0.5, 0.0], [0.001, -0.002, 0.0], [1.0, 0.5, 0.0])
+    assert x[1] == pytest.approx(0.0, abs=1e-15)
     assert v[0] == pytest.approx(1.0)
     assert v[1] == pytest.approx(0.5)
+
+
+def test_resting_particle_has_its_inward_acceleration_removed_and_sticks_inside_the_cone():
+    # on the floor, at rest, pushed into it at 9.8 m/s^2 and sideways at 2 m/s^2 < mu g = 2.94
+    a = stage(FLOOR, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [2.0, -9.8, 1.0])
+    assert np.allclose(a, 0.0, atol=1e-15)
+    # sideways at 4 m/s^2 > mu g: it slips, held back by mu g
+    a = stage(FLOOR, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [4.0, -9.8, 0.0])
+    assert np.allclose(a, [4.0 - 0.3 * 9.8, 0.0, 0.0])
+    # pulled away from the floor: no contact force
+    a = stage(FLOOR, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [4.0, 3.0, 0.0])
+    assert np.array_equal(a, [4.0, 3.0, 0.0])
+
+
+def test_sliding_particle_brakes_at_mu_times_its_normal_force():
+    # sliding at 3 m/s along x, pressed with 20 m/s^2: friction mu * 20 = 6 m/s^2 against the slide
+    a = stage(FLOOR, [0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, -20.0, 0.0])
+    assert np.allclose(a, [-6.0, 0.0, 0.0])
+    # sliding slower than the friction can stop within the step (6 m/s^2 * 1 ms > 1 mm/s): stops
+    a = stage(FLOOR, [0.0, 0.0, 0.0], [0.001, 0.0, 0.0], [0.0, -20.0, 0.0])
+    assert np.allclose(a, [-1.0, 0.0, 0.0])
+    # leaving the floor at 1 m/s: free, whatever presses it
+    a = stage(FLOOR, [0.0, 0.0, 0.0], [3.0, 1.0, 0.0], [0.0, -20.0, 0.0])
+    assert np.array_equal(a, [0.0, -20.0, 0.0])
 
 
 # --- collider geometry -------------------------------------------------------------------

@@ -10,8 +10,11 @@ within one step, however far it went.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
+
+from .contact_kernels import BOWL, PLANE, SPHERE
 
 _UP = np.array([0.0, 1.0, 0.0])
 
@@ -42,6 +45,11 @@ class Plane:
     def closest_point(self, x: np.ndarray) -> np.ndarray:
         return x - self.signed_distance(x)[:, None] * np.asarray(self.normal)
 
+    @cached_property
+    def kernel(self):
+        """(kind, parameters) for the compiled contact loops (``contact_kernels``)."""
+        return PLANE, np.array([*self.point, *self.normal], dtype=float)
+
 
 @dataclass(frozen=True)
 class Sphere:
@@ -66,6 +74,11 @@ class Sphere:
 
     def closest_point(self, x: np.ndarray) -> np.ndarray:
         return np.asarray(self.center) + self.radius * self.normals(x)
+
+    @cached_property
+    def kernel(self):
+        """(kind, parameters) for the compiled contact loops (``contact_kernels``)."""
+        return SPHERE, np.array([*self.center, self.radius], dtype=float)
 
 
 @dataclass(frozen=True)
@@ -104,6 +117,11 @@ class Bowl:
 
     def closest_point(self, x: np.ndarray) -> np.ndarray:
         return np.asarray(self.center) - self.radius * self.normals(x)
+
+    @cached_property
+    def kernel(self):
+        """(kind, parameters) for the compiled contact loops (``contact_kernels``)."""
+        return BOWL, np.array([*self.center, self.radius, self.thickness], dtype=float)
 
 
 #: The reference scene's terrains (see shared/reference-scene.md).

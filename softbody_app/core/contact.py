@@ -1,87 +1,86 @@
-"""Contact response shared by every integrator: no penetration, restitution, Coulomb friction.
+"""Contact shared by every integrator: no penetration, restitution, Coulomb friction.
 
-The response works on velocities at the end of a step, per particle and per collider:
+Two parts, neither with a dt-independent band, so that the contact error vanishes with dt
+(the maths and the measured orders: docs/contact.md):
 
-* the approaching normal velocity ``v_n < 0`` is reflected to ``-e v_n`` when the
-  approach is faster than ``restitution_threshold`` and removed otherwise (so a resting
-  particle, which gains only ``g dt`` of approach per step, stays put instead of chattering);
-* the normal velocity change ``dv_n`` is the normal impulse per unit mass, and the
-  tangential velocity is reduced by at most ``mu dv_n`` (Coulomb): a particle sticks
-  when that is enough to stop it;
-* a contacting particle's position follows its corrected velocity, ``x = x0 + dt v``,
-  so a sticking particle does not creep, and is then lifted out of any penetration.
+* **persistent contact inside every stage** (``constrain_accelerations``, the explicit
+  methods call it in each right-hand side): a particle touching a collider and not leaving
+  it has the inward part of its normal acceleration removed, the normal force per mass
+  ``lambda_n = max(0, -a.n)``, and Coulomb friction ``lambda_t`` of magnitude at most
+  ``mu lambda_n``: the force that would stop its sliding within the step, cut to the cone.
+  A resting body's steps then keep it exactly at rest, and every stage sees the contact;
+* **impacts at the end of the step** (``resolve_contacts``): a particle that ends the step
+  inside a collider is put back on its surface and gets an impulse: its normal velocity
+  becomes ``-e v0.n`` for a fast approach (``restitution_velocity``) and is made
+  non-approaching otherwise, and its tangential velocity loses at most ``mu`` times the
+  normal impulse.  The approach is the normal velocity at the START of the step,
+  ``v0.n``, the same rule in every integrator: one step of gravity, ``g dt``, never turns
+  into a bounce, and the difference from the velocity at the impact vanishes with dt.
 
-Explicit integrators call ``resolve_contacts`` after their update.  Implicit Euler
-resolves non-penetration and Coulomb friction inside its Newton solve, with the same
-rules as constraints (see ``implicit_euler``), and shares ``restitution_velocity``.
+Implicit Euler resolves non-penetration and Coulomb friction inside its Newton solve
+(``implicit_contacts``) and shares ``restitution_velocity``.
 """
 from __future__ import annotations
 
 import numpy as np
+
+from . import contact_kernels
+
+#: m: a particle this close to a collider is touching it.  Only round-off: the step-end
+#: projection puts a particle on the surface to ~1e-15 m, and a miss would leave a resting
+#: particle's first stage unconstrained (a sag error of first order in dt)
+TOUCH_DISTANCE = 1e-9
 
 
 def restitution_velocity(vn, approach, contact):
     """Normal velocity (m/s) after restitution: at least ``-e * approach`` for a fast approach.
 
     vn: normal velocity after an inelastic contact (>= 0 or whatever the springs give).
-    approach: normal velocity before any contact impulse (negative when approaching).
+    approach: the approaching normal velocity, ``v0 . n`` at the start of the step
+    (negative when approaching); slower than ``restitution_threshold`` is inelastic.
     """
     bouncing = -approach > contact.restitution_threshold
     return np.where(bouncing, np.maximum(vn, -contact.restitution * approach), vn)
 
 
-def coulomb_restitution(normal, v, approach, contact):
-    """Velocities (k, 3) after restitution and Coulomb friction.
+def constrain_accelerations(model, x, v, a, x0, dt):
+    """Add the contact forces per mass of the touching particles to ``a`` (m/s^2), in place.
 
-    normal: (k, 3) unit normals into free space.  v: (k, 3) velocities with the
-    normal part already made non-approaching (inelastic).  approach: (k,) normal
-    velocity before any contact impulse (m/s, negative when approaching).
+    x, v: a stage's positions and velocities; x0: the step's start (for the bowl's reach);
+    dt: the step (s).  A particle touches when it is within ``TOUCH_DISTANCE`` of a
+    collider (or inside) and not leaving it faster than ``TOUCH_DISTANCE`` per step.
+    Normal: the inward acceleration is removed, ``lambda_n = max(0, -a.n)``.  Tangential:
+    the friction that would bring its tangential velocity to rest within the step,
+    ``-(v_t / dt + a_t)``, cut to the Coulomb disk of radius ``mu lambda_n``; as dt -> 0 it
+    is Coulomb friction (sliding: ``mu lambda_n`` against the slip; sticking: whatever
+    holds the particle, up to the cone).
     """
-    vn = np.einsum("ij,ij->i", v, normal)
-    vn_new = restitution_velocity(vn, approach, contact)
-    impulse = np.maximum(vn_new - approach, 0.0)  # normal impulse per unit mass, m/s
-    tangential = v - vn[:, None] * normal
-    speed = np.linalg.norm(tangential, axis=1)
-    # Coulomb: the tangential impulse is at most mu times the normal impulse
-    keep = np.where(speed > 0.0, np.maximum(0.0, 1.0 - contact.friction * impulse /
-                                            np.maximum(speed, 1e-300)), 0.0)
-    return tangential * keep[:, None] + vn_new[:, None] * normal
-
-
-def resolve_contacts(model, x0, x, v, dt):
-    """Apply contact in place to the end-of-step positions ``x`` and velocities ``v``.
-
-    A particle is in contact with a collider when it ends the step within the
-    tolerance of it while approaching it, or inside it.
-    """
-    contact = model.contact
+    mu = model.contact.friction
     for collider in model.colliders:
-        phi = collider.signed_distance(x, x0)
-        near = phi < contact.tolerance
-        if not near.any():
-            continue
-        idx = np.flatnonzero(near)
-        normal = collider.normals(x[idx])
-        approach = np.einsum("ij,ij->i", v[idx], normal)
-        hit = (approach < 0.0) | (phi[idx] < 0.0)
-        if not hit.any():
-            continue
-        idx, normal, approach = idx[hit], normal[hit], approach[hit]
-        inelastic = v[idx] - np.minimum(approach, 0.0)[:, None] * normal
-        # the unclamped approach: a particle already separating needs (and gets) no normal impulse,
-        # hence no friction impulse either
-        v_new = coulomb_restitution(normal, inelastic, approach, contact)
-        # tangentially the position follows the corrected velocity (a sticking particle does not
-        # creep); normally it stays where the integrator put it, lifted onto the surface if inside.
-        # Putting it at x0 + dt v instead lifts a bouncing particle above where it started the
-        # step while its neighbours moved on, which compresses their springs (energy injection)
-        x_new = x0[idx] + dt * v_new
-        target = np.maximum(phi[idx], 0.0)
-        depth = collider.signed_distance(x_new, x0[idx])
-        shift = np.where(np.isfinite(depth), target - depth, 0.0)  # inf: left the bowl over the rim
-        x_new += shift[:, None] * collider.normals(x_new)
-        x[idx] = x_new
-        v[idx] = v_new
+        kind, parameters = collider.kernel
+        contact_kernels.constrain(kind, parameters, x, v, a, x0, dt, mu, TOUCH_DISTANCE)
+
+
+def resolve_contacts(model, x0, v0, x, v, dt) -> int:
+    """Impacts at the end of a step, in place on the end-of-step positions ``x`` and velocities ``v``.
+
+    x0, v0: the step's start.  A particle that ends the step inside a collider gets an
+    impulse: its normal velocity becomes ``max(v.n, 0)``, or ``-e v0.n`` for an approach
+    ``v0.n`` faster than the restitution threshold (``restitution_velocity``), and its
+    tangential velocity loses at most mu times that normal impulse (a particle sticks
+    when that is enough).  Its tangential position moves by dt times that tangential
+    velocity change (a particle stopped by friction does not creep); normally it is only
+    lifted onto the surface (lifting it by dt times the rebound as well put it above its
+    neighbours and compressed their springs: energy injection).  Returns the number of
+    impacts.
+    """
+    c = model.contact
+    count = 0
+    for collider in model.colliders:
+        kind, parameters = collider.kernel
+        count += contact_kernels.impacts(kind, parameters, x0, v0, x, v, dt, c.restitution,
+                                         c.friction, c.restitution_threshold)
+    return count
 
 
 def max_penetration(model, x) -> float:

@@ -1,15 +1,17 @@
 """The classical explicit methods on the full state y = (x, v), y' = (v, a(x, v)).
 
-Each takes a state to the next with the forces of the model and then applies the
-shared contact response (``contact.resolve_contacts``) to the end of the step.
-Contact is not seen by the intermediate stages, so near a contact every method is
-first order; away from contact they keep their classical orders 1, 2 and 4.
+Contact is part of the right-hand side: every stage's accelerations carry the contact
+forces of the particles touching a collider (``contact.constrain_accelerations``), and
+impacts are resolved at the end of the step (``contact.resolve_contacts``).  So every
+stage sees the contact, a resting body stays at rest at its static equilibrium, and the
+contact error vanishes with dt (first order through impacts and stick-slip changes; away
+from contact the methods keep their classical orders 1, 2 and 4).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .contact import resolve_contacts
+from .contact import constrain_accelerations, resolve_contacts
 from .model import State
 from .spring_forces import internal_forces
 
@@ -30,7 +32,7 @@ class Accelerations:
 
 
 class _ExplicitMethod:
-    """Shared by the explicit methods: the force buffers and the contact at the step end."""
+    """Shared by the explicit methods: the right-hand side with contact, the impacts at the end."""
 
     name = ""
     order = 0
@@ -39,8 +41,15 @@ class _ExplicitMethod:
         self.model = model
         self.accel = Accelerations(model)
 
+    def _slope(self, x, v, x0, dt):
+        """a(x, v) with the contact forces of the touching particles (m/s^2)."""
+        a = self.accel(x, v)
+        if self.model.colliders:
+            constrain_accelerations(self.model, x, v, a, x0, dt)
+        return a
+
     def _finish(self, state: State, x, v, dt: float) -> State:
-        resolve_contacts(self.model, state.x, x, v, dt)
+        resolve_contacts(self.model, state.x, state.v, x, v, dt)
         return State(x, v, state.t + dt)
 
 
@@ -51,7 +60,7 @@ class ExplicitEuler(_ExplicitMethod):
     order = 1
 
     def step(self, state: State, dt: float) -> State:
-        a = self.accel(state.x, state.v)
+        a = self._slope(state.x, state.v, state.x, dt)
         return self._finish(state, state.x + dt * state.v, state.v + dt * a, dt)
 
 
@@ -63,10 +72,11 @@ class Midpoint(_ExplicitMethod):
 
     def step(self, state: State, dt: float) -> State:
         half = 0.5 * dt
-        a0 = self.accel(state.x, state.v)
+        x0 = state.x
+        a0 = self._slope(x0, state.v, x0, dt)
         vm = state.v + half * a0
-        am = self.accel(state.x + half * state.v, vm)
-        return self._finish(state, state.x + dt * vm, state.v + dt * am, dt)
+        am = self._slope(x0 + half * state.v, vm, x0, dt)
+        return self._finish(state, x0 + dt * vm, state.v + dt * am, dt)
 
 
 class RK4(_ExplicitMethod):
@@ -78,13 +88,13 @@ class RK4(_ExplicitMethod):
     def step(self, state: State, dt: float) -> State:
         h = dt
         x0, v0 = state.x, state.v
-        k1x, k1v = v0, self.accel(x0, v0)
+        k1x, k1v = v0, self._slope(x0, v0, x0, h)
         k2x = v0 + 0.5 * h * k1v
-        k2v = self.accel(x0 + 0.5 * h * k1x, k2x)
+        k2v = self._slope(x0 + 0.5 * h * k1x, k2x, x0, h)
         k3x = v0 + 0.5 * h * k2v
-        k3v = self.accel(x0 + 0.5 * h * k2x, k3x)
+        k3v = self._slope(x0 + 0.5 * h * k2x, k3x, x0, h)
         k4x = v0 + h * k3v
-        k4v = self.accel(x0 + h * k3x, k4x)
+        k4v = self._slope(x0 + h * k3x, k4x, x0, h)
         x = x0 + (h / 6.0) * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
         v = v0 + (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
         return self._finish(state, x, v, dt)
