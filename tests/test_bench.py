@@ -23,10 +23,10 @@ def tiny(tmp_path_factory):
 
 def test_report_files_are_written(tiny):
     out, _ = tiny
-    for name in ("report.md", "stability.md", "work_precision.csv", "contact_order.csv",
+    for name in ("report.md", "stability.md", "work_precision.csv", "contact_precision.csv",
                  "stability_presets.csv", "stability_hard_cases.csv", "scaling.csv"):
         assert (out / name).stat().st_size > 0, name
-    for name in ("work_precision.png", "contact_order.png", "stability_heatmap.png", "scaling.png"):
+    for name in ("work_precision.png", "contact_precision.png", "stability_heatmap.png", "scaling.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
     text = (out / "report.md").read_text()
     for heading in ("## Machine", "## Work-precision", "## Stability", "## Scaling", "numpy", "scipy"):
@@ -96,15 +96,19 @@ def test_implicit_euler_loses_more_energy_at_larger_dt(tiny):
     assert rk4["energy"][-1] / rk4["energy"][0] == pytest.approx(1.0, abs=1e-3)
 
 
-def test_contact_takes_midpoint_and_rk4_below_their_smooth_orders(tiny):
-    # contact is applied at step ends and is not smooth: the classical orders 2 and 4 are
-    # lost (on this tiny bouncing body the fitted slope is noisy, so only the upper bound)
+def test_contact_errors_shrink_with_dt_towards_the_reference(tiny):
+    # the tilted drop against RK4 at 1/8 ms: every explicit method's error falls with dt (the
+    # contact band of old held midpoint's and RK4's at ~1 % of the edge whatever the dt)
     ct = tiny[1]["contact"]
-    for name in ("midpoint", "rk4"):
-        errors = [r["error"] for r in ct["rows"] if r["method"] == name]
-        # in free fall both are exact for constant gravity (errors ~1e-14): these runs hit the plane
-        assert min(errors) > 1e-4, (name, errors)
-        assert ct["orders"][("plane", name)] < 1.5
+    finest = min(r["error"] for r in ct["rows"])
+    assert ct["reference"]["check_error"] < 0.5 * finest         # midpoint at 2x the reference dt: 2e-4
+    for name in ("explicit-euler", "midpoint", "rk4"):
+        errors = [r["error"] for r in sorted(ct["rows"], key=lambda r: -r["dt"]) if r["method"] == name]
+        assert min(errors) > 1e-7, (name, errors)                # these runs hit the plane: not exact
+        assert errors[-1] < 0.5 * errors[0], (name, errors)
+        assert ct["orders"][name] > 0.5, (name, ct["orders"][name])
+    text = (tiny[0] / "report.md").read_text()
+    assert "## Contact work-precision" in text
 
 
 def test_scaling_cost_grows_with_body_size(tiny):

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
-SECTIONS = ("work-precision", "stability", "scaling")
+SECTIONS = ("work-precision", "contact", "stability", "scaling")
 OUR_INTEGRATORS = ("explicit-euler", "midpoint", "rk4", "implicit-euler")
 SCIPY_METHODS = ("RK45", "DOP853", "Radau", "BDF", "LSODA")
 
@@ -20,16 +20,14 @@ class BenchConfig:
     max_steps: int = 200_000            #: no run of ours takes more steps than this
     run_budget: float = 45.0            #: wall s; a solve_ivp run over it is abandoned
     repeats: int = 3                    #: timing repeats (median) for runs shorter than 1 s
-    # contact case: observed order on plane and bowl
-    contact_presets: tuple = ("plane", "bowl")
+    # contact work-precision: the tilted drop (impact, bounce, sliding), bench/contact_precision.py
     contact_n: int = 10
-    contact_duration: float = 2.0
-    contact_halvings: int = 2           #: points: start dt and this many halvings
-    contact_reference_factor: int = 16  #: reference dt = smallest dt / this
-    contact_implicit_start_dt: float = 0.004
-    #: implicit Euler's steps cost ~10x an explicit one: a smaller reference ratio (the
-    #: fitted slope does not depend on it, only the error's constant does)
-    contact_reference_factor_implicit: int = 4
+    contact_duration: float = 1.0
+    contact_reference_dt: float = 1 / 32000  #: s, RK4's reference (checked by midpoint at twice it)
+    #: each sweep's largest dt (s), halved ``contact_halvings`` times
+    contact_start_dt: tuple = (("explicit-euler", 1e-3), ("midpoint", 2e-3), ("rk4", 2e-3),
+                               ("implicit-euler", 8e-3))
+    contact_halvings: int = 4
     # stability
     stab_presets: tuple = ("plane", "tilted-plane", "sphere", "bowl", "free")
     stab_n: int = 10
@@ -59,8 +57,7 @@ FULL = BenchConfig("full")
 
 QUICK = BenchConfig(
     "quick", wp_n=6, wp_halvings=4, wp_tolerances=(1e-3, 1e-5, 1e-7, 1e-9), max_steps=60_000,
-    run_budget=10.0, repeats=1, contact_n=5, contact_halvings=2, contact_reference_factor=8,
-    contact_reference_factor_implicit=4,
+    run_budget=10.0, repeats=1, contact_n=6,
     stab_presets=("plane", "bowl", "free"), stab_n=5, stab_max_steps=20_000, stab_precision=0.1,
     hard_n=4, implicit_ladder=(0.002, 0.016, 0.05), damping_n=5, damping_duration=1.0,
     damping_dts=(0.002, 0.008, 0.032), scaling_n=(5, 8, 10, 15), scaling_seconds=0.3)
@@ -68,8 +65,9 @@ QUICK = BenchConfig(
 #: for the tests: a 3x3x3 body and short runs (well under a minute in all)
 TINY = BenchConfig(
     "tiny", wp_n=3, wp_duration=0.5, wp_halvings=4, wp_tolerances=(1e-4, 1e-7),
-    max_steps=20_000, run_budget=5.0, repeats=1, contact_presets=("plane",), contact_n=3,
-    contact_duration=2.0, contact_halvings=2, contact_reference_factor=8,
+    max_steps=20_000, run_budget=5.0, repeats=1, contact_n=3, contact_reference_dt=1 / 8000,
+    contact_start_dt=(("explicit-euler", 1e-3), ("midpoint", 2e-3), ("rk4", 2e-3),
+                      ("implicit-euler", 4e-3)), contact_halvings=2,
     stab_presets=("plane",), stab_n=3, stab_duration=1.0, stab_max_steps=10_000,
     stab_precision=0.1, hard_n=3, hard_stiffness=(2e3, 2e5), hard_damping=(0.0, 60.0),
     implicit_ladder=(0.004, 0.05), damping_n=3, damping_duration=0.5, damping_dts=(0.004, 0.05),

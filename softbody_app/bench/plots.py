@@ -52,22 +52,24 @@ def work_precision_plot(rows, path, title):
     _save(plt, fig, path)
 
 
-def contact_order_plot(rows, orders, path):
+def contact_precision_plot(rows, orders, path, title):
+    """Error against cost (left) and against dt (right), one line per integrator."""
     plt = _pyplot()
-    presets = list(dict.fromkeys(r["preset"] for r in rows))
-    fig, axes = plt.subplots(1, len(presets), figsize=(5.5 * len(presets), 4.5), squeeze=False)
-    for ax, preset in zip(axes[0], presets):
-        for m in dict.fromkeys(r["method"] for r in rows if r["preset"] == preset):
-            pts = sorted((r["dt"], r["error"]) for r in rows if r["preset"] == preset and
-                         r["method"] == m and np.isfinite(r["error"]) and r["error"] > 0)
-            if pts:
-                p = orders.get((preset, m), float("nan"))
-                ax.loglog([q[0] for q in pts], [q[1] for q in pts], STYLE.get(m, "o-"), ms=4,
-                          label=f"{m} (observed order {p:.2f})")
-        ax.set_title(f"{preset}: error against the same method at a much smaller dt", fontsize=9)
-        ax.set_xlabel("dt, s")
-        ax.set_ylabel("RMS position error at 2 s / edge length")
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
+    for m in dict.fromkeys(r["method"] for r in rows):
+        pts = sorted((r["dt"], r["cost_s_per_s"], r["error"]) for r in rows if r["method"] == m
+                     and r["status"] == "ok" and np.isfinite(r["error"]) and r["error"] > 0)
+        if not pts:
+            continue
+        label = f"{m} (observed order {orders.get(m, float('nan')):.2f})"
+        axes[0].loglog([p[1] for p in pts], [p[2] for p in pts], STYLE.get(m, "o-"), ms=4, label=label)
+        axes[1].loglog([p[0] for p in pts], [p[2] for p in pts], STYLE.get(m, "o-"), ms=4, label=label)
+    axes[0].set_xlabel("cost: wall seconds per simulated second (one core)")
+    axes[1].set_xlabel("dt, s")
+    for ax in axes:
+        ax.set_ylabel("RMS position error at final time / edge length")
         _grid_and_legend(ax)
+    fig.suptitle(title, fontsize=10)
     _save(plt, fig, path)
 
 

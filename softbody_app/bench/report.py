@@ -112,6 +112,36 @@ def hard_case_table(rows) -> list[str]:
     return out
 
 
+def contact_table(ct) -> list[str]:
+    """One row per integrator: its sweep's dts, errors and costs, and the observed order."""
+    out = ["| integrator | observed order | dt (s) | error / edge | cost (s per s) |", "|---|---|---|---|---|"]
+    for name, p in ct["orders"].items():
+        rows = sorted((r for r in ct["rows"] if r["method"] == name), key=lambda r: -r["dt"])
+        out.append(f"| {name} | {fmt(p)} | {', '.join(fmt(r['dt'], 3) for r in rows)} | "
+                   f"{', '.join(fmt(r['error'], 2) for r in rows)} | "
+                   f"{', '.join(fmt(r['cost_s_per_s'], 2) for r in rows)} |")
+    return out
+
+
+def contact_section(ct, config) -> list[str]:
+    ref = ct["reference"]
+    lines = ["## Contact work-precision", "",
+             f"A drop with impact, bounce and sliding friction: the plane preset's cube (n = "
+             f"{config.contact_n}, tilted 30 degrees about (1, 0, 1)), its lowest corner 0.85 m above "
+             "the plane, thrown sideways at 2 m/s; it lands on a corner at about 0.42 s at 4.1 m/s, "
+             f"bounces, rocks onto its face and slides, {config.contact_duration:g} s in all. Error: RMS "
+             "particle position error at the final time over the edge length, against a converged "
+             f"reference ({ref['method']} at dt = {ref['dt']:.3g} s; {ref['check']} is "
+             f"{fmt(ref['check_error'], 2)} of the edge from it). Cost: wall seconds per simulated "
+             "second on one core. Observed order: slope over each sweep's three smallest dts "
+             "(impacts and stick-slip changes that land a step earlier or later make the coarse "
+             "end irregular). Contact is part of every stage's right-hand side and impacts are "
+             "resolved at the end of the step with no contact band (docs/contact.md), so every "
+             "explicit method converges at first order to one solution.", "",
+             "![contact work-precision](contact_precision.png)", ""]
+    return lines + contact_table(ct) + ["", "All runs: `contact_precision.csv`.", ""]
+
+
 def write_report(out_dir: Path, results: dict, config, machine: dict, command: str) -> Path:
     out_dir = Path(out_dir)
     lines = [f"# softbody bench report ({config.name} run)", "",
@@ -163,21 +193,7 @@ def write_report(out_dir: Path, results: dict, config, machine: dict, command: s
                   "Jacobian evaluations and LU decompositions per run).", ""]
     ct = results.get("contact")
     if ct:
-        lines += ["## Contact case: observed order", "",
-                  f"Presets {', '.join(config.contact_presets)} with n = {config.contact_n}, "
-                  f"{config.contact_duration:g} s; error against the same integrator at "
-                  f"dt / {config.contact_reference_factor} (implicit Euler dt / "
-                  f"{config.contact_reference_factor_implicit}; capped at {config.max_steps} steps). "
-                  "Contact is applied at the end of each step and is not smooth, so every method "
-                  "drops towards first order (or below: impacts that land a step earlier or later "
-                  "shift the whole trajectory).", "",
-                  "![contact order](contact_order.png)", "",
-                  "| preset | integrator | observed order | errors (largest dt first) |", "|---|---|---|---|"]
-        for (preset, name), p in ct["orders"].items():
-            errs = [r["error"] for r in sorted(ct["rows"], key=lambda r: -r["dt"])
-                    if r["preset"] == preset and r["method"] == name]
-            lines.append(f"| {preset} | {name} | {fmt(p)} | {', '.join(fmt(e, 2) for e in errs)} |")
-        lines.append("")
+        lines += contact_section(ct, config)
     st = results.get("stability")
     if st:
         lines += ["## Stability", "",

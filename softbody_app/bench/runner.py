@@ -6,7 +6,7 @@ from pathlib import Path
 
 from ..core import Simulation, build_model, load_preset
 from ..core.simulation import implicit_options
-from . import plots, report, scaling, stability, work_precision
+from . import contact_precision, plots, report, scaling, stability, work_precision
 from .machine import load_average, machine_info, pin_to_one_core
 from .progress import Progress
 from .timing import available_integrators
@@ -37,7 +37,8 @@ def run_bench(config, out_dir, cache_dir=None, progress_stream=None, show_progre
     total = 0
     if "work-precision" in config.sections:
         total += work_precision.smooth_task_count(config, integrators)
-        total += work_precision.contact_task_count(config, integrators)
+    if "contact" in config.sections:
+        total += contact_precision.contact_task_count(config, integrators)
     if "stability" in config.sections:
         total += stability.preset_task_count(config, integrators)
         total += stability.hard_task_count(config, integrators)
@@ -57,10 +58,14 @@ def run_bench(config, out_dir, cache_dir=None, progress_stream=None, show_progre
             wp["rows"], out_dir / "work_precision.png",
             f"Work-precision: free preset, n = {config.wp_n}, {config.wp_duration:g} s "
             f"(ours solid, solve_ivp dashed)")
-        ct = work_precision.run_contact(config, integrators, progress)
+
+    if "contact" in config.sections:
+        ct = contact_precision.run_contact(config, integrators, progress)
         results["contact"] = ct
-        report.write_csv(out_dir / "contact_order.csv", ct["rows"])
-        plots.contact_order_plot(ct["rows"], ct["orders"], out_dir / "contact_order.png")
+        report.write_csv(out_dir / "contact_precision.csv", ct["rows"])
+        plots.contact_precision_plot(ct["rows"], ct["orders"], out_dir / "contact_precision.png",
+                                     f"Contact work-precision: tilted drop, n = {config.contact_n}, "
+                                     f"{config.contact_duration:g} s")
 
     if "stability" in config.sections:
         st = {"presets": stability.run_presets(config, integrators, progress),

@@ -1,8 +1,7 @@
 """Error against cost: our integrators over dt sweeps, ``solve_ivp`` over tolerance sweeps.
 
 Smooth case: the ``free`` preset (no contact, no gravity, undamped spinning cube) against
-a DOP853 reference at rtol 1e-11.  Contact case: the ``plane`` and ``bowl`` presets, each
-integrator against itself at a much smaller dt, to measure the observed order.
+a DOP853 reference at rtol 1e-11.  The contact case is ``contact_precision``.
 Cost is wall seconds per simulated second on one core.
 """
 from __future__ import annotations
@@ -165,46 +164,3 @@ def run_smooth(config, integrators, progress, cache_dir):
 
 def smooth_task_count(config, integrators) -> int:
     return len(integrators) * (config.wp_halvings + 1) + len(config.scipy_methods) * len(config.wp_tolerances)
-
-
-# --- contact case -----------------------------------------------------------------------
-def run_contact(config, integrators, progress):
-    """Error against the same integrator at dt / ``contact_reference_factor``; observed orders."""
-    rows, orders = [], {}
-    duration = config.contact_duration
-    for preset in config.contact_presets:
-        scene = load_preset(preset).with_values({"body.n": config.contact_n})
-        model = build_model(scene)
-        options = implicit_options(scene.solver)
-        lam = fastest_mode(model)
-        for name in integrators:
-            # start at half the predicted limit so that every point runs stably
-            steps0 = 2 * start_steps(name, lam, duration, 2 * config.contact_implicit_start_dt)
-            steps_list = [steps0 * 2 ** k for k in range(config.contact_halvings + 1)]
-            factor = (config.contact_reference_factor_implicit if name == "implicit-euler"
-                      else config.contact_reference_factor)
-            ref_steps = steps_list[-1] * factor
-            progress.advance(f"contact order: {preset} {name} reference dt={duration / ref_steps:.3g} s")
-            if ref_steps > config.max_steps:
-                ref_steps = config.max_steps
-            ref = run_steps(model, name, duration / ref_steps, ref_steps, options)
-            dts, errors = [], []
-            for steps in steps_list:
-                dt = duration / steps
-                progress.advance(f"contact order: {preset} {name} dt={dt:.3g} s")
-                r = run_steps(model, name, dt, steps, options)
-                bad = r["diverged"] or ref["diverged"]
-                error = float("nan") if bad else position_error(r["x"], ref["x"], model.size)
-                dts.append(dt)
-                errors.append(error)
-                rows.append({"preset": preset, "method": name, "dt": dt, "steps": steps,
-                             "reference_dt": duration / ref_steps, "error": error,
-                             "status": "diverged" if bad else "ok",
-                             "cost_s_per_s": r["wall"] / duration})
-            # all points: contact makes the error non-smooth, so fit the whole sweep
-            orders[(preset, name)] = observed_order(dts, errors, points=len(dts))
-    return {"rows": rows, "orders": orders}
-
-
-def contact_task_count(config, integrators) -> int:
-    return len(config.contact_presets) * len(integrators) * (config.contact_halvings + 2)

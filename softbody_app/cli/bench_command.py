@@ -7,7 +7,7 @@ from pathlib import Path
 
 from .failure import fail
 
-SECTION_NAMES = ("work-precision", "stability", "scaling", "perf")
+SECTION_NAMES = ("work-precision", "contact", "stability", "scaling", "perf")
 
 
 def add_parser(subparsers):

@@ -1,0 +1,66 @@
+"""With contact, every integrator converges to one solution of the contact model (issue 20).
+
+The tilted drop (``bench.contact_precision.drop_scene``, n = 6, 1 s): a tilted cube thrown
+sideways lands on a corner at 4.1 m/s, bounces, rocks onto its face and slides under friction.
+Before contact was part of every explicit stage, with a 1 cm contact band, the errors of
+explicit Euler, midpoint and RK4 stayed near 0.5 % of the edge whatever the dt (observed orders
+0.53, 0.40, 0.02).  Here each explicit method is measured against a converged reference (RK4 at
+1/32 ms, checked by midpoint at 1/16 ms), in the dt range where its error is first order (the
+coarse end is irregular: an impact or a stick-slip change that lands one step earlier or later;
+explicit Euler's own error is 20x midpoint's, so its range is 8x finer); implicit Euler against
+itself at dt / 8 (its converged solution sits about 0.15 % of the edge from the explicit
+methods': see docs/contact.md).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from softbody_app.bench.contact_precision import drop_scene, reference, self_convergence
+from softbody_app.bench.reference import position_error
+from softbody_app.bench.timing import run_steps
+from softbody_app.core import build_model
+
+DURATION = 1.0
+AGREEMENT = 2e-3   # 0.2 % of the edge: the finest runs of all four integrators agree this well
+
+
+def order(dts, errors) -> float:
+    return float(np.polyfit(np.log(dts), np.log(errors), 1)[0])
+
+
+@pytest.fixture(scope="module")
+def drop():
+    model = build_model(drop_scene(6))
+    return model, reference(model, DURATION, 1 / 32000, {})
+
+
+def test_the_reference_is_converged(drop):
+    model, ref = drop
+    # midpoint at twice the reference dt lands 2.6e-5 of the edge (0.1 mm) from RK4: at first order
+    # the reference's own error is about half that, a quarter of the smallest error measured below
+    assert ref["check_error"] < 5e-5
+    # and the drop really is a contact scene: the cube ends on the plane, after a bounce
+    assert ref["x"][:, 1].min() == pytest.approx(-1.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("name, dts", [
+    ("explicit-euler", (1.25e-4, 6.25e-5, 3.125e-5)),
+    ("midpoint", (1e-3, 5e-4, 2.5e-4)),
+    ("rk4", (1e-3, 5e-4, 2.5e-4)),
+])
+def test_explicit_methods_converge_to_the_reference_at_first_order(drop, name, dts):
+    model, ref = drop
+    errors = [position_error(run_steps(model, name, dt, int(round(DURATION / dt)), {})["x"], ref["x"], model.size)
+              for dt in dts]
+    assert min(errors) > 1e-6, errors            # contact error, not round-off: these runs hit the plane
+    assert order(dts, errors) >= 0.8, errors     # measured 1.11, 0.94, 1.03
+    assert errors[-1] < AGREEMENT / 4, errors    # measured 5.5e-5, 1.4e-4, 1.4e-4
+
+
+def test_implicit_euler_converges_and_agrees_with_the_explicit_methods(drop):
+    model, ref = drop
+    dts = (8e-3, 4e-3, 2e-3)
+    errors, finest = self_convergence(model, "implicit-euler", dts, DURATION, 8)
+    assert order(dts, errors) >= 0.8, errors     # measured 0.96 (errors 1.2e-2, 5.9e-3, 3.1e-3)
+    assert position_error(finest, ref["x"], model.size) < AGREEMENT  # measured 1.7e-3 (at 1/4 ms)
