@@ -58,7 +58,7 @@ def constrain_accelerations(model, x, v, a, x0, dt):
     mu = model.contact.friction
     for collider in model.colliders:
         kind, parameters = collider.kernel
-        contact_kernels.constrain(kind, parameters, x, v, a, x0, dt, mu, TOUCH_DISTANCE)
+        contact_kernels.CONSTRAIN[kind](parameters, x, v, a, x0, dt, mu, TOUCH_DISTANCE)
 
 
 def resolve_contacts(model, x0, v0, x, v, dt) -> int:
@@ -78,8 +78,8 @@ def resolve_contacts(model, x0, v0, x, v, dt) -> int:
     count = 0
     for collider in model.colliders:
         kind, parameters = collider.kernel
-        count += contact_kernels.impacts(kind, parameters, x0, v0, x, v, dt, c.restitution,
-                                         c.friction, c.restitution_threshold)
+        count += contact_kernels.IMPACTS[kind](parameters, x0, v0, x, v, dt, c.restitution,
+                                               c.friction, c.restitution_threshold)
     return count
 
 

@@ -1,9 +1,10 @@
 """Compiled per-particle loops of the explicit methods' contact (``contact``), one per collider kind.
 
-A collider is passed as ``kind`` (``PLANE``, ``SPHERE``, ``BOWL``) and a flat parameter
-array (``colliders.*.kernel_parameters``), so one loop serves every terrain.  Each stage of
-RK4 calls ``constrain``: done with numpy gathers on a 1000-particle cube it cost more than
-the whole explicit Euler step (0.2 ms), compiled a few microseconds.
+A collider is a ``kind`` (``PLANE``, ``SPHERE``, ``BOWL``) and a flat parameter array
+(``colliders.*.kernel``); ``CONSTRAIN[kind]`` and ``IMPACTS[kind]`` are the loops compiled for
+that kind.  Each stage of RK4 calls one: with numpy gathers on a 1000-particle cube it cost
+more than the whole explicit Euler step (0.2 ms); one loop for every kind, branching on it
+per particle, 19 us; a loop per kind 2 us.
 """
 from __future__ import annotations
 
@@ -44,21 +45,25 @@ def _geometry(kind, p, x, x0, i):
     return phi, 0.0, 1.0, 0.0
 
 
-@njit(cache=True, nogil=True)
-def constrain(kind, p, x, v, a, x0, dt, mu, touch):
+@njit(inline="always")
+def _constrain(kind, p, x, v, a, x0, dt, mu, touch):
     """Add the touching particles' contact forces per mass to ``a`` in place (see ``contact``)."""
+    # a multiplication in the loop, not a division: with the division the loop cost 20 ns per
+    # particle even where no particle touches (1000 particles: 19 us against 2 us)
+    inv_dt = 1.0 / dt
+    leaving = touch * inv_dt
     for i in range(x.shape[0]):
         phi, n0, n1, n2 = _geometry(kind, p, x, x0, i)
         if not phi <= touch:
             continue
         vn = v[i, 0] * n0 + v[i, 1] * n1 + v[i, 2] * n2
-        if vn > touch / dt:
+        if vn > leaving:
             continue  # leaving: free
         an = a[i, 0] * n0 + a[i, 1] * n1 + a[i, 2] * n2
         push = max(-an, 0.0)
-        s0 = -(v[i, 0] - vn * n0) / dt - (a[i, 0] - an * n0)
-        s1 = -(v[i, 1] - vn * n1) / dt - (a[i, 1] - an * n1)
-        s2 = -(v[i, 2] - vn * n2) / dt - (a[i, 2] - an * n2)
+        s0 = -(v[i, 0] - vn * n0) * inv_dt - (a[i, 0] - an * n0)
+        s1 = -(v[i, 1] - vn * n1) * inv_dt - (a[i, 1] - an * n1)
+        s2 = -(v[i, 2] - vn * n2) * inv_dt - (a[i, 2] - an * n2)
         need = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
         scale = 1.0
         if need > mu * push:
@@ -68,8 +73,8 @@ def constrain(kind, p, x, v, a, x0, dt, mu, touch):
         a[i, 2] += push * n2 + scale * s2
 
 
-@njit(cache=True, nogil=True)
-def impacts(kind, p, x0, v0, x, v, dt, restitution, mu, threshold):
+@njit(inline="always")
+def _impacts(kind, p, x0, v0, x, v, dt, restitution, mu, threshold):
     """Resolve the particles that end the step inside the collider, in place; returns how many."""
     count = 0
     for i in range(x.shape[0]):
@@ -104,3 +109,20 @@ def impacts(kind, p, x0, v0, x, v, dt, restitution, mu, threshold):
             x[i, 1] -= depth * m1
             x[i, 2] -= depth * m2
     return count
+
+
+def _specialise(kind):
+    """The two loops compiled for one collider kind (a constant, so the other kinds' code goes)."""
+
+    @njit(cache=True, nogil=True)
+    def constrain(p, x, v, a, x0, dt, mu, touch):
+        _constrain(kind, p, x, v, a, x0, dt, mu, touch)
+
+    @njit(cache=True, nogil=True)
+    def impacts(p, x0, v0, x, v, dt, restitution, mu, threshold):
+        return _impacts(kind, p, x0, v0, x, v, dt, restitution, mu, threshold)
+
+    return constrain, impacts
+
+
+CONSTRAIN, IMPACTS = zip(*(_specialise(kind) for kind in (PLANE, SPHERE, BOWL)))
