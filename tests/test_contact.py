@@ -292,3 +292,19 @@ def test_fast_particles_do_not_tunnel_through_the_bowl_at_a_large_step():
         below_rim = x[:, 1] < bowl.center[1]
         r = np.linalg.norm(x - np.asarray(bowl.center), axis=1)
         assert np.all(r[below_rim] <= bowl.radius + TOL)       # never outside the wall below the rim
+
+
+def test_explicit_impacts_follow_the_shared_restitution_rule():
+    """The compiled impact loop and ``restitution_velocity`` (implicit Euler's) give one rule."""
+    from softbody_app.core.contact import restitution_velocity
+    approach = np.array([-3.0, -0.6, -0.5, -0.49, -0.1, 0.0, 0.2])   # v0 . n, m/s
+    vn_end = np.array([-3.1, -0.7, -0.6, -0.59, -0.2, -0.1, 0.3])    # v . n at the step end
+    k = len(approach)
+    x0 = np.zeros((k, 3)) + [0.0, 0.001, 0.0]
+    v0 = np.zeros((k, 3)); v0[:, 1] = approach
+    x = np.zeros((k, 3)) - [0.0, 0.001, 0.0]                           # all end inside the floor
+    v = np.zeros((k, 3)); v[:, 1] = vn_end
+    resolve_contacts(FLOOR, x0, v0, x, v, 0.001)
+    expected = restitution_velocity(np.maximum(vn_end, 0.0), approach, FLOOR.contact)
+    assert np.array_equal(v[:, 1], expected)
+    assert np.allclose(v[:2, 1], [2.4, 0.48]) and np.all(v[2:6, 1] == 0.0) and v[6, 1] == pytest.approx(0.3)
