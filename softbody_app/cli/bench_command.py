@@ -7,7 +7,7 @@ from pathlib import Path
 
 from .failure import fail
 
-SECTION_NAMES = ("work-precision", "stability", "scaling", "perf", "sweep")
+SECTION_NAMES = ("work-precision", "contact", "stability", "scaling", "perf", "sweep")
 
 
 def add_parser(subparsers):
