@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 
+from ..fileio import atomic_path
+
 
 def _pyplot():
     import matplotlib
@@ -22,7 +24,8 @@ def _grid_and_legend(ax, which="both"):
 
 def _save(plt, fig, path):
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as temp:  # matplotlib takes the format from the kept suffix
+        fig.savefig(temp, dpi=110)
     plt.close(fig)
 
 
@@ -105,7 +108,8 @@ def stability_heatmap(rows, path, n):
     if image is not None:
         fig.colorbar(image, ax=axes[0].tolist(), label="log10 largest stable dt (s)", shrink=0.8)
     fig.suptitle(f"Largest stable dt, plane preset with n = {n} (measured / predicted)", fontsize=10)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
+    with atomic_path(path) as temp:
+        fig.savefig(temp, dpi=110, bbox_inches="tight")
     plt.close(fig)
 
 

@@ -8,13 +8,15 @@ from pathlib import Path
 
 import numpy as np
 
+from ..fileio import atomic_path, write_text_atomic
+
 ERROR_LEVELS = (1e-2, 1e-4, 1e-6)
 EXPECTED_ORDER = {"explicit-euler": 1, "midpoint": 2, "rk4": 4, "implicit-euler": 1}
 
 
 def write_csv(path: Path, rows: list[dict]):
     keys = list(dict.fromkeys(k for r in rows for k in r))
-    with open(path, "w", newline="") as f:
+    with atomic_path(path) as temp, open(temp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys)
         w.writeheader()
         for r in rows:
@@ -240,10 +242,10 @@ def write_report(out_dir: Path, results: dict, config, machine: dict, command: s
     if results.get("skipped"):
         lines += ["## Not run", ""] + [f"- {s}" for s in results["skipped"]] + [""]
     path = out_dir / "report.md"
-    path.write_text("\n".join(lines))
+    write_text_atomic(path, "\n".join(lines))
     if st:
         table = ["# Stability (from report.md)", ""] + stability_preset_table(st["presets"]) + [""] + \
             hard_case_table(st["hard"])
-        (out_dir / "stability.md").write_text("\n".join(table) + "\n")
-    (out_dir / "machine.json").write_text(json.dumps(machine, indent=2))
+        write_text_atomic(out_dir / "stability.md", "\n".join(table) + "\n")
+    write_text_atomic(out_dir / "machine.json", json.dumps(machine, indent=2))
     return path

@@ -420,7 +420,10 @@ class MainWindow(QMainWindow):
     def _save_dialog(self):
         path, _ = QFileDialog.getSaveFileName(self, "Save scene", "scene.toml", "Scene TOML (*.toml)")
         if path:
-            save_scene(self.session.scene, path)
+            from ..core import scene_to_toml
+            from ..fileio import write_text_atomic
+
+            write_text_atomic(path, scene_to_toml(self.session.scene))  # whole or not at all
             self.statusBar().showMessage(f"saved {path}", 6000)
 
     @guarded
@@ -446,15 +449,21 @@ class MainWindow(QMainWindow):
     def save_view_image(self, path) -> None:
         from PIL import Image
 
-        Image.fromarray(self.view_image()).save(path)
+        from ..fileio import atomic_path
+
+        with atomic_path(path) as temp:  # the temporary keeps .png, from which PIL takes the format
+            Image.fromarray(self.view_image()).save(temp)
 
     def window_image(self) -> QImage:
         self.view.update(self.session.state, info_text(self.session.sim))
         return window_with_view(self, self.plotter)
 
     def save_window_image(self, path) -> None:
-        if not self.window_image().save(str(path)):
-            raise OSError(f"cannot write {path}")
+        from ..fileio import atomic_path
+
+        with atomic_path(path) as temp:
+            if not self.window_image().save(temp):
+                raise OSError(f"cannot write {path}")
 
     @guarded
     def _record_dialog(self):

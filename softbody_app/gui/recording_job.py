@@ -72,17 +72,21 @@ class RecordingJob(QObject):
         except SimulationDiverged as exc:
             self._finish(f"recording stopped, {exc}; {rec.frames_written} frames kept in {self.path}")
         except Exception as exc:  # noqa: BLE001 - e.g. disk full: report, never abort the app
-            self._finish(f"recording failed after {rec.frames_written} frames: {exc}")
+            self._finish(f"recording failed after {rec.frames_written} frames: {exc}; "
+                         f"{self.path} not written", keep=False)
 
     def cancel(self) -> None:
         if not self.done:
             self._finish(f"recording cancelled; {self.recorder.frames_written} frames kept in {self.path}")
 
-    def _finish(self, message: str) -> None:
+    def _finish(self, message: str, keep: bool = True) -> None:
         self.done = True
         self._timer.stop()
-        writer = getattr(self.plotter, "mwriter", None)
-        if writer is not None:
-            writer.close()  # a closed file is a playable video, whatever stopped us
+        try:
+            # a closed file is a playable video, whatever stopped us; it was written beside
+            # the path and only now replaces any old file of that name (fileio.AtomicFile)
+            self.recorder.close(keep)
+        except Exception as exc:  # noqa: BLE001 - report, never abort the app
+            message = f"recording failed while closing {self.path}: {exc}"
         self.plotter.close()
         self.finished.emit(message)

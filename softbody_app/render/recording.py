@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..fileio import AtomicFile, atomic_path
 from .view import info_text
 
 #: H.264 (yuv420p) needs even frame sizes; imageio-ffmpeg would otherwise resize silently
@@ -30,7 +31,9 @@ class VideoRecorder:
     """Writes frames of ``sim`` drawn by ``view`` in ``plotter`` to an MP4 or GIF file.
 
     ``frames_written`` stays correct if stepping raises ``SimulationDiverged``; the file is
-    closed either way, so the frames written so far form a playable video.
+    closed either way, so the frames written so far form a playable video.  The video is
+    written to a temporary file beside ``path`` and renamed onto it by ``close`` (with at
+    least one frame), so an old file of that name stays whole until a new one is.
     """
 
     def __init__(self, sim, view, plotter, path, fps: float, quality: int = 7):
@@ -40,13 +43,15 @@ class VideoRecorder:
         self.quality = quality
         self.frames_written = 0
         self._start_steps = sim.steps  # frame 0 is the state the simulation has now
+        self._file = None
 
     def open(self) -> None:
         """Start the file: H.264 MP4 (even sizes) or GIF, chosen by the path's suffix."""
+        self._file = AtomicFile(self.path)  # the temporary keeps the suffix the encoder reads
         if self.path.suffix.lower() == ".gif":
-            self.plotter.open_gif(str(self.path), fps=self.fps, palettesize=128)
+            self.plotter.open_gif(self._file.temp, fps=self.fps, palettesize=128)
         else:
-            self.plotter.open_movie(str(self.path), framerate=self.fps, quality=self.quality,
+            self.plotter.open_movie(self._file.temp, framerate=self.fps, quality=self.quality,
                                     macro_block_size=MACRO_BLOCK)
 
     _open = open  # the name the GUI's recording job first used
@@ -65,22 +70,47 @@ class VideoRecorder:
         self.plotter.write_frame()  # renders (Plotter.update) and then grabs the pixels
         self.frames_written += 1
 
-    def close(self) -> None:
-        """Finish the file; the frames written so far play back.  Safe to call twice."""
-        writer = getattr(self.plotter, "mwriter", None)
-        if writer is not None:
-            writer.close()
+    def close(self, keep: bool = True) -> None:
+        """Finish the file and put it in place; the frames written so far play back.
 
-    def record(self, frames: int, progress=None) -> int:
-        """Write ``frames`` frames; ``progress(done, total, sim_time)`` after each.  Returns frames."""
+        ``keep=False`` (a failed encoder, say) drops the new file and leaves any old one.
+        Safe to call twice.
+        """
+        writer = getattr(self.plotter, "mwriter", None)
+        try:
+            if writer is not None:
+                writer.close()
+                self.plotter.mwriter = None
+        finally:
+            if self._file is not None:
+                if keep and self.frames_written > 0:
+                    self._file.commit()
+                else:
+                    self._file.discard()
+
+    def record(self, frames: int, progress=None, should_stop=None) -> int:
+        """Write ``frames`` frames; ``progress(done, total, sim_time)`` after each.  Returns frames.
+
+        ``should_stop()`` is asked before each frame: if true, the video ends there (closed
+        and playable).  An ``OSError`` (disk full) leaves no new file.
+        """
         self.open()
+        keep = False
         try:
             while self.frames_written < frames:
+                if should_stop is not None and should_stop():
+                    break
                 self.write_next_frame()
                 if progress is not None:
                     progress(self.frames_written, frames, self.sim.time)
+            keep = True
+        except OSError:
+            raise
+        except BaseException:  # a divergence or an interruption: the frames so far are a video
+            keep = True
+            raise
         finally:
-            self.close()
+            self.close(keep)
         return self.frames_written
 
 
@@ -91,4 +121,5 @@ def still(sim, view, plotter, at: float, path) -> None:
         sim.step(target - sim.steps)
     view.update(sim.state, info_text(sim))
     plotter.render()
-    plotter.screenshot(str(path))
+    with atomic_path(path) as temp:  # the PNG appears whole or not at all
+        plotter.screenshot(temp)
