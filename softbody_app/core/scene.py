@@ -299,6 +299,9 @@ def load_scene(path) -> Scene:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise SceneError(f"scene file {path}: cannot be read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:  # a binary or differently encoded file
+        raise SceneError(f"scene file {path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at "
+                         f"offset {exc.start}); allowed: a TOML text file in UTF-8") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

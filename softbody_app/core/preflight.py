@@ -1,0 +1,224 @@
+"""Checks of a scene before any work starts: step count, start state, memory and time.
+
+Everything here is arithmetic on the scene (and, for the start checks, the particle
+positions alone): no model is built, so a body too large for the machine is refused in
+well under a second instead of being killed by the kernel minutes later.  Each problem is a
+``SceneError`` whose one-line message names the scene key and what is allowed.
+
+The memory figures were measured as the growth of peak resident size (``ru_maxrss``) over
+building a model and taking two steps, at n = 20, 40 and 60: about 110 bytes per spring
+for the explicit methods and implicit Euler alike, plus the particle arrays; the constants
+below are rounded up so the estimate errs on the side of refusing.  The time figures are the
+perf bench's per-step cost on the default scene divided by its 12876 springs
+(``assets/bench/perf.md``: explicit Euler 0.153 ms, midpoint 0.270, RK4 0.490, implicit Euler
+2.64 at dt = 1/60 s); implicit steps grow faster than linearly with n, so for large bodies
+the estimate is a lower bound.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import lattice
+from .errors import SceneError
+
+#: bytes per spring (ends, rest length, coefficients, per-step scratch, sort buffers at build)
+BYTES_PER_SPRING = {"explicit-euler": 160, "midpoint": 160, "rk4": 160, "implicit-euler": 220}
+#: bytes per particle (positions, velocities, masses, forces, stage buffers, Hessian diagonal)
+BYTES_PER_PARTICLE = 600
+#: one stored trajectory frame: x and v, 3 float64 each, held twice while the file is written
+BYTES_PER_FRAME_PARTICLE = 2 * 2 * 3 * 8
+#: the interpreter, numpy, scipy and the compiled kernels
+BASE_BYTES = 200 * 2 ** 20
+#: seconds per spring per step, from the perf bench (see the module docstring)
+SECONDS_PER_SPRING_STEP = {"explicit-euler": 0.153e-3 / 12876, "midpoint": 0.270e-3 / 12876,
+                           "rk4": 0.490e-3 / 12876, "implicit-euler": 2.64e-3 / 12876}
+#: a run estimated longer than this (s) says so on stderr before it starts
+LONG_RUN_SECONDS = 10.0
+#: two step counts this close (relative) are the same whole number
+_WHOLE = 1e-9
+
+
+def spring_count(n: int, springs=None) -> int:
+    """Springs of an n-cube: structural 3n^2(n-1), shear 6n(n-1)^2 + 4(n-1)^3, bending 3n^2(n-2).
+
+    ``springs`` (a scene's ``Springs``) leaves out the types with neither spring nor damper,
+    as ``build_model`` does.
+    """
+    counts = {"structural": 3 * n * n * (n - 1),
+              "shear": 6 * n * (n - 1) ** 2 + 4 * (n - 1) ** 3,
+              "bending": 3 * n * n * max(n - 2, 0)}
+    total = 0
+    for name, count in counts.items():
+        params = getattr(springs, name, None) if springs is not None else None
+        if params is not None and params.stiffness == 0.0 and params.damping == 0.0:
+            continue
+        total += count
+    return total
+
+
+def whole_steps(duration: float, dt: float) -> tuple[int, bool]:
+    """(steps, exact): the whole steps of ``dt`` that fit in ``duration`` (s).
+
+    ``exact`` is False where the duration is not a whole number of steps; the run is then
+    shortened to ``steps * dt`` (never lengthened past the duration).
+    """
+    ratio = duration / dt
+    nearest = round(ratio)
+    if abs(ratio - nearest) <= _WHOLE * max(1.0, ratio):
+        return int(nearest), True
+    return int(math.floor(ratio)), False
+
+
+def check_duration(solver) -> None:
+    """A step longer than the run would simulate nothing: refuse it."""
+    if solver.duration > 0 and solver.dt > solver.duration * (1 + _WHOLE):
+        raise SceneError(f"solver.dt: must be at most solver.duration = {solver.duration:g} s "
+                         f"(got {solver.dt:g} s, which would take no step)")
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """What a run will need: counts, memory (bytes) and wall time (s) of its stepping."""
+    particles: int
+    springs: int
+    steps: int
+    frames: int
+    memory: int
+    seconds: float
+
+    def describe(self) -> str:
+        return (f"{self.particles} particles, {self.springs} springs, {self.steps} steps: "
+                f"about {format_bytes(self.memory)} of memory and {format_seconds(self.seconds)}")
+
+
+def format_bytes(count: float) -> str:
+    for unit in ("B", "kB", "MB", "GB", "TB", "PB"):
+        if count < 1000 or unit == "PB":
+            return f"{count:.3g} {unit}"
+        count /= 1000
+    raise AssertionError
+
+
+def format_seconds(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.3g} s"
+    if seconds < 2 * 3600:
+        return f"{seconds / 60:.3g} min"
+    if seconds < 3 * 86400:
+        return f"{seconds / 3600:.3g} h"
+    if seconds < 1000 * 365 * 86400:
+        return f"{seconds / 86400:.3g} days"
+    return f"{seconds / (365 * 86400):.2g} years"
+
+
+def memory_needed(n: int, integrator: str, frames: int = 0, springs=None) -> int:
+    particles = n ** 3
+    return (BASE_BYTES + BYTES_PER_PARTICLE * particles
+            + BYTES_PER_SPRING.get(integrator, 220) * spring_count(n, springs)
+            + BYTES_PER_FRAME_PARTICLE * particles * frames)
+
+
+def estimate(scene, frames: int = 0) -> Estimate:
+    """The run's size before a model is built; ``frames`` trajectory frames held in memory."""
+    n, solver = scene.body.n, scene.solver
+    springs = spring_count(n, scene.springs)
+    steps = whole_steps(solver.duration, solver.dt)[0]
+    seconds = SECONDS_PER_SPRING_STEP.get(solver.integrator, 2.64e-3 / 12876) * max(springs, n ** 3) * steps
+    return Estimate(n ** 3, springs, steps, frames,
+                    memory_needed(n, solver.integrator, frames, scene.springs), seconds)
+
+
+def available_memory() -> int | None:
+    """``MemAvailable`` of /proc/meminfo in bytes (None where there is no such file)."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def largest_n(integrator: str, available: int, frames: int = 0, springs=None) -> int:
+    """The largest particles-per-edge count whose run fits in ``available`` bytes (1 if none)."""
+    low, high = 1, 2
+    while memory_needed(high, integrator, frames, springs) <= available:
+        low, high = high, high * 2
+    while high - low > 1:
+        mid = (low + high) // 2
+        if memory_needed(mid, integrator, frames, springs) <= available:
+            low = mid
+        else:
+            high = mid
+    return low
+
+
+def check_memory(scene, frames: int = 0, available: int | None = None) -> Estimate:
+    """The estimate, or ``SceneError`` (on body.n) where the run cannot fit in memory."""
+    found = estimate(scene, frames)
+    if available is None:
+        available = available_memory()
+    if available is not None and found.memory > available:
+        fits = largest_n(scene.solver.integrator, available, frames, scene.springs)
+        hint = (f"the largest n that fits is {fits}" if fits >= 2
+                else "no n >= 2 fits")
+        stored = f" with {frames} stored frames" if frames else ""
+        raise SceneError(f"body.n: {scene.body.n} needs about {format_bytes(found.memory)} of memory "
+                         f"({found.particles} particles, {found.springs} springs{stored}) but "
+                         f"{format_bytes(available)} is available; {hint}")
+    return found
+
+
+def start_positions(scene) -> np.ndarray:
+    body = scene.body
+    rotation = lattice.rotation_matrix(body.rotation_axis, body.rotation)
+    return lattice.cube_positions(body.n, body.size, body.center, rotation)
+
+
+def check_start(scene, speed_limit: float) -> None:
+    """Refuse a start that no time step can run: inside a collider, or faster than the limit.
+
+    The depth is measured at the particles and at the centres of the lattice cells, so that a
+    cube straddling a small ball (no particle inside it) is caught too.  Up to the contact
+    tolerance is allowed: that is a resting contact, not a penetration.
+    """
+    from .model import build_collider  # model imports scene; scene must not import this
+
+    body = scene.body
+    x = start_positions(scene)
+    omega = np.asarray(body.angular_velocity, float)
+    linear = float(np.linalg.norm(body.velocity))
+    v = np.asarray(body.velocity, float) + np.cross(omega, x - np.asarray(body.center))
+    speed = float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v))))
+    if speed > speed_limit:
+        key = "body.velocity" if linear > speed_limit else "body.angular_velocity"
+        raise SceneError(f"{key}: the start speed {speed:.3g} m/s exceeds the divergence speed limit "
+                         f"{speed_limit:g} m/s (allowed: below it); no time step can run such a start")
+    n = body.n
+    cells = x.reshape(n, n, n, 3)
+    centres = (cells[:-1, :-1, :-1] + cells[1:, 1:, 1:]).reshape(-1, 3) / 2.0 if n > 1 else x[:0]
+    probes = np.concatenate([x, centres])
+    tolerance = scene.contact.tolerance
+    for i, spec in enumerate(scene.colliders):
+        phi = build_collider(spec).signed_distance(probes)
+        finite = phi[np.isfinite(phi)]
+        depth = float(-finite.min()) if finite.size else 0.0
+        if depth > tolerance:
+            raise SceneError(f"body.center: the cube starts {depth:.3g} m inside collider "
+                             f"colliders[{i}] ({spec.type}); allowed: at most the contact tolerance "
+                             f"{tolerance:g} m (move body.center or the collider)")
+
+
+def check_scene(scene, speed_limit: float | None = None, frames: int = 0,
+                available: int | None = None) -> Estimate:
+    """Every check of this module in order; the estimate, or ``SceneError``."""
+    if speed_limit is None:
+        from .simulation import SPEED_LIMIT as speed_limit
+    check_duration(scene.solver)
+    found = check_memory(scene, frames, available)
+    check_start(scene, speed_limit)
+    return found
