@@ -10,15 +10,22 @@ class SimulationDiverged(RuntimeError):
     """The state stopped being finite or a speed exceeded the bound.
 
     ``suggested_dt`` (s) is a time step predicted stable from the model's fastest mode.
+
+    ``advice`` (optional) replaces the default "try dt=..." ending where the caller knows
+    better what helps (implicit Euler, a start already past the speed limit).
     """
 
-    def __init__(self, integrator: str, dt: float, time: float, reason: str, suggested_dt: float):
+    def __init__(self, integrator: str, dt: float, time: float, reason: str, suggested_dt: float,
+                 advice: str | None = None):
         self.integrator = integrator
         self.dt = dt
         self.time = time
         self.reason = reason
         self.suggested_dt = suggested_dt
-        super().__init__(
-            f"simulation diverged: {integrator} with dt={dt:g} s at t={time:.4f} s ({reason}); "
-            f"try dt={suggested_dt:.3g} s or smaller, or the implicit-euler integrator"
-        )
+        if advice is None:
+            advice = f"try dt={suggested_dt:.3g} s or smaller"
+            if integrator != "implicit-euler":
+                advice += ", or the implicit-euler integrator"
+        self.advice = advice
+        super().__init__(f"simulation diverged: {integrator} with dt={dt:g} s at t={time:.4f} s "
+                         f"({reason}); {advice}")

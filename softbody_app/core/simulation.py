@@ -77,8 +77,9 @@ class Simulation:
             new = self.integrator.step(self.state, self.dt)
             reason = self._divergence(new)
             if reason:
+                suggested, advice = self._divergence_advice()
                 raise SimulationDiverged(self.integrator_name, self.dt, self.state.t, reason,
-                                         self.suggested_dt())
+                                         suggested, advice)
             self.state = new
             self.steps += 1
         return self.state
@@ -107,6 +108,18 @@ class Simulation:
         if speed2 > self.speed_limit ** 2:
             return f"a particle speed of {np.sqrt(speed2):.3g} m/s exceeds {self.speed_limit:g} m/s"
         return ""
+
+    def _divergence_advice(self) -> tuple[float, str | None]:
+        """(suggested dt, advice text or None for the default) after a diverged step."""
+        start = self._divergence(self.state)
+        if start:  # the last good state is itself past the limit: no dt helps
+            return self.dt, (f"the state it started from is already past the limit ({start}), so no "
+                             "time step helps: start slower (body.velocity, body.angular_velocity)")
+        if self.integrator_name != "implicit-euler":
+            return self.suggested_dt(), None
+        from .divergence import implicit_advice
+
+        return implicit_advice(self)
 
     # --- diagnostics ----------------------------------------------------------------
     def energies(self) -> dict:
