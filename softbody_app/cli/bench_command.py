@@ -5,6 +5,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from ..fileio import writable_problem, write_text_atomic
 from .failure import fail
 
 SECTION_NAMES = ("work-precision", "stability", "scaling", "perf")
@@ -42,11 +43,17 @@ def run(args) -> int:
         if bad or not sections:
             return _fail(f"--only: must be a comma list of {', '.join(SECTION_NAMES)} "
                          f"(got {args.only!r})")
+    if args.out == "":
+        return _fail("--out: must be a folder name (got an empty path)")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         return _fail(f"--out: {args.out!r} exists and is not a directory")
     if not out.parent.exists():
         return _fail(f"--out: parent directory {str(out.parent)!r} does not exist")
+    probe = out if out.is_dir() else out.parent
+    problem = writable_problem("--out", probe / "report.md")
+    if problem:  # checked before minutes of measuring, not after
+        return _fail(problem.replace(repr(str(probe / "report.md")), repr(str(probe))))
 
     from ..bench.config import FULL, QUICK
     from ..bench.runner import run_bench
@@ -67,7 +74,7 @@ def run(args) -> int:
             print("softbody bench: timing every integrator on the default scene (perf) ...",
                   file=sys.stderr)
         text = format_perf(run_perf(quick=args.quick))
-        (out / "perf.md").write_text(text)
+        write_text_atomic(out / "perf.md", text)
         print(text)
         print(f"wrote {out / 'perf.md'}")
     return 0

@@ -1,11 +1,30 @@
 """``softbody gui``: the desktop app (PySide6 + pyvistaqt); Qt is imported only in ``run``."""
 from __future__ import annotations
 
-from pathlib import Path
+import os
+import sys
 
 from ..core.errors import SceneError
+from ..fileio import writable_problem
 from .failure import fail
-from .scene_args import add_scene_arguments, scene_from_args
+from .scene_args import add_scene_arguments, preflight, scene_from_args
+
+#: Qt platforms that need no display server
+HEADLESS_PLATFORMS = ("offscreen", "minimal", "vnc", "eglfs", "linuxfb")
+
+
+def display_problem(environ=None, platform: str | None = None) -> str | None:
+    """Why Qt could not open a window here (no X11/Wayland display), or None."""
+    environ = os.environ if environ is None else environ
+    platform = sys.platform if platform is None else platform
+    if not platform.startswith("linux"):
+        return None
+    qpa = environ.get("QT_QPA_PLATFORM", "").split(":")[0]
+    if qpa in HEADLESS_PLATFORMS or environ.get("DISPLAY") or environ.get("WAYLAND_DISPLAY"):
+        return None
+    return ("no display: DISPLAY and WAYLAND_DISPLAY are unset; run it under a virtual display "
+            "(xvfb-run softbody gui ...) or set QT_QPA_PLATFORM=offscreen (with --screenshot), "
+            "or use softbody render for videos without a window")
 
 
 def add_parser(subparsers):
@@ -37,12 +56,21 @@ def run(args) -> int:
     if args.quit_after is not None and args.screenshot is None:
         return _fail("--quit-after: only with --screenshot FILE.png")
     if args.screenshot is not None:
-        out = Path(args.screenshot)
-        if out.suffix.lower() != ".png":
-            return _fail(f"--screenshot: must be a path ending in .png (got {args.screenshot!r})")
-        if not out.parent.exists():
-            return _fail(f"--screenshot: directory {str(out.parent)!r} does not exist")
-    from ..gui.app import run_gui
+        problem = writable_problem("--screenshot", args.screenshot, (".png",))
+        if problem:
+            return _fail(problem)
+    try:
+        preflight("gui", scene)
+    except SceneError as exc:
+        return _fail(str(exc))
+    problem = display_problem()
+    if problem:
+        return _fail(problem)
+    try:
+        from ..gui.app import run_gui
+    except ImportError as exc:  # a Qt or VTK library missing from the system
+        return _fail(f"cannot start the desktop app: {exc}; see README.md (Install) for the system "
+                     "libraries, or use softbody render")
 
     quit_after = 2.0 if args.quit_after is None else args.quit_after
     return run_gui(scene, screenshot=args.screenshot, quit_after=quit_after)

@@ -36,10 +36,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from .stop import Interrupted, StopSignals
+
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        return int(args.run(args) or 0)
-    except KeyboardInterrupt:
-        print("softbody: interrupted", file=sys.stderr)
-        return 130
+    # SIGINT/SIGTERM: exit 130/143 with one line; a command's long loop defers them to stop
+    # cleanly between steps or frames and keep what it has made (cli/stop.py)
+    with StopSignals() as stops:
+        args.stops = stops
+        try:
+            return int(args.run(args) or 0)
+        except Interrupted as exc:
+            print(f"softbody {args.command}: interrupted by {exc}; nothing written", file=sys.stderr)
+            return exc.exit_code
+        except KeyboardInterrupt:
+            print(f"softbody {args.command}: interrupted", file=sys.stderr)
+            return 130

@@ -10,9 +10,15 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from ..core.errors import SceneError, SimulationDiverged
+from ..fileio import writable_problem
 from .failure import fail
-from .scene_args import parse_vector, add_scene_arguments, scene_from_args
+from .progress import Progress
+from .scene_args import parse_vector, add_scene_arguments, preflight, scene_from_args
+from .simulate_command import add_progress_arguments
+from .stop import NoStops
 
 COLOR_MODES = ("none", "strain", "speed")
 #: videos up to this many pixels per frame (640x480) are anti-aliased; stills always are
@@ -77,7 +83,9 @@ def add_parser(subparsers):
         "render", help="render a scene offscreen to an MP4/GIF video or a PNG still",
         description="Render a scene offscreen (no display needed) to an MP4 or GIF video, or a PNG "
                     "still with --screenshot. Scene flags are those of `softbody simulate`; --size is "
-                    "the frame size here, the cube's edge length is --cube-size.",
+                    "the frame size here, the cube's edge length is --cube-size. Exit codes: 0 done, "
+                    "2 bad input, 3 diverged, 130/143 stopped by SIGINT/SIGTERM (the frames so far "
+                    "kept as a playable video).",
         conflict_handler="resolve")  # lets our --size (pixels) replace the scene's --size (m)
     add_scene_arguments(parser)
     parser.add_argument("--cube-size", dest="size", type=float, default=None, metavar="SIZE",
@@ -107,6 +115,7 @@ def add_parser(subparsers):
                      help="write one PNG still at time --at instead of a video")
     out.add_argument("--at", type=_seconds, default=None, metavar="S",
                      help="simulated time of the --screenshot, s (default 0)")
+    add_progress_arguments(out)
     parser.set_defaults(run=run)
     return parser
 
@@ -115,45 +124,35 @@ def _fail(message: str, code: int = 2) -> int:
     return fail("render", message, code)
 
 
-def _check_writable(flag: str, path: Path, suffixes) -> str | None:
+def _check_writable(flag: str, path, suffixes) -> str | None:
     """An error message if ``path`` cannot be written as one of ``suffixes``, else None."""
-    if path.suffix.lower() not in suffixes:
-        return f"{flag}: must be a file ending in {' or '.join(suffixes)} (got {str(path)!r})"
-    parent = path.parent if str(path.parent) else Path(".")
-    if path.is_dir():
-        return f"{flag}: {str(path)!r} is a directory"
-    if not parent.is_dir():
-        return f"{flag}: directory {str(parent)!r} does not exist"
-    existed = path.exists()
-    try:  # really try: os.access says yes to root even on read-only or virtual file systems
-        with open(path, "ab"):
-            pass
-    except OSError as exc:
-        return f"{flag}: cannot write to {str(path)!r} ({exc.strerror or exc})"
-    if not existed:
-        path.unlink()
-    return None
+    return writable_problem(flag, path, suffixes)
 
 
 def _validate(args, scene) -> str | None:
     """The first bad-input message, checked before anything is simulated or drawn."""
     duration = scene.solver.duration
+    cam = scene.camera
+    if cam.position is not None and cam.focal_point is not None:
+        problem = camera_problem(cam.position, cam.focal_point, cam.view_up or (0.0, 1.0, 0.0))
+        if problem and (cam.view_up is not None or "view-up" not in problem):
+            return problem
     if args.color_range is not None and args.color == "none":
         return "--color-range: only used with --color strain or --color speed"
     if args.screenshot is None:
         if args.at is not None:
             return "--at: only used with --screenshot FILE.png"
         width, height = args.frame_size
-        output = Path(args.output or "out.mp4")
+        output = args.output if args.output is not None else "out.mp4"
         problem = _check_writable("--output", output, (".mp4", ".gif"))
         if problem:
             return problem
-        if output.suffix.lower() == ".mp4" and (width % 2 or height % 2):
+        if Path(output).suffix.lower() == ".mp4" and (width % 2 or height % 2):
             return f"--size: MP4 (H.264) needs even width and height (got {width}x{height})"
     else:
         if args.output is not None:
             return "--output: not used with --screenshot (which writes one PNG instead of a video)"
-        problem = _check_writable("--screenshot", Path(args.screenshot), (".png",))
+        problem = _check_writable("--screenshot", args.screenshot, (".png",))
         if problem:
             return problem
         if args.at is not None and args.at > duration + 1e-12:
@@ -161,32 +160,19 @@ def _validate(args, scene) -> str | None:
     return None
 
 
-class _Progress:
-    """Frames done, simulated time and estimated wall time left, on stderr."""
-
-    def __init__(self, stream=None):
-        self.stream = stream if stream is not None else sys.stderr
-        self.start = time.perf_counter()
-        self.tty = self.stream.isatty()
-        self.last_tenth = -1
-
-    def __call__(self, done, total, sim_time):
-        elapsed = time.perf_counter() - self.start
-        left = elapsed / done * (total - done)
-        width = 24
-        filled = int(width * done / total)
-        line = (f"[{'#' * filled}{'.' * (width - filled)}] {done}/{total} frames  t={sim_time:.3f} s  "
-                f"{elapsed:.1f} s elapsed, ~{left:.1f} s left")
-        if self.tty:
-            self.stream.write("\r" + line + ("\n" if done == total else ""))
-        elif done * 10 // total != self.last_tenth:  # a log file gets a line per 10 %
-            self.last_tenth = done * 10 // total
-            self.stream.write(line + "\n")
-        self.stream.flush()
-
-    def end_line(self):
-        if self.tty:
-            self.stream.write("\n")
+def camera_problem(position, focal_point, view_up) -> str | None:
+    """A message if the camera cannot show anything: no view direction, or up along it."""
+    position, focal_point, up = (np.asarray(v, float) for v in (position, focal_point, view_up))
+    direction = focal_point - position
+    scale = max(np.linalg.norm(position), np.linalg.norm(focal_point), 1.0)
+    if np.linalg.norm(direction) <= 1e-9 * scale:
+        return (f"--camera-position: must differ from the focal point (both at "
+                f"{','.join(f'{c:g}' for c in position)}), or there is no view direction")
+    if np.linalg.norm(np.cross(up, direction)) <= 1e-9 * np.linalg.norm(up) * np.linalg.norm(direction):
+        return (f"--camera-view-up: must not be parallel to the view direction "
+                f"{','.join(f'{c:.3g}' for c in direction / np.linalg.norm(direction))} "
+                f"(got {','.join(f'{c:g}' for c in up)}), or the picture has no up")
+    return None
 
 
 def run(args) -> int:
@@ -202,6 +188,11 @@ def run(args) -> int:
     problem = _validate(args, scene)
     if problem:
         return _fail(problem, 2)
+    try:
+        preflight("render", scene)
+    except SceneError as exc:
+        return _fail(str(exc), 2)
+    stops = getattr(args, "stops", None) or NoStops()
 
     from ..core.simulation import Simulation
     from ..render.quiet import quiet_vtk
@@ -217,32 +208,46 @@ def run(args) -> int:
     # stills and small videos get it, large videos do not
     smooth = args.screenshot is not None or width * height <= SMOOTH_VIDEO_PIXELS
     plotter = make_plotter(args.frame_size, anti_aliasing=smooth)
-    view = SceneView(plotter, sim.model, options, camera=scene.camera, info=info_text(sim))
-    start = time.perf_counter()
     try:
+        view = SceneView(plotter, sim.model, options, camera=scene.camera, info=info_text(sim))
+        problem = camera_problem(*plotter.camera_position)
+        if problem:  # a blank picture is no picture: refuse before drawing a frame
+            return _fail(problem, 2)
+        start = time.perf_counter()
         if args.screenshot is not None:
             try:
-                still(sim, view, plotter, args.at or 0.0, args.screenshot)
+                with stops.deferred():
+                    still(sim, view, plotter, args.at or 0.0, args.screenshot)
             except SimulationDiverged as exc:
                 return _fail(str(exc), 3)
+            if stops.requested:
+                return _fail(f"interrupted by {stops.name}; {args.screenshot} written at "
+                             f"t={sim.time:.3f} s", stops.exit_code)
             print(f"wrote {args.screenshot} ({width}x{height}, t={sim.time:.3f} s) "
                   f"in {time.perf_counter() - start:.1f} s wall")
             return 0
-        output = args.output or "out.mp4"
+        output = args.output if args.output is not None else "out.mp4"
         frames = frame_count(scene.solver.duration, args.fps)
         recorder = VideoRecorder(sim, view, plotter, output, args.fps)
-        progress = _Progress()
+        progress = Progress(frames, "frames", enabled=args.progress is not False)
         try:
-            recorder.record(frames, progress)
+            with stops.deferred():
+                recorder.record(frames, progress, should_stop=lambda: stops.requested)
         except SimulationDiverged as exc:
             progress.end_line()
-            print(f"wrote {recorder.frames_written} of {frames} frames to {output} before the divergence",
-                  file=sys.stderr)
+            kept = (f"wrote {recorder.frames_written} of {frames} frames to {output} (a playable video "
+                    f"up to t={sim.time:.3f} s)" if recorder.frames_written else f"{output} not written")
+            print(f"softbody render: {kept} before the divergence", file=sys.stderr)
             return _fail(str(exc), 3)
         except OSError as exc:  # e.g. the disk filled up while encoding
             progress.end_line()
-            return _fail(f"--output: writing {output!r} failed ({exc})", 1)
+            return _fail(f"--output: writing {output!r} failed ({exc}); any old file is untouched", 1)
+        progress.end_line()
         wall = time.perf_counter() - start
+        if stops.requested:
+            kept = (f"wrote {recorder.frames_written} of {frames} frames to {output} (a playable video "
+                    f"up to t={sim.time:.3f} s)" if recorder.frames_written else f"{output} not written")
+            return _fail(f"interrupted by {stops.name}; {kept}", stops.exit_code)
         print(f"wrote {frames} frames ({width}x{height}, {args.fps:g} fps, {sim.time:.3f} s simulated) "
               f"to {output} in {wall:.1f} s wall")
         return 0

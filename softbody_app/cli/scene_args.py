@@ -124,3 +124,30 @@ def _with_flag(message: str) -> str:
     if key.startswith("colliders"):
         return f"--terrain: {message}"
     return message
+
+
+def preflight(command: str, scene, frames: int = 0):
+    """Check a scene before any work (``core.preflight``): the estimate, or ``SceneError``
+    naming the flag.  Says the estimate on stderr where the run will take over ~10 s."""
+    import sys
+
+    from ..core import preflight as checks
+
+    try:
+        found = checks.check_scene(scene, frames=frames)
+    except SceneError as exc:
+        raise SceneError(_with_flag(str(exc))) from None
+    if found.seconds > checks.LONG_RUN_SECONDS:
+        print(f"softbody {command}: estimate: {found.describe()} (stop with Ctrl+C)", file=sys.stderr)
+    return found
+
+
+def steps_note(command: str, solver) -> tuple[int, str | None]:
+    """The run's whole steps, and a note where the duration had to be shortened to them."""
+    from ..core.preflight import whole_steps
+
+    steps, exact = whole_steps(solver.duration, solver.dt)
+    if exact:
+        return steps, None
+    return steps, (f"softbody {command}: note: --duration {solver.duration:g} s is not a whole number "
+                   f"of dt = {solver.dt:g} s steps; shortened to {steps} step{'s' if steps != 1 else ''}, t = {steps * solver.dt:.6g} s")

@@ -9,19 +9,34 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import SceneError, SimulationDiverged
+from ..fileio import atomic_path, writable_problem
 from .failure import fail
-from .scene_args import add_scene_arguments, scene_from_args
+from .progress import Progress, wanted
+from .scene_args import add_scene_arguments, preflight, scene_from_args, steps_note
+from .stop import NoStops
+
+
+def add_progress_arguments(parser) -> None:
+    """--progress / --no-progress (default: a bar where stderr is a terminal)."""
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--progress", dest="progress", action="store_true", default=None,
+                       help="show the progress bar on stderr even when it is not a terminal")
+    group.add_argument("--no-progress", dest="progress", action="store_false",
+                       help="do not show the progress bar")
 
 
 def add_parser(subparsers):
     parser = subparsers.add_parser("simulate", help="run a scene headless and save its trajectory",
-                                   description="Run a scene headless and save its trajectory.")
+                                   description="Run a scene headless and save its trajectory. "
+                                               "Exit codes: 0 done, 2 bad input, 3 diverged, "
+                                               "130/143 stopped by SIGINT/SIGTERM (frames so far saved).")
     add_scene_arguments(parser)
     out = parser.add_argument_group("output")
     out.add_argument("--save-every", type=int, default=None, metavar="K",
                      help="store every K-th step in --output (default: about 100 frames)")
     out.add_argument("--output", metavar="FILE.npz", help="write t, x, v arrays to this .npz file")
     out.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
+    add_progress_arguments(out)
     parser.set_defaults(run=run)
     return parser
 
@@ -31,45 +46,68 @@ def _fail(message: str, code: int = 2) -> int:
 
 
 def run(args) -> int:
-    from ..core.simulation import Simulation
-
+    stops = getattr(args, "stops", None) or NoStops()
     try:
         scene = scene_from_args(args)
     except SceneError as exc:
         return _fail(str(exc), 2)
     if args.save_every is not None and args.save_every < 1:
         return _fail(f"--save-every: must be an integer >= 1 (got {args.save_every})", 2)
-    if args.output:
-        out = Path(args.output)
-        if out.suffix != ".npz":
-            return _fail(f"--output: must be a path ending in .npz (got {args.output!r})", 2)
-        if not out.parent.exists() or (out.exists() and out.is_dir()):
-            return _fail(f"--output: directory {str(out.parent)!r} does not exist", 2)
+    if args.output is not None:
+        problem = writable_problem("--output", args.output, (".npz",))
+        if problem:
+            return _fail(problem, 2)
+    total_steps, note = steps_note("simulate", scene.solver)
+    every = args.save_every or max(1, total_steps // 100)
+    frames = total_steps // every + 2 if args.output is not None else 0
+    try:
+        preflight("simulate", scene, frames)
+    except SceneError as exc:
+        return _fail(str(exc), 2)
+    if note:
+        print(note, file=sys.stderr)
+
+    from ..core.simulation import Simulation
 
     sim = Simulation.from_scene(scene)
-    total_steps = int(round(scene.solver.duration / scene.solver.dt))
-    every = args.save_every or max(1, total_steps // 100)
     frames_t, frames_x, frames_v = [sim.time], [sim.state.x.copy()], [sim.state.v.copy()]
     diverged = None
-    start = time.perf_counter()
-    try:
-        for state in sim.steps_in_chunks(total_steps, every):
-            if args.output:
-                frames_t.append(state.t)
-                frames_x.append(state.x.copy())
-                frames_v.append(state.v.copy())
-    except SimulationDiverged as exc:
-        diverged = exc
-    wall = time.perf_counter() - start
+    first_step = 0.0
+    progress = Progress(total_steps, "steps", enabled=wanted(args.progress))
+    with stops.deferred():
+        start = time.perf_counter()
+        try:
+            for done in range(1, total_steps + 1):
+                if stops.requested:
+                    break
+                sim.step(1)
+                if done == 1:  # compiles or loads the kernels and sets up the solver
+                    first_step = time.perf_counter() - start
+                if args.output is not None and (done % every == 0):
+                    frames_t.append(sim.time)
+                    frames_x.append(sim.state.x.copy())
+                    frames_v.append(sim.state.v.copy())
+                progress.update(done, sim.time)
+        except SimulationDiverged as exc:
+            diverged = exc
+        wall = time.perf_counter() - start
+        progress.end_line()
 
-    if args.output:
-        if frames_t[-1] != sim.time:  # the last finite state closes the file
-            frames_t.append(sim.time)
-            frames_x.append(sim.state.x.copy())
-            frames_v.append(sim.state.v.copy())
-        np.savez_compressed(args.output, t=np.array(frames_t), x=np.array(frames_x), v=np.array(frames_v))
+        if args.output is not None:
+            if frames_t[-1] != sim.time:  # the last finite state closes the file
+                frames_t.append(sim.time)
+                frames_x.append(sim.state.x.copy())
+                frames_v.append(sim.state.v.copy())
+            try:
+                with atomic_path(args.output) as temp:
+                    np.savez_compressed(temp, t=np.array(frames_t), x=np.array(frames_x),
+                                        v=np.array(frames_v))
+            except OSError as exc:  # e.g. the disk filled up: the old file, if any, is untouched
+                return _fail(f"--output: writing {args.output!r} failed ({exc.strerror or exc})", 1)
+    interrupted = stops.requested
 
     energy = sim.energies()
+    timed_steps = sim.steps - 1
     summary = {
         "scene": scene.title,
         "integrator": sim.integrator_name,
@@ -79,11 +117,14 @@ def run(args) -> int:
         "steps": sim.steps,
         "sim_seconds": sim.time,
         "wall_seconds": wall,
+        "first_step_seconds": first_step,
         "realtime_factor": (sim.time / wall) if wall > 0 else None,
-        "ms_per_step": 1e3 * wall / sim.steps if sim.steps else None,
+        # the first step pays for loading the compiled kernels and the solver's set-up
+        "ms_per_step": 1e3 * (wall - first_step) / timed_steps if timed_steps > 0 else None,
         "energy": energy,
         "max_penetration": sim.max_penetration(),
         "diverged": diverged is not None,
+        "interrupted": interrupted,
     }
     stats = sim.stats
     for key in ("newton_iterations", "cg_iterations", "unconverged_steps", "coarse_level_steps",
@@ -99,10 +140,15 @@ def run(args) -> int:
         if stats.get("unconverged_steps"):
             print(f"warning: {stats['unconverged_steps']} steps stopped at max_newton_iterations before "
                   f"meeting newton_tolerance", file=sys.stderr)
-        if args.output:
+        if args.output is not None:
             print(f"wrote {len(frames_t)} frames to {args.output}")
     else:
         print(json.dumps(summary))
-    if diverged is not None:
-        return _fail(str(diverged), 3)
+    kept = (f"; kept {len(frames_t)} frames up to t={sim.time:.4f} s in {args.output}"
+            if args.output is not None else "")
+    if interrupted:
+        return _fail(f"interrupted by {stops.name} at t={sim.time:.4f} s after {sim.steps} of "
+                     f"{total_steps} steps{kept}", stops.exit_code)
+    if diverged is not None:  # one line: the divergence, what helps, and what was kept
+        return _fail(f"{diverged}{kept}", 3)
     return 0

@@ -1,9 +1,10 @@
 """Start the desktop app: ``run_gui(scene)``, optionally for a timed screenshot and exit."""
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 import traceback
-
 
 
 def run_gui(scene, screenshot=None, quit_after=None, size=(1440, 900)) -> int:
@@ -32,6 +33,7 @@ def run_gui(scene, screenshot=None, quit_after=None, size=(1440, 900)) -> int:
             outcome["code"] = 1
 
     sys.excepthook = show_uncaught
+    previous_signals = _quit_on_signals(app, outcome)
     if screenshot is not None:
         def finish():
             try:
@@ -54,4 +56,31 @@ def run_gui(scene, screenshot=None, quit_after=None, size=(1440, 900)) -> int:
         app.exec()
     finally:
         sys.excepthook = previous_hook
+        for sig, handler in previous_signals.items():
+            signal.signal(sig, handler)
+    if outcome.get("signal"):
+        print(f"softbody gui: closed by {signal.Signals(outcome['signal']).name}", file=sys.stderr)
     return outcome["code"]
+
+
+def _quit_on_signals(app, outcome) -> dict:
+    """Ctrl+C / SIGTERM close the window (exit 130 / 143) instead of going unheard.
+
+    Python runs signal handlers only between bytecodes, and Qt's event loop is C++: a timer
+    that calls into Python every 200 ms lets a handler run within a second.
+    """
+    from PySide6.QtCore import QTimer
+
+    def quit_now(signum, frame):
+        outcome["code"] = 128 + signum
+        outcome["signal"] = signum
+        app.quit()
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, quit_now)
+    wake = QTimer(app)
+    wake.timeout.connect(lambda: None)
+    wake.start(200)
+    return previous
