@@ -123,6 +123,8 @@ def _with_flag(message: str) -> str:
         return f"--damper-k: {message}"
     if key.startswith("colliders"):
         return f"--terrain: {message}"
+    if key == "stored frames":
+        return f"--save-every: {message.replace('save-every', '--save-every')}"
     return message
 
 

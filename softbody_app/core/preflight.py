@@ -163,6 +163,12 @@ def check_memory(scene, frames: int = 0, available: int | None = None) -> Estima
     if available is None:
         available = available_memory()
     if available is not None and found.memory > available:
+        bare = memory_needed(scene.body.n, scene.solver.integrator, 0, scene.springs)
+        if frames and bare <= available:  # the body fits; the trajectory kept in memory does not
+            raise SceneError(f"stored frames: {frames} frames of the trajectory need about "
+                             f"{format_bytes(found.memory - bare)} of memory but "
+                             f"{format_bytes(available - bare)} is left; store fewer "
+                             f"(a larger save-every, a shorter solver.duration)")
         fits = largest_n(scene.solver.integrator, available, frames, scene.springs)
         hint = (f"the largest n that fits is {fits}" if fits >= 2
                 else "no n >= 2 fits")
