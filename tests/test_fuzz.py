@@ -1,0 +1,280 @@
+"""Fuzz: generated scene files and flag values, valid and invalid, through the CLI and the library.
+
+Every case must end in exit 0, 2 or 3 (the library: a result or ``SceneError`` /
+``SimulationDiverged``), never a traceback, never NaN in a saved file, never a hang.  Each
+case is bounded: bodies of at most 4 particles a side (or so large they are refused before
+building), at most a few hundred steps, and a Hypothesis deadline.  Each test prints how many
+cases it ran.
+"""
+from __future__ import annotations
+
+import math
+from collections import Counter
+from datetime import timedelta
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from softbody_app.cli.main import main
+from softbody_app.core import Simulation, SceneError, SimulationDiverged, scene_from_dict
+from softbody_app.core import preflight
+
+CASES = dict(deadline=timedelta(seconds=20), database=None,
+             suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+
+# --- values: the right kind, the wrong kind, and the edges --------------------------------
+junk = st.one_of(st.text(max_size=8), st.booleans(), st.lists(st.integers(-3, 3), max_size=4),
+                 st.just(float("nan")), st.just(float("inf")), st.just(-1e300))
+small_float = st.floats(-20, 20, allow_nan=False)
+any_float = st.one_of(small_float, st.sampled_from([0.0, -0.0, 1e-300, 1e300, -1.0, float("nan"),
+                                                    float("inf"), -float("inf")]))
+vector = st.one_of(st.lists(small_float, min_size=3, max_size=3),
+                   st.lists(any_float, min_size=0, max_size=4), junk)
+# sizes that run in milliseconds, or are refused by the memory check before any model
+body_n = st.one_of(st.integers(-2, 4), st.sampled_from([10 ** 3, 10 ** 4, 10 ** 6]), junk)
+duration = st.one_of(st.sampled_from([0.0, 0.004, 0.01, 0.03]), st.sampled_from([-1.0, float("nan")]), junk)
+dt = st.one_of(st.sampled_from([1e-4, 0.001, 0.002, 0.003, 0.01, 1 / 60, 0.5, 10.0]),
+               st.sampled_from([0.0, -0.001, float("inf")]), junk)
+
+SCENE_KEYS = {
+    ("body", "n"): body_n,
+    ("body", "size"): st.one_of(st.floats(0.1, 10), any_float, junk),
+    ("body", "mass"): st.one_of(st.floats(0.01, 10), any_float, junk),
+    ("body", "center"): vector,
+    ("body", "rotation"): st.one_of(small_float, junk),
+    ("body", "rotation_axis"): vector,
+    ("body", "velocity"): st.one_of(vector, st.just([2e3, 0.0, 0.0])),
+    ("body", "angular_velocity"): vector,
+    ("springs", "structural"): st.fixed_dictionaries({"stiffness": st.one_of(st.floats(0, 1e5), any_float)}),
+    ("springs", "shear"): st.fixed_dictionaries({"damping": st.one_of(st.floats(0, 500), any_float)}),
+    ("springs", "bending"): st.one_of(st.fixed_dictionaries({"stiffness": st.just(0.0), "damping": st.just(0.0)}),
+                                      junk),
+    ("solver", "integrator"): st.one_of(st.sampled_from(["explicit-euler", "midpoint", "rk4", "implicit-euler"]),
+                                        st.text(max_size=6)),
+    ("solver", "dt"): dt,
+    ("solver", "duration"): duration,
+    ("solver", "linearized"): st.one_of(st.booleans(), junk),
+    ("solver", "coarse_level"): st.one_of(st.sampled_from(["auto", "on", "off"]), junk),
+    ("contact", "restitution"): st.one_of(st.floats(0, 1), any_float),
+    ("contact", "friction"): st.one_of(st.floats(0, 2), any_float),
+    ("world", "gravity"): vector,
+    ("camera", "position"): vector,
+    ("nonsense", "key"): junk,
+}
+collider = st.one_of(st.sampled_from(["plane", "tilted-plane", "sphere", "bowl"]),
+                     st.fixed_dictionaries({"type": st.sampled_from(["plane", "sphere", "bowl", "cone"])},
+                                           optional={"radius": any_float, "center": vector,
+                                                     "normal": vector, "point": vector}),
+                     junk)
+
+
+@st.composite
+def scene_data(draw):
+    """A scene as nested data: a small bounded base with some keys replaced."""
+    data = {"body": {"n": 3}, "solver": {"duration": 0.01, "dt": 0.002}}
+    for (table, key) in draw(st.lists(st.sampled_from(sorted(SCENE_KEYS)), max_size=5, unique=True)):
+        data.setdefault(table, {})[key] = draw(SCENE_KEYS[(table, key)])
+    if draw(st.booleans()):
+        data["colliders"] = draw(st.lists(collider, max_size=2))
+    return data
+
+
+def toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        return '"' + value.encode("unicode_escape").decode("ascii").replace('"', '\\"') + '"'
+    if isinstance(value, list):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {toml_value(v)}" for k, v in value.items()) + "}"
+    raise TypeError(value)
+
+
+def toml_text(data) -> str:
+    lines = []
+    for key, value in data.items():
+        if isinstance(value, dict):
+            lines.append(f"[{key}]")
+            lines += [f"{k} = {toml_value(v)}" for k, v in value.items()]
+        else:
+            lines.insert(0, f"{key} = {toml_value(value)}")
+    return "\n".join(lines) + "\n"
+
+
+scene_file = st.one_of(
+    scene_data().map(lambda d: toml_text(d).encode("utf-8")),
+    st.binary(max_size=200),                                        # not text at all
+    st.text(max_size=80).map(lambda t: t.encode("utf-8")),          # text, hardly TOML
+    st.sampled_from([b"[body]\nn = 3\n[solver]\nduration = 0.01\n\xff\xfe", b"[body\n", b"n = 3\nn = 4\n"]),
+)
+
+number_text = st.one_of(st.floats(0, 5, allow_nan=False).map(repr),
+                        st.sampled_from(["0", "-1", "nan", "inf", "1e9", "0.002", "0.01", "abc", "", "1,2"]),
+                        st.floats(-5, 5, allow_nan=False).map(repr))
+vector_text = st.one_of(st.lists(st.floats(-60, 60, allow_nan=False).map(lambda f: f"{f:g}"),
+                                 min_size=3, max_size=3).map(",".join),
+                        st.lists(st.floats(-60, 60, allow_nan=False).map(lambda f: f"{f:g}"),
+                                 min_size=1, max_size=4).map(",".join),
+                        st.sampled_from(["0,-50,0", "1e9,0,0", "nan,0,0", "0,0", "", "a,b,c"]))
+FLAGS = {
+    "--integrator": st.sampled_from(["explicit-euler", "midpoint", "rk4", "implicit-euler", "euler", ""]),
+    # mostly values that run (explicit Euler diverges above ~2 ms, within 0.3 s), some that must not
+    "--dt": st.sampled_from(["0.001", "0.002", "0.004", "0.006", "0.01", "0.0166667", "0.0166667", "0.004",
+                             "3", "10", "1e9", "0", "-1", "nan", "x"]),
+    "--duration": st.sampled_from(["0", "0.005", "0.02", "0.05", "0.3", "0.3", "0.3", "0.1",
+                                   "-1", "nan", "inf", "1e-12", "x"]),
+    "--n": st.sampled_from(["2", "3", "4", "2", "3", "4", "1", "0", "-3", "1000", "10000", "2.5", "x"]),
+    "--center": vector_text,
+    "--velocity": vector_text,
+    "--angular-velocity": vector_text,
+    "--gravity": vector_text,
+    "--restitution": number_text,
+    "--friction": number_text,
+    "--spring-k": number_text,
+    "--damper-k": number_text,
+    "--mass": number_text,
+    "--size": number_text,
+    "--terrain": st.sampled_from(["none", "plane", "sphere,bowl", "tilted-plane", "lava", "", ","]),
+    "--save-every": st.sampled_from(["1", "5", "0", "-2", "x"]),
+    "--coarse-level": st.sampled_from(["auto", "on", "off", "maybe"]),
+    "--preset": st.sampled_from(["plane", "bowl", "free", "sphere", "tilted-plane", "moon"]),
+}
+
+
+@st.composite
+def simulate_argv(draw, folder):
+    argv = ["simulate", "--json", "--no-progress"]
+    chosen = draw(st.lists(st.sampled_from(sorted(FLAGS)), max_size=4, unique=True))
+    # a base that runs and one that diverges (explicit Euler at 6 ms, three times its limit);
+    # the default preset's cube is kept small: a case must stay quick
+    base = draw(st.sampled_from([{"--n": "3", "--duration": "0.02"},
+                                 {"--n": "4", "--duration": "0.3", "--dt": "0.006"}]))
+    for flag, value in base.items():
+        if flag not in chosen:
+            argv += [flag, value]
+    for flag in chosen:
+        argv += [flag, draw(FLAGS[flag])]
+    output = draw(st.sampled_from(["run.npz", "run.npz", "run.npz", "", "/proc/x.npz", "missing/x.npz",
+                                   "run.txt", None, None]))
+    if output is not None:
+        argv += ["--output", str(folder / output) if output not in ("", "/proc/x.npz") else output]
+    return argv
+
+
+def check_outcome(code, err, folder):
+    assert code in (0, 2, 3), (code, err)
+    assert "Traceback" not in err, err
+    if code == 2:
+        assert err.count("\n") == 1, err       # one line naming the input
+    for saved in folder.glob("*.npz"):
+        data = np.load(saved)
+        for name in ("t", "x", "v"):
+            assert np.isfinite(data[name]).all(), (saved, name)
+        saved.unlink()
+    assert [p.name for p in folder.iterdir() if ".part" in p.name] == []
+
+
+def run_main(argv, capsys):
+    try:
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+@pytest.fixture(scope="module", autouse=True)
+def compiled_kernels():
+    """Compile (or load) every integrator's kernels once, so no case pays it in its deadline."""
+    from softbody_app.core import load_preset
+
+    for name in ("explicit-euler", "midpoint", "rk4", "implicit-euler"):
+        Simulation.from_scene(load_preset("plane").with_values(
+            {"body.n": 2, "solver.integrator": name})).step(2)
+
+
+def report(capsys, what, outcomes):
+    count = sum(outcomes.values())
+    tally = ", ".join(f"{key}: {outcomes[key]}" for key in sorted(outcomes, key=str))
+    with capsys.disabled():
+        print(f"\nfuzz: {count} {what} cases ran ({tally})")
+
+
+def test_fuzz_simulate_flags(tmp_path, capsys):
+    outcomes = Counter()
+
+    @settings(max_examples=300, **CASES)
+    @given(st.data())
+    def case(data):
+        argv = data.draw(simulate_argv(tmp_path))
+        code, out, err = run_main(argv, capsys)
+        outcomes[f"exit {code}"] += 1
+        check_outcome(code, err, tmp_path)
+
+    case()
+    report(capsys, "simulate-flag", outcomes)
+    assert sum(outcomes.values()) >= 100 and len(outcomes) >= 2   # valid and invalid cases both came up
+
+
+def test_fuzz_scene_files(tmp_path, capsys):
+    outcomes = Counter()
+    path = tmp_path / "scene.toml"
+
+    @settings(max_examples=300, **CASES)
+    @given(scene_file, st.sampled_from(["simulate", "gui"]), st.booleans())
+    def case(content, command, with_output):
+        path.write_bytes(content)
+        argv = [command, "--scene", str(path)]
+        if command == "simulate":
+            argv += ["--json", "--no-progress"] + (["--output", str(tmp_path / "s.npz")] if with_output else [])
+        else:  # a good scene would open the window: an unwritable screenshot stops it right after the checks
+            argv += ["--screenshot", "/proc/x.png"]
+        code, out, err = run_main(argv, capsys)
+        outcomes[f"exit {code}"] += 1
+        check_outcome(code, err, tmp_path)
+        if command == "gui":
+            assert code == 2
+
+    case()
+    report(capsys, "scene-file", outcomes)
+    assert sum(outcomes.values()) >= 100 and len(outcomes) >= 2   # valid and invalid cases both came up
+
+
+def test_fuzz_library(capsys):
+    """The library path: scene_from_dict, the preflight checks, then stepping."""
+    outcomes = Counter()
+
+    @settings(max_examples=300, **CASES)
+    @given(scene_data())
+    def case(data):
+        try:
+            scene = scene_from_dict(data)
+            preflight.check_scene(scene)
+        except SceneError as exc:
+            outcomes["SceneError"] += 1
+            assert "\n" not in str(exc) and ":" in str(exc)
+            return
+        sim = Simulation.from_scene(scene)
+        try:
+            sim.step(preflight.whole_steps(scene.solver.duration, scene.solver.dt)[0])
+            outcomes["ran"] += 1
+        except SimulationDiverged as exc:
+            outcomes["SimulationDiverged"] += 1
+            assert exc.time <= scene.solver.duration and "\n" not in str(exc)
+        assert np.isfinite(sim.state.x).all() and np.isfinite(sim.state.v).all()
+        assert sim.time <= scene.solver.duration + 1e-12
+
+    case()
+    report(capsys, "library", outcomes)
+    assert sum(outcomes.values()) >= 100 and len(outcomes) >= 2   # valid and invalid cases both came up
