@@ -70,6 +70,11 @@ def test_simulate_n_1000_is_refused_within_5_s():
     assert seconds < 5.0, seconds   # the machine was not grown to 24 GB first
 
 
+def test_the_library_refuses_too_large_a_body_before_allocating():
+    with pytest.raises(SceneError, match="largest n that fits"):
+        Simulation.from_scene(load_preset("plane").with_values({"body.n": 10000}))
+
+
 def test_largest_n_is_the_edge_of_what_fits():
     scene = load_preset("plane")
     available = 2 * 2 ** 30
@@ -90,19 +95,25 @@ def test_spring_count_formula_matches_the_built_lattice():
     assert preflight.spring_count(6, no_bending.springs) == build_model(no_bending).num_springs
 
 
-def test_memory_estimate_bounds_the_measured_peak():
-    """The estimate must not undercount: a run of n = 30 measured in its own process."""
+@pytest.mark.parametrize("integrator, dt, steps", [("explicit-euler", 0.001, 100),
+                                                   ("implicit-euler", 1 / 60, 6)])
+def test_memory_estimate_bounds_the_measured_peak(integrator, dt, steps):
+    """The estimate must not undercount: n = 30 landing on the plane, measured in its own process."""
+    values = {"body.n": 30, "body.rotation": 0.0, "body.center": [0, 1.05, 0],
+              "solver.integrator": integrator, "solver.dt": dt}
     code = ("import resource, sys\n"
             "from softbody_app.core import Simulation, load_preset\n"
             "import softbody_app.core.implicit_euler\n"
             "base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
-            "sim = Simulation.from_scene(load_preset('plane').with_values({'body.n': 30}))\n"
-            "sim.step(2)\n"
+            f"sim = Simulation.from_scene(load_preset('plane').with_values({values!r}))\n"
+            f"sim.step({steps})\n"
+            "assert sim.max_penetration() >= 0 and sim.stats['steps'] > 0\n"
             "print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) * 1024)\n")
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
                             env={**os.environ, "PYTHONPATH": ROOT})
+    assert result.returncode == 0, result.stderr
     grown = int(result.stdout.strip().splitlines()[-1])
-    needed = preflight.memory_needed(30, "explicit-euler") - preflight.BASE_BYTES
+    needed = preflight.memory_needed(30, integrator) - preflight.BASE_BYTES
     assert grown <= needed, (grown, needed)
 
 

@@ -193,6 +193,10 @@ def run(args) -> int:
     except SceneError as exc:
         return _fail(str(exc), 2)
     stops = getattr(args, "stops", None) or NoStops()
+    if args.screenshot is None and scene.solver.dt > 1.0 / args.fps * (1 + 1e-9):
+        print(f"softbody render: note: dt = {scene.solver.dt:g} s is longer than a frame "
+              f"(1/{args.fps:g} s): about {scene.solver.dt * args.fps:.3g} frames in a row show the "
+              f"same state", file=sys.stderr)
 
     from ..core.simulation import Simulation
     from ..render.quiet import quiet_vtk

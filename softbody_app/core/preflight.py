@@ -6,9 +6,11 @@ well under a second instead of being killed by the kernel minutes later.  Each p
 ``SceneError`` whose one-line message names the scene key and what is allowed.
 
 The memory figures were measured as the growth of peak resident size (``ru_maxrss``) over
-building a model and taking two steps, at n = 20, 40 and 60: about 110 bytes per spring
-for the explicit methods and implicit Euler alike, plus the particle arrays; the constants
-below are rounded up so the estimate errs on the side of refusing.  The time figures are the
+building a model and stepping: at n = 40, 143 bytes per spring all told for explicit Euler
+(300 steps) and 237 for implicit Euler landing on the plane (20 steps at 1/60 s, contact
+and Newton buffers included); in free fall about 110 for both at n = 60.  The constants
+below hold those with a margin, so the estimate errs on the side of refusing
+(``tests/test_bad_input.py`` checks it against a measured run).  The time figures are the
 perf bench's per-step cost on the default scene divided by its 12876 springs
 (``assets/bench/perf.md``: explicit Euler 0.153 ms, midpoint 0.270, RK4 0.490, implicit Euler
 2.64 at dt = 1/60 s); implicit steps grow faster than linearly with n, so for large bodies

@@ -53,6 +53,10 @@ class Simulation:
 
     @classmethod
     def from_scene(cls, scene):
+        """The simulation of a scene; ``SceneError`` (on body.n) where it cannot fit in memory."""
+        from .preflight import check_memory
+
+        check_memory(scene)  # arithmetic on the scene: a MemoryError traceback is no answer
         s = scene.solver
         return cls(build_model(scene), s.integrator, s.dt, **implicit_options(s))
 
