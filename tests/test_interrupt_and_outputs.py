@@ -207,3 +207,24 @@ def test_atomic_path_replaces_only_when_complete(tmp_path):
     mask = os.umask(0)
     os.umask(mask)
     assert target.stat().st_mode & 0o777 == 0o666 & ~mask   # not mkstemp's private 0600
+
+
+@pytest.mark.gui
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_closes_the_gui_cleanly(tmp_path, sig, code):
+    out = tmp_path / "never.png"
+    # a screenshot due only after 60 s: the window is up and playing when the signal comes
+    proc, lines, reader = start("gui", "--preset", "plane", "--n", "4", "--screenshot", str(out),
+                                "--quit-after", "60")
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.5)
+        if time.monotonic() > deadline - 52:   # about 8 s: imports, window, first frames
+            break
+    assert proc.poll() is None, "".join(lines)
+    seconds = stop(proc, reader, sig)
+    err = "".join(lines)
+    assert proc.returncode == code, err
+    assert "Traceback" not in err and f"closed by {signal.Signals(sig).name}" in err
+    assert seconds < 5.0
+    assert not out.exists() and leftovers(tmp_path) == []
