@@ -9,6 +9,8 @@ from __future__ import annotations
 import sys
 import time
 
+from ..core.preflight import format_seconds
+
 #: seconds between redraws on a terminal
 REDRAW = 0.1
 
@@ -72,7 +74,7 @@ class Progress:
         filled = min(width, int(width * done / self.total))
         left = elapsed / done * (self.total - done) if done else float("nan")
         rate = sim_time / elapsed if elapsed > 0 else float("nan")
-        left_text = f"~{left:.1f} s left" if left == left else "estimating"
+        left_text = f"~{format_seconds(left)} left" if left == left else "estimating"
         return (f"[{'#' * filled}{'.' * (width - filled)}] {done}/{self.total} {self.unit}  "
                 f"t={sim_time:.3f} s  {rate:.3g}x real time  {elapsed:.1f} s elapsed, {left_text}")
 

@@ -6,6 +6,7 @@ size WxH in pixels; the cube's edge length is ``--cube-size``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -23,6 +24,9 @@ from .stop import NoStops
 COLOR_MODES = ("none", "strain", "speed")
 #: videos up to this many pixels per frame (640x480) are anti-aliased; stills always are
 SMOOTH_VIDEO_PIXELS = 640 * 480
+#: wall time (s) to draw and encode one pixel of one frame: 60 frames took 0.44 s each at
+#: 1280x720, 0.63 s at 1920x1080 and 0.10 s at 640x480 with MSAA on this (busy, 2-core) host
+SECONDS_PER_PIXEL_FRAME = 0.35e-6
 #: --springs names -> spring types (the template's short name "struct" is accepted)
 SPRING_NAMES = {"struct": "structural", "structural": "structural", "shear": "shear", "bending": "bending"}
 
@@ -175,6 +179,23 @@ def camera_problem(position, focal_point, view_up) -> str | None:
     return None
 
 
+def _say_estimate(args, scene, found) -> None:
+    """The stepping estimate plus the drawing, on stderr where the render takes over ~10 s."""
+    from ..core.preflight import LONG_RUN_SECONDS, format_seconds
+    from ..render.recording import frame_count
+
+    frames = 1 if args.screenshot is not None else frame_count(scene.solver.duration, args.fps)
+    if args.screenshot is not None:  # a still steps only to --at
+        steps = round((args.at or 0.0) / scene.solver.dt)
+        found = dataclasses.replace(found, steps=steps, seconds=found.seconds * steps / max(1, found.steps))
+    width, height = args.frame_size
+    drawing = frames * width * height * SECONDS_PER_PIXEL_FRAME
+    if found.seconds + drawing > LONG_RUN_SECONDS:
+        print(f"softbody render: estimate: {found.describe()} of stepping, and {frames} frames of "
+              f"{width}x{height} to draw, about {format_seconds(drawing)}: "
+              f"{format_seconds(found.seconds + drawing)} in all (stop with Ctrl+C)", file=sys.stderr)
+
+
 def run(args) -> int:
     try:
         scene = scene_from_args(args)
@@ -189,9 +210,10 @@ def run(args) -> int:
     if problem:
         return _fail(problem, 2)
     try:
-        preflight("render", scene)
+        found = preflight("render", scene, say=False)
     except SceneError as exc:
         return _fail(str(exc), 2)
+    _say_estimate(args, scene, found)
     stops = getattr(args, "stops", None) or NoStops()
     if args.screenshot is None and scene.solver.dt > 1.0 / args.fps * (1 + 1e-9):
         print(f"softbody render: note: dt = {scene.solver.dt:g} s is longer than a frame "

@@ -128,9 +128,10 @@ def _with_flag(message: str) -> str:
     return message
 
 
-def preflight(command: str, scene, frames: int = 0):
+def preflight(command: str, scene, frames: int = 0, say: bool = True):
     """Check a scene before any work (``core.preflight``): the estimate, or ``SceneError``
-    naming the flag.  Says the estimate on stderr where the run will take over ~10 s."""
+    naming the flag.  Says the estimate on stderr where the run will take over ~10 s
+    (unless ``say`` is False: the caller adds its own costs and says it)."""
     import sys
 
     from ..core import preflight as checks
@@ -139,7 +140,7 @@ def preflight(command: str, scene, frames: int = 0):
         found = checks.check_scene(scene, frames=frames)
     except SceneError as exc:
         raise SceneError(_with_flag(str(exc))) from None
-    if found.seconds > checks.LONG_RUN_SECONDS:
+    if say and found.seconds > checks.LONG_RUN_SECONDS:
         print(f"softbody {command}: estimate: {found.describe()} (stop with Ctrl+C)", file=sys.stderr)
     return found
 

@@ -37,6 +37,11 @@ BASE_BYTES = 200 * 2 ** 20
 #: seconds per spring per step, from the perf bench (see the module docstring)
 SECONDS_PER_SPRING_STEP = {"explicit-euler": 0.153e-3 / 12876, "midpoint": 0.270e-3 / 12876,
                            "rk4": 0.490e-3 / 12876, "implicit-euler": 2.64e-3 / 12876}
+#: seconds per step whatever the size (Python and kernel-call overhead): n = 2 cubes took
+#: 0.10 / 0.16 / 0.23 ms per step (explicit Euler / RK4 / implicit Euler) on a busy host that
+#: read the default cube 3.4 times slower than the perf bench; these are those over ~3
+SECONDS_PER_STEP = {"explicit-euler": 0.03e-3, "midpoint": 0.05e-3, "rk4": 0.05e-3,
+                    "implicit-euler": 0.08e-3}
 #: a run estimated longer than this (s) says so on stderr before it starts
 LONG_RUN_SECONDS = 10.0
 #: two step counts this close (relative) are the same whole number
@@ -111,7 +116,7 @@ def format_seconds(seconds: float) -> str:
         return f"{seconds / 60:.3g} min"
     if seconds < 3 * 86400:
         return f"{seconds / 3600:.3g} h"
-    if seconds < 1000 * 365 * 86400:
+    if seconds < 365 * 86400:
         return f"{seconds / 86400:.3g} days"
     return f"{seconds / (365 * 86400):.2g} years"
 
@@ -128,7 +133,9 @@ def estimate(scene, frames: int = 0) -> Estimate:
     n, solver = scene.body.n, scene.solver
     springs = spring_count(n, scene.springs)
     steps = whole_steps(solver.duration, solver.dt)[0]
-    seconds = SECONDS_PER_SPRING_STEP.get(solver.integrator, 2.64e-3 / 12876) * max(springs, n ** 3) * steps
+    per_step = (SECONDS_PER_SPRING_STEP.get(solver.integrator, 2.64e-3 / 12876) * max(springs, n ** 3)
+                + SECONDS_PER_STEP.get(solver.integrator, 0.08e-3))
+    seconds = per_step * steps
     return Estimate(n ** 3, springs, steps, frames,
                     memory_needed(n, solver.integrator, frames, scene.springs), seconds)
 

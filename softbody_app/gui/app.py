@@ -33,7 +33,7 @@ def run_gui(scene, screenshot=None, quit_after=None, size=(1440, 900)) -> int:
             outcome["code"] = 1
 
     sys.excepthook = show_uncaught
-    previous_signals = _quit_on_signals(app, outcome)
+    previous_signals = _quit_on_signals(app, window, outcome)
     if screenshot is not None:
         def finish():
             try:
@@ -63,18 +63,24 @@ def run_gui(scene, screenshot=None, quit_after=None, size=(1440, 900)) -> int:
     return outcome["code"]
 
 
-def _quit_on_signals(app, outcome) -> dict:
+def _quit_on_signals(app, window, outcome) -> dict:
     """Ctrl+C / SIGTERM close the window (exit 130 / 143) instead of going unheard.
 
     Python runs signal handlers only between bytecodes, and Qt's event loop is C++: a timer
-    that calls into Python every 200 ms lets a handler run within a second.
+    that calls into Python every 200 ms lets a handler run within a second.  The handler only
+    schedules the close: closing from inside whatever slot it interrupted (a step, a render)
+    crashed VTK's teardown now and then; from the event loop it is the user's own close.
     """
     from PySide6.QtCore import QTimer
+
+    def close():
+        window.close()
+        app.quit()
 
     def quit_now(signum, frame):
         outcome["code"] = 128 + signum
         outcome["signal"] = signum
-        app.quit()
+        QTimer.singleShot(0, close)
 
     previous = {}
     if threading.current_thread() is threading.main_thread():
