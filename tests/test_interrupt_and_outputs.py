@@ -228,3 +228,15 @@ def test_a_signal_closes_the_gui_cleanly(tmp_path, sig, code):
     assert "Traceback" not in err and f"closed by {signal.Signals(sig).name}" in err
     assert seconds < 5.0
     assert not out.exists() and leftovers(tmp_path) == []
+
+
+def test_interrupted_bench_exits_130_leaving_no_partial_report(tmp_path):
+    out = tmp_path / "bench"
+    proc, lines, reader = start("bench", "--only", "perf", "--quick", "--out", str(out))
+    wait_for(lines, "timing every integrator", proc)
+    time.sleep(1.0)
+    seconds = stop(proc, reader, signal.SIGINT)
+    err = "".join(lines)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert seconds < 5.0
+    assert not (out / "perf.md").exists() and leftovers(out) == []
