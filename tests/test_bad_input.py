@@ -273,3 +273,20 @@ def test_too_many_stored_frames_names_save_every(capsys, tmp_path):
     code, out, err = cli(["simulate", *SMALL, "--duration", "1e9", "--save-every", "1",
                           "--output", str(tmp_path / "t.npz")], capsys)
     one_line_error(code, err, "--save-every", "frames of the trajectory")
+
+
+# --- float64 edges the fuzz suite turned up ---------------------------------------------------
+@pytest.mark.parametrize("argv, words", [
+    (["--dt", "5e-324"], ["--dt", "t + dt would round back to t"]),            # was OverflowError
+    (["--rotation-axis", "1e-300,0,0"], ["--rotation-axis", "length"]),        # was ValueError
+    (["--rotation-axis", "1e300,0,0"], ["--rotation-axis", "length"]),         # was OverflowError
+])
+def test_float64_edges_are_one_line_errors(argv, words, capsys):
+    code, out, err = cli(["simulate", *SMALL, "--duration", "0.01", *argv], capsys)
+    one_line_error(code, err, *words)
+
+
+def test_overflowing_springs_diverge_with_advice_not_an_arpack_traceback(capsys):
+    code, out, err = cli(["simulate", *SMALL, "--duration", "0.01", "--spring-k", "1e300"], capsys)
+    assert code == 3 and "Traceback" not in err and err.count("\n") == 1, err
+    assert "simulation diverged" in err and "smaller" in err

@@ -120,18 +120,20 @@ scene_file = st.one_of(
 )
 
 number_text = st.one_of(st.floats(0, 5, allow_nan=False).map(repr),
-                        st.sampled_from(["0", "-1", "nan", "inf", "1e9", "0.002", "0.01", "abc", "", "1,2"]),
+                        st.sampled_from(["0", "-1", "nan", "inf", "1e9", "0.002", "0.01", "abc", "", "1,2",
+                                         "1e300", "1e-300", "5e-324"]),
                         st.floats(-5, 5, allow_nan=False).map(repr))
 vector_text = st.one_of(st.lists(st.floats(-60, 60, allow_nan=False).map(lambda f: f"{f:g}"),
                                  min_size=3, max_size=3).map(",".join),
                         st.lists(st.floats(-60, 60, allow_nan=False).map(lambda f: f"{f:g}"),
                                  min_size=1, max_size=4).map(",".join),
-                        st.sampled_from(["0,-50,0", "1e9,0,0", "nan,0,0", "0,0", "", "a,b,c"]))
+                        st.sampled_from(["0,-50,0", "1e9,0,0", "nan,0,0", "0,0", "", "a,b,c",
+                                         "1e-300,0,0", "1e300,0,0", "0,0,0"]))
 FLAGS = {
     "--integrator": st.sampled_from(["explicit-euler", "midpoint", "rk4", "implicit-euler", "euler", ""]),
     # mostly values that run (explicit Euler diverges above ~2 ms, within 0.3 s), some that must not
     "--dt": st.sampled_from(["0.001", "0.002", "0.004", "0.006", "0.01", "0.0166667", "0.0166667", "0.004",
-                             "3", "10", "1e9", "0", "-1", "nan", "x"]),
+                             "3", "10", "1e9", "0", "-1", "nan", "x", "5e-324"]),
     "--duration": st.sampled_from(["0", "0.005", "0.02", "0.05", "0.3", "0.3", "0.3", "0.1",
                                    "-1", "nan", "inf", "1e-12", "x"]),
     "--n": st.sampled_from(["2", "3", "4", "2", "3", "4", "1", "0", "-3", "1000", "10000", "2.5", "x"]),
@@ -148,6 +150,7 @@ FLAGS = {
     "--terrain": st.sampled_from(["none", "plane", "sphere,bowl", "tilted-plane", "lava", "", ","]),
     "--save-every": st.sampled_from(["1", "5", "0", "-2", "x"]),
     "--coarse-level": st.sampled_from(["auto", "on", "off", "maybe"]),
+    "--rotation-axis": vector_text,
     "--preset": st.sampled_from(["plane", "bowl", "free", "sphere", "tilted-plane", "moon"]),
 }
 

@@ -146,9 +146,14 @@ def preflight(command: str, scene, frames: int = 0, say: bool = True):
 
 
 def steps_note(command: str, solver) -> tuple[int, str | None]:
-    """The run's whole steps, and a note where the duration had to be shortened to them."""
-    from ..core.preflight import whole_steps
+    """The run's whole steps, and a note where the duration had to be shortened to them;
+    ``SceneError`` (naming the flag) where dt does not fit the duration."""
+    from ..core.preflight import check_duration, whole_steps
 
+    try:
+        check_duration(solver)   # first: a dt the clock cannot take has no whole steps
+    except SceneError as exc:
+        raise SceneError(_with_flag(str(exc))) from None
     steps, exact = whole_steps(solver.duration, solver.dt)
     if exact:
         return steps, None

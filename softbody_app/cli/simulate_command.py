@@ -57,10 +57,10 @@ def run(args) -> int:
         problem = writable_problem("--output", args.output, (".npz",))
         if problem:
             return _fail(problem, 2)
-    total_steps, note = steps_note("simulate", scene.solver)
-    every = args.save_every or max(1, total_steps // 100)
-    frames = total_steps // every + 2 if args.output is not None else 0
     try:
+        total_steps, note = steps_note("simulate", scene.solver)
+        every = args.save_every or max(1, total_steps // 100)
+        frames = total_steps // every + 2 if args.output is not None else 0
         preflight("simulate", scene, frames)
     except SceneError as exc:
         return _fail(str(exc), 2)

@@ -44,6 +44,8 @@ SECONDS_PER_STEP = {"explicit-euler": 0.03e-3, "midpoint": 0.05e-3, "rk4": 0.05e
                     "implicit-euler": 0.08e-3}
 #: a run estimated longer than this (s) says so on stderr before it starts
 LONG_RUN_SECONDS = 10.0
+#: dt below duration times this cannot move the float64 clock near the end (a few ulps)
+CLOCK_RESOLUTION = 1e-15
 #: two step counts this close (relative) are the same whole number
 _WHOLE = 1e-9
 
@@ -80,10 +82,15 @@ def whole_steps(duration: float, dt: float) -> tuple[int, bool]:
 
 
 def check_duration(solver) -> None:
-    """A step longer than the run would simulate nothing: refuse it."""
+    """Refuse a step longer than the run (it would simulate nothing) or one too small for
+    the float64 clock to advance by at the end of the run."""
     if solver.duration > 0 and solver.dt > solver.duration * (1 + _WHOLE):
         raise SceneError(f"solver.dt: must be at most solver.duration = {solver.duration:g} s "
                          f"(got {solver.dt:g} s, which would take no step)")
+    smallest = solver.duration * CLOCK_RESOLUTION
+    if solver.dt < smallest:
+        raise SceneError(f"solver.dt: must be at least {smallest:.3g} s for a duration of "
+                         f"{solver.duration:g} s (got {solver.dt:g} s: t + dt would round back to t)")
 
 
 @dataclass(frozen=True)

@@ -213,6 +213,10 @@ def _check_value(path: str, value, meta):
             raise SceneError(f"{path}: must be a list of 3 finite numbers [x, y, z] (got {value!r})")
         if meta.get("nonzero") and not any(float(c) != 0.0 for c in value):
             raise SceneError(f"{path}: must be a non-zero vector (got {list(value)!r})")
+        if meta.get("nonzero") and not 0.0 < sum(float(c) * float(c) for c in value) < math.inf:
+            # it is normalised: a length whose square under- or overflows float64 gives 0 or NaN
+            raise SceneError(f"{path}: must be a direction of length between 1e-150 and 1e150 "
+                             f"(got {list(value)!r})")
         return _vec(*value)
     if kind == "choice":
         if value not in meta["choices"]:

@@ -120,7 +120,11 @@ class Simulation:
             return self.dt, (f"the state it started from is already past the limit ({start}), so no "
                              "time step helps: start slower (body.velocity, body.angular_velocity)")
         if self.integrator_name != "implicit-euler":
-            return self.suggested_dt(), None
+            try:
+                return self.suggested_dt(), None
+            except (ArithmeticError, ValueError, RuntimeError):  # e.g. ARPACK on overflowing springs
+                return self.dt / 2, (f"the model's fastest mode could not be computed (its "
+                                     f"coefficients overflow?); try a smaller dt or smaller coefficients")
         from .divergence import implicit_advice
 
         return implicit_advice(self)
