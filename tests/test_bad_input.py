@@ -290,3 +290,17 @@ def test_overflowing_springs_diverge_with_advice_not_an_arpack_traceback(capsys)
     code, out, err = cli(["simulate", *SMALL, "--duration", "0.01", "--spring-k", "1e300"], capsys)
     assert code == 3 and "Traceback" not in err and err.count("\n") == 1, err
     assert "simulation diverged" in err and "smaller" in err
+
+
+@pytest.mark.parametrize("make", ["device", "large"])
+def test_a_scene_that_is_not_a_small_text_file_is_refused_without_reading_it(make, tmp_path, capsys):
+    if make == "device":
+        path = "/dev/zero"   # read_text would never return
+    else:
+        path = tmp_path / "disk.img"
+        with open(path, "wb") as f:
+            f.truncate(64 * 2 ** 20)   # sparse: 64 MiB of zeros
+    start = time.perf_counter()
+    code, out, err = cli(["simulate", "--scene", str(path)], capsys)
+    one_line_error(code, err, str(path), "scene file")
+    assert time.perf_counter() - start < 10

@@ -29,6 +29,8 @@ COARSE_STIFFNESS_RATIO = 40.0
 COARSE_MIN_EDGE = 16
 COARSE_MIN_PARTICLES = COARSE_MIN_EDGE ** 3
 TERRAIN_NAMES = ("plane", "tilted-plane", "sphere", "bowl")
+#: a scene file is a few hundred bytes; anything this large is the wrong file
+MAX_SCENE_BYTES = 2 ** 20
 SPRING_TYPE_NAMES = ("structural", "shear", "bending")
 
 
@@ -299,7 +301,12 @@ def scene_to_dict(scene) -> dict:
 def load_scene(path) -> Scene:
     """Read and validate a scene TOML file."""
     path = Path(path)
-    try:
+    try:  # /dev/zero, a FIFO or a disk image would be read without end
+        if path.exists() and not path.is_dir() and not path.is_file():
+            raise SceneError(f"scene file {path}: not a regular file (allowed: a TOML text file)")
+        if path.is_file() and path.stat().st_size > MAX_SCENE_BYTES:
+            raise SceneError(f"scene file {path}: {path.stat().st_size} bytes is too large for a scene "
+                             f"(allowed: a TOML text file of at most {MAX_SCENE_BYTES // 2 ** 20} MiB)")
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise SceneError(f"scene file {path}: cannot be read ({exc.strerror or exc})") from None
