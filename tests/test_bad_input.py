@@ -304,3 +304,9 @@ def test_a_scene_that_is_not_a_small_text_file_is_refused_without_reading_it(mak
     code, out, err = cli(["simulate", "--scene", str(path)], capsys)
     one_line_error(code, err, str(path), "scene file")
     assert time.perf_counter() - start < 10
+
+
+@pytest.mark.parametrize("fps", ["inf", "1e-9", "0", "5000"])
+def test_frame_rates_no_encoder_takes_are_refused(fps, capsys, tmp_path):
+    code, out, err = cli(["render", *SMALL, "--fps", fps, "--output", str(tmp_path / "v.mp4")], capsys)
+    one_line_error(code, err, "--fps", "[1, 1000]")

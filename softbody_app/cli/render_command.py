@@ -42,13 +42,18 @@ def _frame_size(text):
     return width, height
 
 
-def _positive_number(text):
+#: frame rates an encoder takes (ffmpeg fails on 1e-9 fps; inf fps has no frame count)
+FPS_RANGE = (1.0, 1000.0)
+
+
+def _frame_rate(text):
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number > 0 (got {text!r})") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0 (got {text!r})")
+        raise argparse.ArgumentTypeError(f"must be a number of frames per second (got {text!r})") from None
+    low, high = FPS_RANGE
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f"must be frames per second in [{low:g}, {high:g}] (got {text!r})")
     return value
 
 
@@ -95,7 +100,7 @@ def add_parser(subparsers):
     parser.add_argument("--cube-size", dest="size", type=float, default=None, metavar="SIZE",
                         help="cube edge length, m (the scene flag --size of `softbody simulate`)")
     out = parser.add_argument_group("video")
-    out.add_argument("--fps", type=_positive_number, default=30.0, help="frames per simulated second (default 30)")
+    out.add_argument("--fps", type=_frame_rate, default=30.0, help="frames per simulated second (default 30)")
     out.add_argument("--size", dest="frame_size", type=_frame_size, default=(1280, 720), metavar="WxH",
                      help="frame size in pixels (default 1280x720; even numbers for MP4); stills and "
                           "videos up to 640x480 are anti-aliased (MSAA)")
