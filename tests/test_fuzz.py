@@ -281,3 +281,52 @@ def test_fuzz_library(capsys):
     case()
     report(capsys, "library", outcomes)
     assert sum(outcomes.values()) >= 100 and len(outcomes) >= 2   # valid and invalid cases both came up
+
+
+RENDER_FLAGS = {
+    "--fps": st.sampled_from(["10", "30", "0", "inf", "1e-9", "x", "1000"]),
+    "--size": st.sampled_from(["64x48", "65x48", "8x8", "64x", "1e9x2", "x"]),
+    "--camera-position": vector_text,
+    "--camera-focal-point": vector_text,
+    "--camera-view-up": vector_text,
+    "--color": st.sampled_from(["none", "strain", "speed", "rainbow"]),
+    "--color-range": st.sampled_from(["0,1", "1,0", "nan,1", "0,inf", "x"]),
+    "--springs": st.sampled_from(["struct", "shear,bending", "", "ropes"]),
+    "--dt": st.sampled_from(["0.002", "0.006", "10", "0"]),
+    "--n": st.sampled_from(["2", "3", "1", "1000"]),
+}
+
+
+def test_fuzz_render(tmp_path, capsys):
+    """Fewer cases: each opens an offscreen VTK window (about half a second)."""
+    import imageio.v3 as iio
+
+    outcomes = Counter()
+
+    @settings(max_examples=30, **CASES)
+    @given(st.lists(st.sampled_from(sorted(RENDER_FLAGS)), max_size=3, unique=True), st.data())
+    def case(chosen, data):
+        argv = ["render", "--preset", "plane", "--no-progress", "--duration", "0.1"]
+        if "--n" not in chosen:
+            argv += ["--n", "2"]
+        if "--size" not in chosen:
+            argv += ["--size", "64x48"]
+        for flag in chosen:
+            argv += [flag, data.draw(RENDER_FLAGS[flag])]
+        still = data.draw(st.booleans())
+        target = tmp_path / ("still.png" if still else "video.mp4")
+        argv += ["--screenshot", str(target)] if still else ["--output", str(target)]
+        code, out, err = run_main(argv, capsys)
+        outcomes[f"exit {code}"] += 1
+        check_outcome(code, err, tmp_path)
+        if target.exists():   # whatever was kept must be a whole, readable file
+            image = iio.imread(target, index=0 if not still else None)
+            assert np.isfinite(np.asarray(image, float)).all()
+            target.unlink()
+        import pyvista
+
+        pyvista.close_all()
+
+    case()
+    report(capsys, "render", outcomes)
+    assert sum(outcomes.values()) >= 20 and len(outcomes) >= 2
