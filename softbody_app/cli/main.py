@@ -47,7 +47,8 @@ def main(argv=None) -> int:
         try:
             return int(args.run(args) or 0)
         except Interrupted as exc:
-            print(f"softbody {args.command}: interrupted by {exc}; nothing written", file=sys.stderr)
+            # outputs are renamed into place only when whole: none is left half-written
+            print(f"softbody {args.command}: interrupted by {exc} before it finished", file=sys.stderr)
             return exc.exit_code
         except KeyboardInterrupt:
             print(f"softbody {args.command}: interrupted", file=sys.stderr)

@@ -246,14 +246,10 @@ def run(args) -> int:
             return _fail(problem, 2)
         start = time.perf_counter()
         if args.screenshot is not None:
-            try:
-                with stops.deferred():
-                    still(sim, view, plotter, args.at or 0.0, args.screenshot)
+            try:  # not deferred: the stepping to --at is the long part, and a still has no "so far"
+                still(sim, view, plotter, args.at or 0.0, args.screenshot)
             except SimulationDiverged as exc:
                 return _fail(str(exc), 3)
-            if stops.requested:
-                return _fail(f"interrupted by {stops.name}; {args.screenshot} written at "
-                             f"t={sim.time:.3f} s", stops.exit_code)
             print(f"wrote {args.screenshot} ({width}x{height}, t={sim.time:.3f} s) "
                   f"in {time.perf_counter() - start:.1f} s wall")
             return 0
