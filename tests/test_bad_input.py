@@ -154,8 +154,10 @@ def test_gui_without_a_display_is_one_line_with_the_hint():
                             env=env, timeout=60)
     assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr
     assert "no display" in result.stderr and "xvfb-run" in result.stderr and "QT_QPA_PLATFORM" in result.stderr
-    assert display_problem({"QT_QPA_PLATFORM": "offscreen"}, "linux") is None
     assert display_problem({"DISPLAY": ":99"}, "linux") is None
+    assert display_problem({"QT_QPA_PLATFORM": "vnc"}, "linux") is None
+    # offscreen Qt gives the VTK view no OpenGL context: still no display for the app
+    assert display_problem({"QT_QPA_PLATFORM": "offscreen"}, "linux") is not None
     assert display_problem({}, "linux") is not None
 
 

@@ -9,8 +9,9 @@ from ..fileio import writable_problem
 from .failure import fail
 from .scene_args import add_scene_arguments, preflight, scene_from_args
 
-#: Qt platforms that need no display server
-HEADLESS_PLATFORMS = ("offscreen", "minimal", "vnc", "eglfs", "linuxfb")
+#: Qt platforms that show a window without X11 or Wayland ("offscreen" is not one: the VTK view
+#: cannot get an OpenGL context there, measured: "QOpenGLWidget: Failed to create context")
+DISPLAY_PLATFORMS = ("vnc", "eglfs", "linuxfb")
 
 
 def display_problem(environ=None, platform: str | None = None) -> str | None:
@@ -20,11 +21,11 @@ def display_problem(environ=None, platform: str | None = None) -> str | None:
     if not platform.startswith("linux"):
         return None
     qpa = environ.get("QT_QPA_PLATFORM", "").split(":")[0]
-    if qpa in HEADLESS_PLATFORMS or environ.get("DISPLAY") or environ.get("WAYLAND_DISPLAY"):
+    if qpa in DISPLAY_PLATFORMS or environ.get("DISPLAY") or environ.get("WAYLAND_DISPLAY"):
         return None
-    return ("no display: DISPLAY and WAYLAND_DISPLAY are unset; run it under a virtual display "
-            "(xvfb-run softbody gui ...) or set QT_QPA_PLATFORM=offscreen (with --screenshot), "
-            "or use softbody render for videos without a window")
+    return ("no display: DISPLAY and WAYLAND_DISPLAY are unset; run it under a virtual X display "
+            "(xvfb-run -a softbody gui ...; QT_QPA_PLATFORM=offscreen cannot draw the 3D view), "
+            "or use softbody render for videos and stills without a window")
 
 
 def add_parser(subparsers):
@@ -73,4 +74,8 @@ def run(args) -> int:
                      "libraries, or use softbody render")
 
     quit_after = 2.0 if args.quit_after is None else args.quit_after
-    return run_gui(scene, screenshot=args.screenshot, quit_after=quit_after)
+    try:
+        return run_gui(scene, screenshot=args.screenshot, quit_after=quit_after)
+    except ImportError as exc:  # Qt, VTK or matplotlib's Qt backend cannot load here
+        return _fail(f"cannot start the desktop app: {exc}; run it under xvfb-run -a, or use "
+                     "softbody render")
