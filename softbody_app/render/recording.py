@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..core.errors import SimulationDiverged
 from ..fileio import AtomicFile, atomic_path
 from .view import info_text
 
@@ -92,7 +93,8 @@ class VideoRecorder:
         """Write ``frames`` frames; ``progress(done, total, sim_time)`` after each.  Returns frames.
 
         ``should_stop()`` is asked before each frame: if true, the video ends there (closed
-        and playable).  An ``OSError`` (disk full) leaves no new file.
+        and playable), as it does on a divergence.  Anything else that stops it mid-frame (a
+        full disk, a second Ctrl+C) leaves no new file.
         """
         self.open()
         keep = False
@@ -104,9 +106,7 @@ class VideoRecorder:
                 if progress is not None:
                     progress(self.frames_written, frames, self.sim.time)
             keep = True
-        except OSError:
-            raise
-        except BaseException:  # a divergence or an interruption: the frames so far are a video
+        except SimulationDiverged:  # raised before its frame was drawn: the frames so far are whole
             keep = True
             raise
         finally:
