@@ -299,7 +299,7 @@ RENDER_FLAGS = {
 
 def test_fuzz_render(tmp_path, capsys):
     """Fewer cases: each opens an offscreen VTK window (about half a second)."""
-    import imageio.v3 as iio
+    import imageio.v2 as imageio
 
     outcomes = Counter()
 
@@ -320,8 +320,9 @@ def test_fuzz_render(tmp_path, capsys):
         outcomes[f"exit {code}"] += 1
         check_outcome(code, err, tmp_path)
         if target.exists():   # whatever was kept must be a whole, readable file
-            image = iio.imread(target, index=0 if not still else None)
-            assert np.isfinite(np.asarray(image, float)).all()
+            with imageio.get_reader(target) as reader:
+                image = reader.get_data(0)
+            assert image.ndim == 3 and np.isfinite(np.asarray(image, float)).all()
             target.unlink()
         import pyvista
 

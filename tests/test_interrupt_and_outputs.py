@@ -47,6 +47,7 @@ def wait_for(lines, text, proc, timeout=90.0):
             break
         time.sleep(0.05)
     proc.kill()
+    proc.wait()
     raise AssertionError(f"never saw {text!r}: {''.join(lines)}")
 
 
@@ -59,8 +60,12 @@ def stop(proc, reader, sig):
     except subprocess.TimeoutExpired:
         proc.kill()
         raise
+    seconds = time.monotonic() - sent
     reader.join(timeout=5)
-    return time.monotonic() - sent
+    proc.stdout_text = proc.stdout.read()
+    proc.stdout.close()
+    proc.stderr.close()
+    return seconds
 
 
 def leftovers(folder):
@@ -81,7 +86,7 @@ def test_interrupted_simulate_keeps_its_frames_and_says_so(tmp_path, sig, code):
     assert proc.returncode == code, err
     assert "Traceback" not in err and f"interrupted by {signal.Signals(sig).name}" in err
     assert seconds < 5.0
-    summary = json.loads(proc.stdout.read().strip().splitlines()[-1])
+    summary = json.loads(proc.stdout_text.strip().splitlines()[-1])
     assert summary["interrupted"] is True and summary["diverged"] is False and summary["steps"] > 0
     data = np.load(out)
     t, x, v = data["t"], data["x"], data["v"]
@@ -105,7 +110,7 @@ def test_interrupted_render_closes_a_playable_video(tmp_path):
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "interrupted by SIGINT" in err
     kept = int(err.split("wrote ")[1].split(" of ")[0])
-    frames = [frame for frame in iio.imiter(out)]
+    frames = iio.imread(out)   # every frame the file holds
     assert kept >= 1 and len(frames) == kept
     assert frames[0].shape == (120, 160, 3)
     assert leftovers(tmp_path) == []
