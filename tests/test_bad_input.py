@@ -312,3 +312,45 @@ def test_a_scene_that_is_not_a_small_text_file_is_refused_without_reading_it(mak
 def test_frame_rates_no_encoder_takes_are_refused(fps, capsys, tmp_path):
     code, out, err = cli(["render", *SMALL, "--fps", fps, "--output", str(tmp_path / "v.mp4")], capsys)
     one_line_error(code, err, "--fps", "[1, 1000]")
+
+
+class _FailsAbove:
+    """Implicit Euler that blows up where dt exceeds ``max_dt`` or the dampers are below ``min_damping``."""
+
+    def __init__(self, model, max_dt, min_damping, **options):
+        from softbody_app.core.implicit_euler import ImplicitEuler
+
+        self.inner = ImplicitEuler(model, **options)
+        self.model, self.max_dt, self.min_damping = model, max_dt, min_damping
+
+    def step(self, state, dt):
+        new = self.inner.step(state, dt)
+        if dt > self.max_dt and float(self.model.spring_damping.max()) < self.min_damping:
+            new.v[0] = np.nan
+        return new
+
+
+@pytest.mark.parametrize("max_dt, min_damping, expect", [
+    (0.005, np.inf, "dt=0.00417 s gets through"),            # 1/60 s halved twice
+    (0.0, 200.0, "dampers 4 times stronger (damper coefficient 240 N s/m"),
+    (0.0, np.inf, "neither dt down to"),
+])
+def test_implicit_advice_names_what_it_tried_and_what_got_through(monkeypatch, max_dt, min_damping, expect):
+    import softbody_app.core.simulation as simulation
+
+    real = simulation.make_integrator
+
+    def fake(name, model, **options):
+        if name != "implicit-euler":
+            return real(name, model, **options)
+        return _FailsAbove(model, max_dt, min_damping, **options)
+
+    monkeypatch.setattr(simulation, "make_integrator", fake)
+    scene = load_preset("plane").with_values({"body.n": 3, "solver.integrator": "implicit-euler",
+                                              "solver.dt": 1 / 60})
+    sim = Simulation.from_scene(scene)
+    with pytest.raises(SimulationDiverged) as info:
+        sim.step()
+    assert expect in str(info.value) and "implicit-euler integrator" not in str(info.value)
+    if max_dt:   # the suggested dt is one the retry really took
+        assert info.value.suggested_dt <= max_dt < 2 * info.value.suggested_dt

@@ -86,6 +86,8 @@ def test_interrupted_simulate_keeps_its_frames_and_says_so(tmp_path, sig, code):
     assert proc.returncode == code, err
     assert "Traceback" not in err and f"interrupted by {signal.Signals(sig).name}" in err
     assert seconds < 5.0
+    bar = next(line for line in lines if "steps  t=" in line)
+    assert "x real time" in bar and "left" in bar     # simulated time, real-time factor, time left
     summary = json.loads(proc.stdout_text.strip().splitlines()[-1])
     assert summary["interrupted"] is True and summary["diverged"] is False and summary["steps"] > 0
     data = np.load(out)
