@@ -37,11 +37,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from .stop import Interrupted, StopSignals
+
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)  # the exact command, for sweep.toml
-    try:
-        return int(args.run(args) or 0)
-    except KeyboardInterrupt:
-        print("softbody: interrupted", file=sys.stderr)
-        return 130
+    # SIGINT/SIGTERM: exit 130/143 with one line; a command's long loop defers them to stop
+    # cleanly between steps or frames and keep what it has made (cli/stop.py)
+    with StopSignals() as stops:
+        args.stops = stops
+        try:
+            return int(args.run(args) or 0)
+        except Interrupted as exc:
+            # outputs are renamed into place only when whole: none is left half-written
+            print(f"softbody {args.command}: interrupted by {exc} before it finished", file=sys.stderr)
+            return exc.exit_code
+        except KeyboardInterrupt:
+            print(f"softbody {args.command}: interrupted", file=sys.stderr)
+            return 130

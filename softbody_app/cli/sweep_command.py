@@ -120,13 +120,13 @@ def run(args) -> int:
     try:
         result = run_sweep(sweep, out, executor=executor, workers=workers, scheduler=scheduler,
                            metric=metric, resume=bool(args.resume), progress=progress)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:  # SIGINT, or SIGTERM as cli.stop.Interrupted
         from ..sweep.table import read_journal
 
         done = len(read_journal(out))
         print(f"softbody sweep: interrupted with {done} of {total} points done; finish with "
               f"softbody sweep --resume {shlex.quote(str(out))}", file=sys.stderr)
-        return 130
+        return getattr(exc, "exit_code", 130)
     except executors.SweepAborted as exc:
         return _fail(f"{exc}; finished points are kept, finish with softbody sweep --resume "
                      f"{shlex.quote(str(out))}", 1)

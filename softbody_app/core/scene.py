@@ -29,6 +29,8 @@ COARSE_STIFFNESS_RATIO = 40.0
 COARSE_MIN_EDGE = 16
 COARSE_MIN_PARTICLES = COARSE_MIN_EDGE ** 3
 TERRAIN_NAMES = ("plane", "tilted-plane", "sphere", "bowl")
+#: a scene file is a few hundred bytes; anything this large is the wrong file
+MAX_SCENE_BYTES = 2 ** 20
 SPRING_TYPE_NAMES = ("structural", "shear", "bending")
 
 
@@ -216,6 +218,10 @@ def _check_value(path: str, value, meta):
             raise SceneError(f"{path}: must be a list of 3 finite numbers [x, y, z] (got {value!r})")
         if meta.get("nonzero") and not any(float(c) != 0.0 for c in value):
             raise SceneError(f"{path}: must be a non-zero vector (got {list(value)!r})")
+        if meta.get("nonzero") and not 0.0 < sum(float(c) * float(c) for c in value) < math.inf:
+            # it is normalised: a length whose square under- or overflows float64 gives 0 or NaN
+            raise SceneError(f"{path}: must be a direction of length between 1e-150 and 1e150 "
+                             f"(got {list(value)!r})")
         return _vec(*value)
     if kind == "choice":
         if value not in meta["choices"]:
@@ -308,10 +314,18 @@ def scene_to_dict(scene) -> dict:
 def load_scene(path) -> Scene:
     """Read and validate a scene TOML file."""
     path = Path(path)
-    try:
+    try:  # /dev/zero, a FIFO or a disk image would be read without end
+        if path.exists() and not path.is_dir() and not path.is_file():
+            raise SceneError(f"scene file {path}: not a regular file (allowed: a TOML text file)")
+        if path.is_file() and path.stat().st_size > MAX_SCENE_BYTES:
+            raise SceneError(f"scene file {path}: {path.stat().st_size} bytes is too large for a scene "
+                             f"(allowed: a TOML text file of at most {MAX_SCENE_BYTES // 2 ** 20} MiB)")
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise SceneError(f"scene file {path}: cannot be read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:  # a binary or differently encoded file
+        raise SceneError(f"scene file {path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at "
+                         f"offset {exc.start}); allowed: a TOML text file in UTF-8") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -70,6 +70,10 @@ class Simulation:
 
     @classmethod
     def from_scene(cls, scene):
+        """The simulation of a scene; ``SceneError`` (on body.n) where it cannot fit in memory."""
+        from .preflight import check_memory
+
+        check_memory(scene)  # arithmetic on the scene: a MemoryError traceback is no answer
         s = scene.solver
         return cls(build_model(scene), s.integrator, s.dt, pinned=scene.body.pinned or (),
                    **implicit_options(s))
@@ -268,8 +272,9 @@ class Simulation:
                                          self.suggested_dt()) from exc
             reason = self._divergence(new)
             if reason:
+                suggested, advice = self._divergence_advice()
                 raise SimulationDiverged(self.integrator_name, self.dt, self.state.t, reason,
-                                         self.suggested_dt())
+                                         suggested, advice)
             self.state = new
             self.steps += 1
         return self.state
@@ -298,6 +303,22 @@ class Simulation:
         if speed2 > self.speed_limit ** 2:
             return f"a particle speed of {np.sqrt(speed2):.3g} m/s exceeds {self.speed_limit:g} m/s"
         return ""
+
+    def _divergence_advice(self) -> tuple[float, str | None]:
+        """(suggested dt, advice text or None for the default) after a diverged step."""
+        start = self._divergence(self.state)
+        if start:  # the last good state is itself past the limit: no dt helps
+            return self.dt, (f"the state it started from is already past the limit ({start}), so no "
+                             "time step helps: start slower (body.velocity, body.angular_velocity)")
+        if self.integrator_name != "implicit-euler":
+            try:
+                return self.suggested_dt(), None
+            except (ArithmeticError, ValueError, RuntimeError):  # e.g. ARPACK on overflowing springs
+                return self.dt / 2, (f"the model's fastest mode could not be computed (its "
+                                     f"coefficients overflow?); try a smaller dt or smaller coefficients")
+        from .divergence import implicit_advice
+
+        return implicit_advice(self)
 
     # --- diagnostics ----------------------------------------------------------------
     def energies(self) -> dict:

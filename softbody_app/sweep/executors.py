@@ -63,6 +63,9 @@ def _environment(values: dict):
 def _init_worker(integrators):
     # Ctrl-C goes to the whole process group: the parent stops the sweep and ends the workers
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # a forked worker inherits the CLI's stop handler (cli/stop.py); the parent's terminate()
+    # must simply end it
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     for name in integrators:
         warm_up(name)
 
