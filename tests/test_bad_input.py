@@ -12,22 +12,15 @@ import numpy as np
 import pytest
 
 from softbody_app.cli.gui_command import display_problem
-from softbody_app.cli.main import main
 from softbody_app.core import Simulation, SimulationDiverged, load_preset, build_model
 from softbody_app.core.errors import SceneError
 from softbody_app.core import preflight
+from cli_helpers import cli
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SMALL = ["--preset", "plane", "--n", "3"]
 
 
-def cli(argv, capsys):
-    try:
-        code = main(argv)
-    except SystemExit as exc:
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def one_line_error(code, err, *words):

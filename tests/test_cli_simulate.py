@@ -8,18 +8,10 @@ import sys
 import numpy as np
 import pytest
 
-from softbody_app.cli.main import main
 from softbody_app.core import Simulation, build_model, load_preset
+from cli_helpers import cli
 
 
-def cli(argv, capsys):
-    """Run ``softbody`` in-process: (exit code, stdout, stderr)."""
-    try:
-        code = main(argv)
-    except SystemExit as exc:  # argparse errors exit from inside main
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def last_json(stdout: str) -> dict:

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from core_helpers import (EXPLICIT, INTEGRATORS, PLANE_HEIGHT, center_of_mass, cube_scene, resting_cube_scene)
-from softbody_app.core import Bowl, Plane, Simulation, Sphere, build_model, load_preset
+from core_helpers import (INTEGRATORS, PLANE_HEIGHT, center_of_mass, cube_scene, resting_cube_scene)
+from softbody_app.core import Bowl, Plane, Simulation, Sphere, load_preset
 from softbody_app.core.contact import constrain_accelerations, resolve_contacts
 from softbody_app.core.model import ContactParameters
 

@@ -13,18 +13,11 @@ import numpy as np
 import pytest
 
 from softbody_app import fileio
-from softbody_app.cli.main import main
+from cli_helpers import cli
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def cli(argv, capsys):
-    try:
-        code = main(argv)
-    except SystemExit as exc:
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def start(*argv):

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import sys
 
-import numpy as np
 
 from ..core import build_model, load_preset
 from ..core.simulation import implicit_options

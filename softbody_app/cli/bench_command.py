@@ -59,7 +59,8 @@ def run(args) -> int:
     from ..bench.config import FULL, QUICK
     from ..bench.runner import run_bench
 
-    bench_sections = [s for s in sections if s not in ("perf", "sweep")]
+    timed = {name for name, _, _ in _TIMED_SECTIONS}
+    bench_sections = [s for s in sections if s not in timed]
     if bench_sections:
         config = (QUICK if args.quick else FULL).only(bench_sections)
         command = "softbody bench " + " ".join(shlex.quote(a) for a in _argv_of(args))
@@ -67,29 +68,34 @@ def run(args) -> int:
                             command=command.strip())
         print(f"wrote {results['report']} and its plots and CSVs into {out}/ "
               f"({results['wall_seconds'] / 60:.1f} min)")
-    if "perf" in sections:
+    for section, what, filename in _TIMED_SECTIONS:
+        if section not in sections:
+            continue
+        out.mkdir(parents=True, exist_ok=True)
+        if not args.no_progress:
+            print(f"softbody bench: {what} ({section}) ...", file=sys.stderr)
+        text = _run_timed_section(section, args.quick)
+        write_text_atomic(out / filename, text)
+        print(text)
+        print(f"wrote {out / filename}")
+    return 0
+
+
+# sections that time this machine and write one Markdown table each (not the cached bench runs)
+_TIMED_SECTIONS = (
+    ("perf", "timing every integrator on the default scene", "perf.md"),
+    ("sweep", "a 36-point sweep on every core against one after another", "sweep.md"),
+)
+
+
+def _run_timed_section(section: str, quick: bool) -> str:
+    if section == "perf":
         from ..bench.perf import format_perf, run_perf
 
-        out.mkdir(parents=True, exist_ok=True)
-        if not args.no_progress:
-            print("softbody bench: timing every integrator on the default scene (perf) ...",
-                  file=sys.stderr)
-        text = format_perf(run_perf(quick=args.quick))
-        write_text_atomic(out / "perf.md", text)
-        print(text)
-        print(f"wrote {out / 'perf.md'}")
-    if "sweep" in sections:
-        from ..bench.sweep_bench import format_sweep_bench, run_sweep_bench
+        return format_perf(run_perf(quick=quick))
+    from ..bench.sweep_bench import format_sweep_bench, run_sweep_bench
 
-        out.mkdir(parents=True, exist_ok=True)
-        if not args.no_progress:
-            print("softbody bench: a 36-point sweep on every core against one after another (sweep) ...",
-                  file=sys.stderr)
-        text = format_sweep_bench(run_sweep_bench(quick=args.quick))
-        (out / "sweep.md").write_text(text)
-        print(text)
-        print(f"wrote {out / 'sweep.md'}")
-    return 0
+    return format_sweep_bench(run_sweep_bench(quick=quick))
 
 
 def _argv_of(args) -> list[str]:

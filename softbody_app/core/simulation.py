@@ -314,8 +314,8 @@ class Simulation:
             try:
                 return self.suggested_dt(), None
             except (ArithmeticError, ValueError, RuntimeError):  # e.g. ARPACK on overflowing springs
-                return self.dt / 2, (f"the model's fastest mode could not be computed (its "
-                                     f"coefficients overflow?); try a smaller dt or smaller coefficients")
+                return self.dt / 2, ("the model's fastest mode could not be computed (its "
+                                     "coefficients overflow?); try a smaller dt or smaller coefficients")
         from .divergence import implicit_advice
 
         return implicit_advice(self)

@@ -17,7 +17,7 @@ from PySide6.QtWidgets import (QDockWidget, QFileDialog, QInputDialog, QLabel, Q
                                QWidget)
 from pyvistaqt import QtInteractor
 
-from ..core import SceneError, load_preset, load_scene, save_scene
+from ..core import SceneError, load_preset, load_scene
 from ..render.view import DisplayOptions, SceneView, info_text
 from .banner import Banner
 from .capture import view_pixels, window_with_view
