@@ -1,10 +1,14 @@
-"""Every explicit integrator comes to rest, and at the right place (issue 20).
+"""Every integrator comes to rest, and at the right place (issue 20).
 
 The place: a flat cube on a frictionless plane settles to the static equilibrium of its springs
 and gravity, computed here independently (scipy's L-BFGS-B on the spring + gravity potential,
 the plane as a bound), within 1 % of its sag.  Before contact was part of every stage, midpoint
 sagged 1.8 mm (at 1 ms) and RK4 3.4 mm (at 2 ms) more than the 34.4 mm equilibrium, and the
 plane preset kept 4.7e-3 J (midpoint) and 9.5e-3 J (RK4) of kinetic energy at 14 s.
+
+Implicit Euler is checked at the scene's dt (1 ms) and at a display frame (1/60 s).  Its
+resting floor is the Newton tolerance (1e-4 m/s of unbalanced velocity per particle): a
+resting cube keeps a limit cycle of 2e-7 to 2.5e-5 J (docs/implicit-contact.md).
 """
 from __future__ import annotations
 
@@ -13,6 +17,13 @@ import pytest
 from scipy.optimize import minimize
 
 from core_helpers import EXPLICIT, PLANE_HEIGHT, center_of_mass, resting_cube_scene
+
+#: (name, dt, s to settle): implicit Euler at the scene's dt and at a display frame; at 1 ms
+#: the cube has settled (kinetic energy 9e-8 J) by 3 s, and each second costs 2.5 s of test
+SETTLING = tuple((name, dt, 4.0) for name, dt in EXPLICIT) + (
+    ("implicit-euler", 1 / 60, 4.0), ("implicit-euler", 0.001, 3.0))
+#: every integrator at its default dt, implicit Euler also at a display frame
+AT_DEFAULT_DT = EXPLICIT + (("implicit-euler", 0.001), ("implicit-euler", 1 / 60))
 from softbody_app.core import Simulation, build_model, load_preset
 
 
@@ -64,11 +75,11 @@ def test_the_independent_equilibrium_is_the_issues_34_mm(flat_cube):
     assert x[:, 1].min() == pytest.approx(PLANE_HEIGHT, abs=1e-9)   # it rests on the plane
 
 
-@pytest.mark.parametrize("name, dt", EXPLICIT)
-def test_resting_cube_sags_to_its_static_equilibrium(flat_cube, name, dt):
+@pytest.mark.parametrize("name, dt, duration", SETTLING)
+def test_resting_cube_sags_to_its_static_equilibrium(flat_cube, name, dt, duration):
     scene, model, x_eq = flat_cube
     sim = Simulation(model, name, dt)
-    sim.advance(4.0)
+    sim.advance(duration)
     assert sim.energies()["kinetic"] < 1e-6                        # J: settled
     expected = sag(model, x_eq)
     assert sag(model, sim.state.x) == pytest.approx(expected, rel=0.01)
@@ -78,11 +89,12 @@ def test_resting_cube_sags_to_its_static_equilibrium(flat_cube, name, dt):
     assert np.abs(sim.state.x - drift - x_eq).max() < 0.01 * expected
 
 
-@pytest.mark.parametrize("name, dt", EXPLICIT)
+@pytest.mark.parametrize("name, dt", AT_DEFAULT_DT)
 def test_plane_preset_comes_to_rest_by_14_s(name, dt):
     sim = Simulation.from_scene(load_preset("plane"))
     sim.set_integrator(name)
     sim.dt = dt
     sim.advance(14.0)
-    assert sim.energies()["kinetic"] < 1e-4                        # J (the drop released ~8e4 J)
+    # J (the drop released ~8e4 J); implicit Euler measured 4.1e-5 (1 ms) and 1.4e-5 (1/60 s)
+    assert sim.energies()["kinetic"] < 1e-4
     assert sim.max_penetration() == 0.0
