@@ -10,6 +10,10 @@ coarse end is irregular: an impact or a stick-slip change that lands one step ea
 explicit Euler's own error is 20x midpoint's, so its range is 8x finer); implicit Euler against
 itself at dt / 8 (its converged solution sits about 0.15 % of the edge from the explicit
 methods': see docs/contact.md).
+
+The issue's own protocol (each method against itself at dt / 8) is asserted too, for midpoint
+and RK4 from 1 ms down: at 2-0.5 ms it reads 0.81 and 0.78, from the 2 ms runs, whose error
+belongs to the landing's slow bounces (docs/contact.md, "The issue's protocol at 2 ms").
 """
 from __future__ import annotations
 
@@ -29,10 +33,28 @@ def order(dts, errors) -> float:
     return float(np.polyfit(np.log(dts), np.log(errors), 1)[0])
 
 
+REFERENCE_DT = 1 / 32000
+
+
 @pytest.fixture(scope="module")
 def drop():
     model = build_model(drop_scene(6))
-    return model, reference(model, DURATION, 1 / 32000, {})
+    return model, reference(model, DURATION, REFERENCE_DT, {})
+
+
+@pytest.fixture(scope="module")
+def final_positions(drop):
+    """Final positions of the drop by (integrator, dt), each run once for the whole module."""
+    model, ref = drop
+    cache = {(ref["method"], REFERENCE_DT): ref["x"]}
+
+    def run(name, dt):
+        steps = int(round(DURATION / dt))
+        key = (name, DURATION / steps)
+        if key not in cache:
+            cache[key] = run_steps(model, name, DURATION / steps, steps, {})["x"]
+        return cache[key]
+    return run
 
 
 def test_the_reference_is_converged(drop):
@@ -49,13 +71,24 @@ def test_the_reference_is_converged(drop):
     ("midpoint", (1e-3, 5e-4, 2.5e-4)),
     ("rk4", (1e-3, 5e-4, 2.5e-4)),
 ])
-def test_explicit_methods_converge_to_the_reference_at_first_order(drop, name, dts):
+def test_explicit_methods_converge_to_the_reference_at_first_order(drop, final_positions, name, dts):
     model, ref = drop
-    errors = [position_error(run_steps(model, name, dt, int(round(DURATION / dt)), {})["x"], ref["x"], model.size)
-              for dt in dts]
+    errors = [position_error(final_positions(name, dt), ref["x"], model.size) for dt in dts]
     assert min(errors) > 1e-6, errors            # contact error, not round-off: these runs hit the plane
     assert order(dts, errors) >= 0.8, errors     # measured 1.11, 0.94, 1.03
     assert errors[-1] < AGREEMENT / 4, errors    # measured 5.5e-5, 1.4e-4, 1.4e-4
+
+
+@pytest.mark.parametrize("name", ["midpoint", "rk4"])
+def test_the_issues_protocol_each_method_against_itself_at_dt_over_8(drop, final_positions, name):
+    model, _ = drop
+    dts = (1e-3, 5e-4, 2.5e-4)
+    errors = [position_error(final_positions(name, dt), final_positions(name, dt / 8), model.size)
+              for dt in dts]
+    assert min(errors) > 1e-6, errors
+    # measured 0.84 (midpoint, errors 4.45e-4, 2.54e-4, 1.40e-4) and 0.94 (RK4, 5.08e-4,
+    # 2.45e-4, 1.38e-4); with the 1 cm contact band they were 0.40 and 0.02
+    assert order(dts, errors) >= 0.8, errors
 
 
 def test_implicit_euler_converges_and_agrees_with_the_explicit_methods(drop):
