@@ -8,8 +8,9 @@ explicit Euler, midpoint and RK4 stayed near 0.5 % of the edge whatever the dt (
 1/32 ms, checked by midpoint at 1/16 ms), in the dt range where its error is first order (the
 coarse end is irregular: an impact or a stick-slip change that lands one step earlier or later;
 explicit Euler's own error is 20x midpoint's, so its range is 8x finer); implicit Euler against
-itself at dt / 8 (its converged solution sits about 0.15 % of the edge from the explicit
-methods': see docs/contact.md).
+itself at dt / 8 and against the same reference (until its rebounds carried Coulomb friction
+its converged solution sat about 0.15 % of the edge from the explicit methods': see
+docs/implicit-contact.md, section 7).
 
 The issue's own protocol (each method against itself at dt / 8) is asserted too, for midpoint
 and RK4 from 1 ms down: at 2-0.5 ms it reads 0.81 and 0.78, from the 2 ms runs, whose error
@@ -20,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from softbody_app.bench.contact_precision import drop_scene, reference, self_convergence
+from softbody_app.bench.contact_precision import drop_scene, reference
 from softbody_app.bench.reference import position_error
 from softbody_app.bench.timing import run_steps
 from softbody_app.core import build_model
@@ -91,9 +92,16 @@ def test_the_issues_protocol_each_method_against_itself_at_dt_over_8(drop, final
     assert order(dts, errors) >= 0.8, errors
 
 
-def test_implicit_euler_converges_and_agrees_with_the_explicit_methods(drop):
+def test_implicit_euler_converges_and_agrees_with_the_explicit_methods(drop, final_positions):
     model, ref = drop
     dts = (8e-3, 4e-3, 2e-3)
-    errors, finest = self_convergence(model, "implicit-euler", dts, DURATION, 8)
-    assert order(dts, errors) >= 0.8, errors     # measured 0.96 (errors 1.2e-2, 5.9e-3, 3.1e-3)
-    assert position_error(finest, ref["x"], model.size) < AGREEMENT  # measured 1.7e-3 (at 1/4 ms)
+    name = "implicit-euler"
+    errors = [position_error(final_positions(name, dt), final_positions(name, dt / 8), model.size)
+              for dt in dts]
+    assert order(dts, errors) >= 0.8, errors     # measured 1.03 (errors 1.16e-2, 5.75e-3, 2.80e-3)
+    # and to the explicit methods' solution, at first order: without Coulomb friction on the
+    # rebound's impulse it stalled at 1.3-1.7e-3 from 2 ms down (0.59 over 2-0.5 ms)
+    fine = (2e-3, 1e-3, 5e-4, 2.5e-4)
+    against = [position_error(final_positions(name, dt), ref["x"], model.size) for dt in fine]
+    assert order(fine[1:], against[1:]) >= 0.8, against   # measured 0.97 (1.54e-3, 7.68e-4, 3.96e-4)
+    assert against[-1] < AGREEMENT / 4, against           # measured 4.0e-4 (was 1.7e-3)

@@ -43,7 +43,7 @@ def _step_impulse(model, old, new, h):
     free particle of a converged step, the contact impulse J for a contacting one.  From the
     momentum balance of E, m (v1 - v0) - h (f_spring(x1) + f_damper + m g), with each damper
     along its spring's direction at the step start (as E freezes it) and v1 = (x1 - x0) / h,
-    the solve's own velocity (restitution afterwards changes only contacts' normal velocities)."""
+    the solve's own velocity (restitution afterwards changes contacts' velocities, not positions)."""
     a, b = model.spring_ends[:, 0], model.spring_ends[:, 1]
     v1 = (new.x - old.x) / h
     springs = internal_forces(model, new.x, np.zeros_like(v1))

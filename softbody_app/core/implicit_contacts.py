@@ -421,8 +421,8 @@ class ActiveSet:
             c.kind != "plane" for c in self.model.colliders)
 
     def apply_restitution(self, v0, v) -> int:
-        """Set the normal velocity of the contacts' fast impacts to -e v_approach; returns
-        the number of contacts.
+        """Set the normal velocity of the contacts' fast impacts to -e v_approach, with Coulomb
+        friction on that restitution impulse; returns the number of contacts.
 
         The approach speed is each particle's normal velocity at the start of the step,
         v0 . n, as in every integrator: the impulse of the solve also carries the momentum
@@ -431,6 +431,13 @@ class ActiveSet:
         bounced at e g h every other step once g h exceeded restitution_threshold (dt above
         0.051 s): the resting cube chattered, and each kicked-up step lost its friction.
         It changes no position, so it cannot load a spring.
+
+        Coulomb's law bounds the tangential impulse by mu times the whole normal impulse,
+        the rebound's included, as in the explicit methods' impacts: the tangential velocity
+        loses at most mu (vn_new - vn).  Without it the solve's friction saw only the
+        inelastic part, and implicit Euler converged to another solution than the explicit
+        methods' (the tilted drop: 0.13-0.17 % of the edge from their reference from 2 ms
+        down, not shrinking; with it 7.7e-4, 4.0e-4 at 0.5, 0.25 ms: docs/implicit-contact.md).
         """
         contacts = np.flatnonzero(self.mode != FREE)
         if contacts.size:
@@ -438,5 +445,9 @@ class ActiveSet:
             approach = np.minimum(np.einsum("ij,ij->i", v0[contacts], normal), 0.0)
             vn = np.einsum("ij,ij->i", v[contacts], normal)
             vn_new = restitution_velocity(vn, approach, self.model.contact)
-            v[contacts] += (vn_new - vn)[:, None] * normal
+            tangential = v[contacts] - vn[:, None] * normal
+            speed = np.linalg.norm(tangential, axis=1)
+            keep = np.maximum(0.0, 1.0 - self.model.contact.friction * (vn_new - vn)
+                              / np.maximum(speed, 1e-300))
+            v[contacts] = keep[:, None] * tangential + vn_new[:, None] * normal
         return int(contacts.size)

@@ -47,8 +47,9 @@ step ends with no particle inside a collider and no contact holding a particle d
 contacts pulling by up to 9 m/s).
 After the solve, restitution sets the normal velocity of fast impacts to
 ``-e v_approach``, with the particle's normal velocity at the start of the step (as in
-every integrator: one step of gravity is never a bounce); it changes no position, so it
-cannot load a spring.
+every integrator: one step of gravity is never a bounce), and the rebound's impulse carries
+Coulomb friction as the explicit impacts' does; it changes no position, so it cannot load a
+spring.
 """
 from __future__ import annotations
 
