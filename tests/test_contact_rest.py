@@ -8,7 +8,7 @@ plane preset kept 4.7e-3 J (midpoint) and 9.5e-3 J (RK4) of kinetic energy at 14
 
 Implicit Euler is checked at the scene's dt (1 ms) and at a display frame (1/60 s).  Its
 resting floor is the Newton tolerance (1e-4 m/s of unbalanced velocity per particle): a
-resting cube keeps a limit cycle of 2e-7 to 2.5e-5 J (docs/implicit-contact.md).
+resting cube keeps a limit cycle of about 1e-7 to 5e-5 J (docs/implicit-contact.md).
 """
 from __future__ import annotations
 
@@ -95,6 +95,6 @@ def test_plane_preset_comes_to_rest_by_14_s(name, dt):
     sim.set_integrator(name)
     sim.dt = dt
     sim.advance(14.0)
-    # J (the drop released ~8e4 J); implicit Euler measured 4.1e-5 (1 ms) and 1.4e-5 (1/60 s)
+    # J (the drop released ~8e4 J); implicit Euler measured 3.5e-5 (1 ms) and 1.9e-5 (1/60 s)
     assert sim.energies()["kinetic"] < 1e-4
     assert sim.max_penetration() == 0.0
