@@ -1,6 +1,7 @@
 """Run a sweep into a folder: the manifest first, each point's record as it finishes, then the tables and plots."""
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +20,21 @@ class Sweep:
     parameters: list
     command: str = "softbody sweep"
     argv: list = field(default_factory=list)
+
+
+def _preload_output_libraries() -> None:
+    """Import what ``write_outputs`` needs (matplotlib, pyarrow: about a second on this host) in a
+    thread while the workers run, instead of after the last point.  Started once the first
+    record is in, so forked workers never copy a half-done import."""
+    def load():
+        for name in ("matplotlib.figure", "matplotlib.colors", "matplotlib.backends.backend_agg",
+                     "pyarrow", "pyarrow.parquet"):
+            try:
+                __import__(name)
+            except ImportError:  # pyarrow is optional; write_outputs says what it wrote
+                pass
+
+    threading.Thread(target=load, name="sweep-preload", daemon=True).start()
 
 
 def run_tasks(tasks, executor: str, workers=None, scheduler=None):
@@ -60,6 +76,8 @@ def run_sweep(sweep: Sweep, out_dir, *, executor="processes", workers=None, sche
     results = run_tasks(todo, executor, workers, scheduler)
     try:
         for record in results:
+            if ran == 0:
+                _preload_output_libraries()
             point = points[record["index"]]
             record = {"index": point.index, **point.values, **record}
             table.append_record(out_dir, record)
