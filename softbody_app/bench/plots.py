@@ -69,8 +69,11 @@ def contact_precision_plot(rows, orders, path, title):
         axes[1].loglog([p[0] for p in pts], [p[2] for p in pts], STYLE.get(m, "o-"), ms=4, label=label)
     axes[0].set_xlabel("cost: wall seconds per simulated second (one core)")
     axes[1].set_xlabel("dt, s")
+    from matplotlib.ticker import NullFormatter
+
     for ax in axes:
         ax.set_ylabel("RMS position error at final time / edge length")
+        ax.xaxis.set_minor_formatter(NullFormatter())  # a cost range under a decade crowds them
         _grid_and_legend(ax)
     fig.suptitle(title, fontsize=10)
     _save(plt, fig, path)
