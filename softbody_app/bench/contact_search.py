@@ -6,6 +6,8 @@ normals, stick anchors and friction terms, no revisions and no cone solves.  The
 second solve's Newton iterations are what the nonlinear solve alone costs once the
 contacts are known; the rest of the first's are the active-set search.  Only steps
 where both solves land on the same solution are compared; the others are counted.
+The repeat is one solve (``ImplicitEuler._solve``), never split into substeps, and a
+step that the run itself had to split is not compared (its counts are its last substep's).
 
 ``python -m softbody_app.bench.contact_search`` prints it for the perf bench's two
 landings (``perf.contact_search``) at n = 10, 20, 30; ``softbody bench --only perf``
@@ -63,29 +65,33 @@ def contact_search_cost(preset: str, values: dict, duration: float) -> dict:
     agree = 10.0 * solver.newton_tolerance
     state = sim.state
     steps = int(round(duration / dt))
-    searched = known = compared = elsewhere = 0
+    searched = known = compared = elsewhere = split = 0
     for _ in range(steps):
         # the solver's warm start (its private last correction), so the repeat starts alike
         correction = None if solver._correction is None else solver._correction.copy()
         warm = state is solver._last_output
         result = solver.step(state, dt)
-        if solver.last_step["contacts"]:
+        if solver.last_step.get("substeps", 1) > 1:
+            split += 1
+        elif solver.last_step["contacts"]:
             given.contacts.given = {name: getattr(solver.contacts, name).copy()
                                     for name in CONTACT_FIELDS}
             given._correction = correction
             given._last_output = state if warm else None
-            repeat = given.step(state, dt)
-            if float(np.max(np.abs(repeat.x - result.x))) / dt <= agree:
+            repeat = given._solve(state, dt, given.step_tolerance(dt))
+            if (given.last_step["converged"]
+                    and float(np.max(np.abs(repeat.x - result.x))) / dt <= agree):
                 compared += 1
                 searched += solver.last_step["newton_iterations"]
                 known += given.last_step["newton_iterations"]
             else:
                 # E is not convex where springs buckle: the same contact set can hold
-                # another equilibrium of the step, which says nothing about the search
+                # another equilibrium of the step (or none the solve reaches), which says
+                # nothing about the search
                 elsewhere += 1
         state = result
     return {"n": values.get("body.n", 10), "steps": steps, "compared": compared,
-            "elsewhere": elsewhere, "newton_searched": searched / max(compared, 1),
+            "elsewhere": elsewhere, "split": split, "newton_searched": searched / max(compared, 1),
             "newton_given": known / max(compared, 1)}
 
 
