@@ -11,7 +11,7 @@ from .errors import SimulationDiverged, StepNotConverged
 from .explicit import RK4, ExplicitEuler, Midpoint
 from .grab import GrabSpring, default_grab_damping, default_grab_stiffness
 from .lattice import SPRING_TYPES
-from .model import State, build_model
+from .model import State, _readonly, build_model
 from .pins import Pins
 from .scene import INTEGRATOR_NAMES
 from .stability import fastest_mode, stable_dt_limit, suggest_dt
@@ -349,11 +349,6 @@ class Simulation:
             counts["force_evaluations"] = accel.evaluations
         counts.update(getattr(self.integrator, "counters", {}))
         return counts
-
-
-def _readonly(array):
-    array.flags.writeable = False
-    return array
 
 
 def _check_number(name, value, low=None, high=None, low_open=False) -> float:
