@@ -55,3 +55,11 @@ def main(argv=None) -> int:
         except KeyboardInterrupt:
             print(f"softbody {args.command}: interrupted", file=sys.stderr)
             return 130
+        except Exception:
+            # a signal raised inside a C callback (numba compiling) is swallowed there and
+            # breaks that library instead; what failed after a stop request is the stop
+            if not stops.requested:
+                raise
+            print(f"softbody {args.command}: interrupted by {stops.name} before it finished",
+                  file=sys.stderr)
+            return stops.exit_code

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import sys
 import threading
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -41,12 +42,22 @@ class StopSignals:
         if threading.current_thread() is threading.main_thread():
             for sig in SIGNALS:
                 self._previous[sig] = signal.signal(sig, self._handle)
+            self._previous_unraisable = sys.unraisablehook
+            sys.unraisablehook = self._unraisable
         return self
 
     def __exit__(self, *exc) -> None:
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
+        if self._previous:
+            sys.unraisablehook = self._previous_unraisable
         self._previous.clear()
+
+    def _unraisable(self, unraisable) -> None:
+        """Python cannot raise ``Interrupted`` out of a C callback (it prints it and goes on):
+        say nothing, since ``main`` reports the stop once the command ends."""
+        if not isinstance(unraisable.exc_value, Interrupted):
+            self._previous_unraisable(unraisable)
 
     def _handle(self, signum, frame) -> None:
         already = self.signum is not None
