@@ -71,6 +71,8 @@ BAD_VALUES = [
     ("contact.friction", -0.3, [NUMBER_GE0]),
     ("contact.tolerance", 0.0, [NUMBER_GT0, "m"]),
     ("contact.restitution_threshold", -0.5, [NUMBER_GE0, "m/s"]),
+    ("body_contact.restitution", 1.5, ["a number in [0, 1]"]),
+    ("body_contact.friction", -1.0, [NUMBER_GE0]),
     ("world.gravity", [0.0, -9.8], [VEC3]),
     ("camera.position", [1.0, 2.0], [VEC3]),
     ("camera.focal_point", "centre", [VEC3]),
@@ -99,6 +101,10 @@ def _fields(cls, prefix=""):
         key = f"{prefix}{f.name}"
         if f.default_factory is not dataclasses.MISSING and dataclasses.is_dataclass(f.default_factory):
             out += _fields(f.default_factory, key + ".")
+        elif f.metadata.get("kind") == "bodies":  # the one-cube format's keys ([[bodies]]: test_bodies_scene)
+            out += [f"body.{k}" for k in ("n", "size", "mass", "center", "rotation", "rotation_axis",
+                                          "velocity", "angular_velocity", "pinned")]
+            out += _fields(scene_module.Springs, "springs.")
         elif f.metadata.get("kind") != "colliders":
             out.append(key)
     return out

@@ -185,14 +185,39 @@ def banded_to_dense(band: np.ndarray) -> np.ndarray:
     return dense
 
 
+def body_aggregates(model, edge: int | None = None) -> tuple[np.ndarray, int, int]:
+    """Aggregate of each particle of a model of any bodies: blocks of edge^3 lattice points of
+    each body (``edge`` per body from its lattice's longest side unless given), numbered body
+    by body in lattice order with the empty blocks left out; also the half-bandwidth of A_c."""
+    aggregate = np.empty(model.num_particles, dtype=np.int64)
+    count = 0
+    for info in model.bodies:
+        coords = info.lattice
+        e = aggregate_edge(int(coords.max()) + 1) if edge is None else int(edge)
+        per_edge = -(-(coords.max(axis=0) + 1) // e)
+        block = coords // e
+        flat = (block[:, 0] * per_edge[1] + block[:, 1]) * per_edge[2] + block[:, 2]
+        used, local = np.unique(flat, return_inverse=True)
+        aggregate[info.start:info.stop] = count + local
+        count += len(used)
+    ends = model.spring_ends
+    apart = int(np.max(np.abs(aggregate[ends[:, 0]] - aggregate[ends[:, 1]]))) if len(ends) else 0
+    return aggregate, count, 3 * apart + 2
+
+
 class CoarseLevel:
-    """Aggregates of one model's lattice, and the factor of A_c at the last ``update``."""
+    """Aggregates of one model's lattices, and the factor of A_c at the last ``update``."""
 
     def __init__(self, model, edge: int | None = None):
-        self.edge = aggregate_edge(model.n) if edge is None else int(edge)
-        self.aggregate, self.num_aggregates = lattice_aggregates(model.n, self.edge)
+        if model.num_bodies == 1 and model.bodies[0].shape == "cube":
+            self.edge = aggregate_edge(model.n) if edge is None else int(edge)
+            self.aggregate, self.num_aggregates = lattice_aggregates(model.n, self.edge)
+            bandwidth = coarse_bandwidth(model.n, self.edge)
+        else:
+            self.edge = edge
+            self.aggregate, self.num_aggregates, bandwidth = body_aggregates(model, edge)
         size = 3 * self.num_aggregates
-        width = min(size, coarse_bandwidth(model.n, self.edge) + 1)
+        width = min(size, bandwidth + 1)
         self.matrix = np.zeros((size, width))  # lower triangle of A_c by columns
         self.factor = np.zeros((size, width))  # its Cholesky factor, stored alike
         self.rhs = np.zeros(size)

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import lattice
+from . import bodies, lattice
 from .colliders import Bowl, Plane, Sphere, terrain
 from .scene import Scene
 
@@ -24,14 +24,15 @@ class ContactParameters:
 
 @dataclass(frozen=True, eq=False)
 class Model:
-    """A mass-spring body with its colliders.  Arrays are read-only.
+    """Mass-spring bodies with their colliders.  Arrays are read-only.
 
     Units: m, kg, s, N.  Springs are stored flat: spring ``s`` joins particles
-    ``spring_ends[s, 0]`` and ``spring_ends[s, 1]``.
+    ``spring_ends[s, 0]`` and ``spring_ends[s, 1]``.  Each body's particles are contiguous
+    (``bodies[b].start:stop``, ``body`` per particle); springs never join two bodies.
     """
 
-    n: int                       #: particles per edge
-    size: float                  #: m, edge length
+    n: int                       #: particles per edge of the first body (0 unless a cube)
+    size: float                  #: m, edge length of the first body (its largest extent unless a cube)
     rest_positions: np.ndarray   #: (N, 3) m, the undeformed (rotated, placed) lattice
     initial_velocities: np.ndarray  #: (N, 3) m/s
     mass: np.ndarray             #: (N,) kg
@@ -43,7 +44,17 @@ class Model:
     gravity: np.ndarray          #: (3,) m/s^2
     colliders: tuple = ()
     contact: ContactParameters = field(default_factory=ContactParameters)
-    surface_quads: np.ndarray = None  #: (Q, 4) outward quads over the outer particles
+    surface_quads: np.ndarray = None  #: (Q, 4) outward quads over the outer particles, all bodies
+    bodies: tuple = ()           #: ``bodies.BodyInfo`` per body
+    body: np.ndarray = None      #: (N,) int32 body of each particle
+    body_contact: ContactParameters = None  #: contact between bodies
+    surface_triangles: np.ndarray = None  #: (T, 3) the quads split, all bodies
+    triangle_body: np.ndarray = None      #: (T,) int32 body of each triangle
+    boundary_particles: np.ndarray = None  #: (B,) particles missing a structural neighbour, all bodies
+
+    @property
+    def num_bodies(self) -> int:
+        return len(self.bodies)
 
     @property
     def num_particles(self) -> int:
@@ -88,45 +99,114 @@ def build_collider(spec):
     return Bowl(center=spec.center or base.center, radius=spec.radius or base.radius)
 
 
-def build_model(scene: Scene) -> Model:
-    """Build the constant model of a scene: lattice, springs, colliders, constants."""
-    body = scene.body
-    n = body.n
-    rotation = lattice.rotation_matrix(body.rotation_axis, body.rotation)
-    x = lattice.cube_positions(n, body.size, body.center, rotation)
-    omega = np.asarray(body.angular_velocity)
-    v = np.asarray(body.velocity) + np.cross(omega, x - np.asarray(body.center))
-
+def _body_springs(spec, coords, mass_per_particle, lay):
+    """Ends (local), type codes, K and D of one body's springs."""
+    material = bodies.material_coefficients(spec, lay) if spec.uses_material else None
     ends, kinds, stiffness, damping = [], [], [], []
     for code, name in enumerate(lattice.SPRING_TYPES):
-        params = getattr(scene.springs, name)
-        if params.stiffness == 0.0 and params.damping == 0.0:
+        if material is None:
+            params = getattr(spec.springs, name)
+            k, d = params.stiffness, params.damping
+        else:
+            k, d = material
+        if k == 0.0 and d == 0.0:
             continue  # a type with neither spring nor damper would only cost time
-        pairs = lattice.spring_pairs(n, lattice.SPRING_OFFSETS[name])
+        pairs = bodies.lattice_springs(coords, lattice.SPRING_OFFSETS[name])
         ends.append(pairs)
         kinds.append(np.full(len(pairs), code, dtype=np.int8))
-        stiffness.append(np.full(len(pairs), params.stiffness))
-        damping.append(np.full(len(pairs), params.damping))
-    if ends:
-        ends = np.concatenate(ends)
-        kinds, stiffness, damping = map(np.concatenate, (kinds, stiffness, damping))
+        stiffness.append(np.full(len(pairs), k))
+        damping.append(np.full(len(pairs), d))
+    if not ends:
+        return (np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.int8), np.zeros(0), np.zeros(0))
+    return (np.concatenate(ends), np.concatenate(kinds), np.concatenate(stiffness), np.concatenate(damping))
+
+
+def _embedding(lay, coords, start, x_local_of):
+    """The drawn surface of a mesh or sphere body, carried by its lattice (None without one)."""
+    if lay.vertices is None:
+        return None
+    try:
+        from .embedding import embed
+    except ImportError:  # pragma: no cover - until the embedding lands
+        return None
+    local = (lay.vertices - lay.offset) / lay.spacing  # in lattice units
+    cells, weights = embed(local, coords)
+    return bodies.Embedding(x_local_of(lay.vertices), lay.faces, cells + start, weights)
+
+
+def build_model(scene: Scene, mesh_reader=None) -> Model:
+    """Build the constant model of a scene: lattices, springs, colliders, constants.
+
+    ``mesh_reader`` fills mesh bodies (``bodies.MeshFill``); default: the one
+    ``softbody_app.meshes`` installs."""
+    positions, velocities, masses, infos = [], [], [], []
+    ends, kinds, stiffness, damping, body_of = [], [], [], [], []
+    start = 0
+    extents = []
+    for b, spec in enumerate(scene.bodies):
+        path = f"bodies[{b}]"
+        lay = bodies.layout(spec, path, mesh_reader)
+        coords = lay.lattice
+        extents.append(float(lay.extent))
+        rotation = lattice.rotation_matrix(spec.rotation_axis, spec.rotation)
+        center = np.asarray(spec.center, dtype=float)
+
+        def placed(local, rotation=rotation, center=center):
+            return center + np.asarray(local) @ rotation.T
+
+        if spec.shape == "cube":  # the seed's arithmetic, so that a cube is bit for bit as before
+            x = lattice.cube_positions(spec.n, spec.size, spec.center, rotation)
+            quads = lattice.surface_quads(spec.n)
+        else:
+            x = placed(lay.offset + coords * lay.spacing)
+            quads = bodies.lattice_surface_quads(coords)
+        omega = np.asarray(spec.angular_velocity)
+        v = np.asarray(spec.velocity) + np.cross(omega, x - center)
+        m = bodies.particle_mass(spec, lay)
+        e, k, ks, ds = _body_springs(spec, coords, m, lay)
+        positions.append(x)
+        velocities.append(v)
+        masses.append(np.full(len(x), m))
+        ends.append(e + start)
+        kinds.append(k)
+        stiffness.append(ks)
+        damping.append(ds)
+        body_of.append(np.full(len(x), b, dtype=np.int32))
+        infos.append(bodies.BodyInfo(
+            name=spec.name or f"body {b + 1}", shape=spec.shape, start=start, stop=start + len(x),
+            lattice=_readonly(coords, np.int64), spacing=_readonly(lay.spacing),
+            rotation=_readonly(rotation), origin=_readonly(placed(lay.offset)),
+            surface_quads=_readonly(quads + start, np.int64),
+            boundary=_readonly(bodies.boundary_particles(coords) + start, np.int64),
+            volume=float(lay.volume), mass=float(m * len(x)), color=spec.color,
+            embedding=_embedding(lay, coords, start, placed)))
+        start += len(x)
+
+    ends = np.concatenate(ends)
+    kinds, stiffness, damping = map(np.concatenate, (kinds, stiffness, damping))
+    if len(ends):
         # springs in order of their ends, so that the per-spring kernels sweep memory once
         # (gathers of x, scatters of forces and Hessian blocks) instead of once per direction
         order = np.lexsort((ends[:, 1], ends[:, 0]))
         ends, kinds, stiffness, damping = ends[order], kinds[order], stiffness[order], damping[order]
-    else:
-        ends = np.zeros((0, 2), dtype=np.int64)
-        kinds = np.zeros(0, dtype=np.int8)
-        stiffness = damping = np.zeros(0)
+    x = np.concatenate(positions)
     rest_length = np.linalg.norm(x[ends[:, 0]] - x[ends[:, 1]], axis=1)
+    quads = np.concatenate([info.surface_quads for info in infos])
+    triangles = [info.surface_triangles for info in infos]
+    first = scene.bodies[0]
 
     c = scene.contact
+    bc = scene.body_contact
+    contact = ContactParameters(c.restitution, c.friction, c.tolerance, c.restitution_threshold)
+    body_contact = ContactParameters(
+        c.restitution if bc.restitution is None else bc.restitution,
+        c.friction if bc.friction is None else bc.friction, c.tolerance, c.restitution_threshold)
     return Model(
-        n=n,
-        size=body.size,
+        n=first.n if first.shape == "cube" else 0,
+        size=first.size if first.shape == "cube" else extents[0],
         rest_positions=_readonly(x),
-        initial_velocities=_readonly(v),
-        mass=_readonly(np.full(n ** 3, body.mass)),
+        initial_velocities=_readonly(np.concatenate(velocities)),
+        mass=_readonly(np.concatenate(masses)),
         spring_ends=_readonly(ends, np.int64),
         rest_length=_readonly(rest_length),
         spring_stiffness=_readonly(stiffness),
@@ -134,6 +214,13 @@ def build_model(scene: Scene) -> Model:
         spring_type=_readonly(kinds, np.int8),
         gravity=_readonly(scene.world.gravity),
         colliders=tuple(build_collider(s) for s in scene.colliders),
-        contact=ContactParameters(c.restitution, c.friction, c.tolerance, c.restitution_threshold),
-        surface_quads=_readonly(lattice.surface_quads(n), np.int64),
+        contact=contact,
+        surface_quads=_readonly(quads, np.int64),
+        bodies=tuple(infos),
+        body=_readonly(np.concatenate(body_of), np.int32),
+        body_contact=body_contact,
+        surface_triangles=_readonly(np.concatenate(triangles), np.int64),
+        triangle_body=_readonly(np.concatenate([np.full(len(t), b, dtype=np.int32)
+                                                for b, t in enumerate(triangles)]), np.int32),
+        boundary_particles=_readonly(np.concatenate([info.boundary for info in infos]), np.int64),
     )

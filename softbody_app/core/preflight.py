@@ -137,14 +137,61 @@ def memory_needed(n: int, integrator: str, frames: int = 0, springs=None) -> int
 
 def estimate(scene, frames: int = 0) -> Estimate:
     """The run's size before a model is built; ``frames`` trajectory frames held in memory."""
-    n, solver = scene.body.n, scene.solver
-    springs = spring_count(n, scene.springs)
+    solver = scene.solver
+    particles, springs = scene_counts(scene)
     steps = whole_steps(solver.duration, solver.dt)[0]
-    per_step = (SECONDS_PER_SPRING_STEP.get(solver.integrator, 2.64e-3 / 12876) * max(springs, n ** 3)
-                + SECONDS_PER_STEP.get(solver.integrator, 0.08e-3))
+    per_step = (SECONDS_PER_SPRING_STEP.get(solver.integrator, 2.64e-3 / 12876) * max(springs, particles)
+                + SECONDS_PER_STEP.get(solver.integrator, 0.08e-3) * len(scene.bodies))
     seconds = per_step * steps
-    return Estimate(n ** 3, springs, steps, frames,
-                    memory_needed(n, solver.integrator, frames, scene.springs), seconds)
+    memory = (BASE_BYTES + BYTES_PER_PARTICLE * particles
+              + BYTES_PER_SPRING.get(solver.integrator, 220) * springs
+              + BYTES_PER_FRAME_PARTICLE * particles * frames)
+    return Estimate(particles, springs, steps, frames, memory, seconds)
+
+
+#: a lattice larger than this many points is counted by formula, not built, before the run
+_COUNT_BY_FORMULA = 2_000_000
+
+
+def body_counts(spec) -> tuple[int, int]:
+    """(particles, springs) of one body spec without building it where it would be large."""
+    if spec.shape == "cube":
+        n = spec.n
+        particles = n ** 3
+        springs = spring_count(n, None if spec.uses_material else spec.springs)
+        return particles, springs
+    if spec.shape == "box" or (spec.shape == "sphere" and _sphere_bound(spec) > _COUNT_BY_FORMULA):
+        dims = spec.dims if spec.shape == "box" else (_sphere_side(spec),) * 3
+        particles = dims[0] * dims[1] * dims[2]
+        springs = 0
+        for name, offsets in lattice.SPRING_OFFSETS.items():
+            if not spec.uses_material:
+                params = getattr(spec.springs, name)
+                if params.stiffness == 0.0 and params.damping == 0.0:
+                    continue
+            for off in offsets:
+                springs += math.prod(max(d - abs(o), 0) for d, o in zip(dims, off))
+        if spec.shape == "sphere":  # the ball's share of its bounding cube
+            share = math.pi / 6.0
+            return int(particles * share), int(springs * share)
+        return particles, springs
+    from . import bodies
+    coords = bodies.layout(spec, "body").lattice
+    springs = sum(len(bodies.lattice_springs(coords, offsets)) for offsets in lattice.SPRING_OFFSETS.values())
+    return len(coords), springs
+
+
+def _sphere_side(spec) -> int:
+    return 2 * int(spec.radius / (spec.spacing or spec.radius / 4.5) + 1e-9) + 1
+
+
+def _sphere_bound(spec) -> int:
+    return _sphere_side(spec) ** 3
+
+
+def scene_counts(scene) -> tuple[int, int]:
+    counts = [body_counts(b) for b in scene.bodies]
+    return sum(c[0] for c in counts), sum(c[1] for c in counts)
 
 
 def available_memory() -> int | None:
@@ -174,31 +221,53 @@ def largest_n(integrator: str, available: int, frames: int = 0, springs=None) ->
 
 
 def check_memory(scene, frames: int = 0, available: int | None = None) -> Estimate:
-    """The estimate, or ``SceneError`` (on body.n) where the run cannot fit in memory."""
+    """The estimate, or ``SceneError`` (on body.n, or the largest body) where the run cannot
+    fit in memory."""
     found = estimate(scene, frames)
     if available is None:
         available = available_memory()
     if available is not None and found.memory > available:
-        bare = memory_needed(scene.body.n, scene.solver.integrator, 0, scene.springs)
+        bare = found.memory - BYTES_PER_FRAME_PARTICLE * found.particles * frames
         if frames and bare <= available:  # the body fits; the trajectory kept in memory does not
             raise SceneError(f"stored frames: {frames} frames of the trajectory need about "
                              f"{format_bytes(found.memory - bare)} of memory but "
                              f"{format_bytes(available - bare)} is left; store fewer "
                              f"(a larger save-every, a shorter solver.duration)")
-        fits = largest_n(scene.solver.integrator, available, frames, scene.springs)
-        hint = (f"the largest n that fits is {fits}" if fits >= 2
-                else "no n >= 2 fits")
         stored = f" with {frames} stored frames" if frames else ""
-        raise SceneError(f"body.n: {scene.body.n} needs about {format_bytes(found.memory)} of memory "
-                         f"({found.particles} particles, {found.springs} springs{stored}) but "
-                         f"{format_bytes(available)} is available; {hint}")
+        if len(scene.bodies) == 1 and scene.body.shape == "cube":
+            fits = largest_n(scene.solver.integrator, available, frames, scene.springs)
+            hint = (f"the largest n that fits is {fits}" if fits >= 2
+                    else "no n >= 2 fits")
+            raise SceneError(f"body.n: {scene.body.n} needs about {format_bytes(found.memory)} of memory "
+                             f"({found.particles} particles, {found.springs} springs{stored}) but "
+                             f"{format_bytes(available)} is available; {hint}")
+        counts = [body_counts(b)[0] for b in scene.bodies]
+        largest = int(np.argmax(counts))
+        key = {"cube": "n", "box": "dims", "sphere": "spacing", "mesh": "spacing"}[scene.bodies[largest].shape]
+        raise SceneError(f"bodies[{largest}].{key}: the scene needs about {format_bytes(found.memory)} of "
+                         f"memory ({found.particles} particles, {found.springs} springs{stored}; this body "
+                         f"{counts[largest]} particles) but {format_bytes(available)} is available; "
+                         f"use fewer particles (a coarser lattice)")
     return found
 
 
 def start_positions(scene) -> np.ndarray:
-    body = scene.body
-    rotation = lattice.rotation_matrix(body.rotation_axis, body.rotation)
-    return lattice.cube_positions(body.n, body.size, body.center, rotation)
+    return body_start(scene.body)[0]
+
+
+def body_start(spec) -> tuple[np.ndarray, np.ndarray]:
+    """A body's start positions and the centres of its lattice cells (m), without a model."""
+    rotation = lattice.rotation_matrix(spec.rotation_axis, spec.rotation)
+    if spec.shape == "cube":
+        n = spec.n
+        x = lattice.cube_positions(n, spec.size, spec.center, rotation)
+        cells = x.reshape(n, n, n, 3)
+        centres = (cells[:-1, :-1, :-1] + cells[1:, 1:, 1:]).reshape(-1, 3) / 2.0 if n > 1 else x[:0]
+        return x, centres
+    from . import bodies
+    lay = bodies.layout(spec, "body")
+    place = lambda c: np.asarray(spec.center) + (lay.offset + c * lay.spacing) @ rotation.T  # noqa: E731
+    return place(lay.lattice), place(bodies.complete_cells(lay.lattice) + 0.5)
 
 
 def check_start(scene, speed_limit: float) -> None:
@@ -210,29 +279,29 @@ def check_start(scene, speed_limit: float) -> None:
     """
     from .model import build_collider  # model imports scene; scene must not import this
 
-    body = scene.body
-    x = start_positions(scene)
-    omega = np.asarray(body.angular_velocity, float)
-    linear = float(np.linalg.norm(body.velocity))
-    v = np.asarray(body.velocity, float) + np.cross(omega, x - np.asarray(body.center))
-    speed = float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v))))
-    if speed > speed_limit:
-        key = "body.velocity" if linear > speed_limit else "body.angular_velocity"
-        raise SceneError(f"{key}: the start speed {speed:.3g} m/s exceeds the divergence speed limit "
-                         f"{speed_limit:g} m/s (allowed: below it); no time step can run such a start")
-    n = body.n
-    cells = x.reshape(n, n, n, 3)
-    centres = (cells[:-1, :-1, :-1] + cells[1:, 1:, 1:]).reshape(-1, 3) / 2.0 if n > 1 else x[:0]
-    probes = np.concatenate([x, centres])
-    tolerance = scene.contact.tolerance
-    for i, spec in enumerate(scene.colliders):
-        phi = build_collider(spec).signed_distance(probes)
-        finite = phi[np.isfinite(phi)]
-        depth = float(-finite.min()) if finite.size else 0.0
-        if depth > tolerance:
-            raise SceneError(f"body.center: the cube starts {depth:.3g} m inside collider "
-                             f"colliders[{i}] ({spec.type}); allowed: at most the contact tolerance "
-                             f"{tolerance:g} m (move body.center or the collider)")
+    one = len(scene.bodies) == 1
+    for b, body in enumerate(scene.bodies):
+        prefix = "body" if one else f"bodies[{b}]"
+        x, centres = body_start(body)
+        omega = np.asarray(body.angular_velocity, float)
+        linear = float(np.linalg.norm(body.velocity))
+        v = np.asarray(body.velocity, float) + np.cross(omega, x - np.asarray(body.center))
+        speed = float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v))))
+        if speed > speed_limit:
+            key = f"{prefix}.velocity" if linear > speed_limit else f"{prefix}.angular_velocity"
+            raise SceneError(f"{key}: the start speed {speed:.3g} m/s exceeds the divergence speed limit "
+                             f"{speed_limit:g} m/s (allowed: below it); no time step can run such a start")
+        probes = np.concatenate([x, centres])
+        tolerance = scene.contact.tolerance
+        for i, spec in enumerate(scene.colliders):
+            phi = build_collider(spec).signed_distance(probes)
+            finite = phi[np.isfinite(phi)]
+            depth = float(-finite.min()) if finite.size else 0.0
+            if depth > tolerance:
+                what = "the cube" if body.shape == "cube" and one else f"the {body.shape}"
+                raise SceneError(f"{prefix}.center: {what} starts {depth:.3g} m inside collider "
+                                 f"colliders[{i}] ({spec.type}); allowed: at most the contact tolerance "
+                                 f"{tolerance:g} m (move {prefix}.center or the collider)")
 
 
 def check_scene(scene, speed_limit: float | None = None, frames: int = 0,

@@ -61,21 +61,6 @@ def _bool(default, doc=""):
 
 
 @dataclass(frozen=True)
-class Body:
-    """The jelly cube."""
-    n: int = _int(10, low=2, doc="particles per edge")
-    size: float = _num(4.0, low=0.0, low_open=True, unit="m", doc="edge length")
-    mass: float = _num(1.0, low=0.0, low_open=True, unit="kg", doc="mass of each particle")
-    center: tuple = _vec3(_vec(0, 9, 0), unit="m", doc="centre of the cube")
-    rotation: float = _num(0.0, unit="deg", doc="initial rotation about rotation_axis")
-    rotation_axis: tuple = _vec3(_vec(1, 0, 1), nonzero=True, doc="rotation axis (normalised)")
-    velocity: tuple = _vec3(_vec(0, 0, 0), unit="m/s", doc="initial linear velocity")
-    angular_velocity: tuple = _vec3(_vec(0, 0, 0), unit="rad/s", doc="initial angular velocity about the centre")
-    pinned: tuple | None = field(default=None, metadata=dict(
-        kind="indices", doc="indices (a n + b) n + c of particles (lattice coordinates a, b, c along x, y, z) fixed in place"))
-
-
-@dataclass(frozen=True)
 class SpringType:
     """Coefficients of one spring type; a type with both zero is not built."""
     stiffness: float = _num(2000.0, low=0.0, unit="N/m", doc="spring coefficient K")
@@ -87,6 +72,69 @@ class Springs:
     structural: SpringType = field(default_factory=SpringType)
     shear: SpringType = field(default_factory=SpringType)
     bending: SpringType = field(default_factory=SpringType)
+
+
+BODY_SHAPES = ("cube", "box", "sphere", "mesh")
+#: the keys of each shape besides the ones every body has
+_SHAPE_KEYS = {"cube": ("n", "size"), "box": ("dims", "size"), "sphere": ("radius", "spacing"),
+               "mesh": ("file", "spacing", "scale")}
+_COMMON_BODY_KEYS = ("shape", "name", "color", "center", "rotation", "rotation_axis", "velocity",
+                     "angular_velocity", "pinned", "mass", "density", "youngs_modulus",
+                     "damping_ratio", "springs")
+
+
+@dataclass(frozen=True)
+class Body:
+    """One body: its shape, placement, start motion and material.
+
+    Material is either ``mass`` (kg per particle) and ``springs`` (K and D per spring, the
+    seed's way: a finer lattice is a different body), or ``density``, ``youngs_modulus`` and
+    ``damping_ratio``, from which masses and coefficients follow for the lattice spacing (the
+    same jelly at every resolution; the default of sphere and mesh bodies)."""
+    shape: str = _choice("cube", BODY_SHAPES, doc="cube | box | sphere | mesh")
+    name: str = field(default="", metadata=dict(kind="str", doc="a short name (default: body 1, 2, ...)"))
+    color: str | None = field(default=None, metadata=dict(kind="str", doc="drawing colour (a colour name or #rrggbb)"))
+    n: int = _int(10, low=2, doc="cube: particles per edge")
+    dims: tuple | None = field(default=None, metadata=dict(kind="int3", low=2, doc="box: particles along x, y, z"))
+    size: object = field(default=4.0, metadata=dict(kind="size", unit="m", doc="cube: edge length; box: [Lx, Ly, Lz]"))
+    radius: float | None = _num(None, low=0.0, low_open=True, unit="m", doc="sphere: radius")
+    spacing: float | None = _num(None, low=0.0, low_open=True, unit="m",
+                                 doc="sphere, mesh: lattice spacing (sphere default: radius / 4.5)")
+    file: str | None = field(default=None, metadata=dict(kind="str", doc="mesh: STL, OBJ, PLY, VTK or VTP file, relative to the scene file"))
+    scale: float = _num(1.0, low=0.0, low_open=True, doc="mesh: scale factor of the file's coordinates")
+    mass: float | None = _num(None, low=0.0, low_open=True, unit="kg",
+                              doc="mass of each particle (cube and box default: 1)")
+    density: float | None = _num(None, low=0.0, low_open=True, unit="kg/m^3",
+                                 doc="material: mass per volume (sphere and mesh default: the reference jelly)")
+    youngs_modulus: float | None = _num(None, low=0.0, low_open=True, unit="Pa",
+                                        doc="material: Young's modulus along a lattice axis")
+    damping_ratio: float | None = _num(None, low=0.0, doc="material: damping ratio of the slowest vibration")
+    springs: Springs = field(default_factory=Springs)
+    center: tuple = _vec3(_vec(0, 9, 0), unit="m", doc="centre of the body")
+    rotation: float = _num(0.0, unit="deg", doc="initial rotation about rotation_axis")
+    rotation_axis: tuple = _vec3(_vec(1, 0, 1), nonzero=True, doc="rotation axis (normalised)")
+    velocity: tuple = _vec3(_vec(0, 0, 0), unit="m/s", doc="initial linear velocity")
+    angular_velocity: tuple = _vec3(_vec(0, 0, 0), unit="rad/s", doc="initial angular velocity about the centre")
+    pinned: tuple | None = field(default=None, metadata=dict(
+        kind="indices", doc="indices of particles fixed in place (cube: (a n + b) n + c, lattice coordinates a, b, c along x, y, z)"))
+
+    @property
+    def uses_material(self) -> bool:
+        """Masses and coefficients from density, Young's modulus and damping ratio."""
+        if self.density is not None or self.youngs_modulus is not None or self.damping_ratio is not None:
+            return True
+        return self.shape in ("sphere", "mesh") and self.mass is None
+
+    @property
+    def particle_mass(self) -> float:
+        return 1.0 if self.mass is None else self.mass
+
+
+@dataclass(frozen=True)
+class BodyContact:
+    """Contact between bodies; unset values are the scene's ``[contact]``."""
+    restitution: float | None = _num(None, low=0.0, high=1.0, doc="normal coefficient of restitution e")
+    friction: float | None = _num(None, low=0.0, doc="Coulomb friction coefficient mu")
 
 
 @dataclass(frozen=True)
@@ -146,13 +194,23 @@ class Camera:
 @dataclass(frozen=True)
 class Scene:
     title: str = field(default="", metadata=dict(kind="str", doc="a short name"))
-    body: Body = field(default_factory=Body)
-    springs: Springs = field(default_factory=Springs)
+    bodies: tuple = field(default=(Body(),), metadata=dict(kind="bodies"))
     colliders: tuple = field(default=(), metadata=dict(kind="colliders"))
     solver: Solver = field(default_factory=Solver)
     contact: Contact = field(default_factory=Contact)
+    body_contact: BodyContact = field(default_factory=BodyContact)
     world: World = field(default_factory=World)
     camera: Camera = field(default_factory=Camera)
+
+    @property
+    def body(self) -> Body:
+        """The first body (the only one of a one-body scene)."""
+        return self.bodies[0]
+
+    @property
+    def springs(self) -> Springs:
+        """The first body's springs."""
+        return self.bodies[0].springs
 
     @property
     def terrain(self) -> str:
@@ -168,13 +226,32 @@ class Scene:
         return dataclasses.replace(self, **sections)
 
     def with_values(self, values: dict) -> "Scene":
-        """A validated copy with dotted keys changed, e.g. ``{"solver.dt": 0.002}``."""
+        """A validated copy with dotted keys changed, e.g. ``{"solver.dt": 0.002}``.
+
+        A body's keys are ``bodies.<i>.<key>`` (``bodies.1.springs.shear.stiffness``);
+        ``body.<key>`` and ``springs.<key>`` are the first body's."""
         data = scene_to_dict(self)
+        legacy = "body" in data and not any(k.split(".")[0] == "bodies" for k in values)
+        if not legacy:  # errors then name the keys as given: body.n, not bodies[0].n
+            data = _legacy_to_bodies(data)
         for dotted, value in values.items():
+            parts = dotted.split(".")
+            if legacy:
+                pass
+            elif parts[0] == "body":
+                parts = ["bodies", "0"] + parts[1:]
+            elif parts[0] == "springs":
+                parts = ["bodies", "0", "springs"] + parts[1:]
             target = data
-            *parents, leaf = dotted.split(".")
+            *parents, leaf = parts
             for key in parents:
-                target = target.setdefault(key, {})
+                if isinstance(target, list):
+                    index = int(key)
+                    if not 0 <= index < len(target):
+                        raise SceneError(f"{dotted}: there is no body {index} (allowed: 0..{len(target) - 1})")
+                    target = target[index]
+                else:
+                    target = target.setdefault(key, {})
             target[leaf] = value
         return scene_from_dict(data)
 
@@ -237,6 +314,19 @@ def _check_value(path: str, value, meta):
         if not ok:
             raise SceneError(f"{path}: must be a list of particle indices (integers >= 0) (got {value!r})")
         return tuple(sorted(set(int(i) for i in value)))
+    if kind == "size":
+        if isinstance(value, (list, tuple)):
+            value = _check_value(path, value, dict(kind="vec3"))
+            if not all(c > 0.0 for c in value):
+                raise SceneError(f"{path}: must be positive lengths [Lx, Ly, Lz] in m (got {list(value)!r})")
+            return value
+        return _check_value(path, value, dict(kind="float", low=0.0, low_open=True, unit="m"))
+    if kind == "int3":
+        ok = (isinstance(value, (list, tuple)) and len(value) == 3
+              and all(isinstance(c, int) and not isinstance(c, bool) and c >= meta["low"] for c in value))
+        if not ok:
+            raise SceneError(f"{path}: must be a list of 3 integers >= {meta['low']} [nx, ny, nz] (got {value!r})")
+        return tuple(int(c) for c in value)
     if kind == "str":
         if not isinstance(value, str):
             raise SceneError(f"{path}: must be a string (got {value!r})")
@@ -251,7 +341,8 @@ def _build(cls, data, path: str):
     unknown = sorted(set(data) - set(fields))
     if unknown:
         where = f"{path}." if path else ""
-        raise SceneError(f"{where}{unknown[0]}: unknown key (allowed: {', '.join(fields)})")
+        allowed = ", ".join(fields).replace("bodies", "body, springs, bodies")  # both scene formats
+        raise SceneError(f"{where}{unknown[0]}: unknown key (allowed: {allowed})")
     values = {}
     for name, value in data.items():
         f = fields[name]
@@ -260,13 +351,97 @@ def _build(cls, data, path: str):
             values[name] = _build(f.default_factory, value, key)
         elif f.metadata.get("kind") == "colliders":
             values[name] = _build_colliders(value, key)
+        elif f.metadata.get("kind") == "bodies":
+            values[name] = _build_bodies(value, key)
         else:
             values[name] = _check_value(key, value, f.metadata)
     built = cls(**values)
-    if cls is Body and built.pinned and max(built.pinned) >= built.n ** 3:
-        raise SceneError(f"{path}.pinned: particle indices must be < n^3 = {built.n ** 3} "
-                         f"(got {max(built.pinned)})")
+    if cls is Body:
+        _check_body(built, data, path)
     return built
+
+
+def _check_body(body, data, path):
+    """The shape's own keys only, and one kind of material."""
+    allowed = _SHAPE_KEYS[body.shape]
+    for key in data:
+        if key not in allowed and key not in _COMMON_BODY_KEYS:
+            raise SceneError(f"{path}.{key}: not a key of a {body.shape} body (allowed: "
+                             f"{', '.join(allowed + _COMMON_BODY_KEYS)})")
+    if body.shape == "box":
+        if body.dims is None or not isinstance(body.size, tuple):
+            missing = "dims" if body.dims is None else "size"
+            raise SceneError(f"{path}.{missing}: a box needs dims = [nx, ny, nz] and size = [Lx, Ly, Lz] (m)")
+    elif isinstance(body.size, tuple):
+        raise SceneError(f"{path}.size: a {body.shape} body's size is one number in m "
+                         f"(got {list(body.size)!r}); [Lx, Ly, Lz] is for shape = \"box\"")
+    if body.shape == "sphere" and body.radius is None:
+        raise SceneError(f"{path}.radius: a sphere body needs a radius (m)")
+    if body.shape == "mesh":
+        if not body.file:
+            raise SceneError(f"{path}.file: a mesh body needs file = \"<path to an STL, OBJ, PLY, VTK or VTP file>\"")
+        if body.spacing is None:
+            raise SceneError(f"{path}.spacing: a mesh body needs the lattice spacing in m")
+    material = [k for k in ("density", "youngs_modulus", "damping_ratio") if k in data]
+    seed = [k for k in ("mass", "springs") if k in data]
+    if material and seed:
+        raise SceneError(f"{path}.{seed[0]}: give either mass and springs or density, youngs_modulus "
+                         f"and damping_ratio (got both {seed[0]} and {material[0]})")
+    if body.pinned and max(body.pinned) >= body_particle_bound(body):
+        bound = ("n^3 = " if body.shape == "cube" else "") + str(body_particle_bound(body))
+        raise SceneError(f"{path}.pinned: particle indices must be < {bound} (got {max(body.pinned)})")
+
+
+def body_particle_bound(body) -> int:
+    """An upper bound of a body's particle count (exact for cube and box)."""
+    if body.shape == "cube":
+        return body.n ** 3
+    if body.shape == "box":
+        return body.dims[0] * body.dims[1] * body.dims[2]
+    if body.shape == "sphere":
+        k = int(body.radius / (body.spacing or body.radius / 4.5) + 1e-9)
+        return (2 * k + 1) ** 3
+    return 2 ** 62
+
+
+def _build_bodies(value, path):
+    if isinstance(value, dict):
+        value = [value]
+    if not isinstance(value, (list, tuple)) or not value:
+        raise SceneError(f"{path}: must be a non-empty list of body tables ([[bodies]]) (got {value!r})")
+    bodies = []
+    for i, item in enumerate(value):
+        bodies.append(_build(Body, item, f"{path}[{i}]"))
+    names = [b.name for b in bodies]
+    for i, name in enumerate(names):
+        if name and name in names[:i]:
+            raise SceneError(f"{path}[{i}].name: {name!r} is already the name of bodies[{names.index(name)}] "
+                             f"(allowed: a name of its own)")
+    return tuple(bodies)
+
+
+def _legacy_to_bodies(data: dict) -> dict:
+    """A scene of the one-cube format ([body] and [springs]) as the [[bodies]] format."""
+    if "body" not in data and "springs" not in data:
+        return data
+    if "bodies" in data:
+        raise SceneError("body: give either one [body] (with [springs]) or a list of [[bodies]], not both")
+    data = dict(data)
+    body = data.pop("body", {})
+    springs = data.pop("springs", None)
+    if not isinstance(body, dict):
+        raise SceneError(f"body: must be a table (got {body!r})")
+    body = dict(body)
+    for key in body:
+        if key not in _SHAPE_KEYS["cube"] + ("mass", "center", "rotation", "rotation_axis", "velocity",
+                                             "angular_velocity", "pinned"):
+            allowed = ("n", "size", "mass", "center", "rotation", "rotation_axis", "velocity",
+                       "angular_velocity", "pinned")
+            raise SceneError(f"body.{key}: unknown key (allowed: {', '.join(allowed)})")
+    if springs is not None:
+        body["springs"] = springs
+    data["bodies"] = [body]
+    return data
 
 
 def _build_colliders(value, path):
@@ -292,22 +467,84 @@ def _build_colliders(value, path):
 
 
 def scene_from_dict(data: dict) -> Scene:
-    """A validated ``Scene`` from nested plain data (as TOML gives)."""
-    return _build(Scene, data, "")
+    """A validated ``Scene`` from nested plain data (as TOML gives); the one-cube format
+    (``[body]``, ``[springs]``) is one cube body."""
+    if not isinstance(data, dict):
+        raise SceneError(f"scene: must be a table (got {data!r})")
+    try:
+        return _build(Scene, _legacy_to_bodies(data), "")
+    except SceneError as exc:
+        if "bodies" in data or not ("body" in data or "springs" in data):
+            raise
+        # name the keys as the one-cube file spells them
+        text = str(exc).replace("bodies[0].springs", "springs").replace("bodies[0]", "body")
+        raise SceneError(text) from None
 
 
-def scene_to_dict(scene) -> dict:
-    """Nested plain data of a scene section, leaving out unset (None) values."""
+def _plain(section) -> dict:
     out = {}
-    for f in dataclasses.fields(scene):
-        value = getattr(scene, f.name)
+    for f in dataclasses.fields(section):
+        value = getattr(section, f.name)
         if dataclasses.is_dataclass(value):
-            out[f.name] = scene_to_dict(value)
+            out[f.name] = _plain(value)
         elif f.name == "colliders":
-            out[f.name] = [scene_to_dict(c) for c in value]
+            out[f.name] = [_plain(c) for c in value]
+        elif f.name == "bodies":
+            out[f.name] = [_plain(b) for b in value]
         elif value is not None:
             out[f.name] = list(value) if isinstance(value, tuple) else value
     return out
+
+
+def _is_one_cube(scene) -> bool:
+    """A scene the one-cube format ([body], [springs]) says exactly."""
+    if len(scene.bodies) != 1:
+        return False
+    body = scene.bodies[0]
+    return (body.shape == "cube" and not body.name and body.color is None and not body.uses_material)
+
+
+def scene_to_dict(scene) -> dict:
+    """Nested plain data of a scene (or a section), leaving out unset (None) values.  A scene
+    of one plain cube is written in the one-cube format ([body], [springs]) it may have been
+    read from; others as a list of bodies, each without its shape's defaults of other shapes."""
+    if not isinstance(scene, Scene):
+        return _plain(scene)
+    out = _plain(scene)
+    bodies = out.pop("bodies")
+    body_out = []
+    for spec, plain in zip(scene.bodies, bodies):
+        keep = _SHAPE_KEYS[spec.shape] + _COMMON_BODY_KEYS
+        plain = {k: v for k, v in plain.items() if k in keep}
+        if spec.uses_material:
+            plain.pop("springs", None)
+        if spec.shape == "mesh" and spec.scale == 1.0:
+            plain.pop("scale", None)
+        if not plain.get("name"):
+            plain.pop("name", None)
+        body_out.append(plain)
+    if not any(out["body_contact"].values()):
+        out.pop("body_contact")
+    items = list(out.items())
+    if _is_one_cube(scene):
+        body = dict(body_out[0])
+        springs = body.pop("springs")
+        body.pop("shape")
+        body.pop("name", None)
+        # one-cube files list body before springs, where ``bodies`` stood
+        result = {}
+        for key, value in items:
+            result[key] = value
+            if key == "title":
+                result["body"] = body
+                result["springs"] = springs
+        return result
+    result = {}
+    for key, value in items:
+        result[key] = value
+        if key == "title":
+            result["bodies"] = body_out
+    return result
 
 
 # --- TOML --------------------------------------------------------------------------------
@@ -331,9 +568,17 @@ def load_scene(path) -> Scene:
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"scene file {path}: not valid TOML ({exc})") from None
     try:
-        return scene_from_dict(data)
+        scene = scene_from_dict(data)
     except SceneError as exc:
         raise SceneError(f"{path.name}: {exc}") from None
+    return _resolve_files(scene, path.resolve().parent)
+
+
+def _resolve_files(scene: Scene, folder: Path) -> Scene:
+    """Mesh files named relative to the scene file, as absolute paths."""
+    bodies = tuple(dataclasses.replace(b, file=str((folder / b.file).resolve()))
+                   if b.file and not Path(b.file).is_absolute() else b for b in scene.bodies)
+    return scene.replace(bodies=bodies) if bodies != scene.bodies else scene
 
 
 def _toml_value(value) -> str:
@@ -371,6 +616,13 @@ def scene_to_toml(scene: Scene) -> str:
     for key, value in data.items():
         if isinstance(value, dict):
             table(key, value)
+    for body in data.get("bodies", ()):
+        lines.append("")
+        lines.append("[[bodies]]")
+        lines.extend(f"{k} = {_toml_value(v)}" for k, v in body.items() if not isinstance(v, dict))
+        for kind, params in body.get("springs", {}).items():
+            lines.append(f"[bodies.springs.{kind}]")
+            lines.extend(f"{k} = {_toml_value(v)}" for k, v in params.items())
     for collider in data["colliders"]:
         lines.append("")
         lines.append("[[colliders]]")

@@ -75,8 +75,9 @@ class Simulation:
 
         check_memory(scene)  # arithmetic on the scene: a MemoryError traceback is no answer
         s = scene.solver
-        return cls(build_model(scene), s.integrator, s.dt, pinned=scene.body.pinned or (),
-                   **implicit_options(s))
+        model = build_model(scene)
+        pinned = [info.start + i for info, spec in zip(model.bodies, scene.bodies) for i in (spec.pinned or ())]
+        return cls(model, s.integrator, s.dt, pinned=pinned, **implicit_options(s))
 
     # --- control --------------------------------------------------------------------
     def set_integrator(self, name: str, **implicit_options):

@@ -88,7 +88,7 @@ class MaterialPanel(QGroupBox):
             self.k[kind], self.d[kind] = k, d
         form.addRow(grid_box)
 
-        self.mass = number_field(scene.body.mass, 0.001, 100.0, unit="kg", decimals=3, step=0.1,
+        self.mass = number_field(scene.body.particle_mass, 0.001, 100.0, unit="kg", decimals=3, step=0.1,
                                  tip="Mass of each particle")
         self.mass.valueChanged.connect(lambda v: self.edited.emit({"body.mass": float(v)}))
         form.addRow("Particle mass", self.mass)
@@ -118,7 +118,7 @@ class MaterialPanel(QGroupBox):
             self.k_slider.show_value(max(scene.springs.structural.stiffness, K_SLIDER[0]))
         if not self.d_slider.isSliderDown():
             self.d_slider.show_value(max(scene.springs.structural.damping, D_SLIDER[0]))
-        set_quietly(self.mass, scene.body.mass)
+        set_quietly(self.mass, scene.body.particle_mass)
         set_quietly(self.restitution, scene.contact.restitution)
         set_quietly(self.friction, scene.contact.friction)
 

@@ -124,7 +124,7 @@ class Session:
         try:
             self.sim.set_material(
                 stiffness=stiffness or None, damping=damping or None,
-                mass=scene.body.mass if "body.mass" in values else None,
+                mass=scene.body.particle_mass if "body.mass" in values else None,
                 friction=scene.contact.friction if "contact.friction" in values else None,
                 restitution=scene.contact.restitution if "contact.restitution" in values else None)
         except ValueError:
