@@ -61,13 +61,14 @@ def test_sphere_fill_is_every_lattice_point_inside(radius, spacing):
                                          "center": [0.0, 0.0, 0.0], "rotation": 0.0}], "colliders": []})
     model = build_model(scene)
     # independent count: every point of a cube of lattice around the centre, tested one by one
+    # (the points in no complete cell, tips with no volume, are left out)
     k = int(radius / spacing) + 2
-    count = 0
-    for i in range(-k, k + 1):
-        for j in range(-k, k + 1):
-            for m in range(-k, k + 1):
-                count += (i * i + j * j + m * m) * spacing ** 2 <= radius ** 2 * (1 + 1e-9)
-    assert model.num_particles == count
+    inside = {(i, j, m) for i in range(-k, k + 1) for j in range(-k, k + 1) for m in range(-k, k + 1)
+              if (i * i + j * j + m * m) * spacing ** 2 <= radius ** 2 * (1 + 1e-9)}
+    corners = [(a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1)]
+    cells = {p for p in inside if all((p[0] + a, p[1] + b, p[2] + c) in inside for a, b, c in corners)}
+    held = {(p[0] + a, p[1] + b, p[2] + c) for p in cells for a, b, c in corners}
+    assert model.num_particles == len(held) <= len(inside)
     r = np.linalg.norm(model.rest_positions, axis=1)
     assert r.max() <= radius * (1 + 1e-9)
     # springs only between existing points: every structural spring is one spacing long
@@ -83,8 +84,8 @@ def _cube_material(n):
                             "colliders": [], "world": {"gravity": [0.0, 0.0, 0.0]}})
 
 
-def _slowest_frequency(model):
-    """rad/s: the smallest non-rigid eigenfrequency of K v = omega^2 M v at rest."""
+def _stiffness_matrix(model):
+    """The springs' stiffness matrix at rest (3N x 3N, dof 3 i + axis)."""
     x = model.rest_positions
     ends = model.spring_ends
     d = x[ends[:, 1]] - x[ends[:, 0]]
@@ -97,35 +98,62 @@ def _slowest_frequency(model):
         r = (3 * i[:, None, None] + np.arange(3)[None, :, None]).repeat(3, 2)
         c = (3 * j[:, None, None] + np.arange(3)[None, None, :]).repeat(3, 1)
         rows.append(r.ravel()), cols.append(c.ravel()), vals.append(sign * blocks.ravel())
-    K = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(3 * n, 3 * n))
+    return sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(3 * n, 3 * n))
+
+
+def _slowest_frequency(model):
+    """rad/s: the smallest non-rigid eigenfrequency of K v = omega^2 M v at rest (exact)."""
+    K = _stiffness_matrix(model)
     M = sp.diags(np.repeat(model.mass, 3)).tocsc()
-    lam = eigsh(K, k=8, M=M, sigma=-1.0, which="LM", return_eigenvectors=False)
-    lam = np.sort(lam)
+    lam = np.sort(eigsh(K, k=8, M=M, sigma=-1.0, which="LM", return_eigenvectors=False))
     return float(np.sqrt(lam[6]))  # six rigid modes first
 
 
+def _slowest_frequency_ritz(model, coarse=7):
+    """rad/s: the same by Rayleigh-Ritz on trilinear fields of a coarse^3 grid over the cube
+    (an upper bound, close for the smooth slowest mode; exact solves at n = 30 take minutes)."""
+    n = model.n
+    t = np.linspace(0.0, coarse - 1.0, n)
+    hat = np.maximum(0.0, 1.0 - np.abs(t[:, None] - np.arange(coarse)[None, :]))  # (n, coarse)
+    P = sp.kron(sp.kron(sp.kron(hat, hat), hat), sp.eye(3)).tocsc()
+    K = (P.T @ _stiffness_matrix(model) @ P).toarray()
+    M = (P.T @ sp.diags(np.repeat(model.mass, 3)) @ P).toarray()
+    from scipy.linalg import eigh
+    lam = eigh(K, M, eigvals_only=True, subset_by_index=[0, 7])
+    return float(np.sqrt(lam[6]))
+
+
 def test_material_body_is_the_same_jelly_at_every_lattice():
-    coarse, fine = build_model(_cube_material(10)), build_model(_cube_material(20))
+    coarse, fine = build_model(_cube_material(10)), build_model(_cube_material(30))
     assert coarse.mass.sum() == pytest.approx(1000.0, rel=1e-12)
     assert fine.mass.sum() == pytest.approx(1000.0, rel=1e-12)
-    # the reference material gives the seed's cube back exactly
-    assert np.allclose(coarse.spring_stiffness, 2000.0)
-    assert np.allclose(coarse.mass, 1.0)
-    w10, w20 = _slowest_frequency(coarse), _slowest_frequency(fine)
-    assert abs(w20 / w10 - 1.0) < 0.05, (w10, w20)
-    # per-particle coefficients (the seed's way) make n = 20 a different, heavier body
-    seed20 = build_model(load_preset("free").with_values({"body.n": 20}))
-    assert seed20.mass.sum() == pytest.approx(8000.0)
-    assert abs(_slowest_frequency(seed20) / w10 - 1.0) > 0.3
+    w10 = _slowest_frequency(coarse)
+    assert _slowest_frequency_ritz(coarse) == pytest.approx(w10, rel=0.02)  # the Ritz estimate is close
+    w30 = _slowest_frequency_ritz(fine)
+    assert abs(w30 / w10 - 1.0) < 0.05, (w10, w30)
+    # per-particle coefficients (the seed's way) make n = 30 a different, far heavier body
+    seed30 = build_model(load_preset("free").with_values({"body.n": 30}))
+    assert seed30.mass.sum() == pytest.approx(27000.0)
+    assert abs(_slowest_frequency_ritz(seed30) / w10 - 1.0) > 0.3
 
 
-def test_reference_material_constants_reproduce_the_seed_cube():
-    spec = scene_from_dict({"bodies": [{"shape": "cube", "density": bodies.REFERENCE_DENSITY}]}).body
+def test_material_is_assembled_over_the_cells():
+    """Inside, the reference material is the seed's jelly (K = 2000 N/m, 1 kg); a particle or
+    spring on the surface carries its share of the cells (half on a face, a quarter on an
+    edge, an eighth at a corner), so that masses sum to density x volume exactly."""
     model = build_model(scene_from_dict({"bodies": [{"shape": "cube", "density": bodies.REFERENCE_DENSITY}]}))
-    seed = build_model(load_preset("plane").with_values({"body.rotation": 0.0}))
-    assert spec.uses_material
-    assert np.allclose(model.mass, seed.mass)
-    assert np.allclose(model.spring_stiffness, 2000.0) and np.allclose(model.spring_damping, 60.0)
+    n = 10
+    share = np.array([1.0, 0.5, 0.25, 0.125])
+    boundary_axes = np.sum((model.bodies[0].lattice == 0) | (model.bodies[0].lattice == n - 1), axis=1)
+    expected = bodies.REFERENCE_DENSITY * (4.0 / 9.0) ** 3 * share[boundary_axes]
+    assert np.allclose(model.mass, expected)
+    assert model.mass.sum() == pytest.approx(bodies.REFERENCE_DENSITY * 64.0, rel=1e-12)
+    k = model.spring_stiffness
+    assert k.max() == pytest.approx(2000.0) and np.allclose(model.spring_damping, 0.03 * k)
+    edges = model.springs_of_type("structural")
+    coords = model.bodies[0].lattice
+    on_cube_edge = np.all(np.sum((coords[edges] == 0) | (coords[edges] == n - 1), axis=2) >= 2, axis=1)
+    assert np.allclose(k[model.spring_type == 0][on_cube_edge], 500.0)
 
 
 def test_one_cube_scenes_build_the_same_model_as_before():
@@ -155,7 +183,7 @@ def test_several_bodies_are_contiguous_and_unconnected(tmp_path):
         "colliders": []})
     model = build_model(scene)
     assert [b.name for b in model.bodies] == ["body 1", "body 2", "ball"]
-    assert [b.num_particles for b in model.bodies] == [27, 24, len(bodies.sphere_lattice(1.0, 0.5))]
+    assert [b.num_particles for b in model.bodies] == [27, 24, 27]  # the ball: 3^3 (no cell holds its 6 tips)
     assert np.array_equal(model.body, np.repeat(np.arange(3), [27, 24, model.bodies[2].num_particles]))
     # no spring joins two bodies
     assert np.array_equal(model.body[model.spring_ends[:, 0]], model.body[model.spring_ends[:, 1]])

@@ -238,11 +238,11 @@ def layout(spec, path: str, mesh_reader=None) -> Layout:
         return Layout(_block(dims), size / (dims - 1), -size / 2.0, float(np.prod(size)), float(size.max()))
     if spec.shape == "sphere":
         h = spec.spacing or spec.radius / 4.5
-        coords = sphere_lattice(spec.radius, h)
-        if len(coords) < 2:
+        coords = _material_lattice(sphere_lattice(spec.radius, h))
+        if len(coords) < 8:
             raise SceneError(f"{path}.spacing: {h:g} m leaves no lattice inside the sphere of radius "
                              f"{spec.radius:g} m (allowed: spacing below the radius)")
-        k = coords.max() // 2
+        k = int(math.floor(spec.radius / h + 1e-9))
         vertices, faces = uv_sphere(spec.radius)
         return Layout(coords, np.full(3, h), np.full(3, -k * h), 4.0 / 3.0 * math.pi * spec.radius ** 3,
                       2.0 * spec.radius, vertices, faces)
@@ -251,7 +251,10 @@ def layout(spec, path: str, mesh_reader=None) -> Layout:
         raise SceneError(f"{path}.file: reading mesh files needs softbody_app.meshes "
                          f"(import it, or pass build_model a mesh_reader)")
     fill = reader(spec)
-    coords = np.asarray(fill.lattice, dtype=np.int64)
+    coords = _material_lattice(np.asarray(fill.lattice, dtype=np.int64))
+    if len(coords) < 8:
+        raise SceneError(f"{path}.spacing: {spec.spacing:g} m leaves no complete lattice cell inside "
+                         f"{spec.file} (allowed: a spacing small enough for the mesh)")
     h = np.full(3, spec.spacing)
     volume = fill.volume if fill.volume is not None else len(coords) * spec.spacing ** 3
     extent = float(np.ptp(np.asarray(fill.vertices), axis=0).max())
@@ -259,16 +262,66 @@ def layout(spec, path: str, mesh_reader=None) -> Layout:
                   np.asarray(fill.vertices, dtype=float), np.asarray(fill.faces, dtype=np.int64))
 
 
-def particle_mass(spec, lay: Layout) -> float:
-    """kg per particle: the spec's mass, or the density's share of the body's volume."""
+def _complete_grid(coords: np.ndarray):
+    """Boolean grid (offset by 2) of the complete cells, by their lower corner."""
+    grid = _index_grid(coords)
+    full = np.zeros(grid.shape, dtype=bool)
+    full[tuple((complete_cells(coords, grid) + 2).T)] = True
+    return full
+
+
+def cell_shares(coords: np.ndarray) -> np.ndarray:
+    """Each point's share of the lattice's volume in cells: complete cells at its corner / 8."""
+    full = _complete_grid(coords)
+    share = np.zeros(len(coords))
+    for corner in np.ndindex(2, 2, 2):
+        share += full[tuple((coords + 2 - np.asarray(corner)).T)]
+    return share / 8.0
+
+
+def spring_cell_shares(coords: np.ndarray, pairs: np.ndarray, offset) -> np.ndarray:
+    """Each spring's share of the cells it crosses: the complete cells that hold it over the
+    cells that could (4 for a lattice edge, 2 for a face diagonal, 1 for a body diagonal; a
+    bending spring is two edges), so that a spring on the surface carries its part of the
+    material, as an assembly over cells does."""
+    full = _complete_grid(coords)
+    offset = np.asarray(offset)
+    unit = np.sign(offset)
+    pieces = int(np.abs(offset).max())
+    free_axes = [a for a in range(3) if offset[a] == 0]
+    held = np.zeros(len(pairs))
+    count = 0
+    for piece in range(pieces):
+        start = coords[pairs[:, 0]] + piece * unit
+        base = start + np.minimum(unit, 0)
+        for shift in np.ndindex(*(2,) * len(free_axes)):
+            corner = base.copy()
+            for a, sh in zip(free_axes, shift):
+                corner[:, a] -= sh
+            held += full[tuple((corner + 2).T)]
+            count += 1
+    return held / count
+
+
+def _material_lattice(coords: np.ndarray) -> np.ndarray:
+    """The points of a filled shape that lie in at least one complete cell (a point in none
+    would be a particle with no volume and no cell to hold it)."""
+    return coords[cell_shares(coords) > 0.0]
+
+
+def particle_masses(spec, lay: Layout) -> np.ndarray:
+    """kg per particle: the spec's mass, or density times the particle's share of the cells,
+    scaled so that the body's mass is density times its volume."""
     if not spec.uses_material:
-        return spec.particle_mass
+        return np.full(len(lay.lattice), spec.particle_mass)
     density = spec.density if spec.density is not None else REFERENCE_DENSITY
-    return density * lay.volume / len(lay.lattice)
+    share = cell_shares(lay.lattice)
+    return density * lay.volume * share / share.sum()
 
 
 def material_coefficients(spec, lay: Layout) -> tuple[float, float]:
-    """(K in N/m, D in N s/m) of every spring of a material body.
+    """(K in N/m, D in N s/m) of a material body's springs inside the body (a surface spring
+    gets its share of the cells, ``spring_cell_shares``).
 
     K = E h / LATTICE_MODULUS_PER_STIFFNESS (h the geometric mean spacing): K grows as the
     spacing, masses as its cube, so h^2 K / m and the slowest frequency keep.  D = beta K with

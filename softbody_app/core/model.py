@@ -111,11 +111,14 @@ def _body_springs(spec, coords, mass_per_particle, lay):
             k, d = material
         if k == 0.0 and d == 0.0:
             continue  # a type with neither spring nor damper would only cost time
-        pairs = bodies.lattice_springs(coords, lattice.SPRING_OFFSETS[name])
-        ends.append(pairs)
-        kinds.append(np.full(len(pairs), code, dtype=np.int8))
-        stiffness.append(np.full(len(pairs), k))
-        damping.append(np.full(len(pairs), d))
+        for offset in lattice.SPRING_OFFSETS[name]:
+            pairs = bodies.lattice_springs(coords, (offset,))
+            share = np.ones(len(pairs)) if material is None else bodies.spring_cell_shares(coords, pairs, offset)
+            held = share > 0.0  # a material spring in no complete cell holds no material
+            ends.append(pairs[held])
+            kinds.append(np.full(int(held.sum()), code, dtype=np.int8))
+            stiffness.append(k * share[held])
+            damping.append(d * share[held])
     if not ends:
         return (np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.int8), np.zeros(0), np.zeros(0))
     return (np.concatenate(ends), np.concatenate(kinds), np.concatenate(stiffness), np.concatenate(damping))
@@ -162,11 +165,11 @@ def build_model(scene: Scene, mesh_reader=None) -> Model:
             quads = bodies.lattice_surface_quads(coords)
         omega = np.asarray(spec.angular_velocity)
         v = np.asarray(spec.velocity) + np.cross(omega, x - center)
-        m = bodies.particle_mass(spec, lay)
+        m = bodies.particle_masses(spec, lay)
         e, k, ks, ds = _body_springs(spec, coords, m, lay)
         positions.append(x)
         velocities.append(v)
-        masses.append(np.full(len(x), m))
+        masses.append(m)
         ends.append(e + start)
         kinds.append(k)
         stiffness.append(ks)
@@ -178,7 +181,7 @@ def build_model(scene: Scene, mesh_reader=None) -> Model:
             rotation=_readonly(rotation), origin=_readonly(placed(lay.offset)),
             surface_quads=_readonly(quads + start, np.int64),
             boundary=_readonly(bodies.boundary_particles(coords) + start, np.int64),
-            volume=float(lay.volume), mass=float(m * len(x)), color=spec.color,
+            volume=float(lay.volume), mass=float(m.sum()), color=spec.color,
             embedding=_embedding(lay, coords, start, placed)))
         start += len(x)
 
