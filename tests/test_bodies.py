@@ -250,3 +250,19 @@ def test_per_body_energies_add_up():
     for key in ("kinetic", "spring", "gravity", "total"):
         assert sum(b[key] for b in e["bodies"]) == pytest.approx(e[key], rel=1e-12, abs=1e-12)
     assert e["bodies"][0]["kinetic"] > 0.5 * 27 * 1.0 * 1.0 ** 2 * 0.99
+
+
+def test_bodies_that_start_inside_one_another_are_refused(tmp_path):
+    from softbody_app.cli.main import main
+    from softbody_app.core.preflight import check_scene
+
+    scene = scene_from_dict({"bodies": [{"n": 4, "size": 2.0, "center": [0.0, 1.2, 0.0]},
+                                        {"shape": "sphere", "radius": 1.0, "spacing": 0.3,
+                                         "center": [0.0, 2.5, 0.0]}], "colliders": ["plane"]})
+    with pytest.raises(SceneError, match=r"^bodies\[1\]\.center: bodies\[0\] starts inside bodies\[1\]"):
+        check_scene(scene)
+    apart = scene.with_values({"bodies.1.center": [0.0, 3.3, 0.0]})  # 0.1 m above the cube's top
+    assert check_scene(apart).particles == 64 + build_model(apart).bodies[1].num_particles
+    path = tmp_path / "overlap.toml"
+    path.write_text(scene_to_toml(scene))
+    assert main(["simulate", "--scene", str(path), "--duration", "0.01", "--no-progress"]) == 2

@@ -304,6 +304,38 @@ def check_start(scene, speed_limit: float) -> None:
                                  f"{tolerance:g} m (move {prefix}.center or the collider)")
 
 
+def check_bodies_apart(scene) -> None:
+    """Refuse bodies that start inside one another: a particle of one body in a complete
+    lattice cell of another (contact could only push them apart violently)."""
+    if len(scene.bodies) < 2:
+        return
+    from . import bodies
+
+    frames = []
+    for spec in scene.bodies:
+        lay = bodies.layout(spec, "body")
+        rotation = lattice.rotation_matrix(spec.rotation_axis, spec.rotation)
+        x = np.asarray(spec.center) + (lay.offset + lay.lattice * lay.spacing) @ rotation.T
+        cells = bodies.complete_cells(lay.lattice)
+        full = np.zeros(tuple(lay.lattice.max(axis=0) + 1), dtype=bool)
+        full[tuple(cells.T)] = True
+        frames.append((x, rotation, lay, full))
+    for a, (xa, *_rest) in enumerate(frames):
+        for b, (_xb, rotation, lay, full) in enumerate(frames):
+            if a == b:
+                continue
+            local = ((xa - np.asarray(scene.bodies[b].center)) @ rotation - lay.offset) / lay.spacing
+            cell = np.floor(local).astype(np.int64)
+            ok = np.all((cell >= 0) & (cell < np.asarray(full.shape)), axis=1)
+            inside = np.zeros(len(xa), dtype=bool)
+            inside[ok] = full[tuple(cell[ok].T)]
+            if inside.any():
+                later, earlier = max(a, b), min(a, b)
+                raise SceneError(f"bodies[{later}].center: bodies[{a}] starts inside bodies[{b}] "
+                                 f"({int(inside.sum())} particles); allowed: bodies apart at the start "
+                                 f"(move bodies[{later}].center away from bodies[{earlier}])")
+
+
 def check_scene(scene, speed_limit: float | None = None, frames: int = 0,
                 available: int | None = None) -> Estimate:
     """Every check of this module in order; the estimate, or ``SceneError``."""
@@ -312,4 +344,5 @@ def check_scene(scene, speed_limit: float | None = None, frames: int = 0,
     check_duration(scene.solver)
     found = check_memory(scene, frames, available)
     check_start(scene, speed_limit)
+    check_bodies_apart(scene)
     return found
