@@ -18,12 +18,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.errors import SceneError
-from ..core.scene import (SPRING_TYPE_NAMES, TERRAIN_NAMES, Collider, Scene, scene_from_dict,
+from ..core.scene import (SPRING_TYPE_NAMES, TERRAIN_NAMES, Body, Collider, Scene, scene_from_dict,
                           scene_to_dict)
 
 #: a generated grid value keeps this many significant digits, so 0:1:11 gives 0.3, not 0.30000000000000004
 SIGNIFICANT_DIGITS = 12
 _COLLIDER_FIELD = re.compile(r"colliders\[(\d+)\]\.(\w+)")
+_BODY_FIELD = re.compile(r"bodies\.(\d+)\.([\w.]+)")
 
 
 def _scene_keys(cls=Scene, prefix="") -> dict:
@@ -33,12 +34,16 @@ def _scene_keys(cls=Scene, prefix="") -> dict:
         key = f"{prefix}{f.name}"
         if f.default_factory is not dataclasses.MISSING and dataclasses.is_dataclass(f.default_factory):
             keys.update(_scene_keys(f.default_factory, key + "."))
+        elif f.metadata.get("kind") == "bodies":  # the first body as body.KEY and springs.KEY
+            for name, meta in _scene_keys(Body).items():
+                keys[name if name.startswith("springs.") else f"body.{name}"] = meta
         else:
             keys[key] = dict(f.metadata)
     return keys
 
 
 SCENE_KEYS = _scene_keys()
+_BODY_META = _scene_keys(Body)
 _COLLIDER_META = {f.name: dict(f.metadata) for f in dataclasses.fields(Collider)}
 
 
@@ -81,6 +86,9 @@ def _meta_of(key: str):
     m = _COLLIDER_FIELD.fullmatch(key)
     if m:
         return _COLLIDER_META.get(m.group(2))
+    m = _BODY_FIELD.fullmatch(key)
+    if m:
+        return _BODY_META.get(m.group(2))
     return SCENE_KEYS.get(key)
 
 
@@ -89,7 +97,7 @@ def _unknown_key(name: str) -> SceneError:
     close = difflib.get_close_matches(name, known, n=1)
     hint = f"did you mean {close[0]}? " if close else ""
     return SceneError(f"unknown scene key {name!r} ({hint}allowed: a dotted scene key such as "
-                      f"solver.dt or springs.shear.stiffness, colliders[I].FIELD, or a flag name: "
+                      f"solver.dt or springs.shear.stiffness, colliders[I].FIELD, bodies.I.FIELD, or a flag name: "
                       f"{', '.join(sorted(SHORTHANDS))})")
 
 
