@@ -9,8 +9,8 @@ where both solves land on the same solution are compared; the others are counted
 The repeat is one solve (``ImplicitEuler._solve``), never split into substeps, and a
 step that the run itself had to split is not compared (its counts are its last substep's).
 
-``python -m softbody_app.bench.contact_search`` prints it for the perf bench's two
-landings (``perf.contact_search``) at n = 10, 20, 30; ``softbody bench --only perf``
+``python -m softbody_app.bench.contact_search`` prints it for the two landings of
+``scaling_cases`` (``contact_search_rows``) at n = 10, 20, 30; ``softbody bench --only perf``
 includes it.
 """
 from __future__ import annotations
@@ -22,6 +22,7 @@ import numpy as np
 from ..core import Simulation, load_preset
 from ..core.implicit_contacts import ActiveSet
 from ..core.implicit_euler import ImplicitEuler
+from .scaling_cases import LANDING, SCALING_CASES, case_values
 
 #: the arrays that make up a contact set
 CONTACT_FIELDS = ("mode", "normal", "anchor", "friction", "collider")
@@ -95,8 +96,15 @@ def contact_search_cost(preset: str, values: dict, duration: float) -> dict:
             "newton_given": known / max(compared, 1)}
 
 
-#: the perf bench's landing: the plane preset dropped from rest 0.35 m above the plane, 1 s
-LANDING = ("plane", {"body.center": [0.0, 2.5, 0.0], "body.velocity": [0.0, 0.0, 0.0]}, 1.0)
+def contact_search_rows(sizes=(10, 20, 30), cases=("landing", "landing (same jelly)")):
+    """``contact_search_cost`` of the scaling cases with contact."""
+    rows = []
+    for case in cases:
+        preset, values, duration = SCALING_CASES[case]
+        for n in sizes:
+            values_n = {**case_values(values, n), "body.n": n, "solver.dt": 1 / 60}
+            rows.append({"case": case, **contact_search_cost(preset, values_n, duration)})
+    return rows
 
 
 def format_contact_search(rows) -> str:
@@ -116,8 +124,7 @@ def format_contact_search(rows) -> str:
 def main(argv=None) -> int:
     args = argv if argv is not None else sys.argv[1:]
     sizes = tuple(int(a) for a in args) or (10, 20, 30)
-    from .perf import contact_search  # its cases live with the perf bench, which imports this
-    print(format_contact_search(contact_search(sizes)))
+    print(format_contact_search(contact_search_rows(sizes)))
     return 0
 
 

@@ -22,7 +22,9 @@ from numba import njit
 
 from ..core import Simulation, build_model, load_preset
 from ..core.implicit_euler import COARSE_MIN_PARTICLES, COARSE_STIFFNESS_RATIO
-from .contact_search import LANDING, contact_search_cost, format_contact_search
+from .contact_search import contact_search_rows, format_contact_search
+from .scaling_cases import LANDING, SCALING_CASES, same_jelly_values  # noqa: F401 (importers use perf.*)
+from .scaling_cases import case_values as _case_values
 
 #: (integrator, dt s, target ms per step) from issue 6
 TARGETS = (
@@ -163,50 +165,6 @@ def startup_seconds() -> float:
     return time.perf_counter() - start
 
 
-def same_jelly_values(n: int) -> dict:
-    """Scene values for the default 4 m, 1000 kg jelly on an n-lattice: particles of
-    1000 / n^3 kg, springs and dampers scaled with the spacing, (10 - 1) / (n - 1) (a
-    lattice's Young's modulus and viscosity go as K / spacing and D / spacing), so the
-    material is the same at every n and h^2 k / m grows as n^2.  The tests build their
-    same-jelly bodies from it too."""
-    return {"body.n": n, "body.mass": 1000.0 / n ** 3,
-            **{f"springs.{kind}.{term}": value * (10 - 1) / (n - 1)
-               for kind in ("structural", "shear", "bending")
-               for term, value in (("stiffness", 2000.0), ("damping", 60.0))}}
-
-
-#: the scaling runs: a smooth solve without contact, the default scene's landing, the same
-#: landing under a gravity that holds the weight's load on the springs at n = 10's, and the
-#: same jelly cube on a finer lattice.  A case is (preset, values, duration); its values
-#: are a dict, any entry of which may be a function of n, or a function of n giving the dict
-SCALING_CASES = {
-    # the free preset's spinning cube: no contact, every step a real Newton solve
-    "spin": ("free", {}, 0.5),
-    # the plane preset dropped from rest 0.35 m above the plane: impact, bounce, wobble
-    "landing": LANDING,
-    # the same drop under gravity 9.8 x 10 / n m/s^2: with 1 kg particles and the same springs a
-    # column of n particles loads the springs under it in proportion to n g, so this holds the
-    # weight's load at the default cube's while n grows (it also lands more gently); set
-    # against the landing it separates the solver's own scaling from the harder, more
-    # nonlinear problem that a heavier body is
-    "landing (n g fixed)": (LANDING[0], {**LANDING[1], "world.gravity": lambda n: [0.0, -9.8 * 10 / n, 0.0]},
-                            LANDING[2]),
-    # the same drop of the same jelly on a finer lattice (``same_jelly_values``): its strains
-    # are the default cube's at every n, and what grows is h^2 K / m, the stiffness of a
-    # step: the linear solves' conditioning
-    "landing (same jelly)": (LANDING[0], lambda n: {**LANDING[1], **same_jelly_values(n)}, LANDING[2]),
-    # the same jelly with block Jacobi alone: what the two-level preconditioner buys
-    "landing (same jelly), block Jacobi": (
-        LANDING[0], lambda n: {**LANDING[1], **same_jelly_values(n), "solver.coarse_level": "off"}, LANDING[2]),
-}
-
-
-def _case_values(values, n: int) -> dict:
-    if callable(values):
-        return values(n)
-    return {key: value(n) if callable(value) else value for key, value in values.items()}
-
-
 def _scaling_run_code(preset, values_n, duration, measure_compression) -> str:
     """A scaling run for a fresh process: one timed run after a warm-up step, its counts and
     peak memory, and (``measure_compression``) how far its springs are squeezed."""
@@ -303,17 +261,6 @@ def implicit_scaling(sizes=(10, 20, 30), cases=tuple(SCALING_CASES), repeats=3, 
     return rows
 
 
-def contact_search(sizes=(10, 20, 30), cases=("landing", "landing (same jelly)")):
-    """``contact_search.contact_search_cost`` of the scaling cases with contact."""
-    rows = []
-    for case in cases:
-        preset, values, duration = SCALING_CASES[case]
-        for n in sizes:
-            values_n = {**_case_values(values, n), "body.n": n, "solver.dt": 1 / 60}
-            rows.append({"case": case, **contact_search_cost(preset, values_n, duration)})
-    return rows
-
-
 def scaling_exponent(rows, case, key="ms_per_step"):
     """p of a least-squares fit rows[key] ~ particles^p over one case's rows."""
     sel = [r for r in rows if r["case"] == case]
@@ -367,7 +314,7 @@ def run_perf(quick: bool = False) -> dict:
             "fused_floor_range": [min(sample[0] for sample in samples), max(sample[0] for sample in samples)],
             "numpy_ms": plain, "rows": rows, "passes": passes, "startup_s": startup_seconds(),
             "scaling": scaling, "scaling_repeats": passes,
-            "contact_search": contact_search(sizes=(10, 20) if quick else (10, 20, 30)),
+            "contact_search": contact_search_rows(sizes=(10, 20) if quick else (10, 20, 30)),
             "duration": duration}
 
 
