@@ -1,55 +1,13 @@
 """Backward (implicit) Euler by Newton's method on the incremental potential.
 
-One step solves  min_x E(x)  subject to contact (see ``implicit_terms`` for E):
-Newton directions come from the Baraff & Witkin system, kept as one 3x3 block per
-spring in buffers allocated once per model and solved by filtered PCG (``pcg``, with a
-coarse level where a step is stiff against the masses, ``coarse_level``); the
-same matrix as a SciPy sparse matrix is ``ImplicitEuler.hessian``, and a test checks
-the solver's directions against SciPy's sparse direct solve.  A backtracking line
-search makes every Newton iteration decrease E; where the exact Hessian is indefinite
-(compressed springs) CG's iterate up to the negative curvature is the direction, or,
-if CG meets it at once, the clamped Hessian's step, which falls short where springs
-buckle and is doubled while E keeps falling.  Newton starts from the inertial
-prediction and stops as soon as no particle's unbalanced momentum per mass exceeds
-the tolerance, so a relaxed body in free flight costs one gradient evaluation.
-
-Where contact is resolved, and why: inside the solve.  Projecting particles out
-after a large step compresses the springs above them with nothing to balance them
-and pumps energy into the body; correcting friction after the solve does the same
-sideways.  So each contacting particle is a constraint of the solve, sliding or
-sticking (``implicit_contacts``).  The active set is seeded from the last step's
-contacts and the free-flight prediction x0 + h v0 + h^2 g (for a resting particle, plus
-what held it back last step) and revised after each
-round, which is a single Newton iteration: the rounds only have to find the contact
-set, and one iteration's contact impulses find it about as well as a converged
-solve's at a fraction of the cost (landing cube, 1/60 s: n = 10 3.60 -> 2.67 and
-n = 30 11.6 -> 6.2 Newton iterations per step).  After the last revision every
-contact's friction is brought inside the Coulomb cone of its normal impulse, and a
-sliding one's onto its edge, mu J_n (a lagged term below it, such as a new contact's
-first guess, which carries only the particle's own weight, kept a stiff cube's friction
-at a quarter of mu g at 0.1 s), and turned where it would push a particle along its
-sliding, also at every iterate of the
-final solves that changes no contact, and a final solve (at most four, one after each
-cone change) meets the tolerance.  A tangential impulse can then exceed mu
-times the normal one only by the friction's lag: over 3 s of the default presets at
-1/60 s by at most 9 mm/s of its particle's velocity; on the same jelly's landing at
-n = 30, by 0.1 % of the cone (0.02 m/s against 18-23 m/s), the slack the cone check
-allows a lagged friction.  With at most two final solves there, sticking contacts
-ended up to 25 % outside it (4.3 m/s), for 4 % fewer Newton iterations.
-
-The normal part of the contact set is also kept right inside every Newton solve.
-The line search never moves a free particle into a collider (trial points are
-clipped to the surface), a clipped particle that E presses into the surface becomes
-a contact at once, and at an iterate within the rounds' tolerance factor of
-converged any contact whose normal impulse pulls is freed and the solve goes on: a
-step ends with no particle inside a collider and no contact holding a particle down
-(without that, 13-17 % of the contact steps on the bowl, sphere and slope ended with
-contacts pulling by up to 9 m/s).
-After the solve, restitution sets the normal velocity of fast impacts to
-``-e v_approach``, with the particle's normal velocity at the start of the step (as in
-every integrator: one step of gravity is never a bounce), and the rebound's impulse carries
-Coulomb friction as the explicit impacts' does; it changes no position, so it cannot load a
-spring.
+One step minimises E(x) (``implicit_terms``) subject to contact: Newton directions from
+the spring-block Hessian by filtered PCG (``pcg``, ``coarse_level``), a backtracking line
+search that makes every iteration decrease E, and the contact active set
+(``implicit_contacts``) found in single-iteration rounds and then held while the final
+solve converges.  Contact is resolved inside the solve because projecting particles out
+after a large step loads the springs above them.  A step whose solve does not converge
+is retried in halved substeps.  The maths, and the measurements behind every constant
+below: docs/implicit-solver.md.
 """
 from __future__ import annotations
 
@@ -68,73 +26,33 @@ from .sparsity import hessian_matrix
 _ARMIJO = 1e-4             # sufficient-decrease constant of the line search
 _MAX_BACKTRACKS = 30
 _MAX_EXPANSION = 16.0       # longest step, in clamped Newton steps, the line search tries
-#: active-set revisions per step.  Measured, Newton per step at 2 rounds against 3: landing
-#: n = 10 2.38 against 2.63 and same jelly n = 20 3.27 against 3.48, but landing n = 30 7.35
-#: against 6.68; at 4 rounds n = 10 takes 3.00 and the landing n = 20 4.62 (against 4.23)
+#: active-set revision rounds per step (docs/implicit-solver.md, section 4)
 _MAX_CONTACT_ROUNDS = 3
-#: the last revision sticks a sliding contact only where friction could stop it within this
-#: fraction of the cone.  Sticking every contact within the whole cone at once loads their
-#: neighbours' friction beyond it: at n = 30 (same jelly) that revision stuck 35-90 sliding
-#: contacts a step, and the final solves' cone checks let 40-100 slide again, one Newton
-#: iteration per change.  A contact between the fraction and the cone keeps sliding, its
-#: friction at the cone's edge against its stopping momentum, and the cone check sticks it
-#: if that pushes it back.  Measured, Newton (CG) per step 1 -> 0.5: same jelly n = 30 4.40
-#: (43.2) -> 4.00 (39.7), n = 20 3.63 (27.7) -> 3.48 (27.3); landing n = 30 7.00 (52.0) ->
-#: 6.68 (50.0), n = 20 4.23 (32.2) -> 4.23 (32.4); n = 10 2.67 -> 2.63; default presets 3 s
-#: at 1/60 s within 0.5 % Newton and 1.7 % CG.  Applying it to every revision helped the same
-#: jelly as much but cost the landing 3-7 % Newton; 0 (only barely moving contacts stick)
-#: gave 3.90 on the same jelly and 6.80 on the landing at n = 30.
+#: the last revision sticks a sliding contact only where friction could stop it within
+#: this fraction of the Coulomb cone (sticking the whole cone at once overloads neighbours)
 _LAST_REVISION_STICK_WITHIN = 0.5
 _ROUND_NEWTON_ITERATIONS = 1  # per active-set round
-#: Newton (and CG) tolerance of the active-set rounds, times the final one.  A resting body
-#: still takes two iterations a step (the round's, whose warm start, last step's correction,
-#: lands within 1-2 tolerances with no CG iteration, and a final one); solving the first round
-#: to the full tolerance where the contact set carried over unchanged cost more: the plane
-#: preset, 20 s at 1/60 s, 2427 -> 2656 Newton and 8258 -> 12050 CG iterations
+#: Newton tolerance of the active-set rounds, as a multiple of the final one
 _ROUND_TOLERANCE_FACTOR = 100.0
-#: relative CG tolerance of a round's solve, times the final one.  Measured, CG per step
-#: 1 -> 10 -> 30 -> 100: landing n = 20 42.5 -> 38.6 -> 34.3 -> 35.1, same jelly n = 20
-#: 40.6 -> 34.0 -> 30.5 -> 28.8 with Newton per step 3.48 -> 3.50 -> 3.58 -> 3.78; n = 30
-#: (x 30) landing 76.6 -> 68.7 CG, 7.27 -> 7.00 Newton, same jelly 69.7 -> 53.9 CG, 4.35
-#: -> 4.50 Newton; default presets at 1/60 s 12-16 % fewer CG, Newton within 1 %
+#: relative CG tolerance of a round's solve, as a multiple of the final one
 _ROUND_CG_TOLERANCE_FACTOR = 30.0
-#: a final solve whose residual still exceeds this many times the Newton tolerance solves
-#: at the rounds' looser CG tolerance too: its cone changes and Newton's next iterations
-#: correct the direction anyway (inexact Newton).  Measured, CG
-#: (Newton) per step, full -> loose above 3000 tolerances: n = 30 same jelly 49.4 (4.22)
-#: -> 43.2 (4.40), landing 64.3 (6.85) -> 52.0 (7.00); n = 20 same jelly 30.0 (3.55) ->
-#: 27.7 (3.63), landing 34.6 (4.18) -> 32.2 (4.23); default plane, 3 s at 1/60 s, 2879
-#: (366) -> 2869 (370).  Above 1000 tolerances: n = 30 42.4 (4.43) and 50.6 (7.02), plane
-#: 2872 (375); above 10^4: 43.8 (4.35) and 56.6 (7.00)
+#: a final solve whose residual exceeds this many Newton tolerances still solves at the
+#: rounds' looser CG tolerance (inexact Newton)
 _LOOSE_SOLVE_RESIDUAL = 3000.0
 _MAX_CG_ITERATIONS = 1000
 _MAX_CONE_SOLVES = 4      # solves after the last revision that bring friction into the cone
 _MAX_EARLY_CONES = 4      # cone enforcements inside the final solves, before they converge
-#: s: below this step the Newton tolerance shrinks as (dt / NEWTON_TOLERANCE_STEP)^2.
-#: Backward Euler's own error per step is O(dt^2) while a step's Newton residual stays in
-#: the velocity it leaves: at a fixed tolerance, the solve's error over a run (about the
-#: residual times the number of steps) outgrows backward Euler's as dt falls, and at
-#: 0.1 ms the default run was farther from backward Euler than backward Euler is from the
-#: true solution.  Scaled with dt^2 the ratio of the two stays where it is at this step:
-#: on the spinning cube, 0.1 ms to 50 ms, at most 0.8 % (n = 10) and 2.1 % (n = 4, at 2
-#: ms) of backward Euler's error (docs/implicit-contact.md).  At 4 ms instead: at most
-#: 0.6 %, but the landing at 1 ms took 27 % more Newton and 55 % more CG iterations.
+#: s: below this step the Newton tolerance shrinks as (dt / NEWTON_TOLERANCE_STEP)^2, with
+#: backward Euler's own error per step (docs/implicit-solver.md, section 1)
 NEWTON_TOLERANCE_STEP = 1e-3
 #: halvings a step that does not converge is retried with (down to dt / 2^10)
 MAX_HALVINGS = 10
 #: the residual (m/s) cannot be resolved below the rounding of x - xhat over h: this many
 #: machine epsilons of the largest coordinate, per step
 _ROUNDING_FLOOR = 64.0
-# "auto" adds the coarse level to block Jacobi (see ``coarse_level``) where a step's
-# h^2 k / m (largest over the particles, k summed over a particle's springs) exceeds
-# COARSE_STIFFNESS_RATIO and the body has at least COARSE_MIN_PARTICLES (both in ``scene``,
-# whose "auto" they define).  Measured, ms per step block Jacobi ->
-# two-level: same jelly landing (1/60 s) n = 12 (h^2k/m 25) 8.1 -> 8.4, n = 16 (44) 25.3 ->
-# 22.9, n = 30 (149) 429 -> 295; default cube n = 10 at 1/30 s (71) 6.9 -> 8.0, at 0.1 s
-# (640) 27.9 -> 26.9; n = 13 at 1/30 s 12.8 -> 13.5, n = 16 at 1/30 s 34.0 -> 33.0.  On a
-# small body the coarse solve (a few hundred unknowns, however small the body) costs as
-# much as the fine iterations it saves.
-
+# "auto" adds the coarse level to block Jacobi where a step's h^2 k / m exceeds
+# COARSE_STIFFNESS_RATIO on a body of at least COARSE_MIN_PARTICLES (both in ``scene``;
+# why those values: docs/implicit-solver.md, section 3)
 
 class ImplicitEuler:
     """Backward Euler, order 1, unconditionally stable for the linearised springs.
