@@ -1,25 +1,14 @@
 """The coarse level of a two-level preconditioner for the implicit solve.
 
-Block Jacobi only lets information cross one spring per CG iteration, so CG needs
-about as many iterations as the slowest error takes to cross the body, and that
-grows with the stiffness of a step against the masses, h^2 k / m.  A lattice that
-keeps its jelly while it is refined has h^2 k / m growing as n^2 (k ~ spacing,
-m ~ spacing^3), and block-Jacobi CG's iterations grew as n: 9.4, 21.8 and 34.1 per
-Newton iteration at n = 10, 20 and 30.
-
-The coarse level removes those slow errors at once.  The body's lattice is cut into
-cubes of ``edge``^3 particles (aggregates); the coarse space Z moves each aggregate
-as a rigid translation, filtered by each particle's contact constraint (S Z), and
-the coarse matrix is the Galerkin product  A_c = Z^T S H S Z  (3 unknowns per
-aggregate, about 6^3 aggregates), factorised by banded Cholesky (aggregates are
-numbered in lattice order, so A_c is banded).  The preconditioner
-becomes  P^-1 = S D^-1 S + S Z A_c^-1 Z^T S  (block Jacobi plus the coarse
-correction, "additive two-level"), symmetric positive definite on the filtered
-subspace like block Jacobi alone, so CG keeps its guarantees.
-
-A_c is built from the clamped (positive semi-definite) spring blocks once per step;
-the Hessian and the contact set change within a step, which only makes the
-preconditioner a little less exact, never indefinite.
+Block Jacobi lets information cross one spring per CG iteration, so its iterations grow
+with a step's stiffness against the masses, h^2 k / m, which grows as n^2 when a body is
+refined.  The coarse level removes the slow errors at once: the lattice is cut into
+cubes of ``edge``^3 particles (aggregates), each moved as a rigid translation filtered by
+its particles' contact constraints (S Z); the Galerkin matrix A_c = Z^T S H S Z, banded in
+lattice order, is factorised by banded Cholesky once per step; and the preconditioner
+P^-1 = S D^-1 S + S Z A_c^-1 Z^T S stays symmetric positive definite on the filtered
+subspace, so CG keeps its guarantees.  Why, and what it measured:
+docs/implicit-solver.md, section 3.
 """
 from __future__ import annotations
 
@@ -28,18 +17,9 @@ from numba import njit
 from scipy.linalg import cholesky_banded
 
 
-#: aggregates per lattice edge, about, and particles per aggregate edge at least.  Smaller
-#: aggregates take fewer CG iterations, but the coarse system (banded, half-bandwidth
-#: b ~ 3 m^2 for m aggregates per edge) then costs more: its factor about 3 m^3 b^2 per
-#: step and its solves 4 b per unknown per CG iteration, read from memory each time.
-#: Measured on the same-jelly landing at n = 30, back to back on one core (ms per step, CG
-#: per Newton, ms per CG iteration): edge 4 281 (13.7, 2.70), 5 267 (15.2, 2.37), 6 279
-#: (16.8, 2.27), and edge 3 374 (11.4) in another run; at n = 16 edge 3 32.8, 4 22.9, 6 25.3.
-#: Again with the contact solve of 63d9fa3: edge 5 218 ms (9.93 CG per Newton), 4 212 (8.96), 3 240
-#: (7.42).  At edge 3 (3000 unknowns, half-bandwidth 335) the coarse matrix costs 8 ms and its
-#: banded factor 12 ms a step and a coarse solve 0.94 ms a CG iteration; SciPy's sparse LU
-#: (SuperLU, minimum-degree ordering) factors it in 55 ms and solves in 0.86 ms, so a
-#: general sparse factor does not make smaller aggregates pay either.
+#: aggregates per lattice edge, about, and particles per aggregate edge at least: smaller
+#: aggregates take fewer CG iterations but make the banded coarse system cost more than
+#: they save (docs/implicit-solver.md, section 3)
 AGGREGATES_PER_EDGE = 6
 MIN_AGGREGATE_EDGE = 4
 

@@ -2,9 +2,8 @@
 
 A collider is a ``kind`` (``PLANE``, ``SPHERE``, ``BOWL``) and a flat parameter array
 (``colliders.*.kernel``); ``CONSTRAIN[kind]`` and ``IMPACTS[kind]`` are the loops compiled for
-that kind.  Each stage of RK4 calls one: with numpy gathers on a 1000-particle cube it cost
-more than the whole explicit Euler step (0.2 ms); one loop for every kind, branching on it
-per particle, 19 us; a loop per kind 2 us.
+that kind.  Every stage of every explicit step calls one, so each is compiled for its kind
+rather than branching per particle (the costs: docs/benchmarks.md, "Other measured facts").
 """
 from __future__ import annotations
 

@@ -1,32 +1,14 @@
 """The implicit solver's contact active set: which particles touch a collider, and how.
 
-Each contacting particle is a constraint of the Newton solve, in one of two modes,
-with the rules the explicit methods apply after their step:
-
-* sliding: its normal position lies on the surface (a filtered degree of freedom)
-  and kinetic friction, mu times the normal impulse against the sliding direction,
-  enters E as a linear term (``friction``, h mu J_n t per particle, lagged over the
-  active-set rounds);
-* sticking (only where mu > 0): it stays where it was tangentially (all three
-  degrees filtered).
-
-``seed`` starts a step from the last step's contacts still touching their collider
-plus those the free-flight prediction puts inside one (for a resting particle, the
-prediction plus what held it back last step).  Newton's iterates never
-enter a collider: ``clip`` puts a free particle that a trial point moves inside onto
-the surface, and ``press`` then makes it a contact where E presses it into the
-surface; ``release`` frees a contact whose normal impulse pulls, at an iterate
-close to converged, where the multipliers are close (see ``ImplicitEuler.step``); one
-pressed back in the same step starts with no friction, as its impulse is near zero.
-``revise`` updates the set after an active-set round from its Lagrange multipliers
-(n . dE/dx_i, h times the contact impulse): contacts that pull are released, sticking
-ones whose friction would leave the Coulomb cone slide, and sliding ones stick where
-friction could stop them (in the step's last revision, within half the cone: see
-``implicit_euler._LAST_REVISION_STICK_WITHIN``).  The others' friction then opposes
-the momentum it would have to stop, the lagged term plus the particle's sliding
-momentum (a proximal update), not the sliding velocity alone.  ``enforce_cone`` then brings every
-contact's friction inside the cone of its current normal impulse for the final
-solve.  ``ImplicitEuler.step`` runs the rounds; this class holds no Newton state.
+Each contacting particle is a constraint of the Newton solve: sliding (its normal
+position on the surface, kinetic friction h mu J_n t a lagged linear term of E) or, where
+mu > 0, sticking (all three directions filtered).  ``seed`` starts a step from the last
+step's contacts and the free-flight prediction; ``clip`` and ``press`` keep Newton's
+iterates out of the colliders; ``release`` frees contacts that pull; ``revise`` updates
+the set from the Lagrange multipliers (n . dE/dx_i, h times the contact impulse) after
+each round; ``enforce_cone`` brings friction inside the Coulomb cone for the final solve.
+``ImplicitEuler.step`` runs the rounds; this class holds no Newton state.  The rules and
+why they are so: docs/implicit-solver.md, section 4.
 """
 from __future__ import annotations
 

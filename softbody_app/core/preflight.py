@@ -5,16 +5,10 @@ positions alone): no model is built, so a body too large for the machine is refu
 well under a second instead of being killed by the kernel minutes later.  Each problem is a
 ``SceneError`` whose one-line message names the scene key and what is allowed.
 
-The memory figures were measured as the growth of peak resident size (``ru_maxrss``) over
-building a model and stepping: at n = 40, 143 bytes per spring all told for explicit Euler
-(300 steps) and 237 for implicit Euler landing on the plane (20 steps at 1/60 s, contact
-and Newton buffers included); in free fall about 110 for both at n = 60.  The constants
-below hold those with a margin, so the estimate errs on the side of refusing
-(``tests/test_bad_input.py`` checks it against a measured run).  The time figures are the
-perf bench's per-step cost on the default scene divided by its 12876 springs
-(``assets/bench/perf.md``: explicit Euler 0.153 ms, midpoint 0.270, RK4 0.490, implicit Euler
-2.64 at dt = 1/60 s); implicit steps grow faster than linearly with n, so for large bodies
-the estimate is a lower bound.
+The memory and time constants below are measured costs with a margin, so the estimate
+errs on the side of refusing (``tests/test_bad_input.py`` checks it against a measured
+run); for large implicit bodies the time is a lower bound.  The measurements:
+docs/robustness.md ("Memory per body", "Time per run").
 """
 from __future__ import annotations
 
@@ -34,12 +28,11 @@ BYTES_PER_PARTICLE = 600
 BYTES_PER_FRAME_PARTICLE = 2 * 2 * 3 * 8
 #: the interpreter, numpy, scipy and the compiled kernels
 BASE_BYTES = 200 * 2 ** 20
-#: seconds per spring per step, from the perf bench (see the module docstring)
+#: seconds per spring per step: the perf bench's default-scene cost over its 12876 springs
 SECONDS_PER_SPRING_STEP = {"explicit-euler": 0.153e-3 / 12876, "midpoint": 0.270e-3 / 12876,
                            "rk4": 0.490e-3 / 12876, "implicit-euler": 2.64e-3 / 12876}
-#: seconds per step whatever the size (Python and kernel-call overhead): n = 2 cubes took
-#: 0.10 / 0.16 / 0.23 ms per step (explicit Euler / RK4 / implicit Euler) on a busy host that
-#: read the default cube 3.4 times slower than the perf bench; these are those over ~3
+#: seconds per step whatever the size (Python and kernel-call overhead), from an n = 2 cube
+#: (docs/robustness.md)
 SECONDS_PER_STEP = {"explicit-euler": 0.03e-3, "midpoint": 0.05e-3, "rk4": 0.05e-3,
                     "implicit-euler": 0.08e-3}
 #: a run estimated longer than this (s) says so on stderr before it starts

@@ -24,7 +24,7 @@ INTEGRATOR_NAMES = ("explicit-euler", "midpoint", "rk4", "implicit-euler")
 COARSE_LEVELS = ("auto", "on", "off")
 #: "auto" adds the coarse level where a step's h^2 k / m (largest over the particles, k
 #: summed over a particle's springs) exceeds this on a body of at least COARSE_MIN_PARTICLES
-#: (n >= COARSE_MIN_EDGE; applied, and its measurements, in ``implicit_euler``)
+#: (n >= COARSE_MIN_EDGE); dimensionless, and why these values: docs/implicit-solver.md
 COARSE_STIFFNESS_RATIO = 40.0
 COARSE_MIN_EDGE = 16
 COARSE_MIN_PARTICLES = COARSE_MIN_EDGE ** 3
