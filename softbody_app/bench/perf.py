@@ -6,7 +6,7 @@ warm-up, contact included), the
 per-frame cost at 60 Hz, implicit Euler's cost per Newton iteration and its scaling
 with particle count, start-up time and peak memory, and the ratio to a single fused
 numba loop (one force evaluation plus an Euler update with plane contact), which is
-the floor a compiled C++ loop would reach.
+the floor a compiled C++ loop would reach.  How to read its tables: docs/benchmarks.md.
 """
 from __future__ import annotations
 

@@ -29,7 +29,7 @@ Euler at 1 ms, -1.95 for RK4 at 2 ms) stays inside the regions (-2 and -2.79).  
 damping added twice that and took RK4 at 2 ms out.  Implicit Euler is stable at any k, so
 a display-rate dt does not soften its hand: k = 250 kN/m for a 1 kg particle, as for
 explicit Euler at its 1 ms default, and the whole default cube (1000 kg) would hang 4 cm
-below it.
+below it.  What else was tried, and a drag's cost: docs/interaction.md.
 """
 from __future__ import annotations
 

@@ -16,7 +16,7 @@ The spring Hessian block is K [u u^T + (1 - r/l)(I - u u^T)]; for a compressed s
 at zero it gives a symmetric positive definite matrix; the exact block gives Newton
 its quadratic convergence.  The solver uses the exact one, stopping CG where it meets
 negative curvature, and the clamped one only where CG meets it at once (see
-``implicit_euler``).
+``implicit_euler`` and docs/implicit-solver.md).
 """
 from __future__ import annotations
 

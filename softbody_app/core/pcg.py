@@ -13,6 +13,7 @@ every iterate.  The preconditioner is block Jacobi: the inverse of each particle
 3x3 diagonal block, filtered on both sides, which is symmetric positive definite on
 the subspace and so keeps CG's guarantees.  Where a step is stiff against the masses,
 a coarse correction over aggregates of the lattice is added to it (``coarse_level``).
+The solver around it, and why: docs/implicit-solver.md, sections 2 and 3.
 """
 from __future__ import annotations
 
