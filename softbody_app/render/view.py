@@ -15,6 +15,7 @@ from ..core.colliders import Bowl, Plane, Sphere
 from ..core.lattice import SPRING_TYPES
 from . import style
 from .body_fields import STRAIN_RANGE, BodyFields, speed_range
+from .body_surface import BodySurface, body_color, model_bodies
 from .collider_meshes import bowl_rim, collider_bounds, collider_mesh
 
 COLOR_MODES = ("none", "strain", "speed")
@@ -26,7 +27,7 @@ _DEFAULT_DIRECTION = np.array([0.55, 0.42, 1.0])
 
 @dataclass
 class DisplayOptions:
-    surface: bool = True                 #: the cube's surface mesh
+    surface: bool = True                 #: every body's surface mesh
     springs: frozenset = frozenset()     #: subset of {"structural", "shear", "bending"}
     particles: bool = False              #: particles as points
     color: str = "none"                  #: "none" | "strain" | "speed"
@@ -75,10 +76,14 @@ def _line_cells(ends: np.ndarray) -> np.ndarray:
 
 
 class SceneView:
-    """Colliders, the cube surface and optional overlays of one model in ``plotter``.
+    """Colliders, every body's surface and optional overlays of one model in ``plotter``.
 
-    Every actor is added once here (or on a colour-mode change, which replaces the surface
-    actor); ``update`` only writes new points and scalars into the existing meshes.
+    Each body is drawn in its own colour (``BodyInfo.color`` or the palette): a cube or box as
+    its lattice faces, a mesh or sphere body as its own surface carried by the lattice (see
+    ``body_surface``).  Strain and speed colouring share one colour scale over all bodies.
+    ``surface`` and ``surface_actor`` are the first body's (``surfaces``, ``surface_actors``
+    hold all).  Every actor is added once here (or on a colour-mode change, which replaces
+    the surface actors); ``update`` only writes new points and scalars into the existing meshes.
     """
 
     def __init__(self, plotter, model, options: DisplayOptions | None = None, camera=None, info=None):
@@ -96,16 +101,22 @@ class SceneView:
 
         self._add_colliders()
         x = self._state.x
-        points = self.fields.surface_points(x)
-        faces = np.hstack([np.full((len(self.fields.quads), 1), 4), self.fields.quads]).ravel()
-        self.surface = pv.PolyData(points.copy(), faces=faces)
-        self.surface.point_data["Normals"] = self.fields.vertex_normals(points)
-        self.surface.point_data.active_normals_name = "Normals"
-        for name in _COLOR_TITLES.values():
-            self.surface.point_data[name] = np.zeros(len(points))
+        #: how each body is drawn, in scene order
+        self.body_surfaces = [BodySurface(body, i) for i, body in enumerate(model_bodies(model))]
+        self.surfaces = []
+        for body in self.body_surfaces:
+            points = body.points(x)
+            mesh = pv.PolyData(points.copy(), faces=body.faces)
+            mesh.point_data["Normals"] = body.vertex_normals(points)
+            mesh.point_data.active_normals_name = "Normals"
+            for name in _COLOR_TITLES.values():
+                mesh.point_data[name] = np.zeros(len(points))
+            self.surfaces.append(mesh)
+        self.surface = self.surfaces[0]
+        self.surface_actors = [None] * len(self.surfaces)
         self._surface_actor = None
         self._add_surface_actor()
-        self._add_shadows(faces)
+        self._add_shadows()
 
         self.springs = {}
         self._spring_actors = {}
@@ -157,14 +168,21 @@ class SceneView:
 
     @property
     def surface_actor(self):
-        """The actor of the body's surface (what the hand picks)."""
+        """The actor of the first body's surface."""
         return self._surface_actor
 
     def body_actors(self) -> list:
-        """The visible actors drawing the body (surface, particles, springs): what the hand
+        """The visible actors drawing the bodies (surfaces, particles, springs): what the hand
         can pick, whichever of them the display options show."""
-        actors = [self._surface_actor, self._particle_actor, *self._spring_actors.values()]
+        actors = [*self.surface_actors, self._particle_actor, *self._spring_actors.values()]
         return [a for a in actors if a is not None and a.GetVisibility()]
+
+    def body_of_actor(self, actor) -> int | None:
+        """Index of the body whose surface ``actor`` draws (None for any other actor)."""
+        for i, mine in enumerate(self.surface_actors):
+            if mine is actor:
+                return i
+        return None
 
     def follow_hand(self, sim) -> None:
         """Draw ``sim``'s grab spring and pins at every ``update`` (None: draw none)."""
@@ -220,54 +238,69 @@ class SceneView:
             self.collider_actors.extend(actors)
 
     def _add_surface_actor(self):
-        """(Re)create the surface actor for the current colour mode."""
-        if self._surface_actor is not None:
-            self._discard(self._surface_actor)
+        """(Re)create every body's surface actor for the current colour mode."""
+        for old in self.surface_actors:
+            if old is not None:
+                self._discard(old)
         if self._scalar_bar is not None:
             self.plotter.remove_scalar_bar(self._scalar_bar)
             self._scalar_bar = None
         mode = self.options.color
-        name = f"softbody-surface-{id(self)}"
-        if mode == "none":
-            actor = self.plotter.add_mesh(self.surface, reset_camera=False, name=name, **style.JELLY)
-        else:
-            title = _COLOR_TITLES[mode]
-            clim = self.options.color_range or (STRAIN_RANGE if mode == "strain" else self.speed_range)
-            material = {k: v for k, v in style.JELLY.items() if k != "color"}
-            bar_args = dict(title=title, color=style.TEXT_COLOR, vertical=True, position_x=0.86,
-                            position_y=0.15, width=0.06, height=0.7, fmt="%.2g",
-                            title_font_size=max(8, int(self.plotter.window_size[1] / 36)),
-                            label_font_size=max(8, int(self.plotter.window_size[1] / 45)))
-            actor = self.plotter.add_mesh(self.surface, scalars=title, clim=clim, cmap=style.COLORMAP[mode],
-                                          reset_camera=False, name=name, scalar_bar_args=bar_args,
-                                          **material)
-            self._scalar_bar = title
-        actor.prop.interpolation = "phong"  # uses our per-vertex normals: smooth jelly
-        self._surface_actor = actor
-        self._actors.append(actor)
-        actor.SetVisibility(self.options.surface)
+        for i, mesh in enumerate(self.surfaces):
+            # the first body keeps the one-body name, so that single-cube scenes are unchanged
+            name = f"softbody-surface-{id(self)}" if i == 0 else f"softbody-surface{i}-{id(self)}"
+            body = self.body_surfaces[i].body
+            if mode == "none":
+                look = dict(style.JELLY, color=body_color(body, i))
+                actor = self.plotter.add_mesh(mesh, reset_camera=False, name=name, **look)
+            else:
+                title = _COLOR_TITLES[mode]
+                clim = self.options.color_range or (STRAIN_RANGE if mode == "strain" else self.speed_range)
+                material = {k: v for k, v in style.JELLY.items() if k != "color"}
+                # one colour scale for all bodies: the first draws the bar, the others share it
+                bar = dict(scalar_bar_args=self._bar_args(title)) if i == 0 else dict(show_scalar_bar=False)
+                actor = self.plotter.add_mesh(mesh, scalars=title, clim=clim, cmap=style.COLORMAP[mode],
+                                              reset_camera=False, name=name, **bar, **material)
+                if i == 0:
+                    self._scalar_bar = title
+            actor.prop.interpolation = "phong"  # uses our per-vertex normals: smooth jelly
+            self.surface_actors[i] = actor
+            self._actors.append(actor)
+            actor.SetVisibility(self.options.surface)
+        self._surface_actor = self.surface_actors[0]
 
-    def _add_shadows(self, faces):
-        """A soft-edged cue of height: the cube's surface flattened onto each plane collider.
+    def _bar_args(self, title):
+        return dict(title=title, color=style.TEXT_COLOR, vertical=True, position_x=0.86,
+                    position_y=0.15, width=0.06, height=0.7, fmt="%.2g",
+                    title_font_size=max(8, int(self.plotter.window_size[1] / 36)),
+                    label_font_size=max(8, int(self.plotter.window_size[1] / 45)))
 
-        Shadow maps cost ~0.6 s a frame in software OpenGL; this is one flat mesh per plane,
-        updated in place, whose colour fades from dark at contact to the plane's colour as the
-        cube rises (so it also shows where a falling cube will land).
+    def _add_shadows(self):
+        """A soft-edged cue of height: each body's surface flattened onto each plane collider.
+
+        Shadow maps cost ~0.6 s a frame in software OpenGL; this is one flat mesh per plane and
+        body, updated in place, whose colour fades from dark at contact to the plane's colour as
+        the body rises (so it also shows where a falling body will land).
         """
-        self._shadows = []
+        self._shadows = []          # (plane, mesh, actor)
+        self._shadow_bodies = []    # index of the body each shadow is cast by
         for i, (collider, _mesh) in enumerate(self.collider_meshes):
             if not isinstance(collider, Plane):
                 continue
-            mesh = pv.PolyData(self.surface.points.copy(), faces=faces)
-            actor = self.plotter.add_mesh(mesh, lighting=False, reset_camera=False,
-                                          name=f"softbody-shadow{i}-{id(self)}", color=style.SHADOW)
-            self._shadows.append((collider, mesh, actor))
-            self._actors.append(actor)
+            for b, surface in enumerate(self.surfaces):
+                mesh = pv.PolyData(surface.points.copy(), faces=self.body_surfaces[b].faces)
+                name = f"softbody-shadow{i}-{id(self)}" if b == 0 else f"softbody-shadow{i}-{b}-{id(self)}"
+                actor = self.plotter.add_mesh(mesh, lighting=False, reset_camera=False,
+                                              name=name, color=style.SHADOW)
+                self._shadows.append((collider, mesh, actor))
+                self._shadow_bodies.append(b)
+                self._actors.append(actor)
 
-    def _update_shadows(self, points):
+    def _update_shadows(self, body_points):
         plane_rgb = np.array(pv.Color(style.PLANE["color"]).float_rgb)
         dark_rgb = np.array(pv.Color(style.SHADOW).float_rgb)
-        for plane, mesh, actor in self._shadows:
+        for (plane, mesh, actor), b in zip(self._shadows, self._shadow_bodies):
+            points = body_points[b]
             phi = plane.signed_distance(points)
             normal = np.asarray(plane.normal)
             # onto the plane, lifted a little so that the plane's faces do not hide it
@@ -287,15 +320,21 @@ class SceneView:
         x = state.x
         o = self.options
         if o.surface:
-            points = self.fields.surface_points(x)
-            self.surface.points[:] = points
-            self.surface.point_data["Normals"][:] = self.fields.vertex_normals(points)
+            field = None
             if o.color == "strain":
-                self.surface.point_data[_COLOR_TITLES["strain"]][:] = self.fields.strain(x)[self.fields.surface_ids]
+                field = self.fields.strain(x)
             elif o.color == "speed":
-                self.surface.point_data[_COLOR_TITLES["speed"]][:] = self.fields.speed(state.v)[self.fields.surface_ids]
-            self.surface.Modified()
-            self._update_shadows(points)
+                field = self.fields.speed(state.v)
+            body_points = []
+            for body, mesh in zip(self.body_surfaces, self.surfaces):
+                points = body.points(x)
+                mesh.points[:] = points
+                mesh.point_data["Normals"][:] = body.vertex_normals(points)
+                if field is not None:
+                    mesh.point_data[_COLOR_TITLES[o.color]][:] = body.values(field)
+                mesh.Modified()
+                body_points.append(points)
+            self._update_shadows(body_points)
         for kind in o.springs:
             self.springs[kind].points[:] = x
             self.springs[kind].Modified()
@@ -317,7 +356,8 @@ class SceneView:
         self.options = options
         if recolor:
             self._add_surface_actor()
-        self._surface_actor.SetVisibility(options.surface)
+        for actor in self.surface_actors:
+            actor.SetVisibility(options.surface)
         for _plane, _mesh, actor in self._shadows:
             actor.SetVisibility(options.surface)
         for kind, actor in self._spring_actors.items():
@@ -346,9 +386,14 @@ class SceneView:
         self.plotter.renderer.ResetCameraClippingRange()
 
     def action_bounds(self) -> np.ndarray:
-        """Box (2, 3) m holding the cube at rest and the collider parts it will meet."""
+        """Box (2, 3) m holding the bodies at rest (particles and drawn surfaces) and the
+        collider parts they will meet."""
         x = np.asarray(self.model.rest_positions)
         boxes = [np.array([x.min(axis=0), x.max(axis=0)])]
+        for body in self.body_surfaces:
+            if body.embedded:  # a drawn mesh may reach past its outer particles
+                p = body.points(x)
+                boxes.append(np.array([p.min(axis=0), p.max(axis=0)]))
         boxes += [collider_bounds(c, x) for c in self.model.colliders]
         boxes = np.array(boxes)
         return np.array([boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0)])
@@ -361,3 +406,4 @@ class SceneView:
         for actor in list(self._actors):
             self._discard(actor)
         self._surface_actor = None
+        self.surface_actors = [None] * len(self.surfaces)
