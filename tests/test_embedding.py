@@ -96,3 +96,26 @@ def test_icosphere_is_closed_outward_and_on_the_sphere():
     assert (outward > 0).all()
     edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
     assert (np.unique(edges, axis=0, return_counts=True)[1] == 2).all()
+
+
+def test_nearest_complete_cell_search_equals_brute_force():
+    """The growing-block search must find the cell nearest by distance to its cube, as a
+    comparison with every complete cell does, for points near and far from the lattice."""
+    from softbody_app.core import embedding
+    rng = np.random.default_rng(11)
+    lattice, _ = ball_lattice(3.0, 0.5)
+    lattice = lattice[rng.random(len(lattice)) > 0.15]          # holes: many incomplete cells
+    points = lattice.min(axis=0) + rng.random((400, 3)) * (np.ptp(lattice, axis=0) + 12) - 6
+    cells, weights = embed(points, lattice, 1.0)
+    assert np.abs(embedded_points(lattice.astype(float), cells, weights) - points).max() < 1e-10
+    chosen = lattice[cells[:, 0]]
+    present = set(map(tuple, lattice))
+    complete = np.array([c for c in {tuple(p) for p in lattice}
+                         if all((c[0] + a, c[1] + b, c[2] + d) in present for a, b, d in CORNERS)])
+
+    def box_distance(p, base):
+        gap = np.maximum(np.maximum(base - p, p - (base + 1.0)), 0.0)
+        return np.sqrt((gap ** 2).sum(axis=-1))
+
+    best = box_distance(points[:, None, :], complete[None].astype(float)).min(axis=1)
+    assert np.allclose(box_distance(points, chosen.astype(float)), best, atol=1e-12)

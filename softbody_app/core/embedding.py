@@ -59,7 +59,7 @@ def embed(vertices_local, lattice, spacing, origin=(0.0, 0.0, 0.0)) -> tuple[np.
     ok[in_box] = inner[tuple(base[in_box].T)]
     missing = np.nonzero(~ok)[0]
     if len(missing):
-        base[missing] = _nearest_cells(u[missing] - low, complete)
+        base[missing] = _nearest_cells(u[missing] - low, inner, complete)
 
     t = u - (base + low)                                          # position in the cell
     corner = base[:, None, :] + CORNERS[None, :, :]               # (V, 8, 3)
@@ -70,22 +70,59 @@ def embed(vertices_local, lattice, spacing, origin=(0.0, 0.0, 0.0)) -> tuple[np.
     return cells, wx * wy * wz
 
 
-def _nearest_cells(u, complete) -> np.ndarray:
+def _nearest_cells(u, inner, complete) -> np.ndarray:
     """Base corner (P, 3) of the complete cell nearest each point (P, 3), in lattice units:
-    the smallest distance from the point to the cell's cube, ties to the nearest centre."""
+    the smallest distance from the point to the cell's cube, ties to the nearest centre.
+
+    Searched in a growing block of cells around the point's own cell: a cell found at box
+    distance d <= R - 1 inside the block of radius R is nearer than any cell outside it
+    (those are at least R - 1 away), so only points with no such cell look further, and the
+    few left after the largest block are compared with every complete cell.
+    """
     out = np.empty((len(u), 3), dtype=np.int64)
+    pending = np.arange(len(u))
+    shape = np.array(inner.shape)
+    for radius in (2, 4, 8):
+        if not len(pending):
+            return out
+        r = np.arange(-radius, radius + 1)
+        offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
+        rows = max(1, _CHUNK // len(offsets))
+        still = []
+        for start in range(0, len(pending), rows):
+            idx = pending[start:start + rows]
+            p = u[idx]
+            cand = np.floor(p).astype(np.int64)[:, None, :] + offsets[None, :, :]   # (P, K, 3)
+            inside = np.all((cand >= 0) & (cand < shape), axis=2)
+            ok = np.zeros(inside.shape, dtype=bool)
+            ok[inside] = inner[tuple(cand[inside].T)]
+            best, key = _closest(p, cand, ok)
+            found = key < (radius - 1.0) ** 2 * 1e3 + 1e-9
+            out[idx[found]] = best[found]
+            still.append(idx[~found])
+        pending = np.concatenate(still) if still else pending[:0]
     rows = max(1, _CHUNK // max(len(complete), 1))
-    lo = complete.astype(float)
-    centre = lo + 0.5
-    for start in range(0, len(u), rows):
-        p = u[start:start + rows, None, :]
-        gap = np.maximum(np.maximum(lo - p, p - (lo + 1.0)), 0.0)
-        box = np.einsum("pcd,pcd->pc", gap, gap)
-        mid = np.einsum("pcd,pcd->pc", p - centre, p - centre)
-        # lexicographic (box distance, centre distance): centre distance < 0.75 * 3 < 1e3
-        best = np.argmin(box * 1e3 + mid, axis=1)
-        out[start:start + rows] = complete[best]
+    for start in range(0, len(pending), rows):
+        idx = pending[start:start + rows]
+        cand = np.broadcast_to(complete[None], (len(idx),) + complete.shape)
+        best, _ = _closest(u[idx], cand, np.ones(cand.shape[:2], dtype=bool))
+        out[idx] = best
     return out
+
+
+def _closest(p, cand, ok):
+    """Per point (P, 3), the candidate cell base (P, K, 3) with ``ok`` nearest by (box distance,
+    centre distance), and its key 1e3 * box^2 + centre^2 (inf where no candidate is ok)."""
+    lo = cand.astype(float)
+    gap = np.maximum(np.maximum(lo - p[:, None, :], p[:, None, :] - (lo + 1.0)), 0.0)
+    box = np.einsum("pcd,pcd->pc", gap, gap)
+    mid = p[:, None, :] - (lo + 0.5)
+    # lexicographic (box distance, centre distance): the centre term stays below 1e3 for
+    # every candidate that can win (within a few cells)
+    key = np.where(ok, box * 1e3 + np.einsum("pcd,pcd->pc", mid, mid), np.inf)
+    pick = np.argmin(key, axis=1)
+    rows = np.arange(len(p))
+    return cand[rows, pick], key[rows, pick]
 
 
 def _nearest_particle(u, lattice):
