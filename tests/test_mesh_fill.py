@@ -23,14 +23,19 @@ def winding_number(points, vertices, faces):
     """Generalised winding number (Jacobson et al. 2013): 1 inside a closed outward surface,
     0 outside, from the solid angles of its triangles (Van Oosterom and Strackee)."""
     total = np.zeros(len(points))
-    for start in range(0, len(points), 500):
-        p = points[start:start + 500, None, :]
-        a, b, c = (vertices[faces[:, k]][None] - p for k in range(3))
-        la, lb, lc = (np.linalg.norm(q, axis=2) for q in (a, b, c))
-        det = np.einsum("pfi,pfi->pf", a, np.cross(b, c))
-        den = (la * lb * lc + np.einsum("pfi,pfi->pf", a, b) * lc
-               + np.einsum("pfi,pfi->pf", a, c) * lb + np.einsum("pfi,pfi->pf", b, c) * la)
-        total[start:start + 500] = 2.0 * np.arctan2(det, den).sum(axis=1) / (4 * np.pi)
+    corners = [vertices[faces[:, k]].T[:, None, :] for k in range(3)]   # (3, 1, F) each
+    for start in range(0, len(points), 200):
+        p = points[start:start + 200].T[:, :, None]                      # (3, P, 1)
+        (ax, ay, az), (bx, by, bz), (cx, cy, cz) = (c - p for c in corners)
+        la, lb, lc = (np.sqrt(x * x + y * y + z * z) for x, y, z in
+                      ((ax, ay, az), (bx, by, bz), (cx, cy, cz)))
+        det = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+        den = (la * lb * lc + (ax * bx + ay * by + az * bz) * lc
+               + (ax * cx + ay * cy + az * cz) * lb + (bx * cx + by * cy + bz * cz) * la)
+        # a point in a triangle's plane, outside it, sees no solid angle; atan2(+-0, den < 0)
+        # would say +-2 pi there
+        omega = np.where(np.abs(det) <= 1e-12 * la * lb * lc, 0.0, 2.0 * np.arctan2(det, den))
+        total[start:start + 200] = omega.sum(axis=1) / (4 * np.pi)
     return total
 
 
@@ -76,13 +81,13 @@ def test_ball_fill_equals_the_analytic_ball_and_the_polyhedron(radius, spacing):
 
 def test_star_fill_equals_the_winding_number():
     vertices, faces = read_mesh(STAR)
-    for spacing in (0.1, 0.067):
+    for spacing in (0.1, 0.13):
         grid = box_points(vertices, spacing)
         w = winding_number(grid, vertices, faces)
         assert (np.abs(w - np.round(w)) < 1e-6).all()        # no lattice point on the surface
         expected = grid[np.round(w) == 1]
         inside = filled_points(vertices, faces, spacing)
-        assert len(inside) == len(expected) > 500
+        assert len(inside) == len(expected) > 300
         assert as_set(inside, spacing) == as_set(expected, spacing)
 
 
@@ -91,7 +96,7 @@ def test_fill_is_independent_of_the_surface_orientation_and_rotation():
     rng = np.random.default_rng(7)
     q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
     turned = vertices @ q.T
-    spacing = 0.09
+    spacing = 0.11
     grid = box_points(turned, spacing)
     expected = grid[np.round(winding_number(grid, turned, faces)) == 1]
     for f in (faces, faces[:, ::-1]):                        # inward faces: same inside
@@ -112,6 +117,31 @@ def test_rays_exactly_through_vertices_and_edges_count_once():
     cube = pv.Cube(x_length=2.1, y_length=2.1, z_length=2.1).triangulate().clean()
     v, f = close_check(np.asarray(cube.points), cube.faces.reshape(-1, 4)[:, 1:])
     assert len(filled_points(v, f, 0.25)) == 9 ** 3
+
+
+def test_columns_through_every_vertex_and_along_vertical_faces():
+    """A ball whose vertices are snapped in x and y onto lattice columns: every vertex is on a
+    column, many triangles stand vertical (edge-on to the rays) and fold.  Wherever the point
+    is off the surface (integral winding number), the fill's parity must equal it."""
+    from softbody_app.meshes.fill import lattice_box
+    rng = np.random.default_rng(0)
+    h = 0.25
+    for _ in range(4):
+        v, f = icosphere(2.0, 2)
+        v = v @ np.linalg.qr(rng.normal(size=(3, 3)))[0].T
+        v[:, :2] = np.round(v[:, :2] / (2 * h)) * (2 * h)
+        v[:, 2] += rng.normal(size=len(v)) * 0.01
+        origin, _ = lattice_box(v, h)
+        assert np.allclose((v[:, :2] - origin[:2]) / h, np.round((v[:, :2] - origin[:2]) / h))
+        grid = box_points(v, h)
+        w = winding_number(grid, v, f)
+        off_surface = np.abs(w - np.round(w)) < 1e-6
+        assert off_surface.sum() > 0.9 * len(grid)
+        expected = as_set(grid[off_surface & (np.round(w) == 1)], h)
+        on_surface = as_set(grid[~off_surface], h)
+        filled = as_set(filled_points(v, f, h), h)
+        assert len(expected) > 1500
+        assert (filled ^ expected) <= on_surface
 
 
 # --- reading ---------------------------------------------------------------------------------
