@@ -38,6 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     from .stop import Interrupted, StopSignals
+    from .. import meshes  # noqa: F401  installs the mesh-body reader (pyvista only when reading)
 
     parser = build_parser()
     args = parser.parse_args(argv)

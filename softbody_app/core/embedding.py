@@ -10,10 +10,11 @@ nearest such complete cell (the weights are then extrapolated: some lie outside 
 still sum to 1 and still reproduce the vertex and affine motions); else, when the body has no
 complete cell at all, the nearest particle with weight 1 (the vertex then sits on it).
 
-Contract with ``build_model``: ``embed(vertices_local, lattice, spacing, origin)`` takes the
-vertices in the body frame in which lattice point c sits at ``origin + c * spacing`` (before
-the body's rotation and placement), and returns LOCAL particle ids (rows of ``lattice``); the
-caller adds the body's start offset to get global ids.
+Contract with ``build_model``: ``embed(vertices_local, lattice, spacing=1, origin=0)`` takes
+the vertices in the body frame in which lattice point c sits at ``origin + c * spacing``
+(before the body's rotation and placement; ``build_model`` passes them in lattice units,
+``(v - offset) / spacing``, with the defaults), and returns LOCAL particle ids (rows of
+``lattice``); the caller adds the body's start offset to get global ids.
 """
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ CORNERS = np.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], 
 _CHUNK = 4_000_000
 
 
-def embed(vertices_local, lattice, spacing, origin=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+def embed(vertices_local, lattice, spacing=1.0, origin=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
     """Trilinear embedding of ``vertices_local`` (V, 3) m in the lattice ``lattice`` (M, 3) int
     of ``spacing`` (m, scalar or (3,)) whose point c sits at ``origin + c * spacing``.
 
