@@ -304,7 +304,10 @@ class SceneView:
             phi = plane.signed_distance(points)
             normal = np.asarray(plane.normal)
             # onto the plane, lifted a little so that the plane's faces do not hide it
-            mesh.points[:] = points - (phi - style.SHADOW_LIFT)[:, None] * normal
+            # each body's shadow a little higher than the last: overlapping shadows of two
+            # bodies would z-fight at the same height
+            lift = style.SHADOW_LIFT * (1.0 + 0.25 * b)
+            mesh.points[:] = points - (phi - lift)[:, None] * normal
             mesh.Modified()
             fade = np.exp(-max(float(phi.min()), 0.0) / style.SHADOW_FADE)
             actor.prop.color = tuple(plane_rgb + fade * (dark_rgb - plane_rgb))
