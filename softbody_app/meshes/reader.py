@@ -12,7 +12,7 @@ import numpy as np
 
 from ..core.errors import SceneError
 from .fill import fill_lattice
-from .surface import read_mesh
+from .surface import read_mesh, signed_volume
 
 
 @functools.lru_cache(maxsize=16)
@@ -44,7 +44,8 @@ def mesh_reader(spec):
     ``spec.center`` (and rotates about it).  The lattice of ``spec.spacing`` m fills the
     surface (``fill_lattice``): lattice point c sits at ``origin + c * spacing`` in the body
     frame, and the returned ``vertices`` (V, 3) m and outward ``faces`` (F, 3) are in that
-    same frame, ready for ``core.embedding.embed(vertices, lattice, spacing, origin)``.
+    same frame, ready for ``core.embedding.embed(vertices, lattice, spacing, origin)``;
+``volume`` is the volume the surface encloses (m^3).
     """
     from ..core.bodies import MeshFill
 
@@ -57,4 +58,7 @@ def mesh_reader(spec):
     centre = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
     vertices = vertices - centre
     lattice, origin = fill_lattice(vertices, faces, spec.spacing, name=str(path))
-    return MeshFill(lattice=lattice, origin=origin, vertices=vertices, faces=np.array(faces))
+    # the enclosed volume (m^3), not the particle count times h^3: a density body gets the
+    # mass of the shape the user drew at any spacing
+    return MeshFill(lattice=lattice, origin=origin, vertices=vertices, faces=np.array(faces),
+                    volume=signed_volume(vertices, faces))
