@@ -193,6 +193,14 @@ def test_unreadable_file(tmp_path):
     path = tmp_path / "junk.ply"
     path.write_bytes(b"this is not a ply file\n\x00\x01")
     assert "cannot read it as PLY" in error_of(path)
+    # the same with VTK's warnings off, as after render.quiet.quiet_vtk() in a render
+    from vtkmodules.vtkCommonCore import vtkObject
+    was_on = vtkObject.GetGlobalWarningDisplay()
+    vtkObject.GlobalWarningDisplayOff()
+    try:
+        assert "cannot read it as PLY: no points found" in error_of(path)
+    finally:
+        vtkObject.SetGlobalWarningDisplay(was_on)
 
 
 def test_no_triangles(tmp_path):

@@ -44,10 +44,12 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
         raise SceneError(f"mesh file {path}: cannot read it as {MESH_SUFFIXES[suffix]} ({reason})") from None
     if isinstance(data, pv.MultiBlock):
         data = data.combine()
-    if (data is None or data.n_points == 0) and caught:
-        raise SceneError(f"mesh file {path}: cannot read it as {MESH_SUFFIXES[suffix]} (the reader failed)")
     if data is None or data.n_points == 0:
-        raise SceneError(f"mesh file {path}: no triangles (the file holds no points)")
+        # VTK's readers report a malformed file only as a warning, which may be switched off
+        # (render.quiet): an unreadable file and an empty one both arrive here with no points
+        kind = MESH_SUFFIXES[suffix]
+        why = "the reader failed" if caught else "not a valid file of that type, or an empty one"
+        raise SceneError(f"mesh file {path}: cannot read it as {kind}: no points found ({why})")
     try:
         surface = data.extract_surface(algorithm=None) if not isinstance(data, pv.PolyData) else data
     except TypeError:  # older pyvista: no algorithm keyword
