@@ -232,7 +232,8 @@ class BodyBroadPhase:
         x0, x1: (N, 3) m, positions at the start and the end of the step; pad: m, how close
         two swept boxes must come to make a pair (the contact tolerance).  ``points[k]`` is a
         global particle index, ``triangles[k]`` a row of ``model.surface_triangles``, and the
-        two belong to different bodies.  Each pair appears once, in no particular order.  The
+        two belong to different bodies.  Each pair appears once; the pairs of one point are
+        consecutive (the narrow phase picks among them).  The
         arrays are views of buffers that the next call overwrites: copy them to keep them.
         """
         if self.triangles.shape[0] == 0 or self.points.size == 0:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .body_contact import BodyContact, has_several_bodies
 from .contact import constrain_accelerations, resolve_contacts
 from .model import State
 from .pins import Pins
@@ -51,6 +52,8 @@ class _ExplicitMethod:
     def __init__(self, model):
         self.model = model
         self.accel = Accelerations(model)
+        #: body-on-body impacts (``body_contact``), only for a model of several bodies
+        self.body_contact = BodyContact(model) if has_several_bodies(model) else None
 
     # the user's hand: set by ``Simulation`` (grab, pin), read by the force evaluations
     @property
@@ -78,6 +81,14 @@ class _ExplicitMethod:
 
     def _finish(self, state: State, x, v, dt: float) -> State:
         resolve_contacts(self.model, state.x, state.v, x, v, dt)
+        if self.body_contact is not None:
+            # colliders, then bodies, then colliders again for a particle that a body pushed
+            # into one (a cube on a cube on the plane): a collider pass leaves a particle it
+            # already resolved unchanged (its normal velocity is already the target)
+            pins = self.accel.pins
+            self.body_contact.resolve(state.x, state.v, x, v, dt, pins.mask if pins else None)
+            if self.model.colliders:
+                resolve_contacts(self.model, state.x, state.v, x, v, dt)
         self.accel.pins.hold(x, v, state.x)  # contact must not move a pinned particle either
         return State(x, v, state.t + dt)
 

@@ -1,0 +1,105 @@
+"""Body-on-body contact for the explicit methods: impacts at the end of the step.
+
+The same treatment as the collider impacts (``contact.resolve_contacts``), with the other
+body's surface in place of the collider's: a boundary particle p of one body that ends the
+step behind a surface triangle of another (signed distance to the triangle's plane < 0, its
+projection inside the triangle) and was outside it at the start (or at most the contact
+tolerance inside) is a contact, resolved as in Bridson, Fedkiw and Anderson (2002), "Robust
+treatment of collisions, contact and friction for cloth animation":
+
+* an impulse J shared by p and the triangle's vertices with the barycentric weights w of
+  p's projection: +J on p, -w_i J on vertex i, so total linear momentum is kept exactly;
+* normal: the relative normal velocity becomes non-approaching, and at least ``-e v0.n``
+  when the approach at the START of the step, ``v0.n`` (relative, with the same weights),
+  is faster than the restitution threshold: the rule of the collider impacts, so one step of
+  gravity on a resting stack is never a bounce, and no band: contact starts at the surface;
+* tangential: the impulse that stops the relative sliding, at most mu times the normal one
+  (Coulomb);
+* position: a move along n, shared with the inverse masses and weights, that puts p on the
+  plane, and dt times each particle's tangential velocity change (no creep): both keep the
+  centre of mass.
+
+Contacts share particles (a point on a shared edge, a vertex of many faces), so the pairs are
+swept in Gauss-Seidel passes inside one compiled loop until a pass moves no particle by more
+than ``SLOP_FRACTION`` of the contact tolerance.  Per-pair constants: ``model.body_contact``.
+The broad phase (``body_broadphase``) gives the candidates; the derivation and measurements
+are in docs/contact.md ("Body on body").
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .body_broadphase import BodyBroadPhase
+from .body_contact_kernels import resolve_pairs
+
+#: the passes stop when none moves a particle by more than this fraction of the tolerance,
+#: velocity changes counted as dt times them (1 um at the default 1 cm; at 1 ms a relative
+#: velocity of 1 mm/s).  Where a vertex meets a vertex, the faces of both bodies around it
+#: give nearly parallel constraints, and alternating projections between two constraints at
+#: an angle theta converge only as cos^2(theta) per pass: what is left after this criterion
+#: is far below the tolerance and the next step's impacts take it up (momentum is exact at
+#: every pass either way)
+SLOP_FRACTION = 1e-4
+#: a bound that a well-posed step never reaches (a stack settles in a few passes); reaching
+#: it is reported by ``BodyContact.converged``
+MAX_PASSES = 100
+
+
+def has_several_bodies(model) -> bool:
+    """Whether ``model`` has more than one body (only then is there body contact)."""
+    return len(getattr(model, "bodies", ()) or ()) > 1
+
+
+class BodyContact:
+    """Body-on-body impacts of ``model`` (several bodies), with its buffers built once."""
+
+    def __init__(self, model):
+        self.model = model
+        self.broad_phase = BodyBroadPhase(model)
+        self.triangles = self.broad_phase.triangles
+        self.inv_mass = 1.0 / np.asarray(model.mass, dtype=float)
+        self._active = np.zeros(self.broad_phase.points.size * 4, dtype=np.int8)
+        self._vertex = np.zeros(self._active.size, dtype=np.int64)
+        self._slot = np.full(model.num_particles, -1, dtype=np.int64)
+        self._normals = np.zeros((model.num_particles, 3))
+        #: the last step's counts: candidate pairs, contacts, passes, largest move of the last pass (m)
+        self.candidates = 0
+        self.contacts = 0
+        self.passes = 0
+        self.residual = 0.0
+
+    @property
+    def parameters(self):
+        """The per-pair constants: ``model.body_contact`` (restitution, friction, tolerance, threshold)."""
+        return getattr(self.model, "body_contact", None) or self.model.contact
+
+    @property
+    def converged(self) -> bool:
+        """Whether the last step's passes met the criterion (a move below the slop)."""
+        return self.residual <= SLOP_FRACTION * self.parameters.tolerance
+
+    def resolve(self, x0, v0, x, v, dt: float, pinned=None) -> int:
+        """Impacts between bodies, in place on the end-of-step ``x`` (m) and ``v`` (m/s).
+
+        x0, v0: the step's start; dt: the step (s); pinned: (N,) bool or None, particles of
+        infinite mass (the user's pins).  Returns the number of contacts.
+        """
+        c = self.parameters
+        inv_mass = self.inv_mass
+        if pinned is not None and pinned.any():
+            inv_mass = np.where(pinned, 0.0, inv_mass)
+        points, triangles = self.broad_phase.candidates(x0, x, c.tolerance)
+        self.candidates = points.size
+        if points.size > self._active.size:
+            self._active = np.zeros(2 * points.size, dtype=np.int8)
+            self._vertex = np.zeros(self._active.size, dtype=np.int64)
+        if points.size == 0:
+            self.contacts, self.passes, self.residual = 0, 0, 0.0
+            return 0
+        self.contacts, self.passes, self.residual = resolve_pairs(
+            x0, v0, x, v, inv_mass, points, triangles, self.triangles,
+            self.broad_phase.triangle_body, self._active, self._vertex, self._slot,
+            self._normals,
+            c.restitution, c.friction, c.restitution_threshold, c.tolerance, dt,
+            SLOP_FRACTION * c.tolerance, MAX_PASSES)
+        return self.contacts
