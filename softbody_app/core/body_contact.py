@@ -60,8 +60,10 @@ class BodyContact:
         self.inv_mass = 1.0 / np.asarray(model.mass, dtype=float)
         self._active = np.zeros(self.broad_phase.points.size * 4, dtype=np.int8)
         self._vertex = np.zeros(self._active.size, dtype=np.int64)
-        self._slot = np.full(model.num_particles, -1, dtype=np.int64)
+        self._partner = np.zeros(self._active.size, dtype=np.int64)
+        self._closest = np.zeros(self._active.size)
         self._normals = np.zeros((model.num_particles, 3))
+        self._slot = np.full(model.num_particles, -1, dtype=np.int64)
         #: the last step's counts: candidate pairs, contacts, passes, largest move of the last pass (m)
         self.candidates = 0
         self.contacts = 0
@@ -93,13 +95,15 @@ class BodyContact:
         if points.size > self._active.size:
             self._active = np.zeros(2 * points.size, dtype=np.int8)
             self._vertex = np.zeros(self._active.size, dtype=np.int64)
+            self._partner = np.zeros(self._active.size, dtype=np.int64)
+            self._closest = np.zeros(self._active.size)
         if points.size == 0:
             self.contacts, self.passes, self.residual = 0, 0, 0.0
             return 0
         self.contacts, self.passes, self.residual = resolve_pairs(
             x0, v0, x, v, inv_mass, points, triangles, self.triangles,
-            self.broad_phase.triangle_body, self._active, self._vertex, self._slot,
-            self._normals,
+            self.broad_phase.triangle_body, self._active, self._vertex, self._partner, self._slot,
+            self._closest, self._normals,
             c.restitution, c.friction, c.restitution_threshold, c.tolerance, dt,
             SLOP_FRACTION * c.tolerance, MAX_PASSES)
         return self.contacts

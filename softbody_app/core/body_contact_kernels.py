@@ -11,11 +11,6 @@ import math
 
 from numba import njit
 
-#: m: a point this close behind a plane at the start of the step counts as having crossed
-#: it during the step (round-off of the last step's projection onto it), as
-#: ``contact.TOUCH_DISTANCE``
-CROSSING_SLACK = 1e-9
-
 
 @njit(inline="always")
 def _plane(x, p, a, b, c):
@@ -63,9 +58,9 @@ def _plane(x, p, a, b, c):
 
 @njit(cache=True, nogil=True)
 def vertex_normals(x, triangles, normals):
-    """normals[i] = the sum of the (area-weighted) normals of the triangles at vertex i.
+    """normals[i] = the sum of the area-weighted normals of the triangles at vertex i.
 
-    Only the rows of triangle vertices are written; not normalised (only signs are used).
+    Only the rows of triangle vertices are written; not normalised (only compared).
     """
     for t in range(triangles.shape[0]):
         for corner in range(3):
@@ -94,38 +89,82 @@ def vertex_normals(x, triangles, normals):
 
 
 @njit(inline="always")
-def _rank(x0, x, p, triangles, t, tolerance, normals):
-    """(qualifies, crossed, end distance) of the pair of point p and triangle t."""
-    a = triangles[t, 0]
-    b = triangles[t, 1]
-    c = triangles[t, 2]
-    end = _plane(x, p, a, b, c)
-    distance = end[3]
-    if not (distance < 0.0 and end[7] <= tolerance):
-        return False, False, distance
-    if end[0] * normals[p, 0] + end[1] * normals[p, 1] + end[2] * normals[p, 2] > 0.0:
-        # the point's own surface faces the same way as the triangle: two side faces side by
-        # side (a corner of a stack), never a contact
-        return False, False, distance
-    start = _plane(x0, p, a, b, c)[3]
-    if not start >= -tolerance:
-        return False, False, distance  # started inside: a face of the far side
-    return True, start >= -CROSSING_SLACK, distance
+def _sub(u, w):
+    return u[0] - w[0], u[1] - w[1], u[2] - w[2]
+
+
+@njit(inline="always")
+def _dot(u, w):
+    return u[0] * w[0] + u[1] * w[1] + u[2] * w[2]
+
+
+@njit(inline="always")
+def _closest_point(x, p, a, b, c):
+    """The point of triangle (a, b, c) closest to particle p (Ericson 2005, 5.1.5)."""
+    P = (x[p, 0], x[p, 1], x[p, 2])
+    A = (x[a, 0], x[a, 1], x[a, 2])
+    B = (x[b, 0], x[b, 1], x[b, 2])
+    C = (x[c, 0], x[c, 1], x[c, 2])
+    ab = _sub(B, A)
+    ac = _sub(C, A)
+    ap = _sub(P, A)
+    d1 = _dot(ab, ap)
+    d2 = _dot(ac, ap)
+    if d1 <= 0.0 and d2 <= 0.0:
+        return A
+    bp = _sub(P, B)
+    d3 = _dot(ab, bp)
+    d4 = _dot(ac, bp)
+    if d3 >= 0.0 and d4 <= d3:
+        return B
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        f = d1 / (d1 - d3)
+        return A[0] + f * ab[0], A[1] + f * ab[1], A[2] + f * ab[2]
+    cp = _sub(P, C)
+    d5 = _dot(ab, cp)
+    d6 = _dot(ac, cp)
+    if d6 >= 0.0 and d5 <= d6:
+        return C
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        f = d2 / (d2 - d6)
+        return A[0] + f * ac[0], A[1] + f * ac[1], A[2] + f * ac[2]
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
+        f = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return B[0] + f * (C[0] - B[0]), B[1] + f * (C[1] - B[1]), B[2] + f * (C[2] - B[2])
+    denominator = 1.0 / (va + vb + vc)
+    f = vb * denominator
+    g = vc * denominator
+    return (A[0] + f * ab[0] + g * ac[0], A[1] + f * ab[1] + g * ac[1],
+            A[2] + f * ab[2] + g * ac[2])
+
+
+@njit(inline="always")
+def _distance_to(x, p, triangles, t):
+    q = _closest_point(x, p, triangles[t, 0], triangles[t, 1], triangles[t, 2])
+    d = (x[p, 0] - q[0], x[p, 1] - q[1], x[p, 2] - q[2])
+    return math.sqrt(_dot(d, d)), q
 
 
 @njit(cache=True, nogil=True)
-def _select(x0, x, pair_points, pair_triangles, triangles, triangle_body, active, tolerance,
-            normals):
-    """active[k] = 1 for the pair that resolves its point against its triangle's body, else 0.
+def _select(x, pair_points, pair_triangles, triangles, triangle_body, active, closest,
+            normals, tolerance):
+    """active[k] = 1 for the pairs that resolve a point inside another body, else 0.
 
-    The pairs of one point are consecutive (``body_broadphase``).  A pair qualifies when
-    the point ends the step behind the triangle's plane, its projection within
-    ``tolerance`` of the triangle, the point's own surface facing the triangle (its vertex
-    normal, from ``normals``, against the triangle's), and started the step outside it or at
-    most ``tolerance`` inside.  Of the qualifying pairs of a point and one body, the one it crossed during the
-    step (outside at the start, up to round-off) wins, then the shallowest at the end: the
-    face it came through, not a neighbouring face it sits slightly behind (a side face at a
-    cube's corner).  Returns the number of contacts.
+    Inside-ness is decided at the end of the step by the closest feature of each other body
+    near the point (the sign test of Baerentzen and Aanaes 2005): c, the nearest point of that
+    body's candidate triangles, and N, the sum of the normals of the triangles that share it
+    (one face, the two at an edge, all at a vertex: a normal of the cone there); the point is
+    inside when (p - c) . N < 0.  Then its contact is the triangle, of those whose plane it
+    is behind and that share c or that it projects onto (within ``tolerance``), whose normal
+    is most against the point's own vertex normal (``normals``): the face that meets its
+    surface.  Unlike "behind some face whose projection contains it", this never takes a side
+    face that a point merely lies behind (two stacked cubes' side faces, side by side at a
+    corner, fought each other so) and never misses a point that entered past an edge (a cube
+    bulging around another's edge at 50 m/s).  The pairs of one point are consecutive
+    (``body_broadphase``); ``closest`` (pairs) is scratch.  Returns the number of contacts.
     """
     count = pair_points.shape[0]
     contacts = 0
@@ -137,25 +176,56 @@ def _select(x0, x, pair_points, pair_triangles, triangles, triangle_body, active
         p = pair_points[first]
         for k in range(first, last):
             active[k] = 0
-            ok, crossed, depth = _rank(x0, x, p, triangles, pair_triangles[k], tolerance,
-                                      normals)
-            if not ok:
-                continue
+            closest[k] = _distance_to(x, p, triangles, pair_triangles[k])[0]
+        for k in range(first, last):
             body = triangle_body[pair_triangles[k]]
-            best = True
-            for j in range(first, last):
-                if j == k or triangle_body[pair_triangles[j]] != body:
+            seen = False
+            for j in range(first, k):
+                if triangle_body[pair_triangles[j]] == body:
+                    seen = True
+            if seen:
+                continue  # this body's pairs were decided with its first one
+            best = k
+            for j in range(k + 1, last):
+                if triangle_body[pair_triangles[j]] == body and closest[j] < closest[best]:
+                    best = j
+            near = closest[best] * (1.0 + 1e-9) + 1e-12
+            c = _distance_to(x, p, triangles, pair_triangles[best])[1]
+            n0 = 0.0
+            n1 = 0.0
+            n2 = 0.0
+            for j in range(k, last):
+                if triangle_body[pair_triangles[j]] != body or closest[j] > near:
                     continue
-                ok_j, crossed_j, depth_j = _rank(x0, x, p, triangles, pair_triangles[j],
-                                                tolerance, normals)
-                if not ok_j:
+                t = pair_triangles[j]
+                plane = _plane(x, p, triangles[t, 0], triangles[t, 1], triangles[t, 2])
+                n0 += plane[0]
+                n1 += plane[1]
+                n2 += plane[2]
+            if not (x[p, 0] - c[0]) * n0 + (x[p, 1] - c[1]) * n1 + (x[p, 2] - c[2]) * n2 < 0.0:
+                continue  # outside this body
+            # the contact: of this body's faces that it is behind and that it projects onto
+            # (within the tolerance) or that share c, the one facing its own surface best
+            # (most against its vertex normal): two surfaces in contact face each other.  At
+            # the edges of two stacked cubes, a little inside each other, the nearest face is
+            # a side face, and the two bodies' side faces side by side then push against
+            # each other while the edges sink
+            chosen = -1
+            facing = math.inf
+            for j in range(k, last):
+                if triangle_body[pair_triangles[j]] != body:
                     continue
-                if (crossed_j and not crossed) or (crossed_j == crossed and (
-                        depth_j > depth or (depth_j == depth and j < k))):
-                    best = False
-                    break
-            if best:
-                active[k] = 1
+                t = pair_triangles[j]
+                plane = _plane(x, p, triangles[t, 0], triangles[t, 1], triangles[t, 2])
+                if not (plane[3] < 0.0 and (closest[j] <= near or plane[7] <= tolerance)):
+                    continue
+                alignment = (plane[0] * normals[p, 0] + plane[1] * normals[p, 1]
+                             + plane[2] * normals[p, 2])
+                if alignment < facing:
+                    chosen = j
+                    facing = alignment
+            if chosen >= 0:
+                active[chosen] = 1
                 contacts += 1
         first = last
     return contacts
@@ -170,21 +240,22 @@ def _opposed(x, triangles, s, t):
 
 
 @njit(cache=True, nogil=True)
-def _merge_vertex_contacts(x, pair_points, pair_triangles, triangles, active, vertex, slot):
-    """Drop one of each two contacts that are one vertex near one vertex, seen from both bodies.
+def _pair_mutual_contacts(x, pair_points, pair_triangles, triangles, active, vertex, partner,
+                          slot):
+    """partner[k] = j where contacts k and j are one vertex near one vertex, seen from both bodies.
 
     Where p (of A) projects nearest vertex q of its triangle (of B: weight above 1/2) and
-    q's contact is with a triangle of A where p has that weight, both contacts constrain
-    nearly the same relative motion of p and q with nearly opposite normals; Gauss-Seidel
-    between two nearly parallel constraints converges only as cos^2 of their angle per pass
-    (stacked cubes with nearly aligned lattices met 100 passes), and one of them holds the two
-    faces together, so the contact of the higher-numbered point goes.
-    ``vertex`` (pairs) and ``slot`` (particles, all -1, left so) are scratch.  Returns how
-    many were dropped.
+    q's contact is with a facing triangle of A where p has that weight, the two contacts
+    constrain nearly the same relative motion of p and q: Gauss-Seidel between two nearly
+    parallel constraints converges only as cos^2 of their angle per pass (stacked cubes with
+    nearly aligned lattices met 100 passes), so the passes solve such a pair together
+    (``_solve_two``).  Everything else has partner -1.  ``vertex`` (pairs) and ``slot``
+    (particles, all -1, left so) are scratch.
     """
     count = pair_points.shape[0]
     for k in range(count):
         vertex[k] = -1
+        partner[k] = -1
         if active[k] == 0:
             continue
         p = pair_points[k]
@@ -195,49 +266,213 @@ def _merge_vertex_contacts(x, pair_points, pair_triangles, triangles, active, ve
                 vertex[k] = triangles[t, corner]
         if slot[p] < 0:
             slot[p] = k
-    dropped = 0
     for k in range(count):
         q = vertex[k]
         p = pair_points[k]
         if q < 0 or p < q or slot[q] < 0:
             continue
         j = slot[q]
-        if active[j] == 1 and vertex[j] == p and _opposed(x, triangles, pair_triangles[k],
-                                                           pair_triangles[j]):
-            active[k] = 0
-            dropped += 1
+        if (active[j] == 1 and vertex[j] == p and partner[j] < 0
+                and _opposed(x, triangles, pair_triangles[k], pair_triangles[j])):
+            partner[k] = j
+            partner[j] = k
     for k in range(count):
         slot[pair_points[k]] = -1
-    return dropped
+
+
+@njit(inline="always")
+def _row(x, p, triangles, t):
+    """A contact's particles (p, a, b, c), their coefficients (1, -w) and its normal and distance."""
+    a = triangles[t, 0]
+    b = triangles[t, 1]
+    c = triangles[t, 2]
+    n0, n1, n2, distance, wa, wb, wc, _ = _plane(x, p, a, b, c)
+    wa = min(max(wa, 0.0), 1.0)
+    wb = min(max(wb, 0.0), 1.0)
+    wc = min(max(wc, 0.0), 1.0)
+    total = wa + wb + wc
+    return (p, a, b, c), (1.0, -wa / total, -wb / total, -wc / total), (n0, n1, n2), distance
+
+
+@njit(inline="always")
+def _dot_row(y, ids, coef, n):
+    """sum_i coef_i y[id_i] . n: the row's relative velocity (or position) along n."""
+    total = 0.0
+    for i in range(4):
+        q = ids[i]
+        total += coef[i] * (y[q, 0] * n[0] + y[q, 1] * n[1] + y[q, 2] * n[2])
+    return total
+
+
+@njit(inline="always")
+def _inverse_mass(ids, coef, inv_mass):
+    total = 0.0
+    for i in range(4):
+        total += coef[i] * coef[i] * inv_mass[ids[i]]
+    return total
+
+
+@njit(inline="always")
+def _apply(y, ids, coef, inv_mass, g0, g1, g2):
+    """y[id_i] += inv_mass_i coef_i g: an impulse g (or a positional one) along the row.
+
+    Returns the largest change of one particle (m or m/s)."""
+    largest = 0.0
+    size = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+    for i in range(4):
+        q = ids[i]
+        f = inv_mass[q] * coef[i]
+        y[q, 0] += f * g0
+        y[q, 1] += f * g1
+        y[q, 2] += f * g2
+        largest = max(largest, abs(f) * size)
+    return largest
+
+
+@njit(inline="always")
+def _target(v0, ids, coef, n, restitution, threshold):
+    """The least relative normal velocity after the impact: -e v0.n for a fast approach, else 0."""
+    approach = _dot_row(v0, ids, coef, n)
+    if -approach > threshold:
+        return -restitution * approach
+    return 0.0
+
+
+@njit(inline="always")
+def _friction(v, x, ids, coef, n, w, normal, mu, dt, inv_mass):
+    """The Coulomb impulse against the row's relative sliding, at most mu * normal; returns the move."""
+    r0 = 0.0
+    r1 = 0.0
+    r2 = 0.0
+    for i in range(4):
+        q = ids[i]
+        r0 += coef[i] * v[q, 0]
+        r1 += coef[i] * v[q, 1]
+        r2 += coef[i] * v[q, 2]
+    vn = r0 * n[0] + r1 * n[1] + r2 * n[2]
+    s0 = r0 - vn * n[0]
+    s1 = r1 - vn * n[1]
+    s2 = r2 - vn * n[2]
+    slip = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+    if not (slip > 0.0 and normal > 0.0):
+        return 0.0
+    friction = min(1.0 / w, mu * normal / slip)  # per unit slip: the impulse is -friction * s
+    moved = _apply(v, ids, coef, inv_mass, -friction * s0, -friction * s1, -friction * s2) * dt
+    # dt times the tangential velocity change: a particle stopped by friction does not creep
+    return moved + _apply(x, ids, coef, inv_mass, -dt * friction * s0, -dt * friction * s1,
+                          -dt * friction * s2)
+
+
+@njit(inline="always")
+def _solve_one(x, v, v0, inv_mass, p, t, triangles, restitution, mu, threshold, dt):
+    """One contact: normal impulse to its target, friction, lift onto the plane; returns the move."""
+    ids, coef, n, distance = _row(x, p, triangles, t)
+    w = _inverse_mass(ids, coef, inv_mass)
+    if w == 0.0:
+        return 0.0  # every particle of it pinned
+    vn = _dot_row(v, ids, coef, n)
+    normal = max(_target(v0, ids, coef, n, restitution, threshold) - vn, 0.0) / w
+    moved = _apply(v, ids, coef, inv_mass, normal * n[0], normal * n[1], normal * n[2]) * dt
+    moved += _friction(v, x, ids, coef, n, w, normal, mu, dt, inv_mass)
+    lift = max(-distance, 0.0) / w
+    moved += _apply(x, ids, coef, inv_mass, lift * n[0], lift * n[1], lift * n[2])
+    return moved
+
+
+@njit(inline="always")
+def _lcp2(dkk, djj, dkj, bk, bj):
+    """lambda >= 0 with D lambda + b >= 0 and lambda . (D lambda + b) = 0, D = [[dkk, dkj], [dkj, djj]]."""
+    if bk >= 0.0 and bj >= 0.0:
+        return 0.0, 0.0
+    if dkk > 0.0:
+        lk = -bk / dkk
+        if lk >= 0.0 and bj + dkj * lk >= 0.0:
+            return lk, 0.0
+    if djj > 0.0:
+        lj = -bj / djj
+        if lj >= 0.0 and bk + dkj * lj >= 0.0:
+            return 0.0, lj
+    det = dkk * djj - dkj * dkj
+    if det > 1e-12 * dkk * djj:
+        lk = (-bk * djj + bj * dkj) / det
+        lj = (-bj * dkk + bk * dkj) / det
+        if lk >= 0.0 and lj >= 0.0:
+            return lk, lj
+    # (nearly) the same constraint twice: one of them carries it
+    if dkk > 0.0:
+        return max(-bk / dkk, 0.0), 0.0
+    return 0.0, max(-bj / djj, 0.0) if djj > 0.0 else 0.0
+
+
+@njit(inline="always")
+def _coupling(ids, coef, jds, cof, n, m, inv_mass):
+    """The off-diagonal entry of the two rows' Delassus matrix (their shared particles)."""
+    total = 0.0
+    for i in range(4):
+        for j in range(4):
+            if ids[i] == jds[j]:
+                total += coef[i] * cof[j] * inv_mass[ids[i]]
+    return total * (n[0] * m[0] + n[1] * m[1] + n[2] * m[2])
+
+
+@njit(inline="always")
+def _solve_two(x, v, v0, inv_mass, p, t, q, s, triangles, restitution, mu, threshold, dt):
+    """Two contacts of the same vertex pair, solved together (a 2x2 complementarity problem)."""
+    ids, coef, n, dn = _row(x, p, triangles, t)
+    jds, cof, m, dm = _row(x, q, triangles, s)
+    dkk = _inverse_mass(ids, coef, inv_mass)
+    djj = _inverse_mass(jds, cof, inv_mass)
+    if dkk == 0.0 and djj == 0.0:
+        return 0.0
+    dkj = _coupling(ids, coef, jds, cof, n, m, inv_mass)
+    bk = _dot_row(v, ids, coef, n) - _target(v0, ids, coef, n, restitution, threshold)
+    bj = _dot_row(v, jds, cof, m) - _target(v0, jds, cof, m, restitution, threshold)
+    lk, lj = _lcp2(dkk, djj, dkj, bk, bj)
+    moved = _apply(v, ids, coef, inv_mass, lk * n[0], lk * n[1], lk * n[2]) * dt
+    moved += _apply(v, jds, cof, inv_mass, lj * m[0], lj * m[1], lj * m[2]) * dt
+    if dkk > 0.0:
+        moved += _friction(v, x, ids, coef, n, dkk, lk, mu, dt, inv_mass)
+    if djj > 0.0:
+        moved += _friction(v, x, jds, cof, m, djj, lj, mu, dt, inv_mass)
+    # the lift: the same problem for the distances (a positional impulse per contact)
+    ids, coef, n, dn = _row(x, p, triangles, t)
+    jds, cof, m, dm = _row(x, q, triangles, s)
+    lk, lj = _lcp2(dkk, djj, _coupling(ids, coef, jds, cof, n, m, inv_mass), dn, dm)
+    moved += _apply(x, ids, coef, inv_mass, lk * n[0], lk * n[1], lk * n[2])
+    moved += _apply(x, jds, cof, inv_mass, lj * m[0], lj * m[1], lj * m[2])
+    return moved
 
 
 @njit(cache=True, nogil=True)
 def resolve_pairs(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles,
-                  triangle_body, active, vertex, slot, normals, restitution, mu, threshold, tolerance, dt, slop, max_passes):
+                  triangle_body, active, vertex, partner, slot, closest, normals, restitution, mu,
+                  threshold, tolerance, dt, slop, max_passes):
     """Impacts between bodies at the end of a step, in place on ``x`` and ``v``.
 
-    The contacts are chosen once, at the start (``_select``).  Each contact gets an impulse J on p and
-    -w_i J on vertex i (w the barycentric weights: equal and opposite, so momentum is kept)
-    that makes the relative normal velocity non-approaching, and at least ``-e v0.n`` for
-    an approach at the step's start faster than ``threshold``; a tangential impulse that
-    stops the relative sliding, at most ``mu`` times the normal one; and a mass-weighted
-    move along n that puts p on the plane, plus dt times each particle's tangential velocity
-    change (as in the collider impacts: a particle stopped by friction does not creep).
-    Both moves keep the centre of mass.
+    The contacts are chosen once, at the start (``_select``).  Each contact gets an impulse
+    J on p and -w_i J on vertex i (w the barycentric weights: equal and opposite, so momentum
+    is kept) that makes the relative normal velocity non-approaching, and at least ``-e v0.n``
+    for an approach at the step's start faster than ``threshold``; a tangential impulse that
+    stops the relative sliding, at most ``mu`` times the normal one; and a mass-weighted move
+    along n that puts p on the plane, plus dt times each particle's tangential velocity change
+    (as in the collider impacts: a particle stopped by friction does not creep).  Both moves
+    keep the centre of mass.  Two contacts of one vertex pair seen from both bodies are
+    solved together (``_pair_mutual_contacts``).
 
     Gauss-Seidel passes over the contacts, with their normals and weights of the current
-    positions, until a pass moves no particle by more than ``slop`` (m, the velocity changes counted as
-    dt times them) or after ``max_passes``.  ``active`` (at least as long as the pairs) is
-    scratch, as are ``vertex`` (as long), ``slot`` (particles, all -1: left so) and
-    ``normals`` (particles, 3: the vertex normals at the end of the step);
-    ``triangle_body`` the body of each triangle.  Returns (contacts, passes, largest move of the last pass in m).
+    positions, until a pass moves no particle by more than ``slop`` (m, the velocity changes
+    counted as dt times them) or after ``max_passes``.  ``active``, ``vertex`` and ``partner``
+    and ``closest`` (at least as long as the pairs), ``slot`` (particles, all -1: left so)
+    and ``normals`` (particles, 3) are scratch;
+    ``triangle_body`` is the body of each triangle.  Returns (contacts, passes, largest move
+    of the last pass in m).
     """
     count = pair_points.shape[0]
     vertex_normals(x, triangles, normals)
-    contacts = _select(x0, x, pair_points, pair_triangles, triangles, triangle_body, active,
-                       tolerance, normals)
-    contacts -= _merge_vertex_contacts(x, pair_points, pair_triangles, triangles, active, vertex,
-                                       slot)
+    contacts = _select(x, pair_points, pair_triangles, triangles, triangle_body, active,
+                       closest, normals, tolerance)
+    _pair_mutual_contacts(x, pair_points, pair_triangles, triangles, active, vertex, partner,
+                          slot)
     passes = 0
     largest = 0.0
     for _ in range(max_passes):
@@ -245,80 +480,17 @@ def resolve_pairs(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles
         for k in range(count):
             if active[k] == 0:
                 continue
-            p = pair_points[k]
-            t = pair_triangles[k]
-            a = triangles[t, 0]
-            b = triangles[t, 1]
-            c = triangles[t, 2]
-            n0, n1, n2, distance, wa, wb, wc, _ = _plane(x, p, a, b, c)
-            wa = min(max(wa, 0.0), 1.0)
-            wb = min(max(wb, 0.0), 1.0)
-            wc = min(max(wc, 0.0), 1.0)
-            total = wa + wb + wc
-            wa /= total
-            wb /= total
-            wc /= total
-            ip = inv_mass[p]
-            ia = wa * inv_mass[a]
-            ib = wb * inv_mass[b]
-            ic = wc * inv_mass[c]
-            # the inverse effective mass of the pair along any direction
-            w = ip + wa * ia + wb * ib + wc * ic
-            if w == 0.0:
-                continue  # every particle of the pair pinned
-            r0 = v[p, 0] - wa * v[a, 0] - wb * v[b, 0] - wc * v[c, 0]
-            r1 = v[p, 1] - wa * v[a, 1] - wb * v[b, 1] - wc * v[c, 1]
-            r2 = v[p, 2] - wa * v[a, 2] - wb * v[b, 2] - wc * v[c, 2]
-            vn = r0 * n0 + r1 * n1 + r2 * n2
-            approach = ((v0[p, 0] - wa * v0[a, 0] - wb * v0[b, 0] - wc * v0[c, 0]) * n0
-                        + (v0[p, 1] - wa * v0[a, 1] - wb * v0[b, 1] - wc * v0[c, 1]) * n1
-                        + (v0[p, 2] - wa * v0[a, 2] - wb * v0[b, 2] - wc * v0[c, 2]) * n2)
-            vn_new = max(vn, 0.0)
-            if -approach > threshold:
-                vn_new = max(vn_new, -restitution * approach)
-            normal = (vn_new - vn) / w
-            s0 = r0 - vn * n0
-            s1 = r1 - vn * n1
-            s2 = r2 - vn * n2
-            slip = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
-            friction = 0.0  # per unit slip: the tangential impulse is -friction * s
-            if slip > 0.0 and normal > 0.0:
-                friction = min(1.0 / w, mu * normal / slip)
-            j0 = normal * n0 - friction * s0
-            j1 = normal * n1 - friction * s1
-            j2 = normal * n2 - friction * s2
-            # the move: onto the plane along n, and dt times the tangential velocity change
-            lift = max(-distance, 0.0) / w
-            m0 = lift * n0 - dt * friction * s0
-            m1 = lift * n1 - dt * friction * s1
-            m2 = lift * n2 - dt * friction * s2
-            change = (math.sqrt(j0 * j0 + j1 * j1 + j2 * j2) * dt
-                      + math.sqrt(m0 * m0 + m1 * m1 + m2 * m2))
-            largest = max(largest, change * max(ip, inv_mass[a], inv_mass[b], inv_mass[c]))
-            v[p, 0] += ip * j0
-            v[p, 1] += ip * j1
-            v[p, 2] += ip * j2
-            x[p, 0] += ip * m0
-            x[p, 1] += ip * m1
-            x[p, 2] += ip * m2
-            v[a, 0] -= ia * j0
-            v[a, 1] -= ia * j1
-            v[a, 2] -= ia * j2
-            x[a, 0] -= ia * m0
-            x[a, 1] -= ia * m1
-            x[a, 2] -= ia * m2
-            v[b, 0] -= ib * j0
-            v[b, 1] -= ib * j1
-            v[b, 2] -= ib * j2
-            x[b, 0] -= ib * m0
-            x[b, 1] -= ib * m1
-            x[b, 2] -= ib * m2
-            v[c, 0] -= ic * j0
-            v[c, 1] -= ic * j1
-            v[c, 2] -= ic * j2
-            x[c, 0] -= ic * m0
-            x[c, 1] -= ic * m1
-            x[c, 2] -= ic * m2
+            j = partner[k]
+            if j < 0:
+                moved = _solve_one(x, v, v0, inv_mass, pair_points[k], pair_triangles[k],
+                                   triangles, restitution, mu, threshold, dt)
+            elif j > k:
+                moved = _solve_two(x, v, v0, inv_mass, pair_points[k], pair_triangles[k],
+                                   pair_points[j], pair_triangles[j], triangles, restitution,
+                                   mu, threshold, dt)
+            else:
+                continue  # solved with its partner
+            largest = max(largest, moved)
         passes += 1
         if largest <= slop:
             break
