@@ -43,6 +43,9 @@ SLOP_FRACTION = 1e-4
 #: a bound that a well-posed step never reaches (a stack settles in a few passes); reaching
 #: it is reported by ``BodyContact.converged``
 MAX_PASSES = 100
+#: detection and response alternate until a round finds no new contact; as for the passes a
+#: bound, which the tests' 50 m/s impacts stay well inside
+MAX_ROUNDS = 10
 
 
 def has_several_bodies(model) -> bool:
@@ -105,5 +108,5 @@ class BodyContact:
             self.broad_phase.triangle_body, self._active, self._vertex, self._partner, self._slot,
             self._closest, self._normals,
             c.restitution, c.friction, c.restitution_threshold, c.tolerance, dt,
-            SLOP_FRACTION * c.tolerance, MAX_PASSES)
+            SLOP_FRACTION * c.tolerance, MAX_PASSES, MAX_ROUNDS)
         return self.contacts

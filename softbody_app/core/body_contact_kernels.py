@@ -151,7 +151,7 @@ def _distance_to(x, p, triangles, t):
 @njit(cache=True, nogil=True)
 def _select(x, pair_points, pair_triangles, triangles, triangle_body, active, closest,
             normals, tolerance):
-    """active[k] = 1 for the pairs that resolve a point inside another body, else 0.
+    """Sets active[k] = 1 for the pairs that resolve a point inside another body.
 
     Inside-ness is decided at the end of the step by the closest feature of each other body
     near the point (the sign test of Baerentzen and Aanaes 2005): c, the nearest point of that
@@ -164,7 +164,7 @@ def _select(x, pair_points, pair_triangles, triangles, triangle_body, active, cl
     face that a point merely lies behind (two stacked cubes' side faces, side by side at a
     corner, fought each other so) and never misses a point that entered past an edge (a cube
     bulging around another's edge at 50 m/s).  The pairs of one point are consecutive
-    (``body_broadphase``); ``closest`` (pairs) is scratch.  Returns the number of contacts.
+    (``body_broadphase``); ``closest`` (pairs) is scratch.  Returns the number of new contacts.
     """
     count = pair_points.shape[0]
     contacts = 0
@@ -175,7 +175,6 @@ def _select(x, pair_points, pair_triangles, triangles, triangle_body, active, cl
             last += 1
         p = pair_points[first]
         for k in range(first, last):
-            active[k] = 0
             closest[k] = _distance_to(x, p, triangles, pair_triangles[k])[0]
         for k in range(first, last):
             body = triangle_body[pair_triangles[k]]
@@ -224,7 +223,7 @@ def _select(x, pair_points, pair_triangles, triangles, triangle_body, active, cl
                 if alignment < facing:
                     chosen = j
                     facing = alignment
-            if chosen >= 0:
+            if chosen >= 0 and active[chosen] == 0:
                 active[chosen] = 1
                 contacts += 1
         first = last
@@ -446,10 +445,13 @@ def _solve_two(x, v, v0, inv_mass, p, t, q, s, triangles, restitution, mu, thres
 @njit(cache=True, nogil=True)
 def resolve_pairs(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles,
                   triangle_body, active, vertex, partner, slot, closest, normals, restitution, mu,
-                  threshold, tolerance, dt, slop, max_passes):
+                  threshold, tolerance, dt, slop, max_passes, max_rounds):
     """Impacts between bodies at the end of a step, in place on ``x`` and ``v``.
 
-    The contacts are chosen once, at the start (``_select``).  Each contact gets an impulse
+    Rounds: the contacts are chosen (``_select``), then resolved; a round's moves can push
+    another point into a body (a face's vertices move with its contacts), so the choice is
+    made again, the contacts so far kept, until a round adds none or after ``max_rounds``
+    (Bridson et al. iterate collision detection and response alike).  Each contact gets an impulse
     J on p and -w_i J on vertex i (w the barycentric weights: equal and opposite, so momentum
     is kept) that makes the relative normal velocity non-approaching, and at least ``-e v0.n``
     for an approach at the step's start faster than ``threshold``; a tangential impulse that
@@ -459,39 +461,46 @@ def resolve_pairs(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles
     keep the centre of mass.  Two contacts of one vertex pair seen from both bodies are
     solved together (``_pair_mutual_contacts``).
 
-    Gauss-Seidel passes over the contacts, with their normals and weights of the current
-    positions, until a pass moves no particle by more than ``slop`` (m, the velocity changes
+    In each round, Gauss-Seidel passes over the contacts, with their normals and weights of
+    the current positions, until a pass moves no particle by more than ``slop`` (m, the velocity changes
     counted as dt times them) or after ``max_passes``.  ``active``, ``vertex`` and ``partner``
     and ``closest`` (at least as long as the pairs), ``slot`` (particles, all -1: left so)
     and ``normals`` (particles, 3) are scratch;
-    ``triangle_body`` is the body of each triangle.  Returns (contacts, passes, largest move
-    of the last pass in m).
+    ``triangle_body`` is the body of each triangle.  Returns (contacts, passes in all,
+    largest move of the last pass in m).
     """
     count = pair_points.shape[0]
-    vertex_normals(x, triangles, normals)
-    contacts = _select(x, pair_points, pair_triangles, triangles, triangle_body, active,
-                       closest, normals, tolerance)
-    _pair_mutual_contacts(x, pair_points, pair_triangles, triangles, active, vertex, partner,
-                          slot)
+    for k in range(count):
+        active[k] = 0
+    contacts = 0
     passes = 0
     largest = 0.0
-    for _ in range(max_passes):
-        largest = 0.0
-        for k in range(count):
-            if active[k] == 0:
-                continue
-            j = partner[k]
-            if j < 0:
-                moved = _solve_one(x, v, v0, inv_mass, pair_points[k], pair_triangles[k],
-                                   triangles, restitution, mu, threshold, dt)
-            elif j > k:
-                moved = _solve_two(x, v, v0, inv_mass, pair_points[k], pair_triangles[k],
-                                   pair_points[j], pair_triangles[j], triangles, restitution,
-                                   mu, threshold, dt)
-            else:
-                continue  # solved with its partner
-            largest = max(largest, moved)
-        passes += 1
-        if largest <= slop:
-            break
+    for _ in range(max_rounds):
+        vertex_normals(x, triangles, normals)
+        added = _select(x, pair_points, pair_triangles, triangles, triangle_body, active,
+                        closest, normals, tolerance)
+        if added == 0:
+            break  # the last round's moves pushed nothing into another body
+        contacts += added
+        _pair_mutual_contacts(x, pair_points, pair_triangles, triangles, active, vertex,
+                              partner, slot)
+        for _ in range(max_passes):
+            largest = 0.0
+            for k in range(count):
+                if active[k] == 0:
+                    continue
+                j = partner[k]
+                if j < 0:
+                    moved = _solve_one(x, v, v0, inv_mass, pair_points[k], pair_triangles[k],
+                                       triangles, restitution, mu, threshold, dt)
+                elif j > k:
+                    moved = _solve_two(x, v, v0, inv_mass, pair_points[k], pair_triangles[k],
+                                       pair_points[j], pair_triangles[j], triangles,
+                                       restitution, mu, threshold, dt)
+                else:
+                    continue  # solved with its partner
+                largest = max(largest, moved)
+            passes += 1
+            if largest <= slop:
+                break
     return contacts, passes, largest
