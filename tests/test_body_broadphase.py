@@ -9,8 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from body_helpers import concatenate
-from core_helpers import cube_scene
+from softbody_app.core import build_model, scene_from_dict
 from softbody_app.core.body_broadphase import BodyBroadPhase
 
 
@@ -29,8 +28,10 @@ def all_pairs(model, x0, x1, pad):
 
 
 def cubes(*placements, n=6):
-    return concatenate([cube_scene(n, **{"body.center": list(c), "body.rotation": r})
-                        for c, r in placements])
+    """A model of cubes of n^3 particles placed at (centre, rotation in degrees), no colliders."""
+    return build_model(scene_from_dict({
+        "colliders": [],
+        "bodies": [{"shape": "cube", "n": n, "center": list(c), "rotation": r} for c, r in placements]}))
 
 
 @pytest.mark.parametrize("placements", [

@@ -7,12 +7,14 @@ distance to that surface.
 """
 from __future__ import annotations
 
+import tomllib
+
 import numpy as np
 import pytest
 
-from body_helpers import concatenate, distance_to_triangles, winding_numbers
-from core_helpers import EXPLICIT, cube_scene
-from softbody_app.core import Simulation, build_model
+from body_helpers import distance_to_triangles, winding_numbers
+from core_helpers import EXPLICIT
+from softbody_app.core import Simulation, build_model, scene_from_dict
 from softbody_app.core import body_contact
 from softbody_app.core.explicit import RK4, ExplicitEuler, Midpoint
 from softbody_app.core.contact import constrain_accelerations, resolve_contacts
@@ -21,17 +23,42 @@ SIZE = 4.0          # m, the default cube's edge
 PLANE_TOP = -1.0    # m, the reference plane
 TOLERANCE = 0.01    # m, the scene's contact tolerance
 
+ON_THE_PLANE = """
+[[colliders]]
+type = "plane"
+"""
+#: no gravity, no colliders, no friction (dampers: ``UNDAMPED``)
+EMPTY_SPACE = """
+colliders = []
+[world]
+gravity = [0.0, 0.0, 0.0]
+[contact]
+friction = 0.0
+"""
+UNDAMPED = """
+[bodies.springs]
+structural.damping = 0.0
+shear.damping = 0.0
+bending.damping = 0.0
+"""
 
-def cube(n, center, velocity=(0.0, 0.0, 0.0), rotation=0.0, **values):
-    return cube_scene(n, **{"body.center": list(center), "body.velocity": list(velocity),
-                            "body.rotation": rotation, **values})
+
+def cube(center, velocity=(0.0, 0.0, 0.0), rotation=0.0, n=4, extra=""):
+    """A [[bodies]] table: an n^3 cube of the default jelly (edge 4 m, 1 kg per particle)."""
+    return f"""
+[[bodies]]
+shape = "cube"
+n = {n}
+size = {SIZE}
+center = {list(center)}
+velocity = {list(velocity)}
+rotation = {rotation}
+{extra}"""
 
 
-def free_space(**values):
-    """No gravity, no colliders, no dampers, no friction."""
-    return {"world.gravity": [0.0, 0.0, 0.0], "colliders": [], "contact.friction": 0.0,
-            **{f"springs.{kind}.damping": 0.0 for kind in ("structural", "shear", "bending")},
-            **values}
+def model_of(world, *bodies):
+    """The model of a scene file's text: the world's tables, then the bodies."""
+    return build_model(scene_from_dict(tomllib.loads(world + "".join(bodies))))
 
 
 def deepest_inside(model, x) -> float:
@@ -57,22 +84,21 @@ def kinetic_energy(model, v) -> float:
 # --- non-penetration ----------------------------------------------------------------------
 IMPACTS = {
     # a cube thrown down at 50 m/s onto a cube resting on the plane
-    "drop-50": lambda n: [cube(n, (0.0, PLANE_TOP + SIZE / 2, 0.0)),
-                          cube(n, (0.3, PLANE_TOP + 1.5 * SIZE + 0.3, -0.2), (0.0, -50.0, 0.0))],
+    "drop-50": (ON_THE_PLANE, cube((0.0, PLANE_TOP + SIZE / 2, 0.0)),
+                cube((0.3, PLANE_TOP + 1.5 * SIZE + 0.3, -0.2), (0.0, -50.0, 0.0))),
     # corner first, tilted 40 degrees, at 50 m/s
-    "corner-50": lambda n: [cube(n, (0.0, PLANE_TOP + SIZE / 2, 0.0)),
-                            cube(n, (0.4, PLANE_TOP + 2.0 * SIZE + 0.5, 0.1), (0.0, -50.0, 0.0),
-                                 rotation=40.0)],
-    # head on in free space, 25 m/s each (50 m/s closing), lattices aligned face to face
-    "head-on-50": lambda n: [cube(n, (-SIZE / 2 - 0.1, 0.0, 0.0), (25.0, 0.0, 0.0), **free_space()),
-                             cube(n, (SIZE / 2 + 0.1, 0.0, 0.0), (-25.0, 0.0, 0.0), **free_space())],
+    "corner-50": (ON_THE_PLANE, cube((0.0, PLANE_TOP + SIZE / 2, 0.0)),
+                  cube((0.4, PLANE_TOP + 2.0 * SIZE + 0.5, 0.1), (0.0, -50.0, 0.0), rotation=40.0)),
+    # head on in empty space, 25 m/s each (50 m/s closing), lattices aligned face to face
+    "head-on-50": (EMPTY_SPACE, cube((-SIZE / 2 - 0.1, 0.0, 0.0), (25.0, 0.0, 0.0), extra=UNDAMPED),
+                   cube((SIZE / 2 + 0.1, 0.0, 0.0), (-25.0, 0.0, 0.0), extra=UNDAMPED)),
 }
 
 
 @pytest.mark.parametrize("name,dt", EXPLICIT)
 @pytest.mark.parametrize("impact", sorted(IMPACTS))
 def test_no_particle_ends_a_step_inside_another_body(name, dt, impact):
-    model = concatenate(IMPACTS[impact](4))
+    model = model_of(*IMPACTS[impact])
     sim = Simulation(model, name, dt)
     deepest, contacts = 0.0, 0
     for _ in range(int(round(0.25 / dt))):
@@ -86,15 +112,16 @@ def test_no_particle_ends_a_step_inside_another_body(name, dt, impact):
 # --- momentum -----------------------------------------------------------------------------
 #: without dampers explicit Euler amplifies every spring mode, by (1 + (omega dt)^2)^(1/2) a
 #: step: at 1 ms the cubes' fastest mode grows e^12 in the 1.5 s (it diverged), at 0.1 ms e^1.2
-UNDAMPED = (("explicit-euler", 1e-4), ("midpoint", 0.001), ("rk4", 0.002))
+UNDAMPED_DT = (("explicit-euler", 1e-4), ("midpoint", 0.001), ("rk4", 0.002))
 
 
-@pytest.mark.parametrize("name,dt", UNDAMPED)
+@pytest.mark.parametrize("name,dt", UNDAMPED_DT)
 def test_free_collision_conserves_momentum_and_bounces_apart(name, dt):
     """Two cubes meet off-centre in empty space: total momentum to 1e-9, and they part."""
-    a = cube(4, (-SIZE / 2 - 0.2, 0.0, 0.0), (6.0, 0.0, 0.0), **free_space())
-    b = cube(4, (SIZE / 2 + 0.2, 1.5, 0.5), (-2.0, 0.0, 0.0), rotation=15.0, **free_space())
-    model = concatenate([a, b])
+    model = model_of(EMPTY_SPACE,
+                     cube((-SIZE / 2 - 0.2, 0.0, 0.0), (6.0, 0.0, 0.0), extra=UNDAMPED),
+                     cube((SIZE / 2 + 0.2, 1.5, 0.5), (-2.0, 0.0, 0.0), rotation=15.0,
+                          extra=UNDAMPED))
     sim = Simulation(model, name, dt)
     m = model.mass[:, None]
     momentum0 = (m * sim.state.v).sum(axis=0)
@@ -124,9 +151,8 @@ def test_free_collision_conserves_momentum_and_bounces_apart(name, dt):
 @pytest.mark.parametrize("name,dt", EXPLICIT)
 @pytest.mark.parametrize("offset", [(0.0, 0.0), (0.5, 0.3)], ids=["aligned", "offset"])
 def test_cube_dropped_on_a_resting_cube_comes_to_rest_stacked(name, dt, offset):
-    bottom = cube(4, (0.0, PLANE_TOP + SIZE / 2 + 0.01, 0.0))
-    top = cube(4, (offset[0], PLANE_TOP + 1.5 * SIZE + 1.0, offset[1]))
-    model = concatenate([bottom, top])
+    model = model_of(ON_THE_PLANE, cube((0.0, PLANE_TOP + SIZE / 2 + 0.01, 0.0)),
+                     cube((offset[0], PLANE_TOP + 1.5 * SIZE + 1.0, offset[1])))
     sim = Simulation(model, name, dt)
     landing, deepest = 0.0, 0.0
     for step in range(int(round(8.0 / dt))):
@@ -181,8 +207,8 @@ def test_single_body_trajectory_is_bit_for_bit_the_issue20_step(method, monkeypa
         raise AssertionError("body contact ran for a single body")
 
     monkeypatch.setattr(body_contact.BodyContact, "resolve", no_body_contact)
-    model = build_model(cube(4, (0.0, PLANE_TOP + SIZE / 2 + 0.05, 0.0), (1.0, -3.0, 0.0),
-                             **{"body.angular_velocity": [0.5, 0.0, 0.3]}))
+    model = model_of(ON_THE_PLANE, cube((0.0, PLANE_TOP + SIZE / 2 + 0.05, 0.0), (1.0, -3.0, 0.0),
+                                        extra="angular_velocity = [0.5, 0.0, 0.3]"))
     integrator = method(model)
     assert integrator.body_contact is None
     state = model.initial_state()
@@ -196,13 +222,13 @@ def test_single_body_trajectory_is_bit_for_bit_the_issue20_step(method, monkeypa
 
 def test_bodies_apart_move_as_if_alone():
     """Two cubes far apart in free space: each moves bit for bit as it does alone."""
-    a = cube(4, (-10.0, 0.0, 0.0), (1.0, 0.5, 0.0), rotation=30.0,
-             **free_space(**{"body.angular_velocity": [0.0, 2.0, 1.0]}))
-    b = cube(4, (10.0, 0.0, 0.0), (-1.0, 0.0, 0.3), **free_space())
-    pair = concatenate([a, b])
+    a = cube((-10.0, 0.0, 0.0), (1.0, 0.5, 0.0), rotation=30.0,
+             extra="angular_velocity = [0.0, 2.0, 1.0]")
+    b = cube((10.0, 0.0, 0.0), (-1.0, 0.0, 0.3))
+    pair = model_of(EMPTY_SPACE, a, b)
     for name, dt in EXPLICIT:
         both = Simulation(pair, name, dt)
-        alone = [Simulation(build_model(s), name, dt) for s in (a, b)]
+        alone = [Simulation(model_of(EMPTY_SPACE, body), name, dt) for body in (a, b)]
         both.step(200)
         for sim in alone:
             sim.step(200)
