@@ -8,7 +8,7 @@ from pathlib import Path
 from ..fileio import writable_problem, write_text_atomic
 from .failure import fail
 
-SECTION_NAMES = ("work-precision", "contact", "stability", "scaling", "perf", "sweep")
+SECTION_NAMES = ("work-precision", "contact", "stability", "scaling", "perf", "sweep", "bodies")
 
 
 def add_parser(subparsers):
@@ -16,8 +16,9 @@ def add_parser(subparsers):
         "bench", help="measure error against cost, stability limits, scaling and per-step cost",
         description="Work-precision diagrams against scipy.integrate.solve_ivp, stable dt by "
                     "bisection against the predicted limit, ms per step against body size, and the "
-                    "per-step cost of every integrator on the default scene (perf), and a "
-                    "36-point sweep on every core against one after another (sweep). "
+                    "per-step cost of every integrator on the default scene (perf), a "
+                    "36-point sweep on every core against one after another (sweep), and two "
+                    "default cubes in contact against one (bodies). "
                     "Writes report.md, perf.md, sweep.md, PNG plots and CSVs into --out.")
     parser.add_argument("--quick", action="store_true",
                         help="fewer points, smaller bodies, shorter runs (about 5 minutes)")
@@ -85,6 +86,7 @@ def run(args) -> int:
 _TIMED_SECTIONS = (
     ("perf", "timing every integrator on the default scene", "perf.md"),
     ("sweep", "a 36-point sweep on every core against one after another", "sweep.md"),
+    ("bodies", "timing two default cubes in contact against one", "bodies.md"),
 )
 
 
@@ -93,6 +95,10 @@ def _run_timed_section(section: str, quick: bool) -> str:
         from ..bench.perf import format_perf, run_perf
 
         return format_perf(run_perf(quick=quick))
+    if section == "bodies":
+        from ..bench.body_contact import format_body_contact_bench, run_body_contact_bench
+
+        return format_body_contact_bench(run_body_contact_bench(quick=quick))
     from ..bench.sweep_bench import format_sweep_bench, run_sweep_bench
 
     return format_sweep_bench(run_sweep_bench(quick=quick))

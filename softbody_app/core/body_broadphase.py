@@ -225,6 +225,15 @@ class BodyBroadPhase:
         self._out_triangles = np.zeros_like(self._out_points)
         #: m, the grid's cell size at the last call (for diagnostics and the bench)
         self.cell_size = 0.0
+        self._near_count = 0
+
+    @property
+    def near_triangles(self) -> np.ndarray:
+        """The triangles near another body at the last call (int64 rows of surface_triangles).
+
+        Every triangle at a candidate point is among them (its padded box holds the point).
+        """
+        return self._near[:self._near_count]
 
     def candidates(self, x0: np.ndarray, x1: np.ndarray, pad: float):
         """(points, triangles): int64 arrays of equal length K, the candidate pairs.
@@ -236,6 +245,7 @@ class BodyBroadPhase:
         consecutive (the narrow phase picks among them).  The
         arrays are views of buffers that the next call overwrites: copy them to keep them.
         """
+        self._near_count = 0
         if self.triangles.shape[0] == 0 or self.points.size == 0:
             return self._out_points[:0], self._out_triangles[:0]
         x0 = np.ascontiguousarray(x0, dtype=float)
@@ -248,6 +258,7 @@ class BodyBroadPhase:
         _body_boxes(x0, x1, self.points, self.point_body, self._body_boxes)
         near, cell = _triangle_boxes(x0, x1, self.triangles, self.triangle_body, self._body_boxes,
                                      pad, self._boxes, self._near)
+        self._near_count = near
         if near == 0:
             return self._out_points[:0], self._out_triangles[:0]
         if not (math.isfinite(cell) and cell > 0.0):

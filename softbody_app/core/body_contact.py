@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from .body_broadphase import BodyBroadPhase
-from .body_contact_kernels import resolve_pairs
+from .body_contact_kernels import resolve_pairs, vertex_normals
 
 #: the passes stop when none moves a particle by more than this fraction of the tolerance,
 #: velocity changes counted as dt times them (1 um at the default 1 cm; at 1 ms a relative
@@ -64,7 +64,7 @@ class BodyContact:
         self._active = np.zeros(self.broad_phase.points.size * 4, dtype=np.int8)
         self._vertex = np.zeros(self._active.size, dtype=np.int64)
         self._partner = np.zeros(self._active.size, dtype=np.int64)
-        self._closest = np.zeros(self._active.size)
+        self._closest = np.zeros((self._active.size, 6))
         self._normals = np.zeros((model.num_particles, 3))
         self._slot = np.full(model.num_particles, -1, dtype=np.int64)
         #: the last step's counts: candidate pairs, contacts, passes, largest move of the last pass (m)
@@ -99,10 +99,11 @@ class BodyContact:
             self._active = np.zeros(2 * points.size, dtype=np.int8)
             self._vertex = np.zeros(self._active.size, dtype=np.int64)
             self._partner = np.zeros(self._active.size, dtype=np.int64)
-            self._closest = np.zeros(self._active.size)
+            self._closest = np.zeros((self._active.size, 6))
         if points.size == 0:
             self.contacts, self.passes, self.residual = 0, 0, 0.0
             return 0
+        vertex_normals(x, self.triangles, self.broad_phase.near_triangles, self._normals)
         self.contacts, self.passes, self.residual = resolve_pairs(
             x0, v0, x, v, inv_mass, points, triangles, self.triangles,
             self.broad_phase.triangle_body, self._active, self._vertex, self._partner, self._slot,

@@ -57,18 +57,20 @@ def _plane(x, p, a, b, c):
 
 
 @njit(cache=True, nogil=True)
-def vertex_normals(x, triangles, normals):
-    """normals[i] = the sum of the area-weighted normals of the triangles at vertex i.
+def vertex_normals(x, triangles, which, normals):
+    """normals[i] = the sum of the area-weighted normals of the triangles ``which`` at vertex i.
 
-    Only the rows of triangle vertices are written; not normalised (only compared).
+    Only the rows of their vertices are written; not normalised (only compared).
     """
-    for t in range(triangles.shape[0]):
+    for q in range(which.shape[0]):
+        t = which[q]
         for corner in range(3):
             i = triangles[t, corner]
             normals[i, 0] = 0.0
             normals[i, 1] = 0.0
             normals[i, 2] = 0.0
-    for t in range(triangles.shape[0]):
+    for q in range(which.shape[0]):
+        t = which[q]
         a = triangles[t, 0]
         b = triangles[t, 1]
         c = triangles[t, 2]
@@ -164,7 +166,9 @@ def _select(x, pair_points, pair_triangles, triangles, triangle_body, active, cl
     face that a point merely lies behind (two stacked cubes' side faces, side by side at a
     corner, fought each other so) and never misses a point that entered past an edge (a cube
     bulging around another's edge at 50 m/s).  The pairs of one point are consecutive
-    (``body_broadphase``); ``closest`` (pairs) is scratch.  Returns the number of new contacts.
+    (``body_broadphase``); ``closest`` (pairs, 6) is scratch.  A point already in contact with
+    a body (an earlier round) is not looked at again for that body.  Returns the number of new
+    contacts.
     """
     count = pair_points.shape[0]
     contacts = 0
@@ -174,33 +178,49 @@ def _select(x, pair_points, pair_triangles, triangles, triangle_body, active, cl
         while last < count and pair_points[last] == pair_points[first]:
             last += 1
         p = pair_points[first]
+        behind = False
         for k in range(first, last):
-            closest[k] = _distance_to(x, p, triangles, pair_triangles[k])[0]
+            t = pair_triangles[k]
+            plane = _plane(x, p, triangles[t, 0], triangles[t, 1], triangles[t, 2])
+            closest[k, 0] = plane[0]
+            closest[k, 1] = plane[1]
+            closest[k, 2] = plane[2]
+            closest[k, 3] = plane[3]
+            closest[k, 4] = plane[7]
+            behind = behind or plane[3] < 0.0
+        if not behind:
+            first = last
+            continue  # in front of every nearby face: outside (the common case, cheaply)
         for k in range(first, last):
             body = triangle_body[pair_triangles[k]]
             seen = False
             for j in range(first, k):
                 if triangle_body[pair_triangles[j]] == body:
                     seen = True
+            for j in range(k, last):
+                if triangle_body[pair_triangles[j]] == body and active[j] == 1:
+                    seen = True  # in contact with this body since an earlier round
             if seen:
                 continue  # this body's pairs were decided with its first one
             best = k
-            for j in range(k + 1, last):
-                if triangle_body[pair_triangles[j]] == body and closest[j] < closest[best]:
+            for j in range(k, last):
+                if triangle_body[pair_triangles[j]] != body:
+                    continue
+                closest[j, 5] = _distance_to(x, p, triangles, pair_triangles[j])[0]
+                if closest[j, 5] < closest[best, 5]:
                     best = j
-            near = closest[best] * (1.0 + 1e-9) + 1e-12
+            near = closest[best, 5] * (1.0 + 1e-9) + 1e-12
             c = _distance_to(x, p, triangles, pair_triangles[best])[1]
             n0 = 0.0
             n1 = 0.0
             n2 = 0.0
             for j in range(k, last):
-                if triangle_body[pair_triangles[j]] != body or closest[j] > near:
+                if triangle_body[pair_triangles[j]] != body or closest[j, 5] > near:
                     continue
-                t = pair_triangles[j]
-                plane = _plane(x, p, triangles[t, 0], triangles[t, 1], triangles[t, 2])
-                n0 += plane[0]
-                n1 += plane[1]
-                n2 += plane[2]
+                closest[j, 4] = -1.0  # shares c
+                n0 += closest[j, 0]
+                n1 += closest[j, 1]
+                n2 += closest[j, 2]
             if not (x[p, 0] - c[0]) * n0 + (x[p, 1] - c[1]) * n1 + (x[p, 2] - c[2]) * n2 < 0.0:
                 continue  # outside this body
             # the contact: of this body's faces that it is behind and that it projects onto
@@ -214,12 +234,10 @@ def _select(x, pair_points, pair_triangles, triangles, triangle_body, active, cl
             for j in range(k, last):
                 if triangle_body[pair_triangles[j]] != body:
                     continue
-                t = pair_triangles[j]
-                plane = _plane(x, p, triangles[t, 0], triangles[t, 1], triangles[t, 2])
-                if not (plane[3] < 0.0 and (closest[j] <= near or plane[7] <= tolerance)):
+                if not (closest[j, 3] < 0.0 and closest[j, 4] <= tolerance):
                     continue
-                alignment = (plane[0] * normals[p, 0] + plane[1] * normals[p, 1]
-                             + plane[2] * normals[p, 2])
+                alignment = (closest[j, 0] * normals[p, 0] + closest[j, 1] * normals[p, 1]
+                             + closest[j, 2] * normals[p, 2])
                 if alignment < facing:
                     chosen = j
                     facing = alignment
@@ -464,8 +482,9 @@ def resolve_pairs(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles
     In each round, Gauss-Seidel passes over the contacts, with their normals and weights of
     the current positions, until a pass moves no particle by more than ``slop`` (m, the velocity changes
     counted as dt times them) or after ``max_passes``.  ``active``, ``vertex`` and ``partner``
-    and ``closest`` (at least as long as the pairs), ``slot`` (particles, all -1: left so)
-    and ``normals`` (particles, 3) are scratch;
+    and ``closest`` (at least as long as the pairs, ``closest`` 6 columns) and ``slot``
+    (particles, all -1: left so) are scratch; ``normals`` (particles, 3) holds the points'
+    vertex normals (``vertex_normals``, at the end of the step);
     ``triangle_body`` is the body of each triangle.  Returns (contacts, passes in all,
     largest move of the last pass in m).
     """
@@ -476,7 +495,6 @@ def resolve_pairs(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles
     passes = 0
     largest = 0.0
     for _ in range(max_rounds):
-        vertex_normals(x, triangles, normals)
         added = _select(x, pair_points, pair_triangles, triangles, triangle_body, active,
                         closest, normals, tolerance)
         if added == 0:
