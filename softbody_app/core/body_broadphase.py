@@ -76,21 +76,28 @@ def _triangle_boxes(x0, x1, triangles, triangle_body, body_boxes, pad, boxes, ne
     largest = 0.0
     count = 0
     for t in range(triangles.shape[0]):
-        for d in range(3):
-            lo = math.inf
-            hi = -math.inf
-            for corner in range(3):
-                i = triangles[t, corner]
-                lo = min(lo, x0[i, d], x1[i, d])
-                hi = max(hi, x0[i, d], x1[i, d])
-            boxes[t, d] = lo - pad
-            boxes[t, 3 + d] = hi + pad
-        if not _near_other_body(boxes[t, 0], boxes[t, 1], boxes[t, 2], boxes[t, 3], boxes[t, 4],
-                                boxes[t, 5], triangle_body[t], body_boxes, 0.0):
+        a = triangles[t, 0]
+        b = triangles[t, 1]
+        c = triangles[t, 2]
+        # unrolled: a loop over the corners and axes cost twice as much (31 us for 1944
+        # triangles, more than the rest of the broad phase)
+        lx = min(x0[a, 0], x1[a, 0], x0[b, 0], x1[b, 0], x0[c, 0], x1[c, 0]) - pad
+        ly = min(x0[a, 1], x1[a, 1], x0[b, 1], x1[b, 1], x0[c, 1], x1[c, 1]) - pad
+        lz = min(x0[a, 2], x1[a, 2], x0[b, 2], x1[b, 2], x0[c, 2], x1[c, 2]) - pad
+        hx = max(x0[a, 0], x1[a, 0], x0[b, 0], x1[b, 0], x0[c, 0], x1[c, 0]) + pad
+        hy = max(x0[a, 1], x1[a, 1], x0[b, 1], x1[b, 1], x0[c, 1], x1[c, 1]) + pad
+        hz = max(x0[a, 2], x1[a, 2], x0[b, 2], x1[b, 2], x0[c, 2], x1[c, 2]) + pad
+        boxes[t, 0] = lx
+        boxes[t, 1] = ly
+        boxes[t, 2] = lz
+        boxes[t, 3] = hx
+        boxes[t, 4] = hy
+        boxes[t, 5] = hz
+        if not _near_other_body(lx, ly, lz, hx, hy, hz, triangle_body[t], body_boxes, 0.0):
             continue
         near[count] = t
         count += 1
-        extent = max(boxes[t, 3] - boxes[t, 0], boxes[t, 4] - boxes[t, 1], boxes[t, 5] - boxes[t, 2])
+        extent = max(hx - lx, hy - ly, hz - lz)
         total += extent
         largest = max(largest, extent)
     return count, max(total / max(count, 1), largest / 32.0)
