@@ -2,10 +2,11 @@
 
 The same treatment as the collider impacts (``contact.resolve_contacts``), with the other
 body's surface in place of the collider's: a boundary particle p of one body that ends the
-step behind a surface triangle of another (signed distance to the triangle's plane < 0, its
-projection inside the triangle) and was outside it at the start (or at most the contact
-tolerance inside) is a contact, resolved as in Bridson, Fedkiw and Anderson (2002), "Robust
-treatment of collisions, contact and friction for cloth animation":
+step inside another (the sign test at the closest point of that body's nearby surface
+triangles, no band) is a contact with one of those triangles (the face of the closest
+feature that faces p's own surface; ``body_contact_kernels._select``), resolved as in
+Bridson, Fedkiw and Anderson (2002), "Robust treatment of collisions, contact and friction
+for cloth animation":
 
 * an impulse J shared by p and the triangle's vertices with the barycentric weights w of
   p's projection: +J on p, -w_i J on vertex i, so total linear momentum is kept exactly;
@@ -21,7 +22,10 @@ treatment of collisions, contact and friction for cloth animation":
 
 Contacts share particles (a point on a shared edge, a vertex of many faces), so the pairs are
 swept in Gauss-Seidel passes inside one compiled loop until a pass moves no particle by more
-than ``SLOP_FRACTION`` of the contact tolerance.  Per-pair constants: ``model.body_contact``.
+than ``SLOP_FRACTION`` of the contact tolerance; the two contacts of a vertex near a vertex,
+seen from both bodies, are solved together (a 2x2 complementarity problem).  The responses
+move faces, so detection runs again after them, keeping the contacts found, until a round
+finds no new one.  Per-pair constants: ``model.body_contact``.
 The broad phase (``body_broadphase``) gives the candidates; the derivation and measurements
 are in docs/contact.md ("Body on body").
 """

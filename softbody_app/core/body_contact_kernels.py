@@ -2,8 +2,8 @@
 
 One pair is a boundary particle p and a surface triangle (a, b, c) of another body, with
 outward unit normal n (counter-clockwise seen from outside) at the END of the step.  The
-loops never allocate: the caller passes the candidates (``body_broadphase``) and a flag
-buffer, both per model.
+loops never allocate: the caller passes the candidates (``body_broadphase``) and the
+scratch buffers, both per model.  ``resolve_pairs`` is the entry point.
 """
 from __future__ import annotations
 
