@@ -209,14 +209,19 @@ def _query(x0, x1, points, point_body, triangle_body, body_boxes, pad, boxes, in
 class BodyBroadPhase:
     """Candidate (boundary particle, surface triangle) pairs between different bodies of ``model``.
 
-    Reads ``model.boundary_particles`` (B,), ``model.surface_triangles`` (T, 3),
-    ``model.triangle_body`` (T,) and ``model.body`` (N,), all global particle indices.
+    Reads ``model.boundary_particles`` (B,) (or takes ``points``, any global particle
+    indices), ``model.surface_triangles`` (T, 3), ``model.triangle_body`` (T,) and
+    ``model.body`` (N,), all global particle indices.
     Buffers are allocated here, once; ``candidates`` allocates nothing unless a step needs
     more room than any before it.
     """
 
-    def __init__(self, model):
-        self.points = np.ascontiguousarray(model.boundary_particles, dtype=np.int64)
+    def __init__(self, model, points=None):
+        # points: the contact points (global particle indices), by default the boundary
+        # particles; the explicit methods pass every particle (``body_contact``)
+        if points is None:
+            points = model.boundary_particles
+        self.points = np.ascontiguousarray(points, dtype=np.int64)
         self.triangles = np.ascontiguousarray(model.surface_triangles, dtype=np.int64).reshape(-1, 3)
         self.point_body = np.ascontiguousarray(np.asarray(model.body)[self.points], dtype=np.int64)
         self.triangle_body = np.ascontiguousarray(model.triangle_body, dtype=np.int64)

@@ -1,7 +1,7 @@
 """Body-on-body contact for the explicit methods: impacts at the end of the step.
 
 The same treatment as the collider impacts (``contact.resolve_contacts``), with the other
-body's surface in place of the collider's: a boundary particle p of one body that ends the
+body's surface in place of the collider's: a particle p of one body that ends the
 step inside another (the sign test at the closest point of that body's nearby surface
 triangles, no band) is a contact with one of those triangles (the face of the closest
 feature that faces p's own surface; ``body_contact_kernels._select``), resolved as in
@@ -62,7 +62,11 @@ class BodyContact:
 
     def __init__(self, model):
         self.model = model
-        self.broad_phase = BodyBroadPhase(model)
+        # every particle a contact point, not only the boundary ones: a 50 m/s impact crushes
+        # the default cube (n = 10) and pushes interior particles through its own surface, one
+        # 885 mm into the other cube with boundary points alone; interior particles lie a
+        # spacing inside their surface, so they are candidates only where a body is crushed
+        self.broad_phase = BodyBroadPhase(model, points=np.arange(model.num_particles))
         self.triangles = self.broad_phase.triangles
         self.inv_mass = 1.0 / np.asarray(model.mass, dtype=float)
         self._active = np.zeros(self.broad_phase.points.size * 4, dtype=np.int8)
