@@ -57,10 +57,11 @@ import numpy as np
 
 from .coarse_level import CoarseLevel
 from .errors import StepNotConverged
+from .implicit_body_contacts import BodyContacts, has_body_contact
 from .implicit_contacts import STICK, ActiveSet
 from .implicit_terms import potential, potential_and_gradient, spring_directions, spring_hessian_blocks
 from .model import State
-from .pcg import NO_COARSE_LEVEL, FilteredPCG, dot
+from .pcg import NO_COARSE_LEVEL, NO_PAIRS, FilteredPCG, dot
 from .pins import Pins
 from .scene import COARSE_LEVELS, COARSE_MIN_PARTICLES, COARSE_STIFFNESS_RATIO
 from .sparsity import hessian_matrix
@@ -181,6 +182,10 @@ class ImplicitEuler:
         self._friction_delta = np.zeros((n, 3))
         self.contacts = ActiveSet(model)
         self._pcg = FilteredPCG(model)
+        # contact between bodies: barrier and lagged friction terms of E (implicit_body_contacts)
+        self._bodies = BodyContacts(model) if has_body_contact(model) else None
+        self._pairs = NO_PAIRS  # their Hessian terms at the last _assemble
+        self._x0 = None
         # the user's hand (``Simulation.grab``/``pin``): the grab spring is a term of E, pins
         # are filtered degrees of freedom like sticking contacts
         self.grab = None
@@ -241,20 +246,25 @@ class ImplicitEuler:
         grad += self.contacts.friction
         if self.grab is not None:
             energy += self.grab.add_incremental(x, x0, h, grad)
+        if self._bodies is not None:
+            energy += self._bodies.add_energy(x, x0, grad)
         self._pins.zero_rows(grad)  # pinned: no degree of freedom, no residual
         return energy + dot(self.contacts.friction, x)
 
     def _objective_value(self, x, x0, xhat, h):
         mass, ends, rest, k, d = self._args()
         grab = 0.0 if self.grab is None else self.grab.incremental_value(x, x0, h)
+        bodies = 0.0 if self._bodies is None else self._bodies.energy(x, x0)
         return (potential(x, x0, xhat, mass, ends, rest, k, d, self._u0, h)
-                + dot(self.contacts.friction, x) + grab)
+                + dot(self.contacts.friction, x) + grab + bodies)
 
     def _assemble(self, x, h, clamp):
         mass, ends, rest, k, d = self._args()
         spring_hessian_blocks(x, mass, ends, rest, k, d, self._u0, h, clamp, self._blocks, self._diagonal)
         if self.grab is not None:
             self._diagonal[self.grab.particle, [0, 3, 5]] += self.grab.incremental_hessian(h)
+        if self._bodies is not None:
+            self._pairs = self._bodies.assemble(x, self._x0, self._diagonal)
 
     def hessian(self, x, h, clamp=True):
         """The Hessian of E at x as a (3N, 3N) SciPy BSR matrix (the solver itself keeps it
@@ -333,6 +343,9 @@ class ImplicitEuler:
         # Newton iterations per step (the contact rounds, not the start, set the count)
         x = x0.copy() if self.linearized else xhat.copy()
         self._pins.place(x, x0)  # a pinned particle starts (and stays) at x0
+        self._x0 = x0
+        if self._bodies is not None:
+            x = self._bodies.begin_step(x0, x, h)  # cut back where it would cross a body
         grad = self._grad
         direction = self._direction
         if self.linearized:
@@ -373,12 +386,13 @@ class ImplicitEuler:
                 cg += iterations
                 newton += 1
                 slope = dot(grad, direction)
-                alpha = 1.0
+                limit = self._step_limit(x, direction, clamped)
+                alpha = min(1.0, limit)
                 accepted = False
                 if slope < 0.0:
                     # the full step is almost always taken: evaluate it with its gradient,
                     # so that the accepted point needs no second pass
-                    trial = self._feasible(x + direction, x0)
+                    trial = self._feasible(x + alpha * direction, x0)
                     trial_energy = self._objective(trial, x0, xhat, h, self._trial_grad)
                     # near the solution E's decrease falls below its own rounding and the
                     # Armijo test can no longer tell: Newton's full step is then taken, and
@@ -395,7 +409,7 @@ class ImplicitEuler:
                     if accepted and alpha == 1.0 and clamped:
                         # the clamped Hessian overstates the curvature where springs buckle,
                         # so its step falls short there: go on while E keeps falling
-                        while alpha < _MAX_EXPANSION:
+                        while alpha < _MAX_EXPANSION and 2.0 * alpha <= limit:
                             longer = self._feasible(x + (2.0 * alpha) * direction, x0)
                             longer_energy = self._objective_value(longer, x0, xhat, h)
                             if longer_energy >= trial_energy:
@@ -435,6 +449,10 @@ class ImplicitEuler:
                 direction[:] = 0.0
             rounds += 1
             if not m.colliders:
+                if self._relag_bodies(x, converged):
+                    energy = None  # the friction between bodies changed
+                    changes += 1
+                    continue
                 break
             # grad holds this friction: revise and enforce_cone may change it (revise also
             # when it reports no change, by less than a re-solve is worth)
@@ -453,13 +471,22 @@ class ImplicitEuler:
             # impulse of the solve; a last solve (rarely two) then meets the full tolerance
             cone = self.contacts.enforce_cone(grad, x, x0, h)
             if not cone and (self.linearized or residual < self._tolerance):
-                break
+                if not self._relag_bodies(x, True):
+                    break
+                energy = None  # the friction between bodies changed
             cone_solves += 1
             changes += int(cone)
 
+        if self._bodies is not None and not (m.colliders or self._pins or self.grab is not None):
+            # E is exactly quadratic along a rigid translation (every other term depends on
+            # relative positions): its exact minimiser there removes the solve's residual
+            # momentum, which CG leaves at the tolerance, so the bodies conserve momentum
+            x = x - (m.mass @ (x - xhat)) / m.mass.sum()
         self._correction = x - xhat
         v = (x - x0) / h
         contacts = self.contacts.apply_restitution(v0, v)
+        if self._bodies is not None:
+            contacts += self._bodies.apply_restitution(x, v0, v)
 
         self.counters["newton_iterations"] += newton
         self.counters["cg_iterations"] += cg
@@ -474,6 +501,19 @@ class ImplicitEuler:
                           "contact_changes": changes}
         self._last_output = State(x, v, state.t + dt)
         return self._last_output
+
+    def _step_limit(self, x, direction, clamped):
+        """The longest step along direction the line search may take: CCD's bound where
+        bodies may touch (so no iterate crosses a triangle), else _MAX_EXPANSION."""
+        if self._bodies is None:
+            return _MAX_EXPANSION
+        return self._bodies.sweep(x, direction, _MAX_EXPANSION if clamped else 1.0)
+
+    def _relag_bodies(self, x, converged) -> bool:
+        """After a converged solve: lag the friction between bodies from it; True where it
+        changed enough to solve again."""
+        return (self._bodies is not None and converged and not self.linearized
+                and self._bodies.relag(x))
 
     def _refresh(self, x, x0, xhat, h, grad, energy):
         """E(x) and its gradient after the contact set changed (friction terms from
@@ -583,7 +623,7 @@ class ImplicitEuler:
             direction = guess.copy()
             iterations = self._pcg.solve(self._blocks, self._diagonal, rhs, direction, constrained,
                                          self.contacts.normal, rtol, atol, _MAX_CG_ITERATIONS, coarse,
-                                         mass)
+                                         mass, self._pairs)
             total += abs(iterations)
             # negative curvature met after some progress: CG's iterate up to there
             # (Steihaug's truncated Newton step) lowers the quadratic model and is a descent

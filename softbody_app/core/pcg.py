@@ -28,6 +28,8 @@ _FAST = {"contract", "reassoc", "arcp", "nsz"}
 
 #: filtered_pcg's last four arguments for block Jacobi alone (no coarse level)
 NO_COARSE_LEVEL = (np.zeros(0, dtype=np.int64), np.zeros((0, 0)), np.zeros(0), np.zeros(0))
+#: filtered_pcg's pair terms where there are none (``implicit_body_contacts``)
+NO_PAIRS = (np.zeros((0, 4), dtype=np.int64), np.zeros((0, 4)), np.zeros((0, 6)))
 
 
 @njit(inline="always")
@@ -74,6 +76,29 @@ def hessian_product(ends, blocks, mass, p, out):
         f1 = blocks[s, 1] * d0 + blocks[s, 3] * d1 + blocks[s, 4] * d2
         f2 = blocks[s, 2] * d0 + blocks[s, 4] * d1 + blocks[s, 5] * d2
         add_to_ends(out, a, b, f0, f1, f2)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def pair_product(pair_ends, pair_weights, pair_blocks, p, out):
+    """out += sum_P G_P^T A_P G_P p: contact pairs of four particles, G_P p = sum_k c_k p_k
+    (``pair_weights`` c) and A_P their symmetric 3x3 block as 6 entries."""
+    for row in range(pair_ends.shape[0]):
+        d0 = d1 = d2 = 0.0
+        for k in range(4):
+            v = pair_ends[row, k]
+            c = pair_weights[row, k]
+            d0 += c * p[v, 0]
+            d1 += c * p[v, 1]
+            d2 += c * p[v, 2]
+        f0 = pair_blocks[row, 0] * d0 + pair_blocks[row, 1] * d1 + pair_blocks[row, 2] * d2
+        f1 = pair_blocks[row, 1] * d0 + pair_blocks[row, 3] * d1 + pair_blocks[row, 4] * d2
+        f2 = pair_blocks[row, 2] * d0 + pair_blocks[row, 4] * d1 + pair_blocks[row, 5] * d2
+        for k in range(4):
+            v = pair_ends[row, k]
+            c = pair_weights[row, k]
+            out[v, 0] += c * f0
+            out[v, 1] += c * f1
+            out[v, 2] += c * f2
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -203,7 +228,7 @@ def _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass, constrained, 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constrained, normal, rtol, atol,
-                 max_iterations, aggregate, factor, rhs, solution, work):
+                 max_iterations, aggregate, factor, rhs, solution, work, pair_ends, pair_weights, pair_blocks):
     """Solve S H S y = S b for y in the filtered subspace, starting from ``y`` (in place).
 
     H is the spring-block Hessian (``ends``, ``blocks``, ``mass``) and ``diagonal`` its
@@ -212,6 +237,8 @@ def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constra
     Cholesky factor of A_c = Z^T S H S Z and ``rhs``, ``solution`` are its work vectors;
     an empty ``factor`` means block Jacobi alone.  ``inv_mass`` (N,) holds 1 / mass,
     ``inv_diag`` (N, 6) and ``work`` (4, N, 3) are buffers (``FilteredPCG`` owns them).
+    ``pair_*`` are extra terms of H over four particles each (``pair_product``; body
+    contact), whose share of the diagonal is already in ``diagonal``.
 
     Stops when the preconditioned residual norm falls below ``rtol`` times that of
     the right-hand side, or when no particle's residual exceeds ``atol`` times its
@@ -242,6 +269,7 @@ def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constra
         y[:] = 0.0
         return 0
     hessian_product(ends, blocks, mass, y, q)
+    pair_product(pair_ends, pair_weights, pair_blocks, y, q)
     for i in range(n):
         for k in range(3):
             r[i, k] = b[i, k] - q[i, k]
@@ -256,6 +284,7 @@ def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constra
     it = 0
     while delta > target and largest > atol and it < max_iterations:
         hessian_product(ends, blocks, mass, c, q)
+        pair_product(pair_ends, pair_weights, pair_blocks, c, q)
         curvature = _filter_dot(q, c, constrained, normal)
         if curvature <= 0.0:
             return -(it + 1)
@@ -282,12 +311,13 @@ class FilteredPCG:
         self.work = np.zeros((4, n, 3))
 
     def solve(self, blocks, diagonal, b, y, constrained, normal, rtol, atol, max_iterations,
-              coarse=NO_COARSE_LEVEL, mass=None):
+              coarse=NO_COARSE_LEVEL, mass=None, pairs=NO_PAIRS):
         """Solve S H S y = S b from ``y`` (in place); ``coarse`` is the coarse level's
         (aggregate, factor, rhs, solution) or NO_COARSE_LEVEL.  ``mass`` (N,), default the
         model's, is H's isotropic diagonal (the grab spring adds h^2 k at its particle).
+        ``pairs`` (ends, weights, blocks): H's body-contact terms (``pair_product``).
         Returns what ``filtered_pcg`` returns."""
         m = self.model
         mass = m.mass if mass is None else mass
         return filtered_pcg(m.spring_ends, blocks, mass, self.inv_mass, diagonal, self.inv_diag, b, y,
-                            constrained, normal, rtol, atol, max_iterations, *coarse, self.work)
+                            constrained, normal, rtol, atol, max_iterations, *coarse, self.work, *pairs)

@@ -1,0 +1,318 @@
+"""Body-on-body contact inside the implicit Euler solve: barrier, lagged friction, restitution.
+
+The terms are those of ``body_contact_terms`` (a point-triangle log barrier and lagged
+friction, added to E); this class holds their pairs and buffers and gives the solver five
+hooks (``ImplicitEuler`` calls them only for a model of several bodies):
+
+* ``begin_step``: the lagged friction pairs from the start of the step (pairs inside
+  dhat at x0), and Newton's starting point, the inertial prediction cut back by CCD to
+  the last point on x0 -> xhat where no particle has met a triangle;
+* ``sweep(x, d, length)`` before a line search: the candidate pairs of x -> x + length d
+  (broad phase, padded by dhat, so every pair that comes inside dhat on the segment is
+  among them) and the longest step along d that CCD allows: no iterate crosses a triangle,
+  so the barrier is finite at every iterate and no particle enters another body;
+* ``add_energy`` / ``energy`` / ``assemble``: E's barrier and friction terms over those
+  candidates, their gradient, and the Hessian as (vertices, weights, 3x3 block) per pair
+  for the PCG product and its block-Jacobi diagonal;
+* ``relag``: after a converged solve, the friction's normal forces, normals and weights
+  are taken from it; where that changes a load by more than ``_RELAG_CHANGE`` (or
+  brings in a new pair) the solve goes on with them, at most ``MAX_FRICTION_LAGS`` times
+  a step (the fixed point of Coulomb's law with a normal force that is itself solved for);
+* ``apply_restitution``: after the solve, fast approaches (relative normal velocity at the
+  start of the step beyond ``restitution_threshold``) rebound at ``-e v_approach``, by
+  impulses shared by the particle and the triangle's vertices with the barycentric weights,
+  equal and opposite (momentum is conserved), with Coulomb friction up to mu times the
+  impulse, as the collider contacts' rebound.  It changes no position.
+
+Buffers are sized once per model and grown (doubled) only when a step needs more pairs.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from . import body_contact_terms as terms
+from .body_ccd import accd_step, candidate_pairs
+
+#: m/s: friction's smoothing speed eps_v (IPC): relative sliding slower than this is
+#: static friction (a stiff spring of reach eps_v h), faster is kinetic; the collider
+#: contacts stick below the same speed (``implicit_contacts._STICK_SPEED``)
+FRICTION_SMOOTHING_SPEED = 1e-3
+#: friction re-lags a step takes at most after its first solve (each costs a solve)
+MAX_FRICTION_LAGS = 2
+#: relative change of a pair's load (h^2 mu lambda_n) that is worth another solve
+_RELAG_CHANGE = 0.1
+
+
+def _model_bodies(model) -> int:
+    return len(getattr(model, "bodies", ()) or ())
+
+
+def has_body_contact(model) -> bool:
+    """Whether a model has several bodies (and so body-on-body contact)."""
+    return _model_bodies(model) > 1
+
+
+@njit(cache=True, nogil=True)
+def _restitution(x, v0, v, inv_mass, points, triangles, tri, active, n_active, dhat,
+                 restitution, friction, threshold):
+    """Gauss-Seidel rebound impulses over the active pairs; returns how many rebounded."""
+    count = 0
+    for j in range(n_active):
+        i = active[j]
+        p = points[i]
+        t = triangles[i]
+        a, b, c = tri[t, 0], tri[t, 1], tri[t, 2]
+        r0, r1, r2, wa, wb, wc = terms.pair_vector(x, p, a, b, c)
+        d = np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+        if d >= dhat or d <= 0.0:
+            continue
+        n0, n1, n2 = r0 / d, r1 / d, r2 / d
+        approach = ((v0[p, 0] - wa * v0[a, 0] - wb * v0[b, 0] - wc * v0[c, 0]) * n0
+                    + (v0[p, 1] - wa * v0[a, 1] - wb * v0[b, 1] - wc * v0[c, 1]) * n1
+                    + (v0[p, 2] - wa * v0[a, 2] - wb * v0[b, 2] - wc * v0[c, 2]) * n2)
+        if -approach <= threshold:
+            continue
+        rv0 = v[p, 0] - wa * v[a, 0] - wb * v[b, 0] - wc * v[c, 0]
+        rv1 = v[p, 1] - wa * v[a, 1] - wb * v[b, 1] - wc * v[c, 1]
+        rv2 = v[p, 2] - wa * v[a, 2] - wb * v[b, 2] - wc * v[c, 2]
+        vn = rv0 * n0 + rv1 * n1 + rv2 * n2
+        target = -restitution * approach
+        if vn >= target:
+            continue
+        k = inv_mass[p] + wa * wa * inv_mass[a] + wb * wb * inv_mass[b] + wc * wc * inv_mass[c]
+        jn = (target - vn) / k  # N s
+        t0, t1, t2 = rv0 - vn * n0, rv1 - vn * n1, rv2 - vn * n2
+        vt = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+        jt = min(friction * jn, vt / k)  # Coulomb: at most mu times the normal impulse
+        i0 = jn * n0
+        i1 = jn * n1
+        i2 = jn * n2
+        if vt > 0.0:
+            i0 -= jt * t0 / vt
+            i1 -= jt * t1 / vt
+            i2 -= jt * t2 / vt
+        for vert, wgt in ((p, -1.0), (a, wa), (b, wb), (c, wc)):
+            s = -wgt * inv_mass[vert]
+            v[vert, 0] += s * i0
+            v[vert, 1] += s * i1
+            v[vert, 2] += s * i2
+        count += 1
+    return count
+
+
+@njit(cache=True, nogil=True)
+def _lag_pairs(x, points, triangles, tri, active, n_active, dhat, kappa, mu, ends, weights, normal, load):
+    """The friction pairs of the active barrier pairs at x: vertices, weights c, normal and
+    load h^2 mu lambda_n = mu (-kappa b'(d))."""
+    for j in range(n_active):
+        i = active[j]
+        p = points[i]
+        t = triangles[i]
+        a, b, c = tri[t, 0], tri[t, 1], tri[t, 2]
+        r0, r1, r2, wa, wb, wc = terms.pair_vector(x, p, a, b, c)
+        d = np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+        ends[j, 0], ends[j, 1], ends[j, 2], ends[j, 3] = p, a, b, c
+        weights[j, 0], weights[j, 1], weights[j, 2], weights[j, 3] = 1.0, -wa, -wb, -wc
+        normal[j, 0], normal[j, 1], normal[j, 2] = r0 / d, r1 / d, r2 / d
+        load[j] = -mu * kappa[p] * terms.barrier_derivative(d, dhat)
+
+
+class BroadPhaseFallback:
+    """``body_ccd.candidate_pairs`` behind the broad phase's interface."""
+
+    def __init__(self, model):
+        self.boundary = np.ascontiguousarray(model.boundary_particles, dtype=np.int64)
+        self.point_body = np.ascontiguousarray(np.asarray(model.body)[self.boundary], dtype=np.int64)
+        self.triangles = np.ascontiguousarray(model.surface_triangles, dtype=np.int64)
+        self.triangle_body = np.ascontiguousarray(model.triangle_body, dtype=np.int64)
+        self.num_bodies = _model_bodies(model)
+        size = max(64, 4 * self.boundary.size)
+        self._points = np.zeros(size, dtype=np.int64)
+        self._tris = np.zeros(size, dtype=np.int64)
+
+    def candidates(self, x0, x1, pad):
+        """(points, triangles): global particle and triangle indices of the candidate pairs."""
+        while True:
+            count = candidate_pairs(x0, x1, pad, self.boundary, self.point_body, self.triangles,
+                                    self.triangle_body, self.num_bodies, self._points, self._tris)
+            if count <= self._points.size:
+                return self._points[:count], self._tris[:count]
+            self._points = np.zeros(2 * count, dtype=np.int64)
+            self._tris = np.zeros(2 * count, dtype=np.int64)
+
+
+def make_broad_phase(model):
+    """The shared broad phase (``body_broadphase``) where it exists, else the fallback."""
+    try:
+        from .body_broadphase import BodyBroadPhase
+    except ImportError:
+        return BroadPhaseFallback(model)
+    return BodyBroadPhase(model)
+
+
+class BodyContacts:
+    """The body-contact terms of one model's implicit solve, with their buffers."""
+
+    def __init__(self, model, broad_phase=None):
+        self.model = model
+        c = model.body_contact
+        self.dhat = float(c.tolerance)           # m: the barrier's reach
+        self.mu = float(c.friction)
+        self.restitution = float(c.restitution)
+        self.threshold = float(c.restitution_threshold)
+        self.kappa = np.ascontiguousarray(model.mass, dtype=float)  # kg: see body_contact_terms
+        self.inv_mass = 1.0 / self.kappa
+        self.triangles = np.ascontiguousarray(model.surface_triangles, dtype=np.int64)
+        self.broad_phase = make_broad_phase(model) if broad_phase is None else broad_phase
+        size = max(64, 4 * len(model.boundary_particles))
+        self._alloc_pairs(size)
+        self._alloc_friction(size)
+        self._alloc_hessian(2 * size)
+        self._active_count = np.zeros(1, dtype=np.int64)
+        self.points = np.zeros(0, dtype=np.int64)
+        self.cand_triangles = np.zeros(0, dtype=np.int64)
+        self.n_active = 0
+        self.n_friction = 0
+        self.lags = 0
+        self.eps = 0.0
+        self.counters = {"candidates": 0, "ccd_cuts": 0, "friction_lags": 0, "rebounds": 0}
+
+    def _alloc_pairs(self, size):
+        self.active = np.zeros(size, dtype=np.int64)
+
+    def _alloc_friction(self, size):
+        self.f_ends = np.zeros((size, 4), dtype=np.int64)
+        self.f_weights = np.zeros((size, 4))
+        self.f_normal = np.zeros((size, 3))
+        self.f_load = np.zeros(size)
+
+    def _alloc_hessian(self, size):
+        self.h_ends = np.zeros((size, 4), dtype=np.int64)
+        self.h_weights = np.zeros((size, 4))
+        self.h_blocks = np.zeros((size, 6))
+
+    # --- candidates and CCD -------------------------------------------------------------
+    def cover(self, x):
+        """Candidates around the point x (pairs within dhat of it)."""
+        self.points, self.cand_triangles = self.broad_phase.candidates(x, x, self.dhat)
+        self.counters["candidates"] += self.points.size
+
+    def sweep(self, x, d, length=1.0) -> float:
+        """Candidates of x -> x + length d and the largest step t <= length along d on
+        which no pair meets (CCD)."""
+        end = x + length * d
+        self.points, self.cand_triangles = self.broad_phase.candidates(x, end, self.dhat)
+        self.counters["candidates"] += self.points.size
+        if not self.points.size:
+            return length
+        t = accd_step(x, d, self.points, self.cand_triangles, self.triangles, self.points.size, length)
+        if t < length:
+            self.counters["ccd_cuts"] += 1
+        return t
+
+    def begin_step(self, x0, xhat, h):
+        """Lag friction at x0 and return Newton's feasible start on x0 -> xhat."""
+        self.eps = FRICTION_SMOOTHING_SPEED * h
+        self.lags = 0
+        self.cover(x0)
+        self.n_friction = 0
+        self._active_at(x0)
+        self._lag_from_active(x0)
+        d = xhat - x0
+        t = self.sweep(x0, d, 1.0)
+        return xhat.copy() if t >= 1.0 else x0 + t * d
+
+    # --- E's terms ----------------------------------------------------------------------
+    def _active_at(self, x):
+        """E's barrier at x over the candidates, listing the active pairs (grad discarded)."""
+        scratch = np.zeros_like(x)
+        return self.add_energy(x, None, scratch)
+
+    def add_energy(self, x, x0, grad) -> float:
+        """Barrier and friction energy at x (kg m^2), their gradient added into grad;
+        records the active barrier pairs for ``assemble``.  (x0 None: barrier only.)"""
+        args = (x, self.points, self.cand_triangles, self.triangles, self.points.size, self.dhat, self.kappa)
+        energy = terms.barrier_energy(*args, grad, True, self.active, self._active_count)
+        n = int(self._active_count[0])
+        if n > self.active.size:
+            # the list overflowed (the gradient holds every pair): grow it, list them again
+            self._alloc_pairs(2 * n)
+            terms.barrier_energy(*args, np.zeros_like(grad), True, self.active, self._active_count)
+        self.n_active = n
+        if x0 is not None and self.n_friction:
+            energy += terms.friction_energy(x, x0, self.f_ends, self.f_weights, self.f_normal, self.f_load,
+                                            self.n_friction, self.eps, grad, True)
+        return energy
+
+    def energy(self, x, x0) -> float:
+        """Barrier and friction energy at x alone (the line search's trial points)."""
+        energy = terms.barrier_energy(x, self.points, self.cand_triangles, self.triangles, self.points.size,
+                                      self.dhat, self.kappa, x, False, self.active, self._active_count)
+        if self.n_friction and np.isfinite(energy):
+            energy += terms.friction_energy(x, x0, self.f_ends, self.f_weights, self.f_normal, self.f_load,
+                                            self.n_friction, self.eps, x, False)
+        return energy
+
+    def assemble(self, x, x0, diagonal):
+        """The pair Hessian (barrier pairs active at the last ``add_energy``, then friction
+        pairs) as (ends, weights, blocks) views; their diagonal shares go into diagonal."""
+        total = self.n_active + self.n_friction
+        if total > self.h_ends.shape[0]:
+            self._alloc_hessian(2 * total)
+        terms.barrier_blocks(x, self.points, self.cand_triangles, self.triangles, self.active, self.n_active,
+                             self.dhat, self.kappa, self.h_ends, self.h_weights, self.h_blocks, 0)
+        if self.n_friction:
+            n, f = self.n_active, self.n_friction
+            self.h_ends[n:n + f] = self.f_ends[:f]
+            self.h_weights[n:n + f] = self.f_weights[:f]
+            terms.friction_blocks(x, x0, self.f_ends, self.f_weights, self.f_normal, self.f_load, f,
+                                  self.eps, self.h_blocks, n)
+        terms.add_pair_diagonal(self.h_ends, self.h_weights, self.h_blocks, total, diagonal)
+        return self.h_ends[:total], self.h_weights[:total], self.h_blocks[:total]
+
+    # --- friction's lag -----------------------------------------------------------------
+    def _lag_from_active(self, x):
+        n = self.n_active
+        if n > self.f_load.size:
+            self._alloc_friction(2 * n)
+        _lag_pairs(x, self.points, self.cand_triangles, self.triangles, self.active, n, self.dhat,
+                   self.kappa, self.mu, self.f_ends, self.f_weights, self.f_normal, self.f_load)
+        self.n_friction = n if self.mu > 0.0 else 0
+
+    def _point_loads(self):
+        """Each particle's summed friction load as the pairs' point (kg m)."""
+        f = self.n_friction
+        return np.bincount(self.f_ends[:f, 0], self.f_load[:f], minlength=self.kappa.size)
+
+    def relag(self, x) -> bool:
+        """Friction lagged from the solve x; True where that changed the particles' loads by
+        more than _RELAG_CHANGE of their total, or brought in new pairs (solve again; at
+        most MAX_FRICTION_LAGS a step)."""
+        if self.mu <= 0.0 or self.lags >= MAX_FRICTION_LAGS:
+            return False
+        before = self._point_loads()
+        self.refresh(x)
+        self._lag_from_active(x)
+        after = self._point_loads()
+        scale = max(before.sum(), after.sum(), 1e-300)
+        if np.abs(after - before).sum() <= _RELAG_CHANGE * scale:
+            return False
+        self.lags += 1
+        self.counters["friction_lags"] += 1
+        return True
+
+    def refresh(self, x):
+        """Candidates and active pairs at x."""
+        self.cover(x)
+        self._active_at(x)
+
+    # --- after the solve ----------------------------------------------------------------
+    def apply_restitution(self, x, v0, v) -> int:
+        """Rebound impulses of the pairs active at x (in place on v); returns their number."""
+        self.refresh(x)
+        count = _restitution(x, v0, v, self.inv_mass, self.points, self.cand_triangles, self.triangles,
+                             self.active, self.n_active, self.dhat, self.restitution, self.mu,
+                             self.threshold)
+        self.counters["rebounds"] += count
+        return self.n_active
