@@ -8,10 +8,11 @@ distance d = |p - q|, q the closest point of the triangle, q = w_a a + w_b b + w
       B(d) = kappa b(d),   b(d) = -(d - dhat)^2 ln(d / dhat)  for d < dhat, else 0,
   with dhat the contact tolerance (m).  It is C^2, zero beyond dhat and infinite at d = 0,
   so that with a line search that never lets an iterate cross a triangle (``accd_step``)
-  no particle of one body is ever inside another.  kappa (kg) is the particle's mass:
-  the barrier then balances the inertial term 1/2 m |x - xhat|^2 it has to stop, whatever
-  the step (the physical stiffness is kappa / h^2); a stop from a prediction delta m
-  inside ends at d ~ dhat^2 / delta (50 m/s at 1/60 s: d ~ 0.1 mm, a well-scaled solve);
+  no particle of one body is ever inside another.  kappa (kg) is a multiple of the
+  particle's mass (``implicit_body_contacts.BARRIER_MASS_RATIO``): the barrier then
+  balances the inertial term 1/2 m |x - xhat|^2 it has to stop, whatever the step (the
+  physical stiffness is kappa / h^2); a stop from a prediction delta m inside ends at
+  d ~ kappa dhat^2 / (m delta);
 * lagged **friction**: with the normal force, the normal n and the weights w frozen at a
   lag point (the pair's state at the start of the step, then at the last solve),
       D(x) = L f0(|u|),  u = (I - n n^T) sum_k c_k (x_k - x0_k),  L = mu (-kappa b'(d_lag)),

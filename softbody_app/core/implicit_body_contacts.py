@@ -35,9 +35,18 @@ from . import body_contact_terms as terms
 from .body_ccd import accd_step, candidate_pairs
 
 #: m/s: friction's smoothing speed eps_v (IPC): relative sliding slower than this is
-#: static friction (a stiff spring of reach eps_v h), faster is kinetic; the collider
-#: contacts stick below the same speed (``implicit_contacts._STICK_SPEED``)
-FRICTION_SMOOTHING_SPEED = 1e-3
+#: static friction (a stiff spring of reach eps_v h), faster is kinetic.  At 1e-3 m/s
+#: (the collider contacts' stick speed) Newton oscillated on the friction's kink after a
+#: re-lag and a 50 m/s impact (n = 4, K = 2e5 N/m, 1 ms) did not converge at any substep;
+#: at 1e-2 it takes 2.5 Newton iterations a step
+FRICTION_SMOOTHING_SPEED = 1e-2
+#: the barrier's kappa (kg) over the particle's mass.  The barrier must stop the body
+#: behind a contact, not only its particle: at 1 a 50 m/s impact at 1/60 s (n = 4)
+#: squeezed the gaps to ~1e-5 m, where CCD cut every line search, and did not converge
+#: in 50 iterations at any substep; at 10 it takes 24 (K = 2000 N/m) and 31 (2e5) Newton
+#: iterations a step over the impact's 0.25 s, and the cube resting on a cube 3.1 a step
+#: at 1/60 s (100: 53, 11 and 3.2)
+BARRIER_MASS_RATIO = 10.0
 #: friction re-lags a step takes at most after its first solve (each costs a solve)
 MAX_FRICTION_LAGS = 2
 #: relative change of a pair's load (h^2 mu lambda_n) that is worth another solve
@@ -161,7 +170,7 @@ class BodyContacts:
         self.mu = float(c.friction)
         self.restitution = float(c.restitution)
         self.threshold = float(c.restitution_threshold)
-        self.kappa = np.ascontiguousarray(model.mass, dtype=float)  # kg: see body_contact_terms
+        self.kappa = BARRIER_MASS_RATIO * np.ascontiguousarray(model.mass, dtype=float)  # kg: see body_contact_terms
         self.inv_mass = 1.0 / self.kappa
         self.triangles = np.ascontiguousarray(model.surface_triangles, dtype=np.int64)
         self.broad_phase = make_broad_phase(model) if broad_phase is None else broad_phase
