@@ -252,3 +252,73 @@ def test_cube_dropped_on_a_resting_cube_comes_to_rest_stacked(dt):
     lower, upper = state.x[model.body == 0], state.x[model.body == 1]
     assert upper[:, 1].mean() - lower[:, 1].mean() > 3.5    # stacked: about one edge (4 m) apart
     assert lower[:, 1].min() > -1.0 - 0.011                   # on the plane, not pushed into it
+
+
+# --- the terms inside the solver ---------------------------------------------------------------
+
+def _touching(seed=7):
+    """Two n = 3 cubes, the upper one's bottom face 5 mm above the lower one's top face
+    (inside dhat), shifted sideways, with perturbed particles; a solver with its pairs
+    evaluated at x (friction lagged from a start 1 mm behind x)."""
+    model = two_cube_model(n=3, centers=[(0, 1.0, 0), (0.7, 5.005, -0.4)])
+    rng = np.random.default_rng(seed)
+    x = model.rest_positions + 1e-3 * rng.standard_normal(model.rest_positions.shape)
+    x0 = x + 1e-3 * rng.standard_normal(x.shape)
+    solver = ImplicitEuler(model)
+    h = 1 / 60
+    xhat = x0 + h * rng.standard_normal(x.shape)
+    solver._x0 = x0
+    bodies = solver._bodies
+    bodies.begin_step(x0, x0, h)
+    bodies.cover(x)
+    return model, solver, x, x0, xhat, h
+
+
+def test_solver_energy_gradient_with_body_contact_matches_finite_differences():
+    """The solver's E (springs, dampers, inertia, barrier, friction) and its gradient agree
+    where several pairs are active."""
+    from softbody_app.core.implicit_terms import spring_directions
+
+    model, solver, x, x0, xhat, h = _touching()
+    spring_directions(x0, model.spring_ends, solver._u0)
+    grad = np.zeros_like(x)
+    energy = solver._objective(x, x0, xhat, h, grad)
+    assert solver._bodies.n_active >= 4 and solver._bodies.n_friction >= 4
+    assert energy == pytest.approx(solver._objective_value(x, x0, xhat, h), rel=1e-12)
+    rng = np.random.default_rng(8)
+    for _ in range(4):
+        p = rng.standard_normal(x.shape)
+        step = 1e-7
+        fd = (solver._objective_value(x + step * p, x0, xhat, h)
+              - solver._objective_value(x - step * p, x0, xhat, h)) / (2 * step)
+        assert fd == pytest.approx(float((grad * p).sum()), rel=1e-5)
+
+
+def test_filtered_pcg_with_contact_pairs_matches_scipy_direct_solve():
+    """With the pairs' G^T A G terms in its product and diagonal, PCG solves the same system
+    as SciPy's sparse direct solve on the assembled matrix (``ImplicitEuler.hessian``)."""
+    import scipy.sparse.linalg as spla
+
+    from softbody_app.core.implicit_terms import spring_directions
+    from softbody_app.core.pcg import FilteredPCG
+
+    model, solver, x, x0, xhat, h = _touching()
+    spring_directions(x0, model.spring_ends, solver._u0)
+    solver._objective(x, x0, xhat, h, np.zeros_like(x))      # lists the active pairs at x
+    H = solver.hessian(x, h, clamp=True)
+    assert len(solver._pairs[0]) >= 8
+    rng = np.random.default_rng(9)
+    b = rng.standard_normal(x.shape)
+    expected = spla.spsolve(H.tocsc(), b.ravel()).reshape(-1, 3)
+    y = np.zeros_like(b)
+    n = model.num_particles
+    iterations = FilteredPCG(model).solve(solver._blocks, solver._diagonal, b, y, np.zeros(n, dtype=np.int8),
+                                          np.zeros((n, 3)), 1e-12, 0.0, 2000, pairs=solver._pairs)
+    assert 0 < iterations < 2000
+    assert np.abs(y - expected).max() < 1e-8 * np.abs(expected).max()
+    # the pairs matter: the springs' matrix alone has another solution
+    from softbody_app.core.sparsity import hessian_matrix
+
+    springs = hessian_matrix(model.spring_ends, solver._blocks, model.mass)
+    other = spla.spsolve(springs.tocsc(), b.ravel()).reshape(-1, 3)
+    assert np.abs(other - expected).max() > 1e-2 * np.abs(expected).max()

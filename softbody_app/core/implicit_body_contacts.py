@@ -151,6 +151,23 @@ class BroadPhaseFallback:
             self._tris = np.zeros(2 * count, dtype=np.int64)
 
 
+def pair_matrix(ends, weights, blocks, num_particles):
+    """sum_P G_P^T A_P G_P as a (3N, 3N) SciPy CSR matrix (for checks; the solver applies it
+    matrix-free, ``pcg.pair_product``)."""
+    import scipy.sparse as sp
+
+    from .sparsity import full_blocks
+
+    a = full_blocks(np.asarray(blocks))                       # (P, 3, 3)
+    c = np.asarray(weights)
+    data = c[:, :, None, None, None] * c[:, None, :, None, None] * a[:, None, None]  # (P, 4, 4, 3, 3)
+    rows = 3 * np.asarray(ends)[:, :, None, None, None] + np.arange(3)[:, None]
+    cols = 3 * np.asarray(ends)[:, None, :, None, None] + np.arange(3)[None, :]
+    rows, cols = np.broadcast_arrays(rows, cols)
+    shape = (3 * num_particles, 3 * num_particles)
+    return sp.csr_matrix((data.ravel(), (rows.ravel(), cols.ravel())), shape=shape)
+
+
 def make_broad_phase(model):
     """The shared broad phase (``body_broadphase``) where it exists, else the fallback."""
     try:

@@ -57,7 +57,7 @@ import numpy as np
 
 from .coarse_level import CoarseLevel
 from .errors import StepNotConverged
-from .implicit_body_contacts import BodyContacts, has_body_contact
+from .implicit_body_contacts import BodyContacts, has_body_contact, pair_matrix
 from .implicit_contacts import STICK, ActiveSet
 from .implicit_terms import potential, potential_and_gradient, spring_directions, spring_hessian_blocks
 from .model import State
@@ -271,7 +271,11 @@ class ImplicitEuler:
         as per-spring blocks and never forms this); pins are not applied here (the solve
         filters their rows and columns)."""
         self._assemble(x, h, clamp)
-        return hessian_matrix(self.model.spring_ends, self._blocks, self._mass_diagonal(h))
+        matrix = hessian_matrix(self.model.spring_ends, self._blocks, self._mass_diagonal(h))
+        if self._bodies is not None and len(self._pairs[0]):
+            # body contact's pairs, as evaluated at the last E(x) (``_objective``)
+            matrix = matrix + pair_matrix(*self._pairs, self.model.num_particles)
+        return matrix
 
     # --- the step ----------------------------------------------------------------------
     def step_tolerance(self, dt: float) -> float:
