@@ -5,8 +5,6 @@ conservation and a rebound in free flight, a 50 m/s impact, and a cube coming to
 cube at small and large steps without gaining energy."""
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -16,26 +14,27 @@ from softbody_app.core.energy import energies
 from softbody_app.core.implicit_euler import ImplicitEuler
 from softbody_app.core.pcg import pair_product
 
-from body_helpers import concatenate
-from core_helpers import cube_scene
+from softbody_app.core import scene_from_dict
+from softbody_app.core.model import build_model
 
 DHAT = 0.01
 
 
 def two_cube_model(n, centers, velocities=((0, 0, 0), (0, 0, 0)), gravity=(0.0, -9.8, 0.0),
-                   damping=None, friction=None, plane=True):
-    """Two unrotated cubes of n^3 particles (edge 4 m, 1 kg each, K = 2000 N/m) at ``centers``;
-    ``damping`` (N s/m) for every spring type, ``friction`` mu (default 0.3), on the plane or
-    in empty space."""
-    values = {"world.gravity": list(gravity)}
-    if damping is not None:
-        values.update({f"springs.{t}.damping": damping for t in ("structural", "shear", "bending")})
-    if friction is not None:
-        values["contact.friction"] = friction
-    scenes = [cube_scene(n, **{"body.center": list(c), "body.velocity": list(v), **values})
-              for c, v in zip(centers, velocities)]
-    model = concatenate(scenes)
-    return model if plane else dataclasses.replace(model, colliders=())
+                   damping=60.0, friction=0.3, plane=True, stiffness=2000.0):
+    """Two unrotated cubes of n^3 particles (edge 4 m, 1 kg per particle) at ``centers``, as
+    a user's scene: [[bodies]] with their springs (K N/m, D N s/m for every type), Coulomb
+    friction mu for the plane and between the bodies, on the reference plane or in empty
+    space."""
+    springs = {t: {"stiffness": stiffness, "damping": damping} for t in ("structural", "shear", "bending")}
+    scene = scene_from_dict({
+        "bodies": [{"shape": "cube", "n": n, "size": 4.0, "mass": 1.0, "center": list(c), "velocity": list(v),
+                    "springs": springs} for c, v in zip(centers, velocities)],
+        "colliders": [{"type": "plane"}] if plane else [],
+        "world": {"gravity": list(gravity)},
+        "contact": {"friction": friction},
+    })
+    return build_model(scene)
 
 
 def winding_numbers(points, verts, tris):
