@@ -321,3 +321,22 @@ def test_filtered_pcg_with_contact_pairs_matches_scipy_direct_solve():
     springs = hessian_matrix(model.spring_ends, solver._blocks, model.mass)
     other = spla.spsolve(springs.tocsc(), b.ravel()).reshape(-1, 3)
     assert np.abs(other - expected).max() > 1e-2 * np.abs(expected).max()
+
+
+def test_coarse_level_preconditions_two_bodies_at_a_large_step():
+    """The coarse level (aggregates of each body's lattice; it leaves the contact coupling
+    between bodies to block Jacobi) on a cube dropped on a cube, n = 6, at 0.1 s: the
+    stack comes to rest with no energy gain and nothing inside, as with block Jacobi alone."""
+    model = two_cube_model(n=6, centers=[(0, 1.0, 0), (0.5, 6.0, 0.3)])
+    solver = ImplicitEuler(model, coarse_level="on")
+    state = model.initial_state()
+    start = energies(model, state)["total"]
+    top, deepest = -np.inf, 0.0
+    for i in range(40):
+        state = solver.step(state, 0.1)
+        top = max(top, energies(model, state)["total"])
+        if i % 2 == 0:
+            deepest = max(deepest, _deepest_inside(model, state.x))
+    assert solver.counters["coarse_level_steps"] > 0
+    assert top <= start and deepest < 0.5
+    assert energies(model, state)["kinetic"] < 1e-5 * start
