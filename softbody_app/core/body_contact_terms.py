@@ -1,6 +1,6 @@
 """Point-triangle contact between bodies as terms of the incremental potential (IPC style).
 
-A boundary particle p of one body and a surface triangle (a, b, c) of another are at the
+A particle p of one body and a surface triangle (a, b, c) of another are at the
 distance d = |p - q|, q the closest point of the triangle, q = w_a a + w_b b + w_c c
 (barycentric weights w, all >= 0).  Two terms of E (``implicit_terms``) act on the pair:
 

@@ -7,7 +7,8 @@ hooks (``ImplicitEuler`` calls them only for a model of several bodies):
 * ``begin_step``: the lagged friction pairs from the start of the step (pairs inside
   dhat at x0), and Newton's starting point, the inertial prediction cut back by CCD to
   the last point on x0 -> xhat where no particle has met a triangle;
-* ``sweep(x, d, length)`` before a line search: the candidate pairs of x -> x + length d
+* ``sweep(x, d, length)`` before a line search: the candidate (particle, triangle) pairs of
+  x -> x + length d (every particle a contact point, ``contact_points``)
   (broad phase, padded by dhat, so every pair that comes inside dhat on the segment is
   among them) and the longest step along d that CCD allows: no iterate crosses a triangle,
   so the barrier is finite at every iterate and no particle enters another body;
@@ -27,6 +28,8 @@ hooks (``ImplicitEuler`` calls them only for a model of several bodies):
 Buffers are sized once per model and grown (doubled) only when a step needs more pairs.
 """
 from __future__ import annotations
+
+from types import SimpleNamespace
 
 import numpy as np
 from numba import njit
@@ -168,13 +171,26 @@ def pair_matrix(ends, weights, blocks, num_particles):
     return sp.csr_matrix((data.ravel(), (rows.ravel(), cols.ravel())), shape=shape)
 
 
+def contact_points(model):
+    """The model as the broad phase reads it, with EVERY particle a contact point, not only
+    the boundary ones: a body crushed by an impact pushes its interior particles through its
+    own surface (a 50 m/s impact of the default cube put an interior particle inside the
+    other cube at 1 ms), and only a point that is a contact point cannot enter another body.
+    Interior particles lie a lattice spacing inside their surface, so they only become
+    candidates where a body is crushed."""
+    return SimpleNamespace(boundary_particles=np.arange(model.num_particles, dtype=np.int64),
+                           surface_triangles=model.surface_triangles, triangle_body=model.triangle_body,
+                           body=model.body, bodies=model.bodies)
+
+
 def make_broad_phase(model):
-    """The shared broad phase (``body_broadphase``) where it exists, else the fallback."""
+    """The shared broad phase (``body_broadphase``) over ``contact_points``."""
+    points = contact_points(model)
     try:
         from .body_broadphase import BodyBroadPhase
     except ImportError:
-        return BroadPhaseFallback(model)
-    return BodyBroadPhase(model)
+        return BroadPhaseFallback(points)
+    return BodyBroadPhase(points)
 
 
 class BodyContacts:
