@@ -11,6 +11,7 @@ from ..core.errors import SceneError, SimulationDiverged
 from ..fileio import atomic_path, writable_problem
 from .failure import fail
 from .progress import Progress, wanted
+from .body_summary import body_lines, body_summaries, particle_bodies
 from .scene_args import add_scene_arguments, preflight, scene_from_args, steps_note
 from .stop import NoStops
 
@@ -33,7 +34,8 @@ def add_parser(subparsers):
     out = parser.add_argument_group("output")
     out.add_argument("--save-every", type=int, default=None, metavar="K",
                      help="store every K-th step in --output (default: about 100 frames)")
-    out.add_argument("--output", metavar="FILE.npz", help="write t, x, v arrays to this .npz file")
+    out.add_argument("--output", metavar="FILE.npz",
+                     help="write t, x, v arrays and each particle's body index to this .npz file")
     out.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     add_progress_arguments(out)
     parser.set_defaults(run=run)
@@ -100,12 +102,13 @@ def run(args) -> int:
             try:
                 with atomic_path(args.output) as temp:
                     np.savez_compressed(temp, t=np.array(frames_t), x=np.array(frames_x),
-                                        v=np.array(frames_v))
+                                        v=np.array(frames_v), body=particle_bodies(sim.model))
             except OSError as exc:  # e.g. the disk filled up: the old file, if any, is untouched
                 return _fail(f"--output: writing {args.output!r} failed ({exc.strerror or exc})", 1)
     interrupted = stops.requested
 
     energy = sim.energies()
+    per_body = energy.pop("bodies", None)  # "energy" keeps its four totals; per body below
     timed_steps = sim.steps - 1
     summary = {
         "scene": scene.title,
@@ -124,6 +127,8 @@ def run(args) -> int:
         "max_penetration": sim.max_penetration(),
         "diverged": diverged is not None,
         "interrupted": interrupted,
+        "bodies": body_summaries(sim.model, per_body),
+        "body": particle_bodies(sim.model).tolist(),
     }
     stats = sim.stats
     for key in ("newton_iterations", "cg_iterations", "unconverged_steps", "split_steps", "substeps",
@@ -136,6 +141,9 @@ def run(args) -> int:
         print(f"{sim.integrator_name}, dt={sim.dt:g} s: {sim.steps} steps, {sim.time:.3f} s simulated "
               f"in {wall:.2f} s wall ({summary['realtime_factor'] or 0:.2f}x real time); "
               f"total energy {energy['total']:.1f} J, max penetration {summary['max_penetration']:.2e} m")
+        if len(summary["bodies"]) > 1:
+            for line in body_lines(summary["bodies"]):
+                print(line)
         if stats.get("split_steps"):
             print(f"note: {stats['split_steps']} steps did not converge at dt={sim.dt:g} s and were taken "
                   f"as {stats['substeps']} halved substeps (each counts as one step of dt)", file=sys.stderr)
