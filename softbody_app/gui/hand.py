@@ -23,6 +23,8 @@ MODES = ("camera", "grab", "pin")
 VELOCITY_WINDOW = 0.08
 #: s without a mouse move after which the hand stops gliding (the mouse stopped)
 STILL_AFTER = 0.06
+#: pixels a press may move before its release and still count as a click (selects a body)
+CLICK_SLOP = 4.0
 #: s of simulated time the hand follows through at the mouse's velocity before it opens:
 #: the simulation lags the mouse by up to a frame or two, and a particle needs a few of the
 #: grab spring's 1/omega = 2 h to take up the hand's speed (an instant release after a quick
@@ -46,6 +48,7 @@ class HandController(QObject):
         self._samples = collections.deque()  # (wall s, target m)
         self._gliding = False
         self._release_at = None      # simulated time at which a pending release lets go
+        self._press = None           # display point of a plain left press (a click selects)
         window.plotter.interactor.installEventFilter(self)
 
     # --- geometry ------------------------------------------------------------------------
@@ -93,6 +96,14 @@ class HandController(QObject):
                 return self._pin(event)
             if self.mode == "grab" or mods & Qt.ControlModifier:
                 return self._grab(event)
+            self._press = self._display(event)  # the camera turns; a click selects a body
+        elif (kind == QEvent.MouseButtonRelease and self._press is not None
+              and event.button() == Qt.LeftButton and not self.grabbing):
+            press, self._press = self._press, None
+            x, y = self._display(event)
+            if abs(x - press[0]) <= CLICK_SLOP and abs(y - press[1]) <= CLICK_SLOP:
+                self.select_at(event)
+            return False
         elif kind == QEvent.MouseMove and self.grabbing:
             self._drag(event)
             return True
@@ -102,10 +113,25 @@ class HandController(QObject):
             return True
         return False
 
+    def select_at(self, event) -> int | None:
+        """Select the body under the cursor for the panels (None: not on a body)."""
+        particle = self.particle_at(event)
+        if particle is None:
+            return None
+        return self._select(particle)
+
+    def _select(self, particle: int) -> int:
+        window = self.window
+        body = window.session.body_of_particle(particle)
+        if body != window.session.selected_body:
+            window.select_body(body)
+        return body
+
     def _pin(self, event) -> bool:
         particle = self.particle_at(event)
         if particle is None:
             return False  # not on the body: the click goes to the camera
+        self._select(particle)
         pinned = self.window.session.toggle_pin(particle)
         self.window.hand_moved()
         self.changed.emit(f"particle {particle} {'pinned' if pinned else 'unpinned'} "
@@ -116,6 +142,7 @@ class HandController(QObject):
         particle = self.particle_at(event)
         if particle is None:
             return False
+        self._select(particle)
         session = self.window.session
         x = session.state.x[particle].copy()
         self._anchor = x

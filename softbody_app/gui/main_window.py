@@ -112,6 +112,8 @@ class MainWindow(QMainWindow):
         self.material_panel = MaterialPanel(scene)
         self.display_panel = DisplayPanel()
         self.scene_panel.edited.connect(self.apply_values)
+        self.scene_panel.body_edited.connect(self.apply_body_values)
+        self.scene_panel.refine_requested.connect(self.refine_body)
         self.scene_panel.preset_chosen.connect(self.load_preset)
         self.scene_panel.load_requested.connect(self._load_dialog)
         self.scene_panel.save_requested.connect(self._save_dialog)
@@ -121,6 +123,8 @@ class MainWindow(QMainWindow):
         self.solver_panel.use_suggested.connect(self._use_suggested)
         self.solver_panel.use_display_step.connect(self._use_display_step)
         self.material_panel.edited.connect(self.apply_values)
+        self.material_panel.body_edited.connect(self.apply_body_values)
+        self.material_panel.body_chosen.connect(self.select_body)
         self.display_panel.changed.connect(self._display_changed)
         self.display_panel.reset_camera.connect(self._reset_camera)
 
@@ -285,9 +289,10 @@ class MainWindow(QMainWindow):
 
     def _sync_widgets(self) -> None:
         scene = self.session.scene
-        self.scene_panel.refresh(scene)
+        selected = self.session.selected_body
+        self.scene_panel.refresh(scene, selected, self.session.body_info)
         self.solver_panel.refresh(scene)
-        self.material_panel.refresh(scene)
+        self.material_panel.refresh(scene, selected)
         sim = self.session.sim
         self.solver_panel.show_limits(sim.stable_dt_limit(), sim.suggested_dt(), sim.dt,
                                       implicit=sim.integrator_name == "implicit-euler")
@@ -413,9 +418,29 @@ class MainWindow(QMainWindow):
     # --- changes from the panels -----------------------------------------------------------
     @guarded
     def apply_values(self, values: dict):
+        self._apply(self.session.change, values)
+
+    @guarded
+    def apply_body_values(self, values: dict):
+        """Values relative to the selected body (``mass``, ``springs.shear.stiffness``, ...)."""
+        self._apply(self.session.change_body, values)
+
+    @guarded
+    def refine_body(self, n: int):
+        """The particles-per-edge box: a finer or coarser lattice of the selected body."""
+        self._apply(lambda _values: self.session.refine_body(n), {})
+
+    @guarded
+    def select_body(self, index: int):
+        """Edit body ``index`` in the material and scene panels (the body list, a click)."""
+        message = self.session.select_body(int(index))
+        self._sync_widgets()
+        self.statusBar().showMessage(message, 4000)
+
+    def _apply(self, change, values: dict):
         old_sim = self.session.sim
         try:
-            message = self.session.change(values)
+            message = change(values)
         except SceneError as exc:
             self._sync_widgets()  # the panel shows the value still in force
             self.show_error("invalid value", str(exc))

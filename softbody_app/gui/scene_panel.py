@@ -1,4 +1,5 @@
-"""Scene panel: preset, terrain, scene files, particles per edge, cube placement."""
+"""Scene panel: preset, terrain, scene files, and the selected body's particles per edge
+and placement (the material panel's body list or a click in the view selects the body)."""
 from __future__ import annotations
 
 from PySide6.QtCore import Signal
@@ -6,6 +7,7 @@ from PySide6.QtWidgets import (QComboBox, QFormLayout, QGroupBox, QHBoxLayout, Q
                                QWidget)
 
 from ..core import load_preset, preset_names, scene_to_dict
+from .body_selection import particles_per_edge, scene_bodies
 from .fields import integer_field, number_field, set_quietly
 
 #: terrain choices as (name, label); a terrain's colliders are those of the preset of that
@@ -20,6 +22,8 @@ N_MAX = 2 ** 31 - 1  # QSpinBox's largest: the core's own bound on n is only n >
 
 class ScenePanel(QGroupBox):
     edited = Signal(dict)          # dotted scene values that need a new model
+    body_edited = Signal(dict)     # values relative to the selected body (``Session.change_body``)
+    refine_requested = Signal(int)  # particles per edge of the selected body
     preset_chosen = Signal(str)
     load_requested = Signal()
     save_requested = Signal()
@@ -57,12 +61,14 @@ class ScenePanel(QGroupBox):
 
         body = scene.body
         # the core takes any n >= 2 (n^3 particles: n = 30 is 27 000, about 0.3 s a step)
-        self.n = integer_field(body.n, 2, N_MAX, tip="Particles per cube edge; n^3 particles")
-        self.n.valueChanged.connect(lambda v: self.edited.emit({"body.n": int(v)}))
+        self.n = integer_field(body.n, 2, N_MAX, tip="Particles per edge of the selected body (a "
+                                                     "cube: n^3 particles; a ball or mesh: along its "
+                                                     "longest axis, a finer lattice of the same jelly)")
+        self.n.valueChanged.connect(lambda v: self.refine_requested.emit(int(v)))
         form.addRow("Particles / edge", self.n)
         self.size = number_field(body.size, 0.5, 10.0, unit="m", decimals=2, step=0.25,
                                  tip="Cube edge length")
-        self.size.valueChanged.connect(lambda v: self.edited.emit({"body.size": float(v)}))
+        self.size.valueChanged.connect(lambda v: self.body_edited.emit({"size": float(v)}))
         form.addRow("Edge length", self.size)
         self.height = number_field(body.center[1], -5.0, 40.0, unit="m", decimals=2, step=0.5,
                                    tip="Height y of the cube centre at t = 0")
@@ -70,9 +76,10 @@ class ScenePanel(QGroupBox):
         form.addRow("Cube height", self.height)
         self.rotation = number_field(body.rotation, -180.0, 180.0, unit="°", decimals=1, step=5.0,
                                      tip="Initial rotation about the rotation axis")
-        self.rotation.valueChanged.connect(lambda v: self.edited.emit({"body.rotation": float(v)}))
+        self.rotation.valueChanged.connect(lambda v: self.body_edited.emit({"rotation": float(v)}))
         form.addRow("Rotation", self.rotation)
         self._scene = scene
+        self.selected = 0
         self.refresh(scene)
 
     def terrain_colliders(self, name: str) -> list:
@@ -104,17 +111,26 @@ class ScenePanel(QGroupBox):
             self.preset_chosen.emit(name)
 
     def _height(self, value):
-        cx, _cy, cz = self._scene.body.center
-        self.edited.emit({"body.center": [cx, float(value), cz]})
+        cx, _cy, cz = scene_bodies(self._scene)[self.selected].center
+        self.body_edited.emit({"center": [cx, float(value), cz]})
 
-    def refresh(self, scene) -> None:
+    def refresh(self, scene, selected: int = 0, info=None) -> None:
+        """Show ``scene``; the body fields are body ``selected``'s (``info``: its ``BodyInfo``
+        in the running model, for the particles along a ball's or mesh's longest axis)."""
         self._scene = scene
+        bodies = scene_bodies(scene)
+        self.selected = selected if 0 <= selected < len(bodies) else 0
+        body = bodies[self.selected]
+        cube = getattr(body, "shape", "cube") == "cube"
         # name the preset while the settings are exactly a preset's, else "(modified)"
         match = next((name for name, preset in self._presets.items() if preset == scene), "")
         set_quietly(self.preset, match)
         set_quietly(self.terrain, self.terrain_name(scene))
-        set_quietly(self.n, scene.body.n)
-        set_quietly(self.size, scene.body.size)
-        set_quietly(self.height, scene.body.center[1])
-        set_quietly(self.rotation, scene.body.rotation)
+        set_quietly(self.n, max(particles_per_edge(body, info), 2))
+        # the edge length is a cube's; other shapes have their own sizes (radius, dims, scale)
+        self.size.setEnabled(cube)
+        if cube:
+            set_quietly(self.size, body.size)
+        set_quietly(self.height, body.center[1])
+        set_quietly(self.rotation, body.rotation)
 

@@ -10,16 +10,19 @@ import collections
 import math
 import time
 
+import numpy as np
+
 from ..core import Simulation, SimulationDiverged
 from ..core.interaction import InteractionRecorder
 from ..core.lattice import SPRING_TYPES
 from ..core.simulation import IMPLICIT_OPTIONS
+from .body_selection import body_keys, body_names, refine_values, scene_bodies
 from .energy_history import EnergyHistory
 
 #: scene sections whose values are baked into the constant ``Model``: changing one
 #: needs a new model and restarts the run; solver and camera values apply at once,
 #: and so do the material constants (MATERIAL_KEYS) and pins, keeping the state.
-MODEL_SECTIONS = ("body", "springs", "colliders", "contact", "world")
+MODEL_SECTIONS = ("body", "springs", "bodies", "body_contact", "colliders", "contact", "world")
 #: dotted keys applied live by ``Simulation.set_material``: they change neither the
 #: particles nor the springs' layout, so the run goes on from the same state
 MATERIAL_KEYS = frozenset({"body.mass", "contact.friction", "contact.restitution"}
@@ -58,6 +61,7 @@ class Session:
         self._debt = 0.0                       # s of simulated time owed to real time
         self._last_frame_wall = None
         self._rate_window = collections.deque(maxlen=120)  # (wall s, simulated s)
+        self.selected_body = 0                 # the body the material and scene panels edit
         self._build(scene)
 
     # --- scene and model ------------------------------------------------------------
@@ -65,6 +69,8 @@ class Session:
         self.scene = scene
         self.sim = Simulation.from_scene(scene)
         self.seconds_per_step = None
+        if not 0 <= self.selected_body < len(scene_bodies(scene)):
+            self.selected_body = 0  # a scene with fewer bodies
         self._restart()
 
     def _restart(self) -> None:
@@ -99,6 +105,9 @@ class Session:
             return f"pins: {len(self.sim.pinned)} particles, applied at t = {self.sim.time:.3f} s"
         if set(values) <= MATERIAL_KEYS and self._apply_material(scene, values):
             return f"{_describe(values)}: applied live at t = {self.sim.time:.3f} s"
+        body = _body_material(values)
+        if body is not None and self._apply_body_material(scene, body, values):
+            return f"{_describe(values)}: applied live to body {body} at t = {self.sim.time:.3f} s"
         if sections & set(MODEL_SECTIONS):
             self._build(scene)
             return f"{_describe(values)}: new model, run reset to t = 0"
@@ -132,6 +141,64 @@ class Session:
         self.scene = scene
         self.divergence = None  # stiffer or lighter may run on from the kept state, or diverge anew
         return True
+
+    def _apply_body_material(self, scene, body: int, values) -> bool:
+        """Springs' K, D and particle mass of one body onto the running simulation (its
+        other bodies untouched, state kept); False where it needs a new model (the core has
+        no per-body ``set_material``, or a spring type the body was built without)."""
+        spec = scene_bodies(scene)[body]
+        prefix = f"bodies.{body}."
+        stiffness = {t: getattr(spec.springs, t).stiffness for t in SPRING_TYPES
+                     if f"{prefix}springs.{t}.stiffness" in values}
+        damping = {t: getattr(spec.springs, t).damping for t in SPRING_TYPES
+                   if f"{prefix}springs.{t}.damping" in values}
+        try:
+            self.sim.set_material(stiffness=stiffness or None, damping=damping or None,
+                                  mass=spec.mass if f"{prefix}mass" in values else None, body=body)
+        except (TypeError, ValueError):
+            return False
+        self.scene = scene
+        self.divergence = None
+        return True
+
+    # --- the selected body ------------------------------------------------------------
+    def body_names(self) -> list[str]:
+        """A label per body of the scene, in order (the material panel's body list)."""
+        return body_names(self.scene)
+
+    def select_body(self, index: int) -> str:
+        """Make body ``index`` the one the panels edit; a message for the status bar."""
+        names = self.body_names()
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < len(names):
+            raise ValueError(f"body: must be an integer in [0, {len(names) - 1}] (got {index!r})")
+        self.selected_body = int(index)
+        return f"editing body {names[self.selected_body]}"
+
+    def body_of_particle(self, particle: int) -> int:
+        """The body a particle belongs to (``model.body``; 0 in a model of one body)."""
+        body = getattr(self.model, "body", None)
+        return 0 if body is None else int(body[int(particle)])
+
+    @property
+    def body_spec(self):
+        """The selected body's scene spec."""
+        return scene_bodies(self.scene)[self.selected_body]
+
+    @property
+    def body_info(self):
+        """The selected body's ``BodyInfo`` in the running model (None in an old model)."""
+        infos = getattr(self.model, "bodies", None)
+        return infos[self.selected_body] if infos else None
+
+    def change_body(self, values: dict) -> str:
+        """``change`` with keys relative to the selected body (``mass``, ``n``,
+        ``springs.shear.stiffness``, ...): only that body's constants change."""
+        return self.change(body_keys(self.scene, self.selected_body, values))
+
+    def refine_body(self, n: int) -> str:
+        """Give the selected body ``n`` particles along its longest edge (a cube's n; a
+        ball's or mesh's spacing): a new model, run reset."""
+        return self.change_body(refine_values(self.body_spec, self.body_info, int(n)))
 
     def _set_pins(self, scene) -> None:
         wanted = set(scene.body.pinned or ())
@@ -336,6 +403,21 @@ class Session:
 
     def suggested_dt(self) -> float:
         return self.sim.suggested_dt()
+
+
+def _body_material(values: dict) -> int | None:
+    """The body index where every key is one body's live material key
+    (``bodies.<i>.mass``, ``bodies.<i>.springs.<type>.<stiffness|damping>``), else None."""
+    bodies = set()
+    for key in values:
+        parts = key.split(".")
+        if len(parts) < 3 or parts[0] != "bodies" or not parts[1].isdigit():
+            return None
+        rest = ".".join(parts[2:])
+        if rest != "mass" and rest not in MATERIAL_KEYS:
+            return None
+        bodies.add(int(parts[1]))
+    return bodies.pop() if len(bodies) == 1 else None
 
 
 def _describe(values: dict) -> str:

@@ -1,0 +1,84 @@
+"""Which body the panels edit, and the scene keys that edit it (Qt-free, no physics).
+
+The material and scene panels speak of "the body" with keys relative to it (``mass``,
+``springs.shear.stiffness``, ``n``, ``center``); ``body_keys`` turns them into the scene's
+keys for the selected body: ``bodies.<i>.<key>`` in a scene of several bodies, and the old
+``body.<key>`` / ``springs.<...>`` in a scene of one (which ``Scene.with_values`` has always
+taken, so that one-body scenes change exactly as before).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+#: shapes whose lattice is set by a particle count per edge (``n``) rather than a spacing
+EDGE_COUNT_SHAPES = ("cube",)
+
+
+def scene_bodies(scene) -> tuple:
+    """The scene's body specs in order (a one-body scene of old: its one body)."""
+    bodies = getattr(scene, "bodies", None)
+    return tuple(bodies) if bodies else (scene.body,)
+
+
+def body_names(scene) -> list[str]:
+    """A label per body for the body list: its name, else its shape and index."""
+    names = []
+    for i, spec in enumerate(scene_bodies(scene)):
+        name = getattr(spec, "name", "") or ""
+        shape = getattr(spec, "shape", "cube")
+        names.append(f"{i}: {name} ({shape})" if name else f"{i}: {shape}")
+    return names
+
+
+def body_keys(scene, index: int, values: dict) -> dict:
+    """Scene keys for body ``index`` from body-relative ``values`` (see the module doc)."""
+    several = len(scene_bodies(scene)) > 1
+    out = {}
+    for key, value in values.items():
+        if several or index != 0:
+            out[f"bodies.{index}.{key}"] = value
+        elif key.startswith("springs."):
+            out[key] = value
+        else:
+            out[f"body.{key}"] = value
+    return out
+
+
+def uses_material(spec) -> bool:
+    """True for a body whose particles' mass and springs' K, D derive from a material
+    (density, Young's modulus, damping ratio) and the lattice spacing."""
+    return getattr(spec, "youngs_modulus", None) is not None
+
+
+def particles_per_edge(spec, info=None) -> int:
+    """The count the particles-per-edge box shows for a body: a cube's n; for a body of
+    given spacing, the lattice points along its longest axis (``BodyInfo.lattice``)."""
+    if getattr(spec, "shape", "cube") in EDGE_COUNT_SHAPES or info is None:
+        return int(getattr(spec, "n", None) or 0)
+    lattice = np.asarray(info.lattice)
+    if lattice.size == 0:
+        return 0
+    return int(np.ptp(lattice, axis=0).max()) + 1
+
+
+def refine_values(spec, info, n: int) -> dict:
+    """Body-relative values that give a body ``n`` particles along its longest edge.
+
+    A cube takes ``n`` itself; a body filled at a spacing (sphere, mesh) takes the spacing
+    that spreads ``n`` lattice points over the same extent: spacing * (n_now - 1) / (n - 1).
+    For a body of material (density, Young's modulus) the builder keeps its mass and
+    stiffness, so this refines the same jelly.
+    """
+    shape = getattr(spec, "shape", "cube")
+    if shape in EDGE_COUNT_SHAPES or info is None:
+        return {"n": int(n)}
+    if shape == "box":  # keep the box's proportions: scale its particle counts
+        dims = np.asarray(spec.dims, dtype=float)
+        return {"dims": [max(2, int(round(d * n / dims.max()))) for d in dims]}
+    now = particles_per_edge(spec, info)
+    spacing = getattr(spec, "spacing", None)
+    if spacing is None:
+        spacing = float(np.max(info.spacing))
+    if n < 2 or now < 2:
+        return {"spacing": float(spacing)}
+    return {"spacing": float(f"{float(spacing) * (now - 1) / (n - 1):.6g}")}
