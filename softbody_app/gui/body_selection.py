@@ -47,7 +47,17 @@ def body_keys(scene, index: int, values: dict) -> dict:
 def uses_material(spec) -> bool:
     """True for a body whose particles' mass and springs' K, D derive from a material
     (density, Young's modulus, damping ratio) and the lattice spacing."""
-    return getattr(spec, "youngs_modulus", None) is not None
+    return bool(getattr(spec, "uses_material", False))
+
+
+def material_values(spec) -> tuple[float, float, float]:
+    """(density kg/m^3, Young's modulus Pa, damping ratio) a material body is built with:
+    its own, or the reference jelly's where it leaves one unset (as ``core.bodies``)."""
+    from ..core import bodies
+
+    return (spec.density if spec.density is not None else bodies.REFERENCE_DENSITY,
+            spec.youngs_modulus if spec.youngs_modulus is not None else bodies.REFERENCE_YOUNGS_MODULUS,
+            spec.damping_ratio if spec.damping_ratio is not None else bodies.REFERENCE_DAMPING_RATIO)
 
 
 def particles_per_edge(spec, info=None) -> int:

@@ -17,7 +17,7 @@ from PySide6.QtWidgets import (QComboBox, QFormLayout, QGridLayout, QGroupBox, Q
                                QWidget)
 
 from ..core.lattice import SPRING_TYPES
-from .body_selection import body_names, scene_bodies, uses_material
+from .body_selection import body_names, material_values, scene_bodies, uses_material
 from .fields import number_field, set_quietly
 
 K_RANGE = (0.0, 1e7)        # N/m (the core: any K >= 0; the box widens to show more)
@@ -103,7 +103,7 @@ class MaterialPanel(QGroupBox):
         form.addRow(grid_box)
         self.spring_rows = (self.k_all, self.k_slider, self.d_all, self.d_slider, grid_box)
 
-        self.mass = number_field(scene.body.mass, 0.001, 100.0, unit="kg", decimals=3, step=0.1,
+        self.mass = number_field(scene.body.particle_mass, 0.001, 100.0, unit="kg", decimals=3, step=0.1,
                                  tip="Mass of each particle")
         self.mass.valueChanged.connect(lambda v: self.body_edited.emit({"mass": float(v)}))
         form.addRow("Particle mass", self.mass)
@@ -164,9 +164,8 @@ class MaterialPanel(QGroupBox):
         for widget in self.material_rows:
             self._show_row(widget, material)
         if material:
-            set_quietly(self.density, spec.density)
-            set_quietly(self.youngs_modulus, spec.youngs_modulus)
-            set_quietly(self.damping_ratio, spec.damping_ratio)
+            for box, value in zip(self.material_rows, material_values(spec)):
+                set_quietly(box, value)
         springs = getattr(spec, "springs", None) or scene.springs
         for kind in SPRING_TYPES:
             params = getattr(springs, kind)
@@ -178,8 +177,7 @@ class MaterialPanel(QGroupBox):
             self.k_slider.show_value(max(springs.structural.stiffness, K_SLIDER[0]))
         if not self.d_slider.isSliderDown():
             self.d_slider.show_value(max(springs.structural.damping, D_SLIDER[0]))
-        if getattr(spec, "mass", None) is not None:
-            set_quietly(self.mass, spec.mass)
+        set_quietly(self.mass, spec.particle_mass)
         set_quietly(self.restitution, scene.contact.restitution)
         set_quietly(self.friction, scene.contact.friction)
 

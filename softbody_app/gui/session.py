@@ -133,7 +133,7 @@ class Session:
         try:
             self.sim.set_material(
                 stiffness=stiffness or None, damping=damping or None,
-                mass=scene.body.mass if "body.mass" in values else None,
+                mass=scene.body.particle_mass if "body.mass" in values else None,
                 friction=scene.contact.friction if "contact.friction" in values else None,
                 restitution=scene.contact.restitution if "contact.restitution" in values else None)
         except ValueError:
@@ -154,7 +154,8 @@ class Session:
                    if f"{prefix}springs.{t}.damping" in values}
         try:
             self.sim.set_material(stiffness=stiffness or None, damping=damping or None,
-                                  mass=spec.mass if f"{prefix}mass" in values else None, body=body)
+                                  mass=spec.particle_mass if f"{prefix}mass" in values else None,
+                                  body=body)
         except (TypeError, ValueError):
             return False
         self.scene = scene
