@@ -198,29 +198,38 @@ class Simulation:
 
     # --- live material ---------------------------------------------------------------
     def set_material(self, *, stiffness=None, damping=None, mass=None, friction=None,
-                     restitution=None) -> None:
+                     restitution=None, body=None) -> None:
         """Change material constants keeping the state (x, v, t bit for bit) and pins and grab.
 
         stiffness (N/m) and damping (N s/m): one number for every spring type or a dict
         ``{type: value}``; mass: kg per particle; friction: Coulomb mu; restitution: e.
-        A spring type the model was built without (K = D = 0) cannot be given springs here:
-        that changes the springs themselves, which needs a new model (ValueError).
+        body: the index of the one body whose springs and masses change (None: every body);
+        the other bodies keep theirs.
+        A spring type the model (or that body) was built without (K = D = 0) cannot be given
+        springs here: that changes the springs themselves, which needs a new model (ValueError).
         """
         m = self.model
         changes = {}
+        particles = np.ones(m.num_particles, dtype=bool)
+        if body is not None:
+            count = len(getattr(m, "bodies", ()) or ()) or 1
+            if isinstance(body, bool) or not isinstance(body, (int, np.integer)) or not 0 <= body < count:
+                raise ValueError(f"body: must be an integer in [0, {count - 1}] (got {body!r})")
+            particles = np.asarray(m.body) == body if getattr(m, "body", None) is not None else particles
+        springs = particles[m.spring_ends[:, 0]]  # springs never join two bodies
         for name, value in (("spring_stiffness", stiffness), ("spring_damping", damping)):
             if value is None:
                 continue
             array = getattr(m, name).copy()
-            if not isinstance(value, dict):  # every spring the model has
-                array[:] = _check_number(name, value, low=0.0)
+            if not isinstance(value, dict):  # every spring the model (or the body) has
+                array[springs] = _check_number(name, value, low=0.0)
                 changes[name] = _readonly(array)
                 continue
             for kind, number in value.items():
                 if kind not in SPRING_TYPES:
                     raise ValueError(f"{name}: spring type must be one of {', '.join(SPRING_TYPES)} (got {kind!r})")
                 _check_number(f"{name}.{kind}", number, low=0.0)
-                of_type = m.spring_type == SPRING_TYPES.index(kind)
+                of_type = (m.spring_type == SPRING_TYPES.index(kind)) & springs
                 if not of_type.any():
                     if number == 0.0:
                         continue
@@ -229,7 +238,9 @@ class Simulation:
             changes[name] = _readonly(array)
         if mass is not None:
             _check_number("mass", mass, low=0.0, low_open=True)
-            changes["mass"] = _readonly(np.full(m.num_particles, float(mass)))
+            array = m.mass.copy()
+            array[particles] = float(mass)
+            changes["mass"] = _readonly(array)
         contact = {}
         if friction is not None:
             contact["friction"] = _check_number("friction", friction, low=0.0)

@@ -8,6 +8,8 @@ taken, so that one-body scenes change exactly as before).
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 #: shapes whose lattice is set by a particle count per edge (``n``) rather than a spacing
@@ -74,8 +76,9 @@ def particles_per_edge(spec, info=None) -> int:
 def refine_values(spec, info, n: int) -> dict:
     """Body-relative values that give a body ``n`` particles along its longest edge.
 
-    A cube takes ``n`` itself; a body filled at a spacing (sphere, mesh) takes the spacing
-    that spreads ``n`` lattice points over the same extent: spacing * (n_now - 1) / (n - 1).
+    A cube takes ``n`` itself; a sphere the spacing r / k that puts 2k + 1 points across it
+    (an odd count: an even ``n`` steps on to the next odd one); a mesh the spacing that
+    spreads ``n`` lattice points over the same extent, spacing * (n_now - 1) / (n - 1).
     For a body of material (density, Young's modulus) the builder keeps its mass and
     stiffness, so this refines the same jelly.
     """
@@ -86,6 +89,12 @@ def refine_values(spec, info, n: int) -> dict:
         dims = np.asarray(spec.dims, dtype=float)
         return {"dims": [max(2, int(round(d * n / dims.max()))) for d in dims]}
     now = particles_per_edge(spec, info)
+    if shape == "sphere":
+        # 2k + 1 points across (k = floor(r / h)): an even count rounds away from the
+        # present one, so that the box's arrows always step to a finer or coarser ball
+        half = (n - 1) / 2
+        k = max(1, math.ceil(half) if n > now else math.floor(half))
+        return {"spacing": float(spec.radius) / k}
     spacing = getattr(spec, "spacing", None)
     if spacing is None:
         spacing = float(np.max(info.spacing))
