@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from softbody_app.core import Simulation, build_model, load_preset
+from softbody_app.core import Simulation, build_model, load_preset, preset_names
 from cli_helpers import cli
 
 
@@ -162,7 +162,7 @@ def test_terrain_flag_replaces_the_colliders(capsys):
     (["--center", "a,b,c"], ["--center", "X,Y,Z"]),
     (["--rotation-axis", "0,0,0"], ["--rotation-axis", "non-zero"]),
     (["--terrain", "lava"], ["--terrain", "plane, tilted-plane, sphere, bowl"]),
-    (["--preset", "moon"], ["preset", "bowl, free, plane, sphere, tilted-plane"]),
+    (["--preset", "moon"], ["preset", ", ".join(preset_names())]),
     (["--save-every", "0"], ["--save-every", ">= 1"]),
     (["--output", "trajectory.txt"], ["--output", ".npz"]),
     (["--output", "/no/such/dir/run.npz"], ["--output", "does not exist"]),

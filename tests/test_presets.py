@@ -31,8 +31,10 @@ def run(scene, name, dt, duration=DURATION, sample_every=10):
 
 
 def test_presets_load_by_name():
-    assert set(preset_names()) == {"plane", "tilted-plane", "sphere", "bowl", "free"}
-    assert {name: load_preset(name).terrain for name in preset_names()} == {
+    cube_presets = {"plane", "tilted-plane", "sphere", "bowl", "free"}
+    # the scenes of several bodies and of other shapes: tests/test_presets_bodies.py
+    assert set(preset_names()) == cube_presets | {"two-cubes", "jelly-ball"}
+    assert {name: load_preset(name).terrain for name in cube_presets} == {
         "plane": "plane", "tilted-plane": "tilted-plane", "sphere": "custom", "bowl": "bowl", "free": "none"}
     sphere = load_preset("sphere")
     assert [c.type for c in sphere.colliders] == ["sphere", "plane"]     # a ball above a floor

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..core.scene import INTEGRATOR_NAMES, TERRAIN_NAMES, load_preset, load_scene
+from ..core.scene import INTEGRATOR_NAMES, TERRAIN_NAMES, load_preset, load_scene, preset_names
 from ..core.errors import SceneError
 
 # flag -> (dotted scene key, parser, help)
@@ -64,7 +64,7 @@ def add_scene_arguments(parser: argparse.ArgumentParser) -> None:
     source = group.add_mutually_exclusive_group()
     source.add_argument("--scene", metavar="FILE", help="scene TOML file")
     source.add_argument("--preset", metavar="NAME",
-                        help="preset scene: plane, tilted-plane, sphere, bowl, free (default plane)")
+                        help=f"preset scene: {', '.join(preset_names())} (default plane)")
     group.add_argument("--terrain", metavar="NAMES",
                        help=f"replace the colliders: none or a comma list of {', '.join(TERRAIN_NAMES)}")
     for name, (_key, kind, text) in SCENE_FLAGS.items():
