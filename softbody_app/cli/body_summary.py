@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+ENERGY_KEYS = ("kinetic", "spring", "gravity", "total")  #: J, as ``Simulation.energies``
+
 
 def particle_bodies(model) -> np.ndarray:
     """(N,) int32: the body index of each particle (all 0 for a one-body model)."""
@@ -29,7 +31,7 @@ def body_summaries(model, energies=None) -> list[dict]:
     for i, row in enumerate(rows):
         row["particles"] = row["stop"] - row["start"]
         if energies is not None and i < len(energies):
-            row["energy"] = {k: float(v) for k, v in energies[i].items()}
+            row["energy"] = {k: float(energies[i][k]) for k in ENERGY_KEYS}
     return rows
 
 

@@ -108,7 +108,8 @@ def run(args) -> int:
     interrupted = stops.requested
 
     energy = sim.energies()
-    per_body = energy.pop("bodies", None)  # "energy" keeps its four totals; per body below
+    # "energy" keeps its four totals; per body below (a model of one body: the totals)
+    per_body = energy.pop("bodies", None) or [energy]
     timed_steps = sim.steps - 1
     summary = {
         "scene": scene.title,
