@@ -116,3 +116,28 @@ def test_scaling_cost_grows_with_body_size(tiny):
     for name in {r["integrator"] for r in rows}:
         mine = sorted((r["particles"], r["peak_memory_mb"]) for r in rows if r["integrator"] == name)
         assert mine[-1][1] > mine[0][1]  # 64 particles need more memory than 27
+
+
+def test_scaling_times_the_two_cube_scene_beside_one_cube(tiny):
+    """The scaling section's several-body row: two cubes of the tiny n, flat at rest, one on
+    the other above the plane, timed for every integrator the cube rows were, with the ratio
+    to the one-cube row of the same n."""
+    from softbody_app.bench.scaling_scenes import two_cubes_scene
+
+    out, results = tiny
+    rows = [r for r in results["scaling"]["scenes"] if r["scene"].startswith("two-cubes")]
+    cubes = results["scaling"]["rows"]
+    assert {r["integrator"] for r in rows} == {r["integrator"] for r in cubes}
+    n = TINY.scaling_bodies_n
+    for r in rows:
+        one = next(c for c in cubes if c["n"] == n and c["integrator"] == r["integrator"])
+        assert r["bodies"] == 2 and r["particles"] == 2 * one["particles"] and r["springs"] == 2 * one["springs"]
+        assert r["ratio_to_one_cube"] == pytest.approx(r["ms_per_step"] / one["ms_per_step"])
+    # the scene as timed: both cubes flat and at rest, 5 mm gaps, the upper centred on the lower
+    scene = two_cubes_scene(n)
+    lower, upper = scene.bodies
+    assert lower.center[1] - lower.size / 2 == pytest.approx(-1.0 + 0.005)
+    assert (upper.center[1] - upper.size / 2) - (lower.center[1] + lower.size / 2) == pytest.approx(0.005)
+    assert lower.rotation == upper.rotation == 0.0 and upper.velocity == (0.0, 0.0, 0.0)
+    assert (out / "scaling_scenes.csv").stat().st_size > 0
+    assert "### Several bodies" in (out / "report.md").read_text()

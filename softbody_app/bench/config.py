@@ -45,6 +45,7 @@ class BenchConfig:
     # scaling
     scaling_n: tuple = (5, 8, 10, 15, 20, 30)
     scaling_seconds: float = 1.0        #: wall time per (n, integrator) timing
+    scaling_bodies_n: int = 10          #: particles per edge of each cube of the two-cube row
     integrators: tuple = OUR_INTEGRATORS
     scipy_methods: tuple = SCIPY_METHODS
     sections: tuple = field(default=SECTIONS)
@@ -71,6 +72,6 @@ TINY = BenchConfig(
     stab_presets=("plane",), stab_n=3, stab_duration=1.0, stab_max_steps=10_000,
     stab_precision=0.1, hard_n=3, hard_stiffness=(2e3, 2e5), hard_damping=(0.0, 60.0),
     implicit_ladder=(0.004, 0.05), damping_n=3, damping_duration=0.5, damping_dts=(0.004, 0.05),
-    scaling_n=(3, 4), scaling_seconds=0.05, scipy_methods=("DOP853", "Radau"))
+    scaling_n=(3, 4), scaling_seconds=0.05, scaling_bodies_n=3, scipy_methods=("DOP853", "Radau"))
 
 CONFIGS = {"full": FULL, "quick": QUICK, "tiny": TINY}

@@ -144,6 +144,28 @@ def contact_section(ct, config) -> list[str]:
     return lines + contact_table(ct) + ["", "All runs: `contact_precision.csv`.", ""]
 
 
+def scenes_table(rows, names) -> list[str]:
+    """The scaling section's several-body scenes: ms per step (peak MB) and the ratio to one
+    cube of the same n (issue 22's bound: two cubes in contact at most 2.5x one cube)."""
+    lines = ["### Several bodies", "",
+             "The same timing on scenes of several bodies, placed at rest a few mm above their "
+             "support (in contact with the plane and each other once timed); x one cube: ms per "
+             "step over the cube row of the same n above.", "",
+             "| scene | particles | springs | " + " | ".join(f"{n} ms/step (MB), x one cube" for n in names)
+             + " |", "|---|---|---|" + "---|" * len(names)]
+    for label in dict.fromkeys(r["scene"] for r in rows):
+        mine = {r["integrator"]: r for r in rows if r["scene"] == label}
+        first = next(iter(mine.values()))
+
+        def cell(r):
+            ratio = "" if r["ratio_to_one_cube"] is None else f", {fmt(r['ratio_to_one_cube'])}x"
+            return f"{fmt(r['ms_per_step'])} ({fmt(r['peak_memory_mb'])}){ratio}"
+
+        lines.append(f"| {label} | {first['particles']} | {first['springs']} | "
+                     + " | ".join(cell(mine[x]) if x in mine else "—" for x in names) + " |")
+    return lines + [""]
+
+
 def write_report(out_dir: Path, results: dict, config, machine: dict, command: str) -> Path:
     out_dir = Path(out_dir)
     lines = [f"# softbody bench report ({config.name} run)", "",
@@ -255,6 +277,8 @@ def write_report(out_dir: Path, results: dict, config, machine: dict, command: s
                                     if x in mine else "—" for x in names) + " |")
         lines += ["", "Fitted exponent (ms per step ∝ N^p): " +
                   ", ".join(f"{n} p = {fmt(sc['exponents'][n])}" for n in names), ""]
+        if sc.get("scenes"):
+            lines += scenes_table(sc["scenes"], names)
     if results.get("skipped"):
         lines += ["## Not run", ""] + [f"- {s}" for s in results["skipped"]] + [""]
     path = out_dir / "report.md"

@@ -88,6 +88,7 @@ def run_bench(config, out_dir, cache_dir=None, progress_stream=None, show_progre
         sc = scaling.run_scaling(config, integrators, progress)
         results["scaling"] = sc
         report.write_csv(out_dir / "scaling.csv", sc["rows"])
+        report.write_csv(out_dir / "scaling_scenes.csv", sc["scenes"])
         plots.scaling_plot(sc["rows"], sc["exponents"], out_dir / "scaling.png")
 
     progress.close()

@@ -91,8 +91,14 @@ def run_scaling(config, integrators, progress):
     for name in integrators:
         mine = [r for r in rows if r["integrator"] == name]
         exponents[name] = fit_exponent([r["particles"] for r in mine], [r["ms_per_step"] for r in mine])
-    return {"rows": rows, "exponents": exponents}
+    # scenes of several bodies beside the cube rows (the fit above is the cube's alone)
+    from .scaling_scenes import run_scene_scaling
+
+    scenes = run_scene_scaling(config, integrators, progress, rows)
+    return {"rows": rows, "exponents": exponents, "scenes": scenes}
 
 
 def scaling_task_count(config, integrators):
-    return len(config.scaling_n) * len(integrators)
+    from .scaling_scenes import scene_task_count
+
+    return len(config.scaling_n) * len(integrators) + scene_task_count(config, integrators)
