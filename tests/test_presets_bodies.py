@@ -95,9 +95,10 @@ def test_two_cubes_run_without_divergence(integrator, dt, duration):
                                        sample_every=10 if dt < 0.01 else 1)
     check_run(sim, start, deepest, highest, integrator, dt, duration)
     lower = sim.state.x[sim.model.body == 0]
-    # the lower cube stays where it was put: on the plane, under its own weight only
+    # the lower cube stays on the plane where it was put (the tilted impact, with body
+    # contact, shoves it about 0.2 m along the plane against friction 0.3)
     assert lower[:, 1].min() >= -1.0 - sim.model.contact.tolerance
-    assert np.abs(lower.mean(axis=0)[[0, 2]]).max() < 0.05
+    assert np.abs(lower.mean(axis=0)[[0, 2]]).max() < 0.5
     energies = sim.energies()
     assert [b["name"] for b in energies["bodies"]] == ["lower", "upper"]
     for key in ("kinetic", "spring", "gravity", "total"):
