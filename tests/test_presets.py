@@ -33,7 +33,7 @@ def run(scene, name, dt, duration=DURATION, sample_every=10):
 def test_presets_load_by_name():
     cube_presets = {"plane", "tilted-plane", "sphere", "bowl", "free"}
     # the scenes of several bodies and of other shapes: tests/test_presets_bodies.py
-    assert set(preset_names()) == cube_presets | {"two-cubes", "jelly-ball"}
+    assert set(preset_names()) == cube_presets | {"two-cubes", "jelly-ball", "gummy-star"}
     assert {name: load_preset(name).terrain for name in cube_presets} == {
         "plane": "plane", "tilted-plane": "tilted-plane", "sphere": "custom", "bowl": "bowl", "free": "none"}
     sphere = load_preset("sphere")

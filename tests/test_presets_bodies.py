@@ -1,4 +1,5 @@
-"""The presets of several bodies (issue 22): two-cubes and jelly-ball load as described, run
+"""The presets of several bodies and other shapes (issue 22): two-cubes, jelly-ball and
+gummy-star (a mesh body) load as described, run
 a short explicit and implicit simulation without divergence (no particle in a collider or in
 the other body beyond the contact tolerance, no energy from nowhere), and draw as their
 stored reference images.
@@ -9,6 +10,8 @@ The reference images were made from this branch's code with (repository root):
         --screenshot tests/reference_images/two-cubes_160x120_t0.png
     softbody render --preset jelly-ball --size 160x120 --at 0 --no-text \
         --screenshot tests/reference_images/jelly-ball_160x120_t0.png
+    softbody render --preset gummy-star --size 160x120 --at 0 --no-text \
+        --screenshot tests/reference_images/gummy-star_160x120_t0.png
 """
 from __future__ import annotations
 
@@ -18,11 +21,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import softbody_app.meshes  # noqa: F401  the mesh-body reader (gummy-star)
 from softbody_app.core import Simulation, load_preset, preset_names
 
 G = 9.8
 REFERENCES = Path(__file__).parent / "reference_images"
-NEW_PRESETS = ("two-cubes", "jelly-ball")
+NEW_PRESETS = ("two-cubes", "jelly-ball", "gummy-star")
 
 
 def test_new_presets_are_listed_and_hold_their_bodies():
@@ -47,6 +51,15 @@ def test_new_presets_are_listed_and_hold_their_bodies():
     info = sim.model.bodies[0]
     assert sim.model.mass.sum() == pytest.approx(spec.density * info.volume, rel=1e-6)
     assert info.volume == pytest.approx(4 / 3 * np.pi * spec.radius ** 3, rel=0.15)
+    star = load_preset("gummy-star")
+    (spec,) = star.bodies
+    assert spec.shape == "mesh" and Path(spec.file).is_file() and spec.uses_material
+    model = Simulation.from_scene(star).model
+    info = model.bodies[0]
+    # drawn by the mesh itself, carried by the lattice; all of it above the plane
+    assert info.embedding is not None and len(info.embedding.faces) > 1000
+    assert 500 < model.num_particles < 1500
+    assert model.rest_positions[:, 1].min() > 1.0
 
 
 def run(scene, integrator, dt, duration, sample_every, watch=None, measure=None):
@@ -152,6 +165,26 @@ def test_jelly_ball_lands_in_the_bowl(integrator, dt, duration):
     # it started 1.8 m off the wall, fell onto it (and bounced): it touched within half a spacing
     assert gaps[0] > 0.5 and min(gaps) < 0.5 * sim.model.bodies[0].spacing.max()
     assert x.mean(axis=0)[1] < scene.bodies[0].center[1]
+
+
+#: explicit Euler below the star's limit (0.58 ms: its 0.2 m lattice of the reference jelly)
+STAR_RUNS = (("explicit-euler", 0.0004, 1.2), ("implicit-euler", 1 / 60, 1.5))
+
+
+@pytest.mark.parametrize("integrator, dt, duration", STAR_RUNS)
+def test_gummy_star_lands_on_the_plane(integrator, dt, duration):
+    scene = load_preset("gummy-star")
+    gaps = []
+    sim, start, deepest, highest = run(scene, integrator, dt, duration,
+                                       sample_every=25 if dt < 0.01 else 1, watch=gaps.append,
+                                       measure=lambda x: float(x[:, 1].min() + 1.0))
+    check_run(sim, start, deepest, highest, integrator, dt, duration)
+    # it fell about 2.4 m, reached the plane (y = -1) and is on it or bouncing just above
+    assert min(gaps) < 0.5 * sim.model.bodies[0].spacing.max()
+    assert sim.state.x.mean(axis=0)[1] < scene.bodies[0].center[1] - 2.0
+    # the drawn mesh follows the lattice: every vertex within a cell of the particles
+    drawn = sim.model.bodies[0].embedding.positions(sim.state.x)
+    assert np.isfinite(drawn).all() and drawn[:, 1].min() > -1.0 - 2 * sim.model.bodies[0].spacing.max()
 
 
 @pytest.mark.parametrize("preset", NEW_PRESETS)

@@ -32,13 +32,27 @@ def two_cubes_scene(n: int):
     return scene.with_values(values)
 
 
-def mesh_scene():
-    """The mesh preset as shipped (its lattice is set by its spacing), or None without one."""
-    return load_preset(MESH_PRESET) if MESH_PRESET in preset_names() else None
-
-
 #: the preset with a mesh body (issue 22's shipped mesh), timed where it exists
-MESH_PRESET = "mesh-drop"
+MESH_PRESET = "gummy-star"
+#: m: the mesh row's lattice spacing.  The preset's 0.2 m (870 particles) puts explicit
+#: Euler's limit at 0.58 ms, below the section's 1 ms; 0.3 m (about 260) keeps it above
+MESH_SPACING = 0.3
+
+
+def mesh_scene():
+    """The mesh preset's body lying flat (face down) and at rest 5 mm above the plane, at
+    MESH_SPACING; None where the preset is not shipped."""
+    if MESH_PRESET not in preset_names():
+        return None
+    from .. import meshes  # noqa: F401  installs the mesh reader the model builder needs
+
+    flat = {"bodies.0.spacing": MESH_SPACING, "bodies.0.rotation": 90.0,
+            "bodies.0.rotation_axis": [1.0, 0.0, 0.0], "bodies.0.velocity": [0.0, 0.0, 0.0],
+            "bodies.0.angular_velocity": [0.0, 0.0, 0.0]}
+    scene = load_preset(MESH_PRESET).with_values(flat)
+    lowest = build_model(scene).rest_positions[:, 1].min()
+    cx, cy, cz = scene.bodies[0].center
+    return scene.with_values({"bodies.0.center": [cx, cy + (PLANE_Y + GAP - lowest), cz]})
 
 
 def scene_cases(config):
@@ -47,7 +61,7 @@ def scene_cases(config):
               two_cubes_scene(config.scaling_bodies_n))]
     mesh = mesh_scene()
     if mesh is not None:
-        cases.append((MESH_PRESET, None, mesh))
+        cases.append((f"{MESH_PRESET}, spacing {MESH_SPACING:g} m", None, mesh))
     return cases
 
 
