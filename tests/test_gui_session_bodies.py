@@ -62,3 +62,20 @@ def test_refining_the_ball_keeps_the_same_jelly():
     assert particles_per_edge(session.body_spec, session.body_info) == n + 6
     session.refine_body(n + 5)
     assert particles_per_edge(session.body_spec, session.body_info) == n + 4
+
+
+def test_refining_the_mesh_body_steps_its_lattice_and_keeps_the_jelly():
+    import softbody_app.meshes  # noqa: F401  the mesh reader
+
+    session = Session(load_preset("gummy-star"))
+    n = particles_per_edge(session.body_spec, session.body_info)
+    mass, particles = session.model.mass.sum(), session.model.num_particles
+    counts = []
+    for wanted in (n + 2, n - 3):
+        session.refine_body(wanted)
+        counts.append(session.model.num_particles)
+        assert particles_per_edge(session.body_spec, session.body_info) == wanted
+        assert session.model.mass.sum() == pytest.approx(mass, rel=1e-9)
+    # a finer lattice holds more particles, a coarser fewer, about as (n - 1)^3
+    assert counts[0] > particles > counts[1]
+    assert counts[0] / particles == pytest.approx(((n + 1) / (n - 1)) ** 3, rel=0.15)

@@ -62,11 +62,23 @@ def material_values(spec) -> tuple[float, float, float]:
             spec.damping_ratio if spec.damping_ratio is not None else bodies.REFERENCE_DAMPING_RATIO)
 
 
+def mesh_extent(info) -> float:
+    """m: a mesh body's longest extent along its own lattice axes (its drawn surface at rest)."""
+    local = np.asarray(info.embedding.vertices) @ np.asarray(info.rotation)  # into the body frame
+    return float(np.ptp(local, axis=0).max())
+
+
 def particles_per_edge(spec, info=None) -> int:
-    """The count the particles-per-edge box shows for a body: a cube's n; for a body of
-    given spacing, the lattice points along its longest axis (``BodyInfo.lattice``)."""
-    if getattr(spec, "shape", "cube") in EDGE_COUNT_SHAPES or info is None:
+    """The count the particles-per-edge box shows for a body: a cube's n; a box's largest
+    count; a sphere's 2k + 1 lattice points across; a mesh's lattice spacings across its
+    longest extent, plus one (the points a lattice line through it would hold)."""
+    shape = getattr(spec, "shape", "cube")
+    if shape in EDGE_COUNT_SHAPES or info is None:
         return int(getattr(spec, "n", None) or 0)
+    if shape == "box":
+        return int(max(spec.dims))
+    if shape == "mesh" and info.embedding is not None:
+        return int(round(mesh_extent(info) / float(spec.spacing))) + 1
     lattice = np.asarray(info.lattice)
     if lattice.size == 0:
         return 0
@@ -76,28 +88,24 @@ def particles_per_edge(spec, info=None) -> int:
 def refine_values(spec, info, n: int) -> dict:
     """Body-relative values that give a body ``n`` particles along its longest edge.
 
-    A cube takes ``n`` itself; a sphere the spacing r / k that puts 2k + 1 points across it
-    (an odd count: an even ``n`` steps on to the next odd one); a mesh the spacing that
-    spreads ``n`` lattice points over the same extent, spacing * (n_now - 1) / (n - 1).
-    For a body of material (density, Young's modulus) the builder keeps its mass and
-    stiffness, so this refines the same jelly.
+    A cube takes ``n`` itself; a box scales its counts; a sphere the spacing r / k that puts
+    2k + 1 points across it (an odd count: an even ``n`` steps on to the next odd one away
+    from the present count); a mesh the spacing extent / (n - 1).  For a body of material
+    (density, Young's modulus) the builder keeps its mass and stiffness, so this refines
+    the same jelly.
     """
     shape = getattr(spec, "shape", "cube")
     if shape in EDGE_COUNT_SHAPES or info is None:
         return {"n": int(n)}
+    n = max(int(n), 2)
     if shape == "box":  # keep the box's proportions: scale its particle counts
         dims = np.asarray(spec.dims, dtype=float)
         return {"dims": [max(2, int(round(d * n / dims.max()))) for d in dims]}
-    now = particles_per_edge(spec, info)
     if shape == "sphere":
         # 2k + 1 points across (k = floor(r / h)): an even count rounds away from the
         # present one, so that the box's arrows always step to a finer or coarser ball
+        now = particles_per_edge(spec, info)
         half = (n - 1) / 2
         k = max(1, math.ceil(half) if n > now else math.floor(half))
         return {"spacing": float(spec.radius) / k}
-    spacing = getattr(spec, "spacing", None)
-    if spacing is None:
-        spacing = float(np.max(info.spacing))
-    if n < 2 or now < 2:
-        return {"spacing": float(spacing)}
-    return {"spacing": float(f"{float(spacing) * (now - 1) / (n - 1):.6g}")}
+    return {"spacing": float(f"{mesh_extent(info) / (n - 1):.6g}")}
