@@ -112,3 +112,23 @@ def test_particles_per_edge_refines_only_the_selected_cube(make_window, qtbot):
     assert window.scene_panel.n.value() == 5
     window.select_body(0)
     assert window.scene_panel.n.value() == 4
+
+
+def test_a_body_of_material_shows_and_edits_its_material(make_window, qtbot):
+    """The jelly ball is given by density, Young's modulus and damping ratio: the panel shows
+    those instead of K, D and mass, and a new modulus rebuilds its springs from it (K ~ E,
+    D = 2 zeta K / omega with omega ~ sqrt(E / rho): D ~ sqrt(E))."""
+    window = make_window(load_preset("jelly-ball").replace(camera=Camera()))
+    panel = window.material_panel
+    assert not panel.body.isVisible()                      # one body: no list to pick from
+    assert panel.youngs_modulus.isVisible() and panel.density.isVisible()
+    assert not panel.k_all.isVisible() and not panel.mass.isVisible()
+    spec = window.session.scene.bodies[0]
+    assert panel.youngs_modulus.value() == pytest.approx(spec.youngs_modulus)
+    before = window.session.model
+    panel.youngs_modulus.setValue(2 * spec.youngs_modulus)
+    after = window.session.model
+    assert window.session.scene.bodies[0].youngs_modulus == pytest.approx(2 * spec.youngs_modulus)
+    np.testing.assert_allclose(after.spring_stiffness, 2 * before.spring_stiffness, rtol=1e-12)
+    np.testing.assert_allclose(after.spring_damping, np.sqrt(2) * before.spring_damping, rtol=1e-12)
+    np.testing.assert_array_equal(after.mass, before.mass)
