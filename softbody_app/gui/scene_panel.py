@@ -66,14 +66,15 @@ class ScenePanel(QGroupBox):
                                                      "longest axis, a finer lattice of the same jelly)")
         self.n.valueChanged.connect(lambda v: self.refine_requested.emit(int(v)))
         form.addRow("Particles / edge", self.n)
-        self.size = number_field(body.size, 0.5, 10.0, unit="m", decimals=2, step=0.25,
-                                 tip="Cube edge length")
+        edge = body.size if not isinstance(body.size, tuple) else max(body.size)  # a box: [Lx, Ly, Lz]
+        self.size = number_field(edge, 0.5, 10.0, unit="m", decimals=2, step=0.25,
+                                 tip="Edge length of the selected cube")
         self.size.valueChanged.connect(lambda v: self.body_edited.emit({"size": float(v)}))
         form.addRow("Edge length", self.size)
         self.height = number_field(body.center[1], -5.0, 40.0, unit="m", decimals=2, step=0.5,
-                                   tip="Height y of the cube centre at t = 0")
+                                   tip="Height y of the selected body's centre at t = 0")
         self.height.valueChanged.connect(self._height)
-        form.addRow("Cube height", self.height)
+        form.addRow("Height", self.height)
         self.rotation = number_field(body.rotation, -180.0, 180.0, unit="°", decimals=1, step=5.0,
                                      tip="Initial rotation about the rotation axis")
         self.rotation.valueChanged.connect(lambda v: self.body_edited.emit({"rotation": float(v)}))
