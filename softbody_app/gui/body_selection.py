@@ -70,13 +70,18 @@ def mesh_extent(info) -> float:
 
 def particles_per_edge(spec, info=None) -> int:
     """The count the particles-per-edge box shows for a body: a cube's n; a box's largest
-    count; a sphere's 2k + 1 lattice points across; a mesh's lattice spacings across its
-    longest extent, plus one (the points a lattice line through it would hold)."""
+    count; a sphere's 2k + 1 lattice points on the line through its centre (k = floor(r / h));
+    a mesh's lattice spacings across its longest extent, plus one.  For the sphere and the
+    mesh these are the lattice's, set by the spacing, whichever of its points the builder
+    keeps."""
     shape = getattr(spec, "shape", "cube")
     if shape in EDGE_COUNT_SHAPES or info is None:
         return int(getattr(spec, "n", None) or 0)
     if shape == "box":
         return int(max(spec.dims))
+    if shape == "sphere":  # the lattice line through the centre: k = floor(r / h) each way
+        spacing = spec.spacing or float(np.max(info.spacing))
+        return 2 * int(math.floor(spec.radius / spacing + 1e-9)) + 1
     if shape == "mesh" and info.embedding is not None:
         return int(round(mesh_extent(info) / float(spec.spacing))) + 1
     lattice = np.asarray(info.lattice)
