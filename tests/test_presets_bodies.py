@@ -201,3 +201,15 @@ def test_preset_render_matches_its_reference_image(preset, tmp_path, close_plott
     later = tmp_path / f"{preset}-later.png"
     assert main(args + ["--at", "0.4", "--screenshot", str(later)]) == 0
     assert pv.compare_images(str(reference), str(later)) > 40
+
+
+def test_two_cubes_preset_comes_to_rest_stacked():
+    """The preset as shipped (n = 10, explicit Euler, 1 ms): after 6 s the upper cube sits on
+    the lower one, centred, nearly still (its fall released about 5.9e4 J)."""
+    sim = Simulation.from_scene(load_preset("two-cubes"))
+    sim.advance(6.0)
+    x, body = sim.state.x, sim.model.body
+    lower, upper = x[body == 0].mean(axis=0), x[body == 1].mean(axis=0)
+    assert upper[1] - lower[1] == pytest.approx(4.0, abs=0.1)     # one edge above, a little squashed
+    assert np.hypot(upper[0] - lower[0], upper[2] - lower[2]) < 0.2
+    assert sim.energies()["kinetic"] < 10.0
