@@ -1,4 +1,4 @@
-"""Continuous collision detection for point-triangle pairs, and a fallback broad phase.
+"""Continuous collision detection for point-triangle pairs.
 
 ``accd_step`` bounds how far the Newton line search may move along a direction before any
 boundary particle reaches a triangle of another body: additive CCD (Li, Kaufman, Jiang
@@ -8,10 +8,7 @@ displacement of the four points), so its answer is conservative, and it stops on
 has fallen to a fraction ``ACCD_GAP_FRACTION`` of its start: the iterate it allows keeps
 a gap, however fast the approach.
 
-``candidate_pairs`` is the broad phase used where ``body_broadphase`` is not available:
-per ordered pair of bodies, only the boundary particles and triangles whose swept,
-padded boxes meet the intersection of the two bodies' boxes are tested against each
-other (two stacked cubes: two thin slabs of the lattice, not all 950k pairs).
+The candidate pairs come from the shared broad phase (``body_broadphase``).
 """
 from __future__ import annotations
 
@@ -75,97 +72,3 @@ def accd_step(x, d, points, triangles, tri, count, limit):
         if t < best:
             best = t
     return best
-
-
-@njit(cache=True, nogil=True)
-def _swept_boxes(x, x1, idx, pad, lo, hi):
-    for j in range(idx.shape[0]):
-        v = idx[j]
-        for e in range(3):
-            lo[j, e] = min(x[v, e], x1[v, e]) - pad
-            hi[j, e] = max(x[v, e], x1[v, e]) + pad
-
-
-@njit(cache=True, nogil=True)
-def candidate_pairs(x, x1, pad, boundary, point_body, tri, tri_body, num_bodies, out_points, out_triangles):
-    """(point, triangle) pairs of different bodies whose swept boxes (x -> x1, padded by
-    ``pad`` m) overlap, written into out_points/out_triangles; returns their number (which
-    may exceed the buffers' length: then only the first fit, and the caller grows them)."""
-    nb = boundary.shape[0]
-    nt = tri.shape[0]
-    plo = np.empty((nb, 3))
-    phi = np.empty((nb, 3))
-    _swept_boxes(x, x1, boundary, pad, plo, phi)
-    tlo = np.empty((nt, 3))
-    thi = np.empty((nt, 3))
-    for t in range(nt):
-        for e in range(3):
-            lo = np.inf
-            hi = -np.inf
-            for k in range(3):
-                v = tri[t, k]
-                lo = min(lo, x[v, e], x1[v, e])
-                hi = max(hi, x[v, e], x1[v, e])
-            tlo[t, e] = lo
-            thi[t, e] = hi
-    blo = np.full((num_bodies, 3), np.inf)
-    bhi = np.full((num_bodies, 3), -np.inf)
-    for j in range(nb):
-        body = point_body[j]
-        for e in range(3):
-            blo[body, e] = min(blo[body, e], plo[j, e])
-            bhi[body, e] = max(bhi[body, e], phi[j, e])
-    count = 0
-    sel_p = np.empty(nb, dtype=np.int64)
-    sel_t = np.empty(nt, dtype=np.int64)
-    for A in range(num_bodies):
-        for B in range(num_bodies):
-            if A == B:
-                continue
-            rlo = np.empty(3)
-            rhi = np.empty(3)
-            empty = False
-            for e in range(3):
-                rlo[e] = max(blo[A, e], blo[B, e])
-                rhi[e] = min(bhi[A, e], bhi[B, e])
-                if rlo[e] > rhi[e]:
-                    empty = True
-            if empty:
-                continue
-            np_ = 0
-            for j in range(nb):
-                if point_body[j] != A:
-                    continue
-                inside = True
-                for e in range(3):
-                    if plo[j, e] > rhi[e] or phi[j, e] < rlo[e]:
-                        inside = False
-                if inside:
-                    sel_p[np_] = j
-                    np_ += 1
-            nt_ = 0
-            for t in range(nt):
-                if tri_body[t] != B:
-                    continue
-                inside = True
-                for e in range(3):
-                    if tlo[t, e] > rhi[e] or thi[t, e] < rlo[e]:
-                        inside = False
-                if inside:
-                    sel_t[nt_] = t
-                    nt_ += 1
-            for jj in range(np_):
-                j = sel_p[jj]
-                for tt in range(nt_):
-                    t = sel_t[tt]
-                    overlap = True
-                    for e in range(3):
-                        if plo[j, e] > thi[t, e] or phi[j, e] < tlo[t, e]:
-                            overlap = False
-                            break
-                    if overlap:
-                        if count < out_points.shape[0]:
-                            out_points[count] = boundary[j]
-                            out_triangles[count] = t
-                        count += 1
-    return count

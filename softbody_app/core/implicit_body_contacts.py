@@ -8,7 +8,7 @@ hooks (``ImplicitEuler`` calls them only for a model of several bodies):
   dhat at x0), and Newton's starting point, the inertial prediction cut back by CCD to
   the last point on x0 -> xhat where no particle has met a triangle;
 * ``sweep(x, d, length)`` before a line search: the candidate (particle, triangle) pairs of
-  x -> x + length d (every particle a contact point, ``contact_points``)
+  x -> x + length d (every particle a contact point, ``make_broad_phase``)
   (broad phase, padded by dhat, so every pair that comes inside dhat on the segment is
   among them) and the longest step along d that CCD allows: no iterate crosses a triangle,
   so the barrier is finite at every iterate and no particle enters another body;
@@ -29,13 +29,12 @@ Buffers are sized once per model and grown (doubled) only when a step needs more
 """
 from __future__ import annotations
 
-from types import SimpleNamespace
-
 import numpy as np
 from numba import njit
 
 from . import body_contact_terms as terms
-from .body_ccd import accd_step, candidate_pairs
+from .body_broadphase import BodyBroadPhase
+from .body_ccd import accd_step
 
 #: m/s: friction's smoothing speed eps_v (IPC): relative sliding slower than this is
 #: static friction (a stiff spring of reach eps_v h), faster is kinetic.  At 1e-3 m/s
@@ -130,30 +129,6 @@ def _lag_pairs(x, points, triangles, tri, active, n_active, dhat, kappa, mu, end
         load[j] = -mu * kappa[p] * terms.barrier_derivative(d, dhat)
 
 
-class BroadPhaseFallback:
-    """``body_ccd.candidate_pairs`` behind the broad phase's interface."""
-
-    def __init__(self, model):
-        self.boundary = np.ascontiguousarray(model.boundary_particles, dtype=np.int64)
-        self.point_body = np.ascontiguousarray(np.asarray(model.body)[self.boundary], dtype=np.int64)
-        self.triangles = np.ascontiguousarray(model.surface_triangles, dtype=np.int64)
-        self.triangle_body = np.ascontiguousarray(model.triangle_body, dtype=np.int64)
-        self.num_bodies = _model_bodies(model)
-        size = max(64, 4 * self.boundary.size)
-        self._points = np.zeros(size, dtype=np.int64)
-        self._tris = np.zeros(size, dtype=np.int64)
-
-    def candidates(self, x0, x1, pad):
-        """(points, triangles): global particle and triangle indices of the candidate pairs."""
-        while True:
-            count = candidate_pairs(x0, x1, pad, self.boundary, self.point_body, self.triangles,
-                                    self.triangle_body, self.num_bodies, self._points, self._tris)
-            if count <= self._points.size:
-                return self._points[:count], self._tris[:count]
-            self._points = np.zeros(2 * count, dtype=np.int64)
-            self._tris = np.zeros(2 * count, dtype=np.int64)
-
-
 def pair_matrix(ends, weights, blocks, num_particles):
     """sum_P G_P^T A_P G_P as a (3N, 3N) SciPy CSR matrix (for checks; the solver applies it
     matrix-free, ``pcg.pair_product``)."""
@@ -171,26 +146,14 @@ def pair_matrix(ends, weights, blocks, num_particles):
     return sp.csr_matrix((data.ravel(), (rows.ravel(), cols.ravel())), shape=shape)
 
 
-def contact_points(model):
-    """The model as the broad phase reads it, with EVERY particle a contact point, not only
-    the boundary ones: a body crushed by an impact pushes its interior particles through its
-    own surface (a 50 m/s impact of the default cube put an interior particle inside the
+def make_broad_phase(model):
+    """The shared broad phase (``body_broadphase``) with EVERY particle a contact point, not
+    only the boundary ones: a body crushed by an impact pushes its interior particles through
+    its own surface (a 50 m/s impact of the default cube put an interior particle inside the
     other cube at 1 ms), and only a point that is a contact point cannot enter another body.
     Interior particles lie a lattice spacing inside their surface, so they only become
     candidates where a body is crushed."""
-    return SimpleNamespace(boundary_particles=np.arange(model.num_particles, dtype=np.int64),
-                           surface_triangles=model.surface_triangles, triangle_body=model.triangle_body,
-                           body=model.body, bodies=model.bodies)
-
-
-def make_broad_phase(model):
-    """The shared broad phase (``body_broadphase``) over ``contact_points``."""
-    points = contact_points(model)
-    try:
-        from .body_broadphase import BodyBroadPhase
-    except ImportError:
-        return BroadPhaseFallback(points)
-    return BodyBroadPhase(points)
+    return BodyBroadPhase(model, points=np.arange(model.num_particles))
 
 
 class BodyContacts:

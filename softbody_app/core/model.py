@@ -11,6 +11,7 @@ import numpy as np
 
 from . import bodies, lattice
 from .colliders import Bowl, Plane, Sphere, terrain
+from .embedding import embed
 from .scene import Scene
 
 
@@ -127,10 +128,6 @@ def _body_springs(spec, coords, mass_per_particle, lay):
 def _embedding(lay, coords, start, x_local_of):
     """The drawn surface of a mesh or sphere body, carried by its lattice (None without one)."""
     if lay.vertices is None:
-        return None
-    try:
-        from .embedding import embed
-    except ImportError:  # pragma: no cover - until the embedding lands
         return None
     local = (lay.vertices - lay.offset) / lay.spacing  # in lattice units
     cells, weights = embed(local, coords)
