@@ -11,6 +11,8 @@ import math
 
 from numba import njit
 
+from .body_contact_terms import pair_vector
+
 
 @njit(inline="always")
 def _plane(x, p, a, b, c):
@@ -91,63 +93,10 @@ def vertex_normals(x, triangles, which, normals):
 
 
 @njit(inline="always")
-def _sub(u, w):
-    return u[0] - w[0], u[1] - w[1], u[2] - w[2]
-
-
-@njit(inline="always")
-def _dot(u, w):
-    return u[0] * w[0] + u[1] * w[1] + u[2] * w[2]
-
-
-@njit(inline="always")
-def _closest_point(x, p, a, b, c):
-    """The point of triangle (a, b, c) closest to particle p (Ericson 2005, 5.1.5)."""
-    P = (x[p, 0], x[p, 1], x[p, 2])
-    A = (x[a, 0], x[a, 1], x[a, 2])
-    B = (x[b, 0], x[b, 1], x[b, 2])
-    C = (x[c, 0], x[c, 1], x[c, 2])
-    ab = _sub(B, A)
-    ac = _sub(C, A)
-    ap = _sub(P, A)
-    d1 = _dot(ab, ap)
-    d2 = _dot(ac, ap)
-    if d1 <= 0.0 and d2 <= 0.0:
-        return A
-    bp = _sub(P, B)
-    d3 = _dot(ab, bp)
-    d4 = _dot(ac, bp)
-    if d3 >= 0.0 and d4 <= d3:
-        return B
-    vc = d1 * d4 - d3 * d2
-    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-        f = d1 / (d1 - d3)
-        return A[0] + f * ab[0], A[1] + f * ab[1], A[2] + f * ab[2]
-    cp = _sub(P, C)
-    d5 = _dot(ab, cp)
-    d6 = _dot(ac, cp)
-    if d6 >= 0.0 and d5 <= d6:
-        return C
-    vb = d5 * d2 - d1 * d6
-    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-        f = d2 / (d2 - d6)
-        return A[0] + f * ac[0], A[1] + f * ac[1], A[2] + f * ac[2]
-    va = d3 * d6 - d5 * d4
-    if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
-        f = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        return B[0] + f * (C[0] - B[0]), B[1] + f * (C[1] - B[1]), B[2] + f * (C[2] - B[2])
-    denominator = 1.0 / (va + vb + vc)
-    f = vb * denominator
-    g = vc * denominator
-    return (A[0] + f * ab[0] + g * ac[0], A[1] + f * ab[1] + g * ac[1],
-            A[2] + f * ab[2] + g * ac[2])
-
-
-@njit(inline="always")
 def _distance_to(x, p, triangles, t):
-    q = _closest_point(x, p, triangles[t, 0], triangles[t, 1], triangles[t, 2])
-    d = (x[p, 0] - q[0], x[p, 1] - q[1], x[p, 2] - q[2])
-    return math.sqrt(_dot(d, d)), q
+    """The distance (m) from particle p to triangle t and the triangle's closest point."""
+    r0, r1, r2, _, _, _ = pair_vector(x, p, triangles[t, 0], triangles[t, 1], triangles[t, 2])
+    return math.sqrt(r0 * r0 + r1 * r1 + r2 * r2), (x[p, 0] - r0, x[p, 1] - r1, x[p, 2] - r2)
 
 
 @njit(cache=True, nogil=True)
