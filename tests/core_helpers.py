@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from softbody_app.core import Scene, load_preset
+from softbody_app.core import Scene, Simulation, load_preset
 from softbody_app.core.model import ContactParameters, Model
 
 PLANE_HEIGHT = -1.0   # m, the reference plane passes through (0, -1, 0) with normal +y
@@ -66,3 +66,22 @@ def angular_momentum(model, x, v) -> np.ndarray:
     m = model.mass[:, None]
     c = center_of_mass(model, x)
     return np.cross(x - c, m * v).sum(axis=0)
+
+
+def run_recording(scene, integrator, dt, duration, sample_every=10, watch=None, measure=None):
+    """Run a scene with one integrator, recording the deepest penetration and the highest total
+    energy seen every ``sample_every`` steps (and calling ``watch(measure(x))`` there);
+    returns (sim, start energy, deepest, highest)."""
+    sim = Simulation.from_scene(scene)
+    sim.set_integrator(integrator)
+    sim.dt = dt
+    start = sim.energies()["total"]
+    deepest, highest = 0.0, start
+    steps = int(round(duration / dt))
+    while sim.steps < steps:
+        sim.step(min(sample_every, steps - sim.steps))
+        deepest = max(deepest, sim.max_penetration())
+        highest = max(highest, sim.energies()["total"])
+        if watch is not None:
+            watch(measure(sim.state.x))
+    return sim, start, deepest, highest

@@ -8,26 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from core_helpers import INTEGRATORS, angular_momentum, center_of_mass
+from core_helpers import INTEGRATORS, angular_momentum, center_of_mass, run_recording
 from softbody_app.core import Simulation, SimulationDiverged, load_preset, preset_names
 
 G = 9.8
 DURATION = 3.0
-
-
-def run(scene, name, dt, duration=DURATION, sample_every=10):
-    """Run and record the deepest penetration and the highest total energy seen (every few steps)."""
-    sim = Simulation.from_scene(scene)
-    sim.set_integrator(name)
-    sim.dt = dt
-    start = sim.energies()["total"]
-    deepest, highest = 0.0, start
-    steps = int(round(duration / dt))
-    while sim.steps < steps:
-        sim.step(min(sample_every, steps - sim.steps))
-        deepest = max(deepest, sim.max_penetration())
-        highest = max(highest, sim.energies()["total"])
-    return sim, start, deepest, highest
 
 
 def test_presets_load_by_name():
@@ -110,7 +95,7 @@ CHECKS = {"plane": check_plane, "tilted-plane": check_tilted_plane, "sphere": ch
 @pytest.mark.parametrize("preset", list(CHECKS))
 def test_preset_three_seconds(preset, integrator, dt):
     scene = load_preset(preset)
-    sim, start, deepest, highest = run(scene, integrator, dt)
+    sim, start, deepest, highest = run_recording(scene, integrator, dt, DURATION)
     assert np.all(np.isfinite(sim.state.x)) and np.all(np.isfinite(sim.state.v))
     assert sim.time == pytest.approx(DURATION)
     assert deepest <= sim.model.contact.tolerance
@@ -127,7 +112,7 @@ def test_free_preset_three_seconds(integrator, dt, tolerance):
     scene = load_preset("free")
     sim = Simulation.from_scene(scene)
     L0 = angular_momentum(sim.model, sim.state.x, sim.state.v)
-    sim, start, _, highest = run(scene, integrator, dt)
+    sim, start, _, highest = run_recording(scene, integrator, dt, DURATION)
     check_free(sim, scene, L0, tolerance)
     assert sim.energies()["total"] == pytest.approx(start, rel=1e-3)
 
@@ -150,7 +135,7 @@ def free_euler_at_suggested_dt(n, duration):
     sim.set_integrator("explicit-euler")
     dt = sim.suggested_dt()
     L0 = angular_momentum(sim.model, sim.state.x, sim.state.v)
-    sim, start, _, _ = run(scene, "explicit-euler", dt, duration, sample_every=1000)
+    sim, start, _, _ = run_recording(scene, "explicit-euler", dt, duration, sample_every=1000)
     check_free(sim, scene, L0, 1e-3)
     assert sim.energies()["total"] == pytest.approx(start, rel=1e-3)
 

@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 import softbody_app.meshes  # noqa: F401  the mesh-body reader (gummy-star)
+from core_helpers import run_recording
 from softbody_app.core import Simulation, load_preset, preset_names
 
 G = 9.8
@@ -62,24 +63,6 @@ def test_new_presets_are_listed_and_hold_their_bodies():
     assert model.rest_positions[:, 1].min() > 1.0
 
 
-def run(scene, integrator, dt, duration, sample_every, watch=None, measure=None):
-    """Run, recording the deepest penetration and the highest total energy seen (and
-    ``watch(measure(x))`` every ``sample_every`` steps)."""
-    sim = Simulation.from_scene(scene)
-    sim.set_integrator(integrator)
-    sim.dt = dt
-    start = sim.energies()["total"]
-    deepest, highest = 0.0, start
-    steps = int(round(duration / dt))
-    while sim.steps < steps:
-        sim.step(min(sample_every, steps - sim.steps))
-        deepest = max(deepest, sim.max_penetration())
-        highest = max(highest, sim.energies()["total"])
-        if watch is not None:
-            watch(measure(sim.state.x))
-    return sim, start, deepest, highest
-
-
 #: (integrator, dt s, duration s): explicit Euler at the reference 1 ms, implicit Euler at a
 #: display-rate step; both long enough for the upper cube to land (at about 0.6 s) and bounce
 RUNS = (("explicit-euler", 0.001, 1.2), ("implicit-euler", 1 / 60, 1.5))
@@ -104,8 +87,8 @@ def check_run(sim, start, deepest, highest, integrator, dt, duration):
 
 @pytest.mark.parametrize("integrator, dt, duration", RUNS)
 def test_two_cubes_run_without_divergence(integrator, dt, duration):
-    sim, start, deepest, highest = run(small_two_cubes(), integrator, dt, duration,
-                                       sample_every=10 if dt < 0.01 else 1)
+    sim, start, deepest, highest = run_recording(small_two_cubes(), integrator, dt, duration,
+                                                 sample_every=10 if dt < 0.01 else 1)
     check_run(sim, start, deepest, highest, integrator, dt, duration)
     lower = sim.state.x[sim.model.body == 0]
     # the lower cube stays on the plane where it was put (the tilted impact, with body
@@ -156,8 +139,8 @@ def test_jelly_ball_lands_in_the_bowl(integrator, dt, duration):
         return float((bowl.radius - np.linalg.norm(x - centre, axis=1)).min())
 
     gaps = [wall_gap(sim.state.x)]
-    sim, start, deepest, highest = run(scene, integrator, dt, duration,
-                                       sample_every=10 if dt < 0.01 else 1, watch=gaps.append,
+    sim, start, deepest, highest = run_recording(scene, integrator, dt, duration,
+                                                 sample_every=10 if dt < 0.01 else 1, watch=gaps.append,
                                        measure=wall_gap)
     check_run(sim, start, deepest, highest, integrator, dt, duration)
     x = sim.state.x
@@ -175,8 +158,8 @@ STAR_RUNS = (("explicit-euler", 0.0004, 1.2), ("implicit-euler", 1 / 60, 1.5))
 def test_gummy_star_lands_on_the_plane(integrator, dt, duration):
     scene = load_preset("gummy-star")
     gaps = []
-    sim, start, deepest, highest = run(scene, integrator, dt, duration,
-                                       sample_every=25 if dt < 0.01 else 1, watch=gaps.append,
+    sim, start, deepest, highest = run_recording(scene, integrator, dt, duration,
+                                                 sample_every=25 if dt < 0.01 else 1, watch=gaps.append,
                                        measure=lambda x: float(x[:, 1].min() + 1.0))
     check_run(sim, start, deepest, highest, integrator, dt, duration)
     # it fell about 2.4 m, reached the plane (y = -1) and is on it or bouncing just above
