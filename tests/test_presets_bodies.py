@@ -141,7 +141,7 @@ def test_jelly_ball_lands_in_the_bowl(integrator, dt, duration):
     gaps = [wall_gap(sim.state.x)]
     sim, start, deepest, highest = run_recording(scene, integrator, dt, duration,
                                                  sample_every=10 if dt < 0.01 else 1, watch=gaps.append,
-                                       measure=wall_gap)
+                                                 measure=wall_gap)
     check_run(sim, start, deepest, highest, integrator, dt, duration)
     x = sim.state.x
     assert wall_gap(x) >= -sim.model.contact.tolerance             # inside the bowl
@@ -160,7 +160,7 @@ def test_gummy_star_lands_on_the_plane(integrator, dt, duration):
     gaps = []
     sim, start, deepest, highest = run_recording(scene, integrator, dt, duration,
                                                  sample_every=25 if dt < 0.01 else 1, watch=gaps.append,
-                                       measure=lambda x: float(x[:, 1].min() + 1.0))
+                                                 measure=lambda x: float(x[:, 1].min() + 1.0))
     check_run(sim, start, deepest, highest, integrator, dt, duration)
     # it fell about 2.4 m, reached the plane (y = -1) and is on it or bouncing just above
     assert min(gaps) < 0.5 * sim.model.bodies[0].spacing.max()
