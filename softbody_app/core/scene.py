@@ -78,6 +78,9 @@ BODY_SHAPES = ("cube", "box", "sphere", "mesh")
 #: the keys of each shape besides the ones every body has
 _SHAPE_KEYS = {"cube": ("n", "size"), "box": ("dims", "size"), "sphere": ("radius", "spacing"),
                "mesh": ("file", "spacing", "scale")}
+#: the keys of the one-cube format's [body] table
+ONE_CUBE_BODY_KEYS = ("n", "size", "mass", "center", "rotation", "rotation_axis", "velocity",
+                      "angular_velocity", "pinned")
 _COMMON_BODY_KEYS = ("shape", "name", "color", "center", "rotation", "rotation_axis", "velocity",
                      "angular_velocity", "pinned", "mass", "density", "youngs_modulus",
                      "damping_ratio", "springs")
@@ -236,11 +239,9 @@ class Scene:
             data = _legacy_to_bodies(data)
         for dotted, value in values.items():
             parts = dotted.split(".")
-            if legacy:
-                pass
-            elif parts[0] == "body":
+            if not legacy and parts[0] == "body":
                 parts = ["bodies", "0"] + parts[1:]
-            elif parts[0] == "springs":
+            elif not legacy and parts[0] == "springs":
                 parts = ["bodies", "0", "springs"] + parts[1:]
             target = data
             *parents, leaf = parts
@@ -433,11 +434,8 @@ def _legacy_to_bodies(data: dict) -> dict:
         raise SceneError(f"body: must be a table (got {body!r})")
     body = dict(body)
     for key in body:
-        if key not in _SHAPE_KEYS["cube"] + ("mass", "center", "rotation", "rotation_axis", "velocity",
-                                             "angular_velocity", "pinned"):
-            allowed = ("n", "size", "mass", "center", "rotation", "rotation_axis", "velocity",
-                       "angular_velocity", "pinned")
-            raise SceneError(f"body.{key}: unknown key (allowed: {', '.join(allowed)})")
+        if key not in ONE_CUBE_BODY_KEYS:
+            raise SceneError(f"body.{key}: unknown key (allowed: {', '.join(ONE_CUBE_BODY_KEYS)})")
     if springs is not None:
         body["springs"] = springs
     data["bodies"] = [body]
