@@ -266,3 +266,13 @@ def test_bodies_that_start_inside_one_another_are_refused(tmp_path):
     path = tmp_path / "overlap.toml"
     path.write_text(scene_to_toml(scene))
     assert main(["simulate", "--scene", str(path), "--duration", "0.01", "--no-progress"]) == 2
+
+
+def test_a_bad_lattice_is_named_by_its_body():
+    from softbody_app.core.preflight import check_scene
+
+    scene = scene_from_dict({"bodies": [{"n": 3, "size": 1.0, "center": [0.0, 0.0, 0.0]},
+                                        {"shape": "sphere", "radius": 1.0, "spacing": 3.0,
+                                         "center": [5.0, 5.0, 0.0]}], "colliders": []})
+    with pytest.raises(SceneError, match=r"^bodies\[1\]\.spacing: 3 m leaves no lattice inside"):
+        check_scene(scene)

@@ -146,7 +146,7 @@ def estimate(scene, frames: int = 0) -> Estimate:
 _COUNT_BY_FORMULA = 2_000_000
 
 
-def body_counts(spec) -> tuple[int, int]:
+def body_counts(spec, path: str = "body") -> tuple[int, int]:
     """(particles, springs) of one body spec without building it where it would be large."""
     if spec.shape == "cube":
         n = spec.n
@@ -169,7 +169,7 @@ def body_counts(spec) -> tuple[int, int]:
             return int(particles * share), int(springs * share)
         return particles, springs
     from . import bodies
-    coords = bodies.layout(spec, "body").lattice
+    coords = bodies.layout(spec, path).lattice
     springs = sum(len(bodies.lattice_springs(coords, offsets)) for offsets in lattice.SPRING_OFFSETS.values())
     return len(coords), springs
 
@@ -182,8 +182,13 @@ def _sphere_bound(spec) -> int:
     return _sphere_side(spec) ** 3
 
 
+def body_key(scene, index: int) -> str:
+    """How messages name a scene's body: ``body`` in a scene of one, else ``bodies[i]``."""
+    return "body" if len(scene.bodies) == 1 else f"bodies[{index}]"
+
+
 def scene_counts(scene) -> tuple[int, int]:
-    counts = [body_counts(b) for b in scene.bodies]
+    counts = [body_counts(b, body_key(scene, i)) for i, b in enumerate(scene.bodies)]
     return sum(c[0] for c in counts), sum(c[1] for c in counts)
 
 
@@ -234,7 +239,7 @@ def check_memory(scene, frames: int = 0, available: int | None = None) -> Estima
             raise SceneError(f"body.n: {scene.body.n} needs about {format_bytes(found.memory)} of memory "
                              f"({found.particles} particles, {found.springs} springs{stored}) but "
                              f"{format_bytes(available)} is available; {hint}")
-        counts = [body_counts(b)[0] for b in scene.bodies]
+        counts = [body_counts(b, body_key(scene, i))[0] for i, b in enumerate(scene.bodies)]
         largest = int(np.argmax(counts))
         key = {"cube": "n", "box": "dims", "sphere": "spacing", "mesh": "spacing"}[scene.bodies[largest].shape]
         raise SceneError(f"bodies[{largest}].{key}: the scene needs about {format_bytes(found.memory)} of "
@@ -248,7 +253,7 @@ def start_positions(scene) -> np.ndarray:
     return body_start(scene.body)[0]
 
 
-def body_start(spec) -> tuple[np.ndarray, np.ndarray]:
+def body_start(spec, path: str = "body") -> tuple[np.ndarray, np.ndarray]:
     """A body's start positions and the centres of its lattice cells (m), without a model."""
     rotation = lattice.rotation_matrix(spec.rotation_axis, spec.rotation)
     if spec.shape == "cube":
@@ -258,7 +263,7 @@ def body_start(spec) -> tuple[np.ndarray, np.ndarray]:
         centres = (cells[:-1, :-1, :-1] + cells[1:, 1:, 1:]).reshape(-1, 3) / 2.0 if n > 1 else x[:0]
         return x, centres
     from . import bodies
-    lay = bodies.layout(spec, "body")
+    lay = bodies.layout(spec, path)
     place = lambda c: np.asarray(spec.center) + (lay.offset + c * lay.spacing) @ rotation.T  # noqa: E731
     return place(lay.lattice), place(bodies.complete_cells(lay.lattice) + 0.5)
 
@@ -274,8 +279,8 @@ def check_start(scene, speed_limit: float) -> None:
 
     one = len(scene.bodies) == 1
     for b, body in enumerate(scene.bodies):
-        prefix = "body" if one else f"bodies[{b}]"
-        x, centres = body_start(body)
+        prefix = body_key(scene, b)
+        x, centres = body_start(body, prefix)
         omega = np.asarray(body.angular_velocity, float)
         linear = float(np.linalg.norm(body.velocity))
         v = np.asarray(body.velocity, float) + np.cross(omega, x - np.asarray(body.center))
@@ -305,8 +310,8 @@ def check_bodies_apart(scene) -> None:
     from . import bodies
 
     frames = []
-    for spec in scene.bodies:
-        lay = bodies.layout(spec, "body")
+    for i, spec in enumerate(scene.bodies):
+        lay = bodies.layout(spec, f"bodies[{i}]")
         rotation = lattice.rotation_matrix(spec.rotation_axis, spec.rotation)
         x = np.asarray(spec.center) + (lay.offset + lay.lattice * lay.spacing) @ rotation.T
         cells = bodies.complete_cells(lay.lattice)
