@@ -53,26 +53,22 @@ def _scene_flags_given(args) -> list:
     return given + (["--vary"] if args.vary else [])
 
 
-def _check_out(path: Path):
-    if path.exists() and not path.is_dir():
-        return f"--out: {str(path)!r} exists and is not a directory"
-    if path.is_dir() and any(path.iterdir()):
-        hint = "; finish it with --resume" if (path / "sweep.toml").exists() else ""
-        return f"--out: {str(path)!r} is not empty (give a new folder{hint})"
-    if not path.parent.exists():
-        return f"--out: parent directory {str(path.parent)!r} does not exist"
-    return None
-
-
 def run(args) -> int:
     from ..sweep import executors
-    from ..sweep.grid import build_points, grid_size, parse_vary
-    from ..sweep.manifest import read_manifest
+    from ..sweep.folder import SweepFolder
+    from ..sweep.grid import build_points, check_size, parse_vary
+    from ..sweep.manifest import read_manifest, scheduler_problem
     from ..sweep.progress import SweepProgress
     from ..sweep.runner import Sweep, run_sweep
+    from ..sweep.table import OutputError
 
     if args.workers is not None and args.workers < 1:
         return _fail(f"--workers: must be an integer >= 1 (got {args.workers})")
+    if args.scheduler is not None:
+        problem = scheduler_problem(args.scheduler)
+        if problem:
+            return _fail(f"--scheduler: {problem}")
+    fingerprint = None
     if args.resume:
         given = _scene_flags_given(args) + (["--out"] if args.out else [])
         if given:
@@ -80,23 +76,25 @@ def run(args) -> int:
         out = Path(args.resume)
         try:
             saved = read_manifest(out)
+            check_size(saved["parameters"])
         except SceneError as exc:
             return _fail(str(exc))
         sweep = Sweep(saved["scene"], saved["parameters"], saved["command"], saved["argv"])
         options = saved["options"]
+        fingerprint = saved["fingerprint"]
     else:
         if not args.vary:
             return _fail("--vary: give at least one KEY=VALUES (e.g. --vary dt=0.001,0.002)")
         if not args.out:
             return _fail("--out: give the output folder (or --resume DIR)")
         out = Path(args.out)
-        problem = _check_out(out)
-        if problem:
+        problem = _out_problem(out)
+        if problem:  # the cheap checks first: before a scene is loaded or a grid built
             return _fail(problem)
         try:
-            scene = scene_from_args(args)
             parameters = [parse_vary(text) for text in args.vary]
-            build_points(scene, parameters)  # every point validated before anything runs
+            check_size(parameters)
+            scene = scene_from_args(args)
         except SceneError as exc:
             return _fail(str(exc))
         argv = list(getattr(args, "argv", None) or ["sweep"])
@@ -112,14 +110,21 @@ def run(args) -> int:
     if executor == "dask" and not executors.dask_available():
         return _fail('--executor dask: needs Dask distributed (pip install "softbody_app[cluster]")')
 
-    total = grid_size(sweep.parameters)
+    folder = SweepFolder(out, "--resume" if args.resume else "--out")
+    try:
+        points = build_points(sweep.scene, sweep.parameters)  # every point checked before any runs
+        folder.take(new=not args.resume)  # the folder's owner from here to the end
+    except SceneError as exc:
+        return _fail(str(exc))
+    total = len(points)
 
     def progress(total_points, already):
         return SweepProgress(total_points, already, enabled=not args.no_progress)
 
     try:
         result = run_sweep(sweep, out, executor=executor, workers=workers, scheduler=scheduler,
-                           metric=metric, resume=bool(args.resume), progress=progress)
+                           metric=metric, resume=bool(args.resume), progress=progress,
+                           folder=folder, points=points, fingerprint=fingerprint)
     except KeyboardInterrupt as exc:  # SIGINT, or SIGTERM as cli.stop.Interrupted
         from ..sweep.table import read_journal
 
@@ -127,15 +132,33 @@ def run(args) -> int:
         print(f"softbody sweep: interrupted with {done} of {total} points done; finish with "
               f"softbody sweep --resume {shlex.quote(str(out))}", file=sys.stderr)
         return getattr(exc, "exit_code", 130)
+    except SceneError as exc:  # the journal is not this sweep's
+        return _fail(str(exc))
+    except executors.SchedulerUnreachable as exc:
+        return _fail(f"--scheduler: cannot reach {scheduler!r} within "
+                     f"{executors.SCHEDULER_TIMEOUT_SECONDS} s ({exc}); nothing was written")
     except executors.SweepAborted as exc:
         return _fail(f"{exc}; finished points are kept, finish with softbody sweep --resume "
-                     f"{shlex.quote(str(out))}", 1)
-    except OSError as exc:
-        if executor == "dask" and scheduler:
-            return _fail(f"--scheduler: cannot reach {scheduler!r} ({exc})", 2)
-        raise
+                     f"{shlex.quote(str(out))}", 2)
+    except OutputError as exc:  # a full disk: what was written before is whole
+        kept = "" if not (out / "sweep.toml").exists() else (
+            f"; free some space and finish with softbody sweep --resume {shlex.quote(str(out))}")
+        return _fail(f"{exc}{kept}")
+    finally:
+        folder.release()
     names = ", ".join(f.name for f in result["files"])
     print(f"softbody sweep: {result['points']} points ({result['ran']} run now, "
           f"{result['diverged']} diverged, {result['failed']} failed) in "
           f"{result['wall_seconds']:.1f} s; wrote {names}, sweep.toml into {out}/")
     return 0
+
+
+def _out_problem(path: Path):
+    """--out's problems that need no lock: a file, a missing parent, a folder already used."""
+    if str(path) == "":
+        return "--out: must be a folder name (got an empty path)"
+    if path.exists() and not path.is_dir():
+        return f"--out: {str(path)!r} exists and is not a directory"
+    if not path.exists() and not path.parent.is_dir():
+        return f"--out: parent directory {str(path.parent)!r} does not exist"
+    return None

@@ -29,6 +29,14 @@ EXECUTOR_NAMES = ("processes", "dask")
 SINGLE_THREADED = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
+#: how long to wait for a Dask scheduler to answer before the sweep gives up (s)
+SCHEDULER_TIMEOUT_SECONDS = 5
+
+
+class SchedulerUnreachable(OSError):
+    """The Dask scheduler did not answer (or the address is not one Dask can use)."""
+
+
 class SweepAborted(RuntimeError):
     """The executor itself failed (a worker process died); finished points are kept."""
 
@@ -178,7 +186,12 @@ def run_dask(tasks, scheduler: str | None = None, workers: int | None = None):
         return
     cluster = None
     if scheduler:
-        client = Client(scheduler, timeout="30s")
+        # a scheduler that is there answers in well under a second; one that is not must not
+        # keep the user waiting
+        try:
+            client = Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT_SECONDS}s")
+        except Exception as exc:  # noqa: BLE001 - a timeout, a refusal, or a peer that is not Dask
+            raise SchedulerUnreachable(f"{type(exc).__name__}: {' '.join(str(exc).split())}") from None
     else:
         workers = max(1, min(workers or default_workers(), len(tasks)))
         with _sigint_ignored():  # inherited by the workers: Ctrl-C stops the sweep, not them

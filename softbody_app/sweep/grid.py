@@ -21,6 +21,9 @@ from ..core.errors import SceneError
 from ..core.scene import (SPRING_TYPE_NAMES, TERRAIN_NAMES, Body, Collider, Scene, scene_from_dict,
                           scene_to_dict)
 
+#: the most points a grid may have: a larger one is refused from its --vary counts, before
+#: any scene is built (docs/robustness.md, "Sweep grids")
+MAX_POINTS = 10_000
 #: a generated grid value keeps this many significant digits, so 0:1:11 gives 0.3, not 0.30000000000000004
 SIGNIFICANT_DIGITS = 12
 _COLLIDER_FIELD = re.compile(r"colliders\[(\d+)\]\.(\w+)")
@@ -120,6 +123,8 @@ def _range(text: str) -> list | None:
                          f"and an integer count (got {text!r})") from None
     if count < 1 or not (math.isfinite(start) and math.isfinite(stop)):
         raise SceneError(f"a range needs finite ends and a count >= 1 (got {text!r})")
+    if count > MAX_POINTS:  # refused before the values exist
+        raise SceneError(f"a range has at most {MAX_POINTS} values, the grid's cap (got {count})")
     if len(parts) == 4:
         if not (start > 0 and stop > 0):
             raise SceneError(f"a log range needs start and stop > 0 (got {text!r})")
@@ -198,22 +203,32 @@ def parse_vary(text: str) -> Parameter:
 
 
 def apply_values(scene: Scene, values: dict) -> Scene:
-    """A validated copy of ``scene`` with dotted keys set (``colliders[I].FIELD`` too)."""
-    data = scene_to_dict(scene)
+    """A validated copy of ``scene`` with dotted keys set (``colliders[I].FIELD`` too).
+
+    ``body.KEY`` and ``springs.KEY`` (and the flag names) are the first body's, as in
+    ``simulate``; ``bodies.I.KEY`` any body's, in a scene of one body or of several.
+    """
+    rest = {}
+    colliders = None
     for key, value in values.items():
         m = _COLLIDER_FIELD.fullmatch(key)
-        if m:
-            index, name = int(m.group(1)), m.group(2)
-            if index >= len(data["colliders"]):
-                raise SceneError(f"{key}: the scene has {len(data['colliders'])} colliders")
-            data["colliders"][index][name] = value
+        if not m:
+            rest[key] = value
             continue
-        target = data
-        *parents, leaf = key.split(".")
-        for part in parents:
-            target = target.setdefault(part, {})
-        target[leaf] = value
-    return scene_from_dict(data)
+        if colliders is None:
+            colliders = [dict(c) for c in scene_to_dict(scene).get("colliders", [])]
+        index, name = int(m.group(1)), m.group(2)
+        if index >= len(colliders):
+            raise SceneError(f"{key}: the scene has {len(colliders)} colliders")
+        colliders[index][name] = value
+    if colliders is not None:
+        rest["colliders"] = colliders
+    try:
+        return scene.with_values(rest)
+    except SceneError:
+        raise
+    except (TypeError, ValueError, AttributeError, KeyError) as exc:  # a key that is not a table
+        raise SceneError(f"{', '.join(rest)}: cannot be set on this scene ({exc})") from None
 
 
 @dataclass(frozen=True)
@@ -228,8 +243,24 @@ def grid_size(parameters) -> int:
     return math.prod(len(p.values) for p in parameters)
 
 
-def build_points(scene: Scene, parameters) -> list:
-    """Every point of the grid, each scene validated; ``SceneError`` naming the --vary if one is bad."""
+def check_size(parameters) -> int:
+    """The grid's point count from the --vary counts alone; ``SceneError`` over ``MAX_POINTS``."""
+    total = grid_size(parameters)
+    if total > MAX_POINTS:
+        counts = " x ".join(str(len(p.values)) for p in parameters)
+        raise SceneError(f"--vary: the grid has {counts} = {total} points; allowed: at most "
+                         f"{MAX_POINTS} (split it into several sweeps)")
+    return total
+
+
+def build_points(scene: Scene, parameters, preflight: bool = True) -> list:
+    """Every point of the grid, each scene validated; ``SceneError`` naming the --vary if one is bad.
+
+    ``preflight``: each point must also pass ``simulate``'s checks before any work
+    (``core.preflight.check_scene``: a step that fits the duration, a start outside every
+    collider and below the speed limit, a body that fits in memory).
+    """
+    check_size(parameters)
     names = [p.name for p in parameters]
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
@@ -238,13 +269,14 @@ def build_points(scene: Scene, parameters) -> list:
     if len(set(keys)) != len(keys):
         dup = next(k for k in keys if keys.count(k) > 1)
         raise SceneError(f"--vary: {dup} is set by two --vary options")
-    # one value at a time first, so that an error names the value that is wrong
+    # each distinct value once first, so that an error names the value that is wrong
     for p in parameters:
-        for value in p.values:
+        for value in dict.fromkeys(p.values):
             try:
                 apply_values(scene, p.scene_values(value))
             except SceneError as exc:
                 raise SceneError(f"--vary {p.name}={p.spec}: {exc}") from None
+    check = _preflight() if preflight else None
     points = []
     for index, combo in enumerate(itertools.product(*(p.values for p in parameters))):
         values, scene_values = {}, {}
@@ -253,11 +285,37 @@ def build_points(scene: Scene, parameters) -> list:
             scene_values.update(p.scene_values(value))
         try:
             point_scene = apply_values(scene, scene_values)
+            if check:
+                check(point_scene)
         except SceneError as exc:
             shown = ", ".join(f"{k}={_show(v)}" for k, v in values.items())
             raise SceneError(f"--vary: grid point {index} ({shown}): {exc}") from None
         points.append(Point(index, values, point_scene))
     return points
+
+
+def _preflight():
+    """``simulate``'s checks of one scene, with the free memory read once for the grid."""
+    from ..core import preflight as checks
+    from ..core.simulation import SPEED_LIMIT
+
+    available = checks.available_memory()
+    seen = {}
+
+    def check(scene):
+        # points that differ only in values the checks do not read share one verdict
+        key = repr((scene.solver.dt, scene.solver.duration, scene.solver.integrator,
+                    scene.bodies, scene.colliders, scene.contact.tolerance))
+        if key not in seen:
+            try:
+                checks.check_scene(scene, speed_limit=SPEED_LIMIT, available=available)
+                seen[key] = None
+            except SceneError as exc:
+                seen[key] = str(exc)
+        if seen[key] is not None:
+            raise SceneError(seen[key])
+
+    return check
 
 
 def _show(value) -> str:

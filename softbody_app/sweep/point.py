@@ -9,6 +9,7 @@ import time
 
 from ..bench.stability import energy_scale
 from ..core import Simulation, SimulationDiverged, load_preset
+from ..core.preflight import whole_steps
 from .columns import RECORD_COLUMNS
 
 
@@ -53,7 +54,7 @@ def _measure(scene, record: dict) -> None:
     scale = energy_scale(model, sim.state)
     e_max = e_start
     deepest = sim.max_penetration()
-    steps = int(round(scene.solver.duration / scene.solver.dt))
+    steps = whole_steps(scene.solver.duration, scene.solver.dt)[0]  # as simulate counts them
     diverged = None
     try:
         # every step, so the maxima are over the whole run: it costs about a third of an explicit
