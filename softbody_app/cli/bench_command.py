@@ -57,6 +57,10 @@ def run(args) -> int:
     if problem:  # checked before minutes of measuring, not after
         return _fail(problem.replace(repr(str(probe / "report.md")), repr(str(probe))))
 
+    problem = _cache_problem(args.cache)
+    if problem:  # the cache is written after the reference run, minutes in: check it now
+        return _fail(problem)
+
     from ..bench.config import FULL, QUICK
     from ..bench.runner import run_bench
 
@@ -80,6 +84,30 @@ def run(args) -> int:
         print(text)
         print(f"wrote {out / filename}")
     return 0
+
+
+def _cache_problem(cache):
+    """A one-line message if the reference cache folder cannot be made or written, else None.
+
+    The folder is not created here: its nearest existing ancestor is probed (a temporary
+    file made and removed), so a refused run leaves nothing behind.
+    """
+    if cache is None:
+        return None
+    if cache == "":
+        return "--cache: must be a folder name (got an empty path)"
+    path = Path(cache)
+    if path.exists() and not path.is_dir():
+        return f"--cache: {cache!r} exists and is not a directory"
+    probe = path
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        return f"--cache: {str(probe)!r} is not a directory, so {cache!r} cannot be made in it"
+    problem = writable_problem("--cache", probe / "reference.npz")
+    if problem:
+        return problem.replace(repr(str(probe / "reference.npz")), repr(cache))
+    return None
 
 
 # sections that time this machine and write one Markdown table each (not the cached bench runs)
