@@ -8,6 +8,7 @@ cases it ran.
 """
 from __future__ import annotations
 
+import json
 import math
 from collections import Counter
 from datetime import timedelta
@@ -331,3 +332,146 @@ def test_fuzz_render(tmp_path, capsys):
     case()
     report(capsys, "render", outcomes)
     assert sum(outcomes.values()) >= 20 and len(outcomes) >= 2
+
+
+# --- sweeps: --vary grids, and sweep.toml on --resume ---------------------------------------
+# Every case ends in exit 0 or exit 2 with one line; a grid that is valid runs (its points run
+# one after another in this process: the executor is not what is fuzzed), and a folder that
+# is refused keeps no temporary file.
+import shutil  # noqa: E402
+
+try:  # Python 3.11+
+    import tomllib  # noqa: E402
+except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib  # noqa: E402
+
+VARY_KEYS = ["dt", "friction", "restitution", "n", "spring-k", "damper-k", "center", "velocity",
+             "gravity", "terrain", "integrator", "solver.dt", "bodies.0.n", "bodies.1.mass",
+             "colliders[0].radius", "colliders[5].radius", "body.nonsense", "dt.x", "", "n=n"]
+sweep_number = st.sampled_from(["-1", "0", "0.001", "0.002", "0.5", "1", "2", "3", "1e3", "nan",
+                                "inf", "1e300", "x", ""])
+vary_values = st.one_of(
+    st.lists(sweep_number, min_size=1, max_size=3).map(",".join),
+    st.tuples(sweep_number, sweep_number, st.sampled_from(["0", "1", "2", "3", "-1", "x", str(10 ** 6),
+                                                           str(10 ** 12)]),
+              st.booleans()).map(lambda t: f"{t[0]}:{t[1]}:{'log:' if t[3] else ''}{t[2]}"),
+    st.lists(st.lists(sweep_number, min_size=2, max_size=4).map(",".join), min_size=1, max_size=2).map(";".join),
+    st.sampled_from(["plane,none", "plane+bowl", "lava", "explicit-euler,rk4", "leapfrog", "true"]),
+    st.text(max_size=10),
+)
+
+
+@pytest.fixture
+def serial_points(monkeypatch):
+    """Run a sweep's points one after another in this process."""
+    from softbody_app.sweep import executors
+    from softbody_app.sweep.point import run_point
+
+    monkeypatch.setattr(executors, "run_processes", lambda tasks, workers=None: (run_point(t) for t in tasks))
+
+
+def check_sweep_outcome(code, err, folder):
+    assert code in (0, 2), (code, err)
+    assert "Traceback" not in err, err
+    if code == 2:
+        assert err.count("\n") == 1, err
+    if folder.is_dir():
+        assert [p.name for p in folder.iterdir() if ".part" in p.name] == []
+
+
+def test_fuzz_sweep_grids(tmp_path, capsys, serial_points):
+    outcomes = Counter()
+    count = iter(range(10 ** 6))
+
+    @settings(max_examples=80, **CASES)
+    @given(st.sampled_from(["plane", "two-cubes"]),
+           st.lists(st.tuples(st.sampled_from(VARY_KEYS), vary_values), min_size=1, max_size=2))
+    def case(preset, varies):
+        out = tmp_path / f"sweep{next(count)}"
+        argv = ["sweep", "--preset", preset, "--n", "2", "--duration", "0.01", "--dt", "0.002",
+                "--no-progress", "--out", str(out)]
+        for key, values in varies:
+            argv += ["--vary", f"{key}={values}"]
+        code, out_text, err = run_main(argv, capsys)
+        outcomes[f"exit {code}"] += 1
+        check_sweep_outcome(code, err, out)
+        if code == 2:
+            assert not out.exists()  # refused before the folder was made
+        else:
+            rows = (out / "runs.csv").read_text().splitlines()
+            assert len(rows) == 1 + int(out_text.split(" points")[0].split()[-1])
+            shutil.rmtree(out)
+
+    case()
+    report(capsys, "sweep-grid", outcomes)
+    assert sum(outcomes.values()) >= 50 and len(outcomes) == 2
+
+
+junk_value = st.one_of(junk, st.integers(-3, 10 ** 6), st.floats(allow_nan=True),
+                       st.dictionaries(st.text(max_size=4), st.integers(), max_size=2),
+                       st.lists(st.dictionaries(st.sampled_from(["name", "spec", "x"]), st.text(max_size=4),
+                                                max_size=2), max_size=2))
+SWEEP_TABLE_KEYS = ["command", "argv", "created", "points", "fingerprint", "vary", "executor",
+                    "workers", "scheduler", "metric", "frobnicate"]
+VARY_ITEM_KEYS = ["name", "keys", "spec", "values", "extra"]
+
+
+@st.composite
+def manifest_edit(draw, data):
+    """sweep.toml's data with some keys changed, removed or added; or its text cut or spoilt."""
+    data = json.loads(json.dumps(data))
+    kind = draw(st.sampled_from(["sweep", "vary", "scene", "text", "table"]))
+    if kind == "sweep":
+        key = draw(st.sampled_from(SWEEP_TABLE_KEYS))
+        if draw(st.booleans()):
+            data["sweep"].pop(key, None)
+        else:
+            data["sweep"][key] = draw(st.one_of(junk_value, st.sampled_from(
+                ["dask", "processes", "tcp://h:1", "::::", "steps", 1, 2, "1"])))
+    elif kind == "vary":
+        item = data["sweep"]["vary"][0]
+        key = draw(st.sampled_from(VARY_ITEM_KEYS))
+        item[key] = draw(st.one_of(junk_value, st.sampled_from(
+            ["dt", "friction", ["solver.dt"], "0.001,0.002", "0.001", [0.001, 0.002], [0.002, 0.001]])))
+    elif kind == "scene":
+        (table_name, key) = draw(st.sampled_from(sorted(SCENE_KEYS)))
+        data["scene"].setdefault(table_name, {})
+        if isinstance(data["scene"][table_name], dict):
+            data["scene"][table_name][key] = draw(SCENE_KEYS[(table_name, key)])
+    elif kind == "table":
+        data[draw(st.sampled_from(["extra", "sweep", "scene"]))] = draw(junk_value)
+    text = toml_text(data)
+    if kind == "text":
+        cut = draw(st.integers(0, len(text)))
+        text = text[:cut] + draw(st.sampled_from(["", "\x00", "[[", "\ufffd", "=", "\n[sweep]\n"]))
+    return text.encode("utf-8") if draw(st.booleans()) or kind != "text" else text.encode("utf-16")
+
+
+def test_fuzz_sweep_manifests(tmp_path, capsys, serial_points):
+    """Resume a finished two-point sweep whose sweep.toml was edited: a valid edit resumes
+    (nothing left to run, or the journal is refused as another grid's), any other is one line."""
+    base = tmp_path / "base"
+    assert main(["sweep", "--n", "2", "--duration", "0.01", "--dt", "0.002", "--no-progress",
+                 "--vary", "dt=0.001,0.002", "--out", str(base)]) == 0
+    capsys.readouterr()
+    original = tomllib.loads((base / "sweep.toml").read_text())
+    outcomes = Counter()
+    count = iter(range(10 ** 6))
+
+    @settings(max_examples=80, **CASES)
+    @given(manifest_edit(original))
+    def case(content):
+        folder = tmp_path / f"resume{next(count)}"
+        shutil.copytree(base, folder)
+        (folder / "sweep.toml").write_bytes(content)
+        before = (folder / "runs.jsonl").read_bytes()
+        code, _out, err = run_main(["sweep", "--resume", str(folder), "--no-progress"], capsys)
+        outcomes[f"exit {code}"] += 1
+        check_sweep_outcome(code, err, folder)
+        if code == 2:
+            assert (folder / "runs.jsonl").read_bytes() == before  # a refused resume writes nothing
+        shutil.rmtree(folder)
+
+    case()
+    report(capsys, "sweep-manifest", outcomes)
+    assert sum(outcomes.values()) >= 50 and len(outcomes) == 2
