@@ -338,6 +338,7 @@ def test_fuzz_render(tmp_path, capsys):
 # Every case ends in exit 0 or exit 2 with one line; a grid that is valid runs (its points run
 # one after another in this process: the executor is not what is fuzzed), and a folder that
 # is refused keeps no temporary file.
+import re  # noqa: E402
 import shutil  # noqa: E402
 
 try:  # Python 3.11+
@@ -399,7 +400,7 @@ def test_fuzz_sweep_grids(tmp_path, capsys, serial_points):
             assert not out.exists()  # refused before the folder was made
         else:
             rows = (out / "runs.csv").read_text().splitlines()
-            assert len(rows) == 1 + int(out_text.split(" points")[0].split()[-1])
+            assert len(rows) == 1 + int(re.search(r"(\d+) points? \(", out_text).group(1))
             shutil.rmtree(out)
 
     case()

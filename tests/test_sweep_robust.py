@@ -286,6 +286,8 @@ def test_bench_cache_that_is_a_file_is_one_line(tmp_path, capsys):
     (lambda t: t + "\n[extra]\nx = 1\n", "extra: unknown table"),
     (lambda t: t.replace("[scene.solver]", "[scene.solver]\nwobble = 2"), "scene:"),
     (lambda t: t[: len(t) // 3], "sweep.toml"),
+    (lambda t: t.replace("duration = 0.02", "duration = 0.03"),
+     "sweep.fingerprint: the scene or grid was changed after the sweep started"),
 ])
 def test_a_changed_sweep_toml_is_one_line_naming_the_key(finished, tmp_path, capsys, edit, needle):
     folder = copy_of(finished["dt"], tmp_path)

@@ -144,10 +144,14 @@ def run(args) -> int:
         kept = "" if not (out / "sweep.toml").exists() else (
             f"; free some space and finish with softbody sweep --resume {shlex.quote(str(out))}")
         return _fail(f"{exc}{kept}")
+    except OSError as exc:  # the executor could not start (no process, no socket)
+        return _fail(f"--executor {executor}: could not start ({exc.strerror or exc}); "
+                     f"finished points are kept in {str(out / 'runs.jsonl')!r}")
     finally:
         folder.release()
     names = ", ".join(f.name for f in result["files"])
-    print(f"softbody sweep: {result['points']} points ({result['ran']} run now, "
+    plural = "s" if result["points"] != 1 else ""
+    print(f"softbody sweep: {result['points']} point{plural} ({result['ran']} run now, "
           f"{result['diverged']} diverged, {result['failed']} failed) in "
           f"{result['wall_seconds']:.1f} s; wrote {names}, sweep.toml into {out}/")
     return 0

@@ -177,6 +177,9 @@ def read_manifest(out_dir) -> dict:
     except SceneError as exc:
         raise SceneError(f"--resume: {path}: scene: {exc}") from None
     parameters = [_parameter(path, i, item) for i, item in enumerate(sweep["vary"])]
+    if fingerprint(scene, parameters) != sweep["fingerprint"]:  # its records are of another scene
+        raise SceneError(f"--resume: {path}: sweep.fingerprint: the scene or grid was changed after "
+                         f"the sweep started (start a new sweep with --out for another scene)")
     options = {k: v for k, v in sweep.items() if k in ("executor", "workers", "scheduler", "metric")}
     return {"scene": scene, "parameters": parameters, "options": options,
             "command": sweep.get("command", ""), "argv": sweep.get("argv", []),
