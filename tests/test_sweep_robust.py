@@ -400,3 +400,69 @@ def test_a_point_simulate_refuses_is_refused_up_front(flags, vary, needle, tmp_p
     value = bad[-1] if flag == "--dt" else ",".join(bad[3:])
     code, _o, err = run(["simulate", "--n", "3", *flags, flag, value], capsys)
     one_line(code, err, needle)
+
+
+# --- a real small disk and a read-only one (a private tmpfs in a user namespace) ---------------
+NAMESPACE_SCRIPT = r'''
+import json, os, subprocess, sys
+mnt, mode = sys.argv[1:3]
+subprocess.run(["mount", "-t", "tmpfs", "-o", "size=8k", "tmpfs", mnt], check=True)
+sweep = [sys.executable, "-m", "softbody_app", "sweep", "--n", "3", "--duration", "0.02",
+         "--workers", "1", "--no-progress"]
+def listing(folder):
+    return {n: len(open(os.path.join(folder, n), "rb").read()) for n in sorted(os.listdir(folder))}
+out = {}
+if mode == "full":
+    folder = os.path.join(mnt, "sw")
+    # two 4 kB pages: sweep.toml and runs.jsonl fit, runs.csv does not
+    first = subprocess.run(sweep + ["--vary", "dt=0.001,0.002,0.004", "--out", folder],
+                           capture_output=True, text=True)
+    out["first"] = [first.returncode, first.stderr, listing(folder)]
+    subprocess.run(["mount", "-o", "remount,size=1m", mnt], check=True)  # space freed
+    second = subprocess.run(sweep[:4] + ["--resume", folder, "--no-progress"], capture_output=True, text=True)
+    out["second"] = [second.returncode, second.stderr, second.stdout, listing(folder),
+                     open(os.path.join(folder, "runs.csv")).read()]
+else:
+    os.mkdir(os.path.join(mnt, "empty"))
+    subprocess.run(["mount", "-o", "remount,ro", mnt], check=True)
+    for name in ("empty", "new"):
+        run = subprocess.run(sweep + ["--vary", "dt=0.001", "--out", os.path.join(mnt, name)],
+                             capture_output=True, text=True)
+        out[name] = [run.returncode, run.stderr]
+    out["left"] = sorted(os.listdir(mnt)) + sorted(os.listdir(os.path.join(mnt, "empty")))
+print(json.dumps(out))
+'''
+
+
+def in_namespace(tmp_path, mode):
+    if not shutil.which("unshare") or subprocess.run(["unshare", "-Urm", "true"]).returncode != 0:
+        pytest.skip("no user namespaces here (unshare -Urm) for a private tmpfs")
+    mnt = tmp_path / "mnt"
+    mnt.mkdir()
+    result = subprocess.run(["unshare", "-Urm", sys.executable, "-c", NAMESPACE_SCRIPT, str(mnt), mode],
+                            env=subprocess_env(), capture_output=True, text=True, timeout=240)
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout.splitlines()[-1]), mnt
+
+
+def test_a_disk_that_fills_up_keeps_every_finished_point_and_resume_finishes(tmp_path):
+    found, mnt = in_namespace(tmp_path, "full")
+    code, err, files = found["first"]
+    folder = str(mnt / "sw")
+    one_line(code, err, f"writing {folder + '/runs.csv'!r} failed (No space left on device)")
+    assert f"--resume {folder}" in err
+    assert "runs.csv" not in files and not [n for n in files if ".part" in n]  # no 0-byte table
+    assert files["runs.jsonl"] > 0 and files["sweep.toml"] > 0
+    code, err, stdout, files, text = found["second"]
+    assert code == 0, err
+    assert "3 points (0 run now" in stdout  # every point was kept in the journal
+    rows = list(csv.DictReader(text.splitlines()))
+    assert [r["dt"] for r in rows] == ["0.001", "0.002", "0.004"] and all(r["status"] == "ok" for r in rows)
+
+
+def test_a_read_only_file_system_is_one_line_and_nothing_is_left(tmp_path):
+    found, mnt = in_namespace(tmp_path, "ro")
+    for name, needle in (("empty", "cannot write to"), ("new", "cannot create")):
+        code, err = found[name]
+        one_line(code, err, f"--out: {needle} {str(mnt / name)!r} (Read-only file system)")
+    assert found["left"] == ["empty"]

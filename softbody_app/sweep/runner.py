@@ -62,14 +62,15 @@ def run_sweep(sweep: Sweep, out_dir, *, executor="processes", workers=None, sche
     """
     out_dir = Path(out_dir)
     owner = folder or SweepFolder(out_dir, "--resume" if resume else "--out").take(new=not resume)
-    ran = 0
+    records = {}
     try:
         if points is None:
             points = build_points(sweep.scene, sweep.parameters)
         if resume:
             if fingerprint is None:
                 raise SceneError(f"--resume: {out_dir / MANIFEST} gives no fingerprint")
-            records = table.read_journal(out_dir, repair=True, points=points, fingerprint=fingerprint)
+            records.update(table.read_journal(out_dir, repair=True, points=points,
+                                              fingerprint=fingerprint))
         else:
             options = {"executor": executor, "metric": metric}
             if workers:
@@ -82,15 +83,12 @@ def run_sweep(sweep: Sweep, out_dir, *, executor="processes", workers=None, sche
             fingerprint = write_manifest(out_dir, command=sweep.command, argv=sweep.argv,
                                          scene=sweep.scene, parameters=sweep.parameters,
                                          options=options)
-            records = {}
         result = _run(sweep, out_dir, points, records, fingerprint, executor, workers, scheduler,
                       metric, progress)
-        ran = result["ran"]
         return result
     except BaseException as exc:
-        ran = getattr(exc, "points_run", ran)
-        # nothing ran: a new sweep leaves the folder as it found it, so the retry is not refused
-        owner.release(remove=not resume and ran == 0 and not isinstance(exc, KeyboardInterrupt))
+        # no point finished: a new sweep leaves the folder as it found it, so the retry is not refused
+        owner.release(remove=not resume and not records and not isinstance(exc, KeyboardInterrupt))
         raise
     finally:
         if folder is None:
@@ -106,7 +104,6 @@ def _run(sweep, out_dir, points, records, fingerprint, executor, workers, schedu
     names = [p.name for p in sweep.parameters]
     start = time.perf_counter()
     ran = 0
-    failed = False
     results = run_tasks(todo, executor, workers, scheduler)
     try:
         for record in results:
@@ -119,21 +116,27 @@ def _run(sweep, out_dir, points, records, fingerprint, executor, workers, schedu
             ran += 1
             if bar:
                 bar.record(record)
-    except BaseException as exc:
-        exc.points_run = ran
-        failed = True
+    except BaseException:
+        _stop(results, bar)
+        if records:  # the finished points are a table already; the first failure is the one told
+            try:
+                write_outputs(out_dir, sweep.parameters, records, metric)
+            except table.OutputError:
+                pass
         raise
-    finally:
-        results.close()  # ends the workers now, also when a Ctrl-C arrived outside the executor
-        if bar:
-            bar.close()
-        if records or not failed:  # a sweep that failed before its first point has no table
-            files = write_outputs(out_dir, sweep.parameters, records, metric)
+    _stop(results, bar)
+    files = write_outputs(out_dir, sweep.parameters, records, metric)
     rows = table.sorted_rows(records, names)
     return {"points": len(points), "ran": ran, "rows": rows, "files": files,
             "diverged": sum(r["status"] == "diverged" for r in rows),
             "failed": sum(r["status"] == "error" for r in rows),
             "wall_seconds": time.perf_counter() - start}
+
+
+def _stop(results, bar) -> None:
+    results.close()  # ends the workers now, also when a Ctrl-C arrived outside the executor
+    if bar:
+        bar.close()
 
 
 def write_outputs(out_dir, parameters, records, metric) -> list:
