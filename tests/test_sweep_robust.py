@@ -110,15 +110,22 @@ def _limited(limit):
     return apply
 
 
-def test_a_full_disk_on_resume_is_one_line_and_the_old_files_survive(finished, tmp_path):
+@pytest.mark.parametrize("limit, name", [(300, "runs.csv"), (1500, "runs.parquet"), (10000, "lines.png")])
+def test_a_full_disk_on_resume_is_one_line_and_the_old_file_survives(finished, tmp_path, limit, name):
     folder = copy_of(finished["dt"], tmp_path)
-    (folder / "runs.csv").unlink()  # as if the sweep was interrupted before its table
+    sizes = {n: len(b) for n, b in listing(folder).items()}
+    written_first = ("runs.csv", "runs.parquet", "lines.png")  # the order write_outputs writes them
+    assert sizes[name] > limit
+    assert all(sizes[n] <= limit for n in written_first[:written_first.index(name)])
+    if name == "runs.csv":
+        (folder / "runs.csv").unlink()  # as if the sweep was interrupted before its table
     before = listing(folder)
-    assert len(before["sweep.toml"]) > 300 and len(before["runs.jsonl"]) > 300
-    result = softbody("sweep", "--resume", str(folder), "--no-progress", preexec_fn=_limited(300))
-    one_line(result.returncode, result.stderr, f"writing {str(folder / 'runs.csv')!r} failed (File too large)")
-    assert "--resume" in result.stderr
-    assert listing(folder) == before  # no runs.csv of 0 bytes, no temporary file, the rest intact
+    result = softbody("sweep", "--resume", str(folder), "--no-progress", preexec_fn=_limited(limit))
+    one_line(result.returncode, result.stderr, f"writing {str(folder / name)!r} failed (")
+    assert "File too large" in result.stderr and "--resume" in result.stderr
+    after = listing(folder)
+    assert sorted(after) == sorted(before)  # no runs.csv of 0 bytes, no temporary file
+    assert after.get(name) == before.get(name) and after["runs.jsonl"] == before["runs.jsonl"]
 
 
 def test_a_full_disk_at_the_start_leaves_no_folder(tmp_path):
