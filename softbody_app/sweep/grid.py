@@ -22,7 +22,7 @@ from ..core.scene import (SPRING_TYPE_NAMES, TERRAIN_NAMES, Body, Collider, Scen
                           scene_to_dict)
 
 #: the most points a grid may have: a larger one is refused from its --vary counts, before
-#: any scene is built (docs/robustness.md, "Sweep grids")
+#: any scene is built (docs/robustness.md, "Sweeps")
 MAX_POINTS = 10_000
 #: a generated grid value keeps this many significant digits, so 0:1:11 gives 0.3, not 0.30000000000000004
 SIGNIFICANT_DIGITS = 12
