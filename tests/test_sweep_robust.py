@@ -232,6 +232,21 @@ def test_a_duplicated_or_malformed_middle_line_is_refused(finished, tmp_path):
             table.read_journal(folder, points=points, fingerprint=saved["fingerprint"])
 
 
+@pytest.mark.parametrize("name, needle", [
+    ("runs.jsonl", "runs.jsonl is not a regular file"),
+    ("sweep.toml", "holds no sweep.toml"),
+    (".sweep.lock", ".sweep.lock is not a regular file"),
+])
+def test_a_fifo_in_place_of_a_sweep_file_is_one_line_not_a_hang(finished, tmp_path, capsys, name, needle):
+    folder = copy_of(finished["dt"], tmp_path)
+    (folder / name).unlink()
+    os.mkfifo(folder / name)  # reading it would wait for a writer for ever
+    before = sorted(os.listdir(folder))
+    code, _o, err = run(["sweep", "--resume", str(folder), "--no-progress"], capsys)
+    one_line(code, err, needle)
+    assert sorted(os.listdir(folder)) == before
+
+
 # --- 4. output folders checked before any work ------------------------------------------------
 @pytest.mark.parametrize("out, needle", [
     ("/proc/sw", "--out: cannot create '/proc/sw'"),

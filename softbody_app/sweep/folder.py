@@ -10,8 +10,10 @@ the folder as it was.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import os
+import stat
 from pathlib import Path
 
 from ..core.errors import SceneError
@@ -55,7 +57,11 @@ class SweepFolder:
         lock = path / LOCK
         self._made_lock = not lock.exists()
         try:
-            self._fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            # O_NONBLOCK: a FIFO put in its place must not hang the sweep; it is no lock file
+            self._fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW
+                               | os.O_NONBLOCK, 0o644)
+            if not stat.S_ISREG(os.fstat(self._fd).st_mode):
+                raise OSError(errno.EEXIST, f"{LOCK} is not a regular file")
             fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(self._fd)

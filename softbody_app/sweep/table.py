@@ -17,6 +17,8 @@ from ..fileio import atomic_path, write_text_atomic
 from .columns import RECORD_COLUMNS
 
 JOURNAL = "runs.jsonl"
+#: a record is well under 2 kB, and a grid has at most 10 000 points
+MAX_JOURNAL_BYTES = 64 * 2 ** 20
 
 
 def columns(parameter_names) -> list:
@@ -78,10 +80,17 @@ def read_journal(out_dir, repair: bool = False, points=None, fingerprint=None) -
     records = {}
     if not path.exists():
         return records
+    if not path.is_file():  # a FIFO or a device would hang or never end
+        raise JournalError(f"--resume: {path} is not a regular file (not a sweep journal)")
     try:
-        lines = path.read_text(encoding="utf-8").splitlines()
+        with open(path, "rb") as f:
+            raw = f.read(MAX_JOURNAL_BYTES + 1)
+        if len(raw) > MAX_JOURNAL_BYTES:
+            raise JournalError(f"--resume: {path} is larger than {MAX_JOURNAL_BYTES // 2 ** 20} MiB "
+                               f"(a sweep's journal is far smaller)")
+        lines = raw.decode("utf-8").splitlines()
     except (OSError, UnicodeDecodeError) as exc:
-        raise JournalError(f"--resume: cannot read {path} ({exc})") from None
+        raise JournalError(f"--resume: cannot read {path} ({' '.join(str(exc).split())})") from None
     good = []
     for number, line in enumerate(lines, 1):
         try:
