@@ -488,3 +488,29 @@ def test_a_read_only_file_system_is_one_line_and_nothing_is_left(tmp_path):
         code, err = found[name]
         one_line(code, err, f"--out: {needle} {str(mnt / name)!r} (Read-only file system)")
     assert found["left"] == ["empty"]
+
+
+def test_a_long_sweep_says_its_estimate_before_it_starts(tmp_path):
+    out = tmp_path / "long"
+    proc = subprocess.Popen([sys.executable, "-m", "softbody_app", "sweep", "--n", "2", "--duration", "0.01",
+                             "--workers", "1", "--no-progress", "--vary", "n=2,3", "--vary", "dt=1e-8",
+                             "--out", str(out)], env=subprocess_env(), stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stderr.readline()
+        # a million steps a point: the sum of simulate's estimates, said before the first point runs
+        from softbody_app.core import preflight
+
+        base = load_preset("plane").with_values({"solver.duration": 0.01, "solver.dt": 1e-8})
+        seconds = sum(preflight.estimate(base.with_values({"body.n": n})).seconds for n in (2, 3))
+        assert seconds > preflight.LONG_RUN_SECONDS
+        assert line == (f"softbody sweep: estimate: 2 points, about {preflight.format_seconds(seconds)} of "
+                        f"stepping on 1 worker (stop with Ctrl+C; finish later with --resume)\n")
+        assert not (out / "runs.jsonl").exists() or (out / "runs.jsonl").read_text() == ""
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and err.count("\n") == 1, err
+    if "nothing was written" in err:  # stopped before sweep.toml: no folder left to resume
+        assert not out.exists()
+    else:
+        assert f"finish with softbody sweep --resume {out}" in err and (out / "sweep.toml").exists()

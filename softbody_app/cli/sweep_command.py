@@ -69,6 +69,8 @@ def run(args) -> int:
         if problem:
             return _fail(f"--scheduler: {problem}")
     fingerprint = None
+    if args.resume == "":
+        return _fail("--resume: must be a sweep folder (got an empty path)")
     if args.resume:
         given = _scene_flags_given(args) + (["--out"] if args.out else [])
         if given:
@@ -122,12 +124,18 @@ def run(args) -> int:
         return SweepProgress(total_points, already, enabled=not args.no_progress)
 
     try:
+        _say_estimate(points, workers, executor, scheduler)
         result = run_sweep(sweep, out, executor=executor, workers=workers, scheduler=scheduler,
                            metric=metric, resume=bool(args.resume), progress=progress,
                            folder=folder, points=points, fingerprint=fingerprint)
     except KeyboardInterrupt as exc:  # SIGINT, or SIGTERM as cli.stop.Interrupted
         from ..sweep.table import read_journal
 
+        if not (out / "sweep.toml").exists():  # stopped before the sweep began: leave nothing
+            folder.release(remove=True)
+            print("softbody sweep: interrupted before the first point; nothing was written",
+                  file=sys.stderr)
+            return getattr(exc, "exit_code", 130)
         done = len(read_journal(out))
         print(f"softbody sweep: interrupted with {done} of {total} points done; finish with "
               f"softbody sweep --resume {shlex.quote(str(out))}", file=sys.stderr)
@@ -155,6 +163,23 @@ def run(args) -> int:
           f"{result['diverged']} diverged, {result['failed']} failed) in "
           f"{result['wall_seconds']:.1f} s; wrote {names}, sweep.toml into {out}/")
     return 0
+
+
+def _say_estimate(points, workers, executor, scheduler) -> None:
+    """Say the preflight's time estimate on stderr where the sweep will take long, as simulate does."""
+    from ..core.preflight import LONG_RUN_SECONDS, format_seconds
+    from ..sweep.executors import default_workers
+
+    seconds = sum(p.seconds for p in points)
+    if executor == "dask" and scheduler:
+        share = "on one worker (the cluster divides it by its workers)"
+    else:
+        count = max(1, min(workers or default_workers(), len(points)))
+        seconds /= count
+        share = f"on {count} worker{'s' if count != 1 else ''}"
+    if seconds > LONG_RUN_SECONDS:
+        print(f"softbody sweep: estimate: {len(points)} points, about {format_seconds(seconds)} of "
+              f"stepping {share} (stop with Ctrl+C; finish later with --resume)", file=sys.stderr)
 
 
 def _out_problem(path: Path):

@@ -237,6 +237,7 @@ class Point:
     index: int
     values: dict      #: parameter name -> value
     scene: Scene
+    seconds: float = 0.0  #: the preflight's estimate of its stepping (s), as simulate says it
 
 
 def grid_size(parameters) -> int:
@@ -285,12 +286,11 @@ def build_points(scene: Scene, parameters, preflight: bool = True) -> list:
             scene_values.update(p.scene_values(value))
         try:
             point_scene = apply_values(scene, scene_values)
-            if check:
-                check(point_scene)
+            seconds = check(point_scene) if check else 0.0
         except SceneError as exc:
             shown = ", ".join(f"{k}={_show(v)}" for k, v in values.items())
             raise SceneError(f"--vary: grid point {index} ({shown}): {exc}") from None
-        points.append(Point(index, values, point_scene))
+        points.append(Point(index, values, point_scene, seconds))
     return points
 
 
@@ -302,18 +302,19 @@ def _preflight():
     available = checks.available_memory()
     seen = {}
 
-    def check(scene):
+    def check(scene) -> float:
+        """The point's estimated stepping time (s), or ``SceneError``."""
         # points that differ only in values the checks do not read share one verdict
         key = repr((scene.solver.dt, scene.solver.duration, scene.solver.integrator,
                     scene.bodies, scene.colliders, scene.contact.tolerance))
         if key not in seen:
             try:
-                checks.check_scene(scene, speed_limit=SPEED_LIMIT, available=available)
-                seen[key] = None
+                seen[key] = checks.check_scene(scene, speed_limit=SPEED_LIMIT, available=available).seconds
             except SceneError as exc:
-                seen[key] = str(exc)
-        if seen[key] is not None:
-            raise SceneError(seen[key])
+                seen[key] = SceneError(str(exc))
+        if isinstance(seen[key], SceneError):
+            raise seen[key]
+        return seen[key]
 
     return check
 
