@@ -514,3 +514,23 @@ def test_a_long_sweep_says_its_estimate_before_it_starts(tmp_path):
         assert not out.exists()
     else:
         assert f"finish with softbody sweep --resume {out}" in err and (out / "sweep.toml").exists()
+
+
+def test_a_reference_cache_that_cannot_be_written_costs_a_recomputation_not_the_bench(tmp_path, monkeypatch,
+                                                                                      capsys):
+    from softbody_app.bench import reference
+
+    scene = load_preset("free").with_values({"body.n": 2})
+    x_good, v_good, _info = reference.reference_final_state(scene, 0.05, tmp_path / "good")
+
+    def full_disk(path, **_arrays):
+        Path(path).write_bytes(b"PK\x03\x04 half a zip")  # the disk fills up mid-file
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(reference.np, "savez", full_disk)
+    cache = tmp_path / "full"
+    x, v, info = reference.reference_final_state(scene, 0.05, cache)
+    assert (x == x_good).all() and (v == v_good).all() and not info["cached"]
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--cache: could not save the reference" in err and "No space left" in err
+    assert list(cache.iterdir()) == []  # no half-written reference for the next run to trust

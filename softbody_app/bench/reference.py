@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -15,6 +16,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from ..core import build_model, scene_to_dict
+from ..fileio import atomic_path
 from .ode_system import FlatSystem
 
 REFERENCE_METHOD = "DOP853"
@@ -62,10 +64,13 @@ def reference_final_state(scene, duration: float, cache_dir: Path | None = None)
     if not sol.success:
         raise RuntimeError(f"reference solution failed: {sol.message}")
     y = sol.y[:, -1]
-    cache_dir.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, y=y, parameters=np.array(params_text), wall_seconds=wall, nfev=sol.nfev)
-    tmp.replace(path)
+    try:  # whole or not at all; a cache that cannot be written costs a recomputation, not the bench
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        with atomic_path(path) as temp:
+            np.savez(temp, y=y, parameters=np.array(params_text), wall_seconds=wall, nfev=sol.nfev)
+    except OSError as exc:
+        print(f"softbody bench: --cache: could not save the reference to {str(path)!r} "
+              f"({exc.strerror or exc}); it is computed again next time", file=sys.stderr)
     return (y[:3 * n].reshape(n, 3), y[3 * n:].reshape(n, 3),
             {"cached": False, "wall_seconds": wall, "nfev": int(sol.nfev), "file": str(path)})
 
