@@ -126,7 +126,9 @@ def _parameter(path, i, item) -> Parameter:
     except SceneError as exc:
         raise SceneError(f"{where}: {exc}") from None
     values = item["values"]
-    stored = tuple(tuple(x) if isinstance(x, list) else x for x in values) if isinstance(values, list) else values
+    if not isinstance(values, list):
+        raise SceneError(f"{where}.values: must be a list (got {values!r})")
+    stored = tuple(tuple(x) if isinstance(x, list) else x for x in values)
     if stored != parsed.values or any(type(a) is not type(b) for a, b in zip(stored, parsed.values)):
         raise SceneError(f"{where}.values: must be the values of its spec {item['spec']!r}")
     if item["keys"] != list(parsed.keys):
@@ -167,9 +169,11 @@ def read_manifest(out_dir) -> dict:
         problem = _option_problem(key, value)
         if problem:
             raise SceneError(f"--resume: {path}: sweep.{key}: {problem}")
-    for key in ("fingerprint", "vary"):
-        if key not in sweep:
-            raise SceneError(f"--resume: {path}: sweep.{key}: missing (not written by softbody sweep)")
+    if "vary" not in sweep:
+        raise SceneError(f"--resume: {path}: sweep.vary: missing (not written by softbody sweep)")
+    if "fingerprint" not in sweep:  # its journal cannot prove which grid its records are of
+        raise SceneError(f"--resume: {path}: sweep.fingerprint: missing (written before sweeps had "
+                         f"one, or by hand); start a new sweep with --out")
     if not isinstance(sweep["vary"], list) or not sweep["vary"]:
         raise SceneError(f"--resume: {path}: sweep.vary: must be a list of tables (got {sweep['vary']!r})")
     try:
