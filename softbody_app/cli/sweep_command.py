@@ -17,7 +17,10 @@ def add_parser(subparsers):
     parser = subparsers.add_parser(
         "sweep", help="run a scene over a grid of parameter values, on every core or a Dask cluster",
         description="Run a scene over the product of the --vary values; write runs.csv, runs.parquet, "
-                    "sweep.toml and a heat map (two keys) or line plot (one) into --out.")
+                    "sweep.toml and a heat map (two keys) or line plot (one) into --out. "
+                    "Exit codes: 0 done (diverged points are rows), 2 bad input, a folder in use, "
+                    "a file that cannot be written or a worker that died, 130/143 stopped by SIGINT/SIGTERM "
+                    "(finish with --resume).")
     add_scene_arguments(parser)
     group = parser.add_argument_group("sweep")
     group.add_argument("--vary", action="append", metavar="KEY=VALUES", default=[],
