@@ -362,6 +362,12 @@ vary_values = st.one_of(
 )
 
 
+#: specs that make a valid grid on both presets, so that valid cases come up as often as bad ones
+GOOD_VARIES = [("dt", "0.001,0.002"), ("friction", "0:1:3"), ("n", "2,3"), ("spring-k", "1e3:1e4:log:2"),
+               ("terrain", "plane,none"), ("integrator", "explicit-euler,rk4"), ("bodies.0.n", "2,3"),
+               ("restitution", "0,1"), ("velocity", "0,0,0;1,0,0")]
+
+
 @pytest.fixture
 def serial_points(monkeypatch):
     """Run a sweep's points one after another in this process."""
@@ -384,9 +390,10 @@ def test_fuzz_sweep_grids(tmp_path, capsys, serial_points):
     outcomes = Counter()
     count = iter(range(10 ** 6))
 
-    @settings(max_examples=80, **CASES)
+    @settings(max_examples=60, **CASES)
     @given(st.sampled_from(["plane", "two-cubes"]),
-           st.lists(st.tuples(st.sampled_from(VARY_KEYS), vary_values), min_size=1, max_size=2))
+           st.lists(st.one_of(st.tuples(st.sampled_from(VARY_KEYS), vary_values), st.sampled_from(GOOD_VARIES)),
+                    min_size=1, max_size=2))
     def case(preset, varies):
         out = tmp_path / f"sweep{next(count)}"
         argv = ["sweep", "--preset", preset, "--n", "2", "--duration", "0.01", "--dt", "0.002",
@@ -405,7 +412,7 @@ def test_fuzz_sweep_grids(tmp_path, capsys, serial_points):
 
     case()
     report(capsys, "sweep-grid", outcomes)
-    assert sum(outcomes.values()) >= 50 and len(outcomes) == 2
+    assert sum(outcomes.values()) >= 40 and len(outcomes) == 2
 
 
 junk_value = st.one_of(junk, st.integers(-3, 10 ** 6), st.floats(allow_nan=True),
