@@ -3,28 +3,73 @@
 Every file the program writes (trajectories, videos, stills, scene TOML, bench results) goes
 through ``atomic_path``: the writer fills a temporary file in the same folder, and only a
 complete file is renamed over the destination (``os.replace`` is atomic on one file system).
-A failed, diverged or interrupted run therefore leaves either the old file untouched or the
-new one whole, never a truncated mix.  Standard library only, so the core's neighbours
-(render, gui, bench, cli) can all import it without breaking the layer rule.
+Before the rename the temporary is flushed to the disk (``fsync``: a full disk can surface only
+there) and checked by its format's end markers (``complete_files``: an encoder may fail without
+saying so).  A failed, diverged or interrupted run therefore leaves either the old file
+untouched or the new one whole, never a truncated mix.  Standard library only, so the core's
+neighbours (render, gui, bench, cli) can all import it without breaking the layer rule.
 """
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import tempfile
 from pathlib import Path
 
-#: the temporary file's name: hidden, and ending in the destination's own suffix, so that
-#: writers that choose a format by suffix (ffmpeg, PIL, numpy's .npz) still choose right
+from .complete_files import incomplete
+
+#: the temporary file's name: hidden, and ending in the destination's suffix in lower case, so
+#: that writers that choose a format by a case-sensitive suffix (numpy appends ".npz" to any
+#: other name, pyvista refuses ".GIF" and ".PNG") write the right format to the right file
 TEMP_PREFIX = "."
 TEMP_MARK = ".part"
 
 
+class IncompleteOutput(OSError):
+    """The writer returned, but the file it left is not whole (or could not be flushed)."""
+
+    def __init__(self, path, reason: str):
+        super().__init__(errno.EIO, reason, str(path))
+
+
 def _temp_name(path: Path) -> str:
     fd, name = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".",
-                                prefix=f"{TEMP_PREFIX}{path.stem}.", suffix=f"{TEMP_MARK}{path.suffix}")
+                                prefix=f"{TEMP_PREFIX}{path.stem}.",
+                                suffix=f"{TEMP_MARK}{path.suffix.lower()}")
     os.close(fd)
     return name
+
+
+def _flush_to_disk(path) -> None:
+    """fsync ``path``: on file systems that allocate late, a full disk is reported only here."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _disk_full(folder) -> bool:
+    with contextlib.suppress(OSError):
+        stats = os.statvfs(folder)
+        return stats.f_bavail * stats.f_frsize < 1 << 20
+    return False
+
+
+def failure_message(flag: str, path, exc: BaseException) -> str:
+    """One line for a failed write of ``path`` (given as ``flag``): the path, why, what is left.
+
+    Called after the temporary was discarded, so a file at ``path`` now is the one from before.
+    """
+    reason = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+    reason = " ".join(str(reason).split())  # a writer's message may span lines
+    if isinstance(exc, IncompleteOutput):
+        reason = f"the file came out incomplete: {reason}"
+        if _disk_full(Path(path).parent if str(Path(path).parent) else "."):
+            reason += "; the disk is full"
+    left = "the file there before is untouched" if os.path.lexists(path) else "nothing was written"
+    return f"{flag}: writing {str(path)!r} failed: {reason}; {left}"
 
 
 def _umask() -> int:
@@ -74,11 +119,22 @@ class AtomicFile:
         self.done = False
 
     def commit(self) -> None:
-        if not self.done:
+        """Flush, check and rename the temporary onto ``path``; on any failure remove it and
+        raise ``OSError`` (``IncompleteOutput`` when the file is not whole), ``path`` untouched."""
+        if self.done:
+            return
+        try:
+            _flush_to_disk(self.temp)
+            problem = incomplete(self.temp, self.path.suffix)
+            if problem:
+                raise IncompleteOutput(self.path, problem)
             # mkstemp makes the file private (0600); give it the mode a plain open() would
             os.chmod(self.temp, 0o666 & ~_umask())
             os.replace(self.temp, self.path)
-            self.done = True
+        except BaseException:
+            self.discard()
+            raise
+        self.done = True
 
     def discard(self) -> None:
         if not self.done:
@@ -92,7 +148,7 @@ def atomic_path(path):
     """Yield a temporary path beside ``path``; rename it onto ``path`` if the block completes.
 
     If the block raises (or is interrupted), the temporary file is removed and ``path`` is
-    left as it was.  The yielded path keeps ``path``'s suffix.
+    left as it was.  The yielded path ends in ``path``'s suffix, lower-cased.
     """
     target = AtomicFile(path)
     try:

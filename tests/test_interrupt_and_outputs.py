@@ -147,15 +147,15 @@ def test_a_write_that_fails_half_way_leaves_the_old_file_whole(tmp_path, capsys,
     out = tmp_path / "keep.npz"
     out.write_bytes(OLD)
 
-    def half_then_full_disk(path, **arrays):
-        with open(path, "wb") as f:
-            f.write(b"PK\x03\x04 half a zip")
+    def half_then_full_disk(file, **arrays):
+        file.write(b"PK\x03\x04 half a zip")
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(np, "savez_compressed", half_then_full_disk)
     code, _, err = cli(["simulate", "--preset", "plane", "--n", "3", "--duration", "0.01",
                         "--output", str(out)], capsys)
-    assert code == 1 and "No space left on device" in err and "Traceback" not in err
+    assert code == 2 and err.count("\n") == 1 and str(out) in err, err
+    assert "No space left on device" in err and "the file there before is untouched" in err
     assert out.read_bytes() == OLD
     assert leftovers(tmp_path) == []
 
@@ -177,7 +177,10 @@ def test_a_video_whose_encoder_fails_leaves_the_old_file_whole(tmp_path, capsys,
     monkeypatch.setattr(pyvista.Plotter, "write_frame", fail_on_third)
     code, _, err = cli(["render", "--preset", "plane", "--n", "3", "--size", "160x120", "--duration", "1",
                         "--output", str(out)], capsys)
-    assert code == 1 and "any old file is untouched" in err
+    assert code == 2 and "Traceback" not in err, err
+    assert [line for line in err.splitlines() if line.startswith("softbody")] == [
+        f"softbody render: --output: writing {str(out)!r} failed: No space left on device; "
+        "the file there before is untouched"]
     assert out.read_bytes() == OLD
     assert leftovers(tmp_path) == []
 

@@ -1,9 +1,7 @@
 """``softbody``: one console script with subcommands simulate, render, gui and bench."""
 from __future__ import annotations
 
-import argparse
-import importlib
-import sys
+import sys  # only: main installs its signal handlers before anything heavier is imported
 
 # subcommand -> module under softbody_app.cli with add_parser(subparsers) and run(args) -> int
 SUBCOMMANDS = {
@@ -15,12 +13,14 @@ SUBCOMMANDS = {
 }
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line and exit code 2, never a traceback
-        self.exit(2, f"{self.prog}: error: {message}\n")
+def build_parser() -> "argparse.ArgumentParser":
+    import argparse
+    import importlib
 
+    class _Parser(argparse.ArgumentParser):
+        def error(self, message):  # one line and exit code 2, never a traceback
+            self.exit(2, f"{self.prog}: error: {message}\n")
 
-def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="softbody", description="Soft-body jelly cube simulator.")
     from softbody_app import __version__
     parser.add_argument("--version", action="version", version=f"softbody {__version__}")
@@ -37,6 +37,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from .startup import own_stop_signals, restore
+
+    starting = own_stop_signals()  # first: a signal during the imports below is one line and 130/143
+    try:
+        from .streams import GuardedStreams
+
+        with GuardedStreams() as streams:
+            code = _run(argv)
+            problem = streams.output_problem()
+            if problem:  # the run finished, but what it printed did not arrive
+                words = sys.argv[1:] if argv is None else argv
+                command = next((f" {w}" for w in words if w in SUBCOMMANDS), "")
+                print(f"softbody{command}: {problem}", file=sys.stderr)
+                code = code or 2
+        return code
+    finally:
+        restore(starting)
+
+
+def _run(argv) -> int:
     from .stop import Interrupted, StopSignals
     from .. import meshes  # noqa: F401  installs the mesh-body reader (pyvista only when reading)
 
@@ -56,11 +76,27 @@ def main(argv=None) -> int:
         except KeyboardInterrupt:
             print(f"softbody {args.command}: interrupted", file=sys.stderr)
             return 130
+        except OSError as exc:
+            if stops.requested:
+                return _stopped(args, stops)
+            # a file or folder the command could not use, found only while it worked
+            print(f"softbody {args.command}: {io_problem(exc)}", file=sys.stderr)
+            return 2
         except Exception:
             # a signal raised inside a C callback (numba compiling) is swallowed there and
             # breaks that library instead; what failed after a stop request is the stop
             if not stops.requested:
                 raise
-            print(f"softbody {args.command}: interrupted by {stops.name} before it finished",
-                  file=sys.stderr)
-            return stops.exit_code
+            return _stopped(args, stops)
+
+
+def _stopped(args, stops) -> int:
+    print(f"softbody {args.command}: interrupted by {stops.name} before it finished", file=sys.stderr)
+    return stops.exit_code
+
+
+def io_problem(exc: OSError) -> str:
+    """One line for an I/O error: the path(s) it names and the system's reason."""
+    reason = " ".join(str(exc.strerror or exc).split())
+    paths = [repr(str(p)) for p in (exc.filename, getattr(exc, "filename2", None)) if p is not None]
+    return f"cannot use {' -> '.join(paths)}: {reason}" if paths else f"I/O error: {reason}"

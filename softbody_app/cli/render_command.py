@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import SceneError, SimulationDiverged
-from ..fileio import writable_problem
+from ..fileio import failure_message, writable_problem
 from .failure import fail
 from .progress import Progress
 from .scene_args import parse_vector, add_scene_arguments, preflight, scene_from_args
@@ -261,6 +261,8 @@ def run(args) -> int:
                 still(sim, view, plotter, args.at or 0.0, args.screenshot)
             except SimulationDiverged as exc:
                 return _fail(str(exc), 3)
+            except OSError as exc:  # e.g. a full disk: the old file, if any, is untouched
+                return _fail(failure_message("--screenshot", args.screenshot, exc), 2)
             print(f"wrote {args.screenshot} ({width}x{height}, t={sim.time:.3f} s) "
                   f"in {time.perf_counter() - start:.1f} s wall")
             return 0
@@ -279,7 +281,7 @@ def run(args) -> int:
             return _fail(str(exc), 3)
         except OSError as exc:  # e.g. the disk filled up while encoding
             progress.end_line()
-            return _fail(f"--output: writing {output!r} failed ({exc}); any old file is untouched", 1)
+            return _fail(failure_message("--output", output, exc), 2)
         progress.end_line()
         wall = time.perf_counter() - start
         if stops.requested:

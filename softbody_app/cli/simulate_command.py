@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from ..core.errors import SceneError, SimulationDiverged
-from ..fileio import atomic_path, writable_problem
+from ..fileio import atomic_path, failure_message, writable_problem
 from .failure import fail
 from .progress import Progress, wanted
 from .body_summary import body_lines, body_summaries, particle_bodies
@@ -100,11 +100,13 @@ def run(args) -> int:
                 frames_x.append(sim.state.x.copy())
                 frames_v.append(sim.state.v.copy())
             try:
-                with atomic_path(args.output) as temp:
-                    np.savez_compressed(temp, t=np.array(frames_t), x=np.array(frames_x),
+                # a file object: numpy appends ".npz" to a name without it (O.NPZ) and the
+                # archive would land beside the temporary
+                with atomic_path(args.output) as temp, open(temp, "wb") as f:
+                    np.savez_compressed(f, t=np.array(frames_t), x=np.array(frames_x),
                                         v=np.array(frames_v), body=particle_bodies(sim.model))
             except OSError as exc:  # e.g. the disk filled up: the old file, if any, is untouched
-                return _fail(f"--output: writing {args.output!r} failed ({exc.strerror or exc})", 1)
+                return _fail(failure_message("--output", args.output, exc), 2)
     interrupted = stops.requested
 
     energy = sim.energies()

@@ -7,6 +7,7 @@ multiple of dt.
 """
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 from ..core.errors import SimulationDiverged
@@ -16,6 +17,9 @@ from .view import info_text
 #: H.264 (yuv420p) needs even frame sizes; imageio-ffmpeg would otherwise resize silently
 MACRO_BLOCK = 2
 VIDEO_SUFFIXES = (".mp4", ".gif")
+#: ffmpeg says only what stops it at once; a file it could not finish is found by its
+#: missing frame index when the recorder closes (complete_files)
+FFMPEG_LOG_LEVEL = "fatal"
 
 
 def frame_count(duration: float, fps: float) -> int:
@@ -47,13 +51,19 @@ class VideoRecorder:
         self._file = None
 
     def open(self) -> None:
-        """Start the file: H.264 MP4 (even sizes) or GIF, chosen by the path's suffix."""
-        self._file = AtomicFile(self.path)  # the temporary keeps the suffix the encoder reads
-        if self.path.suffix.lower() == ".gif":
-            self.plotter.open_gif(self._file.temp, fps=self.fps, palettesize=128)
-        else:
-            self.plotter.open_movie(self._file.temp, framerate=self.fps, quality=self.quality,
-                                    macro_block_size=MACRO_BLOCK)
+        """Start the file: H.264 MP4 (even sizes) or GIF, chosen by the path's suffix (any case)."""
+        # the temporary ends in the suffix lower-cased, which is what the writers accept
+        self._file = AtomicFile(self.path)
+        try:
+            if self.path.suffix.lower() == ".gif":
+                self.plotter.open_gif(self._file.temp, fps=self.fps, palettesize=128)
+            else:
+                # ffmpeg's own lines on a failure would come on top of the one naming the path
+                self.plotter.open_movie(self._file.temp, framerate=self.fps, quality=self.quality,
+                                        macro_block_size=MACRO_BLOCK, ffmpeg_log_level=FFMPEG_LOG_LEVEL)
+        except BaseException:
+            self._file.discard()
+            raise
 
     _open = open  # the name the GUI's recording job first used
 
@@ -78,14 +88,20 @@ class VideoRecorder:
         Safe to call twice.
         """
         writer = getattr(self.plotter, "mwriter", None)
+        finished = False
         try:
             if writer is not None:
-                writer.close()
                 self.plotter.mwriter = None
+                try:
+                    writer.close()  # the GIF writer writes its frames only now: a full disk raises
+                except BaseException:
+                    _abandon(writer)
+                    raise
+            finished = True
         finally:
             if self._file is not None:
-                if keep and self.frames_written > 0:
-                    self._file.commit()
+                if keep and finished and self.frames_written > 0:
+                    self._file.commit()  # raises OSError if the file is not whole
                 else:
                     self._file.discard()
 
@@ -112,6 +128,17 @@ class VideoRecorder:
         finally:
             self.close(keep)
         return self.frames_written
+
+
+def _abandon(writer) -> None:
+    """Drop what a writer whose close failed still holds, so that its ``__del__`` does not try
+    (and fail, with a traceback) to write it again."""
+    pending = getattr(getattr(writer, "instance", None), "images_to_write", None)
+    if isinstance(pending, list):  # imageio's pillow plugin: the GIF's frames, held until close
+        pending.clear()
+    with contextlib.suppress(Exception):
+        writer.close()
+    writer.closed = True
 
 
 def still(sim, view, plotter, at: float, path) -> None:
