@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import socket
 import sys
 
 from ..core.errors import SceneError
@@ -26,6 +27,67 @@ def display_problem(environ=None, platform: str | None = None) -> str | None:
     return ("no display: DISPLAY and WAYLAND_DISPLAY are unset; run it under a virtual X display "
             "(xvfb-run -a softbody gui ...; QT_QPA_PLATFORM=offscreen cannot draw the 3D view), "
             "or use softbody render for videos and stills without a window")
+
+
+#: seconds to wait for a display server that may be across a network (ssh -X forwarding)
+CONNECT_TIMEOUT = 2.0
+NO_DISPLAY_HELP = ("run it under a virtual X display (xvfb-run -a softbody gui ...), or use softbody "
+                   "render for videos and stills without a window")
+
+
+def _connects(family, address) -> bool:
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        probe.settimeout(CONNECT_TIMEOUT)
+        try:
+            probe.connect(address)
+        except (OSError, ValueError):  # ValueError: a NUL inside a path name
+            return False
+    return True
+
+
+def x11_reachable(display: str) -> bool:
+    """Whether an X server accepts connections at ``display`` ([HOST]:NUMBER[.SCREEN])."""
+    host, colon, rest = display.rpartition(":")
+    number = rest.split(".")[0]
+    if not colon or not number.isdigit():
+        return False
+    if host.startswith("/"):  # a socket path (XQuartz's launchd form)
+        return _connects(socket.AF_UNIX, host + ":" + number)
+    if host in ("", "unix"):  # the local socket, abstract or in /tmp/.X11-unix (Xlib tries both)
+        name = f"/tmp/.X11-unix/X{number}"
+        return _connects(socket.AF_UNIX, "\0" + name) or _connects(socket.AF_UNIX, name)
+    return _connects(socket.AF_INET, (host, 6000 + int(number)))
+
+
+def wayland_reachable(name: str, environ) -> bool:
+    """Whether a Wayland compositor listens at ``name`` (a path, or relative to XDG_RUNTIME_DIR)."""
+    runtime = environ.get("XDG_RUNTIME_DIR", "")
+    if not os.path.isabs(name) and not runtime:
+        return False
+    return _connects(socket.AF_UNIX, os.path.join(runtime, name))
+
+
+def unreachable_display(environ=None) -> str | None:
+    """Why the display that DISPLAY / WAYLAND_DISPLAY names cannot be opened, or None.
+
+    Checked by connecting to the server's socket, because Qt would otherwise fail deep inside
+    and matplotlib first, with a message about its QtAgg backend instead of the display.
+    """
+    environ = os.environ if environ is None else environ
+    if environ.get("QT_QPA_PLATFORM", "").split(":")[0] in DISPLAY_PLATFORMS:
+        return None
+    named = []
+    if environ.get("DISPLAY"):
+        if x11_reachable(environ["DISPLAY"]):
+            return None
+        named.append(f"DISPLAY={environ['DISPLAY']!r} (no X server answers there)")
+    if environ.get("WAYLAND_DISPLAY"):
+        if wayland_reachable(environ["WAYLAND_DISPLAY"], environ):
+            return None
+        named.append(f"WAYLAND_DISPLAY={environ['WAYLAND_DISPLAY']!r} (no Wayland compositor answers there)")
+    if not named:
+        return None
+    return f"cannot open the display {' or '.join(named)}; {NO_DISPLAY_HELP}"
 
 
 def add_parser(subparsers):
@@ -64,7 +126,7 @@ def run(args) -> int:
         preflight("gui", scene)
     except SceneError as exc:
         return _fail(str(exc))
-    problem = display_problem()
+    problem = display_problem() or (sys.platform.startswith("linux") and unreachable_display())
     if problem:
         return _fail(problem)
     try:

@@ -1,0 +1,152 @@
+"""Outputs are whole or absent on an upper-case suffix and a full disk; a failed write exits 2.
+
+The full disk is made two ways: a file-size limit (``RLIMIT_FSIZE``, inherited by ffmpeg) on the
+command's process, which needs no privileges, and, where mounting is permitted, a small tmpfs.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import resource
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from softbody_app import complete_files, fileio
+from cli_helpers import cli
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+OLD = b"the user's old file\n"
+
+# argv (after "softbody"), the output's name, and a size limit (bytes) the new file exceeds
+FULL_DISK_CASES = {
+    "npz": (["simulate", "--preset", "plane", "--duration", "0.02", "--output"], "keep.npz", 64_000),
+    "mp4": (["render", "--preset", "plane", "--size", "320x240", "--duration", "1", "--no-progress",
+             "--output"], "keep.mp4", 12_000),
+    "gif": (["render", "--preset", "plane", "--size", "320x240", "--duration", "0.3", "--no-progress",
+             "--output"], "keep.gif", 12_000),
+    "png": (["render", "--preset", "plane", "--size", "320x240", "--screenshot"], "keep.png", 6_000),
+}
+
+
+def softbody(argv, cwd, file_size_limit=None):
+    """``python -m softbody_app ARGV`` in ``cwd``; with a limit, no file may grow past it."""
+    def limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (file_size_limit, file_size_limit))
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past it fails (EFBIG) instead
+
+    env = {**os.environ, "PYTHONPATH": ROOT}
+    return subprocess.run([sys.executable, "-m", "softbody_app", *argv], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=300,
+                          preexec_fn=limit if file_size_limit else None)
+
+
+def leftovers(folder):
+    return sorted(p.name for p in folder.iterdir() if p.name.startswith(fileio.TEMP_PREFIX))
+
+
+def assert_failed_cleanly(proc, folder, name, flag):
+    err = proc.stderr
+    assert proc.returncode == 2, err
+    assert "Traceback" not in err and err.count("\n") == 1, err
+    assert err.startswith(f"softbody {proc.args[3]}: {flag}: writing {name!r} failed: "), err
+    assert err.rstrip().endswith("the file there before is untouched"), err
+    assert "wrote" not in proc.stdout
+    assert (folder / name).read_bytes() == OLD
+    assert leftovers(folder) == []
+
+
+@pytest.mark.parametrize("kind", sorted(FULL_DISK_CASES))
+def test_a_full_disk_leaves_the_old_file_whole_and_exits_2(tmp_path, kind):
+    argv, name, limit = FULL_DISK_CASES[kind]
+    (tmp_path / name).write_bytes(OLD)
+    proc = softbody(argv + [name], tmp_path, file_size_limit=limit)
+    assert_failed_cleanly(proc, tmp_path, name, argv[-1])
+
+
+@contextlib.contextmanager
+def small_tmpfs(folder, size="200k"):
+    folder.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder)],
+                             capture_output=True)
+    if mounted.returncode != 0:
+        pytest.skip("mounting a tmpfs is not permitted here")
+    try:
+        yield folder
+    finally:
+        subprocess.run(["umount", str(folder)], check=False)
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or not sys.platform.startswith("linux"), reason="mount needs root")
+def test_an_mp4_on_a_full_tmpfs_is_refused_not_reported_written(tmp_path):
+    # ffmpeg itself sees ENOSPC here and says so only on its own stderr
+    with small_tmpfs(tmp_path / "disk") as disk:
+        (disk / "old.mp4").write_bytes(OLD)
+        (disk / "filler").write_bytes(b"\0" * 150_000)
+        proc = softbody(["render", "--preset", "plane", "--size", "320x240", "--duration", "3",
+                         "--no-progress", "--output", "old.mp4"], disk)
+        assert_failed_cleanly(proc, disk, "old.mp4", "--output")
+        assert "the disk is full" in proc.stderr
+
+
+def test_upper_case_suffixes_write_the_named_file_whole(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "O.NPZ").write_bytes(OLD)
+    code, _, err = cli(["simulate", "--preset", "plane", "--n", "3", "--duration", "0.02",
+                        "--output", "O.NPZ"], capsys)
+    assert code == 0, err
+    with np.load(tmp_path / "O.NPZ") as data:
+        assert data["x"].shape == (21, 27, 3) and np.isfinite(data["x"]).all()
+    for flag, name in (("--output", "V.GIF"), ("--output", "V.MP4"), ("--screenshot", "S.PNG")):
+        code, _, err = cli(["render", "--preset", "plane", "--n", "3", "--size", "64x64", "--duration",
+                            "0.1", "--no-progress", flag, name], capsys)
+        assert code == 0 and err == "", err
+        assert complete_files.incomplete(tmp_path / name, os.path.splitext(name)[1]) is None
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["O.NPZ", "S.PNG", "V.GIF", "V.MP4"]
+
+
+# --- the completeness check itself ---------------------------------------------------------
+def _whole_files(folder):
+    """One real file of each checked format, written by the libraries the commands use."""
+    import imageio.v2 as imageio
+    from PIL import Image
+
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 255, (64, 64, 3), dtype=np.uint8) for _ in range(5)]
+    paths = {}
+    paths[".npz"] = folder / "a.npz"
+    np.savez_compressed(paths[".npz"], x=rng.normal(size=(50, 3)))
+    paths[".png"] = folder / "a.png"
+    Image.fromarray(frames[0]).save(paths[".png"])
+    paths[".gif"] = folder / "a.gif"
+    imageio.mimsave(paths[".gif"], frames, duration=0.1)
+    paths[".mp4"] = folder / "a.mp4"
+    with imageio.get_writer(paths[".mp4"], fps=10, macro_block_size=1, ffmpeg_log_level="error") as writer:
+        for frame in frames:
+            writer.append_data(frame)
+    return paths
+
+
+def test_every_truncation_of_a_real_file_is_found_incomplete(tmp_path):
+    for suffix, path in _whole_files(tmp_path).items():
+        data = path.read_bytes()
+        assert complete_files.incomplete(path, suffix.upper()) is None, suffix
+        cut = tmp_path / f"cut{suffix}"
+        lengths = sorted({0, 1, 8, len(data) // 3, len(data) // 2, len(data) - 13, len(data) - 1})
+        for length in lengths:
+            cut.write_bytes(data[:length])
+            assert complete_files.incomplete(cut, suffix) is not None, (suffix, length, len(data))
+
+
+def test_commit_refuses_an_incomplete_file_and_keeps_the_old_one(tmp_path):
+    target = tmp_path / "keep.mp4"
+    target.write_bytes(OLD)
+    atomic = fileio.AtomicFile(target)
+    with open(atomic.temp, "wb") as f:  # what ffmpeg leaves when it cannot write its trailer
+        f.write(b"\x00\x00\x00\x20ftypisom" + b"\0" * 20 + b"\x00\x00\x00\x00mdat" + b"\1" * 500)
+    with pytest.raises(fileio.IncompleteOutput, match="moov"):
+        atomic.commit()
+    assert target.read_bytes() == OLD and leftovers(tmp_path) == []
