@@ -150,3 +150,35 @@ def test_commit_refuses_an_incomplete_file_and_keeps_the_old_one(tmp_path):
     with pytest.raises(fileio.IncompleteOutput, match="moov"):
         atomic.commit()
     assert target.read_bytes() == OLD and leftovers(tmp_path) == []
+
+
+def test_an_io_error_found_while_working_is_one_line_naming_the_path_and_exit_2(capsys, monkeypatch):
+    # any command: a file or folder that fails only after the checks (a disk gone read-only,
+    # a cache folder removed) is an I/O failure, not a traceback and not exit 1
+    from softbody_app.core import simulation
+
+    def read_only(*args, **kwargs):
+        raise PermissionError(13, "Permission denied", "/data/cache/kernels.bin")
+
+    monkeypatch.setattr(simulation.Simulation, "from_scene", read_only)
+    code, _, err = cli(["simulate", "--preset", "plane", "--n", "3", "--duration", "0.01"], capsys)
+    assert code == 2
+    assert err == "softbody simulate: cannot use '/data/cache/kernels.bin': Permission denied\n"
+
+
+def test_save_scene_fails_without_touching_the_old_scene(tmp_path, monkeypatch):
+    from softbody_app.core import load_preset, save_scene
+
+    target = tmp_path / "scene.toml"
+    target.write_bytes(OLD)
+
+    write_text = type(target).write_text
+
+    def full_disk_half_way(self, text, *args, **kwargs):
+        write_text(self, text[:len(text) // 2], *args, **kwargs)
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(type(target), "write_text", full_disk_half_way)
+    with pytest.raises(OSError, match="No space"):
+        save_scene(load_preset("plane"), target)
+    assert target.read_bytes() == OLD and leftovers(tmp_path) == []

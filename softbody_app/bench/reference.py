@@ -15,6 +15,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from ..core import build_model, scene_to_dict
+from ..fileio import atomic_path
 from .ode_system import FlatSystem
 
 REFERENCE_METHOD = "DOP853"
@@ -63,9 +64,8 @@ def reference_final_state(scene, duration: float, cache_dir: Path | None = None)
         raise RuntimeError(f"reference solution failed: {sol.message}")
     y = sol.y[:, -1]
     cache_dir.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, y=y, parameters=np.array(params_text), wall_seconds=wall, nfev=sol.nfev)
-    tmp.replace(path)
+    with atomic_path(path) as temp, open(temp, "wb") as f:  # whole, or the old cache entry stays
+        np.savez(f, y=y, parameters=np.array(params_text), wall_seconds=wall, nfev=sol.nfev)
     return (y[:3 * n].reshape(n, 3), y[3 * n:].reshape(n, 3),
             {"cached": False, "wall_seconds": wall, "nfev": int(sol.nfev), "file": str(path)})
 

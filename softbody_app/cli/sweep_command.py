@@ -129,7 +129,7 @@ def run(args) -> int:
         return getattr(exc, "exit_code", 130)
     except executors.SweepAborted as exc:
         return _fail(f"{exc}; finished points are kept, finish with softbody sweep --resume "
-                     f"{shlex.quote(str(out))}", 1)
+                     f"{shlex.quote(str(out))}", 2)
     except OSError as exc:
         if executor == "dask" and scheduler:
             return _fail(f"--scheduler: cannot reach {scheduler!r} ({exc})", 2)

@@ -134,7 +134,9 @@ class InteractionScript:
         return "\n".join(lines) + "\n"
 
     def save(self, path) -> None:
-        Path(path).write_text(self.to_toml(), encoding="utf-8")
+        from ..fileio import write_text_atomic  # standard library only: no layer is crossed
+
+        write_text_atomic(path, self.to_toml())  # a failed write leaves the old file whole
 
     @property
     def duration(self) -> float:

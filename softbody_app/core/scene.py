@@ -629,7 +629,9 @@ def scene_to_toml(scene: Scene) -> str:
 
 
 def save_scene(scene: Scene, path) -> None:
-    Path(path).write_text(scene_to_toml(scene), encoding="utf-8")
+    from ..fileio import write_text_atomic  # standard library only: no layer is crossed
+
+    write_text_atomic(path, scene_to_toml(scene))  # a failed write leaves the old file whole
 
 
 # --- presets -----------------------------------------------------------------------------
