@@ -43,9 +43,14 @@ def run_gui(scene, screenshot=None, quit_after=None, size=(1440, 900)) -> int:
                 labels = window.status_labels
                 print(f"softbody gui: saved {screenshot} at t = {window.session.time:.3f} s "
                       f"({labels['rate'].text()}, {labels['step'].text()}, {labels['fps'].text()})")
+            except OSError as exc:  # e.g. a full disk: the old file, if any, is untouched
+                from ..fileio import failure_message
+
+                print(f"softbody gui: {failure_message('--screenshot', screenshot, exc)}", file=sys.stderr)
+                outcome["code"] = 2
             except Exception as exc:  # noqa: BLE001
                 print(f"softbody gui: --screenshot: {exc}", file=sys.stderr)
-                outcome["code"] = 1
+                outcome["code"] = 2
             window.close()
             app.quit()
 
