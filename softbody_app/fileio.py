@@ -63,7 +63,8 @@ def failure_message(flag: str, path, exc: BaseException) -> str:
     Called after the temporary was discarded, so a file at ``path`` now is the one from before.
     """
     reason = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
-    reason = " ".join(str(reason).split())  # a writer's message may span lines
+    # the first line: imageio-ffmpeg appends the whole ffmpeg command line to its message
+    reason = " ".join((str(reason).strip().splitlines() or [""])[0].split())
     if isinstance(exc, IncompleteOutput):
         reason = f"the file came out incomplete: {reason}"
         if _disk_full(Path(path).parent if str(Path(path).parent) else "."):

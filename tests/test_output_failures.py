@@ -11,6 +11,7 @@ import resource
 import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -182,3 +183,46 @@ def test_save_scene_fails_without_touching_the_old_scene(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="No space"):
         save_scene(load_preset("plane"), target)
     assert target.read_bytes() == OLD and leftovers(tmp_path) == []
+
+
+def children(pid: int) -> list:
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as f:
+            return [int(p) for p in f.read().split()]
+    except OSError:
+        return []
+
+
+def cmdline(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline") as f:
+            return f.read()
+    except OSError:
+        return ""
+
+
+@pytest.mark.skipif(not os.path.exists(f"/proc/{os.getpid()}/task/{os.getpid()}/children"),
+                    reason="needs Linux /proc children")
+def test_an_encoder_that_dies_mid_video_is_one_line_and_the_old_file_stays(tmp_path):
+    (tmp_path / "keep.mp4").write_bytes(OLD)
+    env = {**os.environ, "PYTHONPATH": ROOT}
+    proc = subprocess.Popen([sys.executable, "-m", "softbody_app", "render", "--preset", "plane", "--n", "3",
+                             "--size", "64x64", "--duration", "1e4", "--no-progress", "--output", "keep.mp4"],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        encoder = []
+        while not encoder and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+            encoder = [c for c in children(proc.pid) if fileio.TEMP_MARK in cmdline(c)]  # not its probe
+        assert encoder, "ffmpeg never started"
+        os.kill(encoder[0], signal.SIGKILL)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 2, err
+    last = err.splitlines()[-1]   # after the run's estimate
+    assert "Traceback" not in err and last.startswith("softbody render: --output: writing 'keep.mp4' failed: ")
+    assert last.endswith("the file there before is untouched") and "FFMPEG COMMAND" not in err
+    assert (tmp_path / "keep.mp4").read_bytes() == OLD and leftovers(tmp_path) == []

@@ -44,7 +44,10 @@ def main(argv=None) -> int:
         from .streams import GuardedStreams
 
         with GuardedStreams() as streams:
-            code = _run(argv)
+            try:
+                code = _run(argv)
+            except SystemExit as exc:  # argparse: --help, --version, a usage error
+                code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
             problem = streams.output_problem()
             if problem:  # the run finished, but what it printed did not arrive
                 words = sys.argv[1:] if argv is None else argv

@@ -61,6 +61,9 @@ class VideoRecorder:
                 # ffmpeg's own lines on a failure would come on top of the one naming the path
                 self.plotter.open_movie(self._file.temp, framerate=self.fps, quality=self.quality,
                                         macro_block_size=MACRO_BLOCK, ffmpeg_log_level=FFMPEG_LOG_LEVEL)
+        except RuntimeError as exc:  # imageio: no ffmpeg, or it would not start
+            self._file.discard()
+            raise OSError(f"the video encoder could not start: {exc}") from exc
         except BaseException:
             self._file.discard()
             raise
