@@ -74,6 +74,15 @@ def test_standard_output_on_a_full_device_is_one_line_and_exit_2(tmp_path):
                            "No space left on device; the rest of the output was dropped\n")
 
 
+def test_a_closed_stdout_is_an_io_error_after_the_run(tmp_path):
+    out = tmp_path / "run.npz"
+    proc = run(QUICK_RUN + ["--json", "--output", str(out)], stderr=subprocess.PIPE, text=True,
+               preexec_fn=lambda: os.close(1))   # >&-
+    assert proc.returncode == 2 and out.stat().st_size > 0
+    assert proc.stderr == ("softbody simulate: writing standard output (closed) failed: "
+                           "Bad file descriptor; the rest of the output was dropped\n")
+
+
 def test_a_closed_stderr_with_progress_runs_to_the_end(tmp_path):
     out = tmp_path / "run.npz"
     # 2>&- : the progress bar and any message have nowhere to go, and that is not a failure

@@ -100,6 +100,6 @@ def _stopped(args, stops) -> int:
 
 def io_problem(exc: OSError) -> str:
     """One line for an I/O error: the path(s) it names and the system's reason."""
-    reason = " ".join(str(exc.strerror or exc).split())
+    reason = " ".join((str(exc.strerror or exc).strip().splitlines() or [""])[0].split())
     paths = [repr(str(p)) for p in (exc.filename, getattr(exc, "filename2", None)) if p is not None]
     return f"cannot use {' -> '.join(paths)}: {reason}" if paths else f"I/O error: {reason}"

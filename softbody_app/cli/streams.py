@@ -5,6 +5,8 @@
   stands, so the files it writes are still written.
 - Output that cannot be written (``> /dev/full``) is an I/O error: the run finishes, then one
   line on stderr names standard output and the reason, and the exit code is 2.
+- Output for a closed stdout (``>&-``) is an I/O error as well; a closed stderr (``2>&-``) is
+  not, it only silences the messages.
 - A closed descriptor (``2>&-``) is reopened on /dev/null before anything can open a file on
   it: otherwise the next file opened would become "stderr", and VTK's or ffmpeg's messages would
   land inside the user's output.
@@ -12,6 +14,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import sys
 
@@ -38,11 +41,12 @@ def _to_devnull(stream) -> None:
 class GuardedStream:
     """A text stream whose write and flush failures are recorded instead of raised."""
 
-    def __init__(self, stream):
-        self._stream = stream
+    def __init__(self, stream, closed: bool = False):
+        self._stream = stream if not closed else open(os.devnull, "w")
         self.broken_pipe = False
         self.error: OSError | None = None
-        self.name = _descriptor_name(stream)
+        self.name = "closed" if closed else _descriptor_name(stream)
+        self._closed = closed  # closed before Python started (``>&-``): writing is an error
 
     def _failed(self, exc: OSError) -> None:
         if isinstance(exc, BrokenPipeError):
@@ -53,6 +57,9 @@ class GuardedStream:
 
     def write(self, text):
         if self.broken_pipe or self.error is not None:
+            return len(text)
+        if self._closed and text:
+            self.error = OSError(errno.EBADF, os.strerror(errno.EBADF))
             return len(text)
         try:
             return self._stream.write(text)
@@ -82,9 +89,11 @@ class GuardedStreams:
     def __enter__(self) -> "GuardedStreams":
         _reopen_closed_descriptors()
         self._saved = sys.stdout, sys.stderr
-        # Python sets a stream closed at start-up to None; print() to None would write nothing
-        self.stdout = GuardedStream(sys.stdout if sys.stdout is not None else open(os.devnull, "w"))
-        self.stderr = GuardedStream(sys.stderr if sys.stderr is not None else open(os.devnull, "w"))
+        # Python sets a stream closed at start-up to None, and print() to None writes nothing:
+        # text meant for a closed stdout is an error, for a closed stderr it is let go
+        self.stdout = GuardedStream(sys.stdout, closed=sys.stdout is None)
+        self.stderr = GuardedStream(sys.stderr, closed=False) if sys.stderr is not None else \
+            GuardedStream(open(os.devnull, "w"))
         sys.stdout, sys.stderr = self.stdout, self.stderr
         return self
 
