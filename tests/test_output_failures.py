@@ -13,8 +13,12 @@ import subprocess
 import sys
 import time
 
+from pathlib import Path
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from softbody_app import complete_files, fileio
 from cli_helpers import cli
@@ -226,3 +230,45 @@ def test_an_encoder_that_dies_mid_video_is_one_line_and_the_old_file_stays(tmp_p
     assert "Traceback" not in err and last.startswith("softbody render: --output: writing 'keep.mp4' failed: ")
     assert last.endswith("the file there before is untouched") and "FFMPEG COMMAND" not in err
     assert (tmp_path / "keep.mp4").read_bytes() == OLD and leftovers(tmp_path) == []
+
+
+# --- any writer, any failure point, any suffix case -------------------------------------------
+def _npz_bytes() -> bytes:
+    import io
+
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, x=np.arange(300.0).reshape(100, 3))
+    return buffer.getvalue()
+
+
+NPZ = _npz_bytes()
+TOML = b'title = "new"\n' * 40
+
+
+@settings(max_examples=150, deadline=None)
+@given(suffix=st.sampled_from([".npz", ".NPZ", ".Npz", ".toml", ".TOML"]),
+       cut=st.one_of(st.none(), st.floats(0.0, 1.0)), says_so=st.booleans())
+def test_atomic_path_keeps_the_old_file_whatever_the_writer_does(suffix, cut, says_so):
+    """A writer stops at a random point (raising, or returning as if done), or finishes."""
+    import tempfile
+
+    data = NPZ if suffix.lower() == ".npz" else TOML
+    stop = None if cut is None else int(cut * (len(data) - 1))  # a proper prefix, possibly empty
+    with tempfile.TemporaryDirectory() as folder:
+        target = Path(folder) / f"out{suffix}"
+        target.write_bytes(OLD)
+        silent_truncation = stop is not None and not says_so
+        try:
+            with fileio.atomic_path(target) as temp, open(temp, "wb") as f:
+                f.write(data if stop is None else data[:stop])
+                if stop is not None and says_so:
+                    raise OSError(28, "No space left on device")
+        except OSError as exc:
+            assert stop is not None
+            assert isinstance(exc, fileio.IncompleteOutput) == silent_truncation
+            assert target.read_bytes() == OLD
+        else:
+            # only a whole file, or one whose format has no end marker (TOML), is renamed
+            assert stop is None or (silent_truncation and suffix.lower() == ".toml")
+            assert target.read_bytes() == (data if stop is None else data[:stop])
+        assert leftovers(Path(folder)) == [] and [p.name for p in Path(folder).iterdir()] == [target.name]
