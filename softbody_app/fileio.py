@@ -64,7 +64,11 @@ def failure_message(flag: str, path, exc: BaseException) -> str:
     """
     reason = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
     # the first line: imageio-ffmpeg appends the whole ffmpeg command line to its message
-    reason = " ".join((str(reason).strip().splitlines() or [""])[0].split())
+    reason = " ".join((str(reason).strip().splitlines() or [""])[0].split()).rstrip(".")
+    other = getattr(exc, "filename", None)  # e.g. the encoder's program, not the output
+    if other is not None and not isinstance(exc, IncompleteOutput) and \
+            os.path.basename(str(other)) != Path(path).name and TEMP_MARK not in str(other):
+        reason += f": {str(other)!r}"
     if isinstance(exc, IncompleteOutput):
         reason = f"the file came out incomplete: {reason}"
         if _disk_full(Path(path).parent if str(Path(path).parent) else "."):

@@ -272,3 +272,22 @@ def test_atomic_path_keeps_the_old_file_whatever_the_writer_does(suffix, cut, sa
             assert stop is None or (silent_truncation and suffix.lower() == ".toml")
             assert target.read_bytes() == (data if stop is None else data[:stop])
         assert leftovers(Path(folder)) == [] and [p.name for p in Path(folder).iterdir()] == [target.name]
+
+
+def test_no_video_encoder_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch):
+    import imageio_ffmpeg._io
+
+    def no_ffmpeg():  # what imageio-ffmpeg raises where no ffmpeg binary is installed
+        raise RuntimeError("No ffmpeg exe could be found. Install ffmpeg on your system, or set "
+                           "the IMAGEIO_FFMPEG_EXE environment variable.")
+
+    monkeypatch.setattr(imageio_ffmpeg._io, "get_ffmpeg_exe", no_ffmpeg)
+    out = tmp_path / "keep.mp4"
+    out.write_bytes(OLD)
+    code, stdout, err = cli(["render", "--preset", "plane", "--n", "3", "--size", "64x64", "--duration",
+                             "0.1", "--no-progress", "--output", str(out)], capsys)
+    assert code == 2 and stdout == ""
+    assert err == (f"softbody render: --output: writing {str(out)!r} failed: the video encoder could not "
+                   "start: No ffmpeg exe could be found. Install ffmpeg on your system, or set the "
+                   "IMAGEIO_FFMPEG_EXE environment variable; the file there before is untouched\n")
+    assert out.read_bytes() == OLD and leftovers(tmp_path) == []

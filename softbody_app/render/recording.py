@@ -61,9 +61,6 @@ class VideoRecorder:
                 # ffmpeg's own lines on a failure would come on top of the one naming the path
                 self.plotter.open_movie(self._file.temp, framerate=self.fps, quality=self.quality,
                                         macro_block_size=MACRO_BLOCK, ffmpeg_log_level=FFMPEG_LOG_LEVEL)
-        except RuntimeError as exc:  # imageio: no ffmpeg, or it would not start
-            self._file.discard()
-            raise OSError(f"the video encoder could not start: {exc}") from exc
         except BaseException:
             self._file.discard()
             raise
@@ -81,7 +78,10 @@ class VideoRecorder:
         if target > sim.steps:
             sim.step(target - sim.steps)
         self.view.update(sim.state, info_text(sim))
-        self.plotter.write_frame()  # renders (Plotter.update) and then grabs the pixels
+        try:
+            self.plotter.write_frame()  # renders (Plotter.update) and then grabs the pixels
+        except RuntimeError as exc:  # imageio starts ffmpeg at the first frame: none found
+            raise OSError(f"the video encoder could not start: {exc}") from exc
         self.frames_written += 1
 
     def close(self, keep: bool = True) -> None:
