@@ -291,3 +291,11 @@ def test_no_video_encoder_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch):
                    "start: No ffmpeg exe could be found. Install ffmpeg on your system, or set the "
                    "IMAGEIO_FFMPEG_EXE environment variable; the file there before is untouched\n")
     assert out.read_bytes() == OLD and leftovers(tmp_path) == []
+
+
+@pytest.mark.gui
+def test_a_gui_screenshot_on_a_full_disk_is_one_line_and_exit_2(tmp_path):
+    (tmp_path / "shot.png").write_bytes(OLD)
+    proc = softbody(["gui", "--preset", "plane", "--n", "3", "--screenshot", "shot.png", "--quit-after", "0.2"],
+                    tmp_path, file_size_limit=20_000)   # a window image is far larger
+    assert_failed_cleanly(proc, tmp_path, "shot.png", "--screenshot")

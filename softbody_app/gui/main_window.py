@@ -573,11 +573,19 @@ class MainWindow(QMainWindow):
         return window_with_view(self, self.plotter)
 
     def save_window_image(self, path) -> None:
-        from ..fileio import atomic_path
+        from PySide6.QtCore import QBuffer, QByteArray, QIODevice
 
-        with atomic_path(path) as temp:
-            if not self.window_image().save(temp):
-                raise OSError(f"cannot write {path}")
+        from ..fileio import write_bytes_atomic
+
+        # encoded in memory and written by Python: a full disk is then an OSError naming its
+        # cause, where QImage.save to a file only returns False (and libpng prints to stderr)
+        data = QByteArray()
+        buffer = QBuffer(data)
+        buffer.open(QIODevice.OpenModeFlag.WriteOnly)
+        if not self.window_image().save(buffer, "PNG"):
+            raise OSError(f"cannot encode the window image for {path}")
+        buffer.close()
+        write_bytes_atomic(path, bytes(data))
 
     @guarded
     def _record_dialog(self):
