@@ -136,10 +136,16 @@ class AtomicFile:
             # mkstemp makes the file private (0600); give it the mode a plain open() would
             os.chmod(self.temp, 0o666 & ~_umask())
             os.replace(self.temp, self.path)
-        except BaseException:
+        except BaseException as exc:
             self.discard()
+            self.name_target(exc)
             raise
         self.done = True
+
+    def name_target(self, exc: BaseException) -> None:
+        """Make an error about the temporary name the destination, which is what the user knows."""
+        if isinstance(exc, OSError) and exc.filename is not None and str(exc.filename) == self.temp:
+            exc.filename = str(self.path)
 
     def discard(self) -> None:
         if not self.done:
@@ -159,8 +165,9 @@ def atomic_path(path):
     try:
         yield target.temp
         target.commit()
-    except BaseException:
+    except BaseException as exc:
         target.discard()
+        target.name_target(exc)
         raise
 
 

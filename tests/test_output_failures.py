@@ -299,3 +299,17 @@ def test_a_gui_screenshot_on_a_full_disk_is_one_line_and_exit_2(tmp_path):
     proc = softbody(["gui", "--preset", "plane", "--n", "3", "--screenshot", "shot.png", "--quit-after", "0.2"],
                     tmp_path, file_size_limit=20_000)   # a window image is far larger
     assert_failed_cleanly(proc, tmp_path, "shot.png", "--screenshot")
+
+
+def test_an_error_while_writing_the_temporary_names_the_destination(tmp_path, capsys, monkeypatch):
+    # a bench report on a full disk: the one line names report.md, not a hidden temporary
+    target = tmp_path / "report.md"
+    with pytest.raises(OSError) as caught:
+        with fileio.atomic_path(target) as temp:
+            with open(temp, "w") as f:
+                f.write("half")
+            raise OSError(28, "No space left on device", temp)
+    assert caught.value.filename == str(target) and leftovers(tmp_path) == []
+    from softbody_app.cli.main import io_problem
+
+    assert io_problem(caught.value) == f"cannot use {str(target)!r}: No space left on device"
