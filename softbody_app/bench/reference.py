@@ -66,8 +66,8 @@ def reference_final_state(scene, duration: float, cache_dir: Path | None = None)
     y = sol.y[:, -1]
     try:  # whole or not at all; a cache that cannot be written costs a recomputation, not the bench
         cache_dir.mkdir(parents=True, exist_ok=True)
-        with atomic_path(path) as temp, open(temp, "wb") as f:
-            np.savez(f, y=y, parameters=np.array(params_text), wall_seconds=wall, nfev=sol.nfev)
+        with atomic_path(path) as temp:  # the temporary ends in .npz: numpy adds nothing
+            np.savez(temp, y=y, parameters=np.array(params_text), wall_seconds=wall, nfev=sol.nfev)
     except OSError as exc:
         print(f"softbody bench: --cache: could not save the reference to {str(path)!r} "
               f"({exc.strerror or exc}); it is computed again next time", file=sys.stderr)
