@@ -19,16 +19,14 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-try:  # Python 3.11+
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
-
 from .errors import SceneError
+from .textfile import read_toml
 
 ACTIONS = ("grab", "drag", "release", "pin", "unpin")
 _KEYS = {"grab": ("particle", "target"), "drag": ("target",), "release": (),
          "pin": ("particle",), "unpin": ("particle",)}
+#: a recorded script holds ~100 bytes per event; this is far more than any hand can record
+MAX_SCRIPT_BYTES = 16 * 2 ** 20
 _OPTIONAL = {"grab": ("stiffness",), "drag": ("velocity",)}
 
 
@@ -144,14 +142,7 @@ class InteractionScript:
 def load_script(path, num_particles: int | None = None) -> InteractionScript:
     """Read and validate an interaction script (SceneError naming the file and key)."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise SceneError(f"script file {path}: cannot be read ({exc.strerror or exc})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SceneError(f"script file {path}: not valid TOML ({exc})") from None
+    data = read_toml(path, "script file", MAX_SCRIPT_BYTES)
     try:
         return InteractionScript.from_dict(data, num_particles)
     except SceneError as exc:

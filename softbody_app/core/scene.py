@@ -9,15 +9,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-try:  # Python 3.11+
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
-
 from .errors import SceneError
+from .textfile import read_toml
 
 INTEGRATOR_NAMES = ("explicit-euler", "midpoint", "rk4", "implicit-euler")
 #: implicit Euler's CG preconditioner (``ImplicitEuler.coarse_level``)
@@ -549,22 +546,7 @@ def scene_to_dict(scene) -> dict:
 def load_scene(path) -> Scene:
     """Read and validate a scene TOML file."""
     path = Path(path)
-    try:  # /dev/zero, a FIFO or a disk image would be read without end
-        if path.exists() and not path.is_dir() and not path.is_file():
-            raise SceneError(f"scene file {path}: not a regular file (allowed: a TOML text file)")
-        if path.is_file() and path.stat().st_size > MAX_SCENE_BYTES:
-            raise SceneError(f"scene file {path}: {path.stat().st_size} bytes is too large for a scene "
-                             f"(allowed: a TOML text file of at most {MAX_SCENE_BYTES // 2 ** 20} MiB)")
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise SceneError(f"scene file {path}: cannot be read ({exc.strerror or exc})") from None
-    except UnicodeDecodeError as exc:  # a binary or differently encoded file
-        raise SceneError(f"scene file {path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at "
-                         f"offset {exc.start}); allowed: a TOML text file in UTF-8") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SceneError(f"scene file {path}: not valid TOML ({exc})") from None
+    data = read_toml(path, "scene file", MAX_SCENE_BYTES)
     try:
         scene = scene_from_dict(data)
     except SceneError as exc:
@@ -573,8 +555,9 @@ def load_scene(path) -> Scene:
 
 
 def _resolve_files(scene: Scene, folder: Path) -> Scene:
-    """Mesh files named relative to the scene file, as absolute paths."""
-    bodies = tuple(dataclasses.replace(b, file=str((folder / b.file).resolve()))
+    """Mesh files named relative to the scene file, as absolute paths (links not followed, so
+    that messages name the file as the scene does)."""
+    bodies = tuple(dataclasses.replace(b, file=os.path.normpath(folder / b.file))
                    if b.file and not Path(b.file).is_absolute() else b for b in scene.bodies)
     return scene.replace(bodies=bodies) if bodies != scene.bodies else scene
 

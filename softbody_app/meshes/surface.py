@@ -6,12 +6,18 @@ oriented edges) is a ``SceneError`` whose one-line message names the file and wh
 """
 from __future__ import annotations
 
+import contextlib
+import os
 import warnings
 from pathlib import Path
 
 import numpy as np
 
 from ..core.errors import SceneError
+from ..core.textfile import check_regular_file
+
+#: a mesh file larger than this is not a body's surface (a million triangles is ~50 MB of STL)
+MAX_MESH_BYTES = 512 * 2 ** 20
 
 #: file name endings pyvista reads as surfaces, and what they are
 MESH_SUFFIXES = {".stl": "STL", ".obj": "Wavefront OBJ", ".ply": "PLY", ".vtk": "legacy VTK",
@@ -31,13 +37,14 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
         allowed = ", ".join(s.lstrip(".") for s in MESH_SUFFIXES)
         raise SceneError(f"mesh file {path}: unsupported type {path.suffix or '(no suffix)'!r}; "
                          f"allowed: {allowed}")
-    if not path.is_file():
+    if not os.path.lexists(path):
         raise SceneError(f"mesh file {path}: no such file")
+    check_regular_file(path, "mesh file", MAX_MESH_BYTES, f"a {MESH_SUFFIXES[suffix]} surface file")
     import pyvista as pv  # above the core; imported here so that a bad name fails fast
 
     try:
-        with warnings.catch_warnings(record=True) as caught:  # VTK reader failures come as warnings
-            warnings.simplefilter("always")
+        with warnings.catch_warnings(record=True) as caught, _vtk_silenced():
+            warnings.simplefilter("always")  # VTK reader failures come as warnings
             data = pv.read(str(path))
     except Exception as exc:  # pyvista/VTK raise many kinds; the user needs the file named
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
@@ -62,6 +69,23 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     if not np.isfinite(vertices).all():
         raise SceneError(f"mesh file {path}: a vertex coordinate is not finite")
     return close_check(vertices, faces, path)
+
+
+@contextlib.contextmanager
+def _vtk_silenced():
+    """No VTK log or output-window text while a reader runs: a junk file makes VTK print a
+    dozen lines before the one ``SceneError`` line that says what is wrong."""
+    from vtkmodules.vtkCommonCore import vtkLogger, vtkObject
+
+    cutoff = vtkLogger.GetCurrentVerbosityCutoff()
+    shown = vtkObject.GetGlobalWarningDisplay()
+    vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)
+    vtkObject.GlobalWarningDisplayOff()
+    try:
+        yield
+    finally:
+        vtkLogger.SetStderrVerbosity(cutoff)
+        vtkObject.SetGlobalWarningDisplay(shown)
 
 
 def _triangles(surface) -> np.ndarray:
