@@ -46,13 +46,23 @@ REFERENCE_DAMPING_RATIO = 0.5 * (REFERENCE_DAMPING / REFERENCE_STIFFNESS) * slow
     REFERENCE_YOUNGS_MODULUS, REFERENCE_DENSITY, REFERENCE_SIZE)
 
 _default_mesh_reader = None
+_default_mesh_extent = None
 
 
-def set_default_mesh_reader(reader) -> None:
+def set_default_mesh_reader(reader, extent=None) -> None:
     """Install the function that turns a mesh body's spec into a ``MeshFill`` (the core
-    cannot read mesh files; ``softbody_app.meshes`` installs its reader on import)."""
-    global _default_mesh_reader
+    cannot read mesh files; ``softbody_app.meshes`` installs its reader on import), and
+    ``extent(spec, path)`` -> (enclosed volume m^3, lattice box points) that sizes a mesh
+    body from its surface alone, before any lattice is filled."""
+    global _default_mesh_reader, _default_mesh_extent
     _default_mesh_reader = reader
+    _default_mesh_extent = extent
+
+
+def mesh_extent(spec, path: str):
+    """(volume m^3, lattice box points) of a mesh body from its surface, or None where no
+    sizer is installed."""
+    return None if _default_mesh_extent is None else _default_mesh_extent(spec, path)
 
 
 @dataclass(frozen=True)
@@ -146,6 +156,14 @@ def lattice_springs(coords: np.ndarray, offsets) -> np.ndarray:
         have = other >= 0
         pairs.append(np.stack([np.flatnonzero(have), other[have]], axis=1))
     return np.concatenate(pairs).astype(np.int64) if pairs else np.zeros((0, 2), dtype=np.int64)
+
+
+def lattice_spring_count(coords: np.ndarray, offsets) -> int:
+    """How many pairs (p, p + offset) of existing points ``lattice_springs`` would build,
+    counted on a boolean grid without building them (a byte per lattice box point)."""
+    occupied = np.zeros(tuple(coords.max(axis=0) + 5), dtype=bool)
+    occupied[tuple((coords + 2).T)] = True
+    return sum(int(np.count_nonzero(occupied[tuple((coords + 2 + np.asarray(off)).T)])) for off in offsets)
 
 
 def complete_cells(coords: np.ndarray, grid=None) -> np.ndarray:

@@ -169,9 +169,26 @@ def body_counts(spec, path: str = "body") -> tuple[int, int]:
             return int(particles * share), int(springs * share)
         return particles, springs
     from . import bodies
+    if spec.shape == "mesh":
+        sized = bodies.mesh_extent(spec, path)
+        if sized is not None and sized[1] > _COUNT_BY_FORMULA:
+            # the lattice fills the enclosed volume; every particle starts at most one spring
+            # per offset, so this errs on the side of refusing
+            particles = int(math.ceil(sized[0] / spec.spacing ** 3))
+            offsets = sum(len(o) for name, o in lattice.SPRING_OFFSETS.items() if _built(spec, name))
+            return particles, particles * offsets
     coords = bodies.layout(spec, path).lattice
-    springs = sum(len(bodies.lattice_springs(coords, offsets)) for offsets in lattice.SPRING_OFFSETS.values())
+    springs = sum(bodies.lattice_spring_count(coords, offsets)
+                  for name, offsets in lattice.SPRING_OFFSETS.items() if _built(spec, name))
     return len(coords), springs
+
+
+def _built(spec, name: str) -> bool:
+    """Whether ``build_model`` builds springs of type ``name`` for this body."""
+    if spec.uses_material:
+        return True
+    params = getattr(spec.springs, name)
+    return not (params.stiffness == 0.0 and params.damping == 0.0)
 
 
 def _sphere_side(spec) -> int:

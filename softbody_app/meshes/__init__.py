@@ -7,9 +7,9 @@ Importing it is cheap: pyvista is loaded only when a file is read.
 """
 from ..core.bodies import set_default_mesh_reader
 from .fill import fill_lattice
-from .reader import mesh_reader
+from .reader import mesh_extent, mesh_reader
 from .surface import MESH_SUFFIXES, read_mesh
 
-set_default_mesh_reader(mesh_reader)
+set_default_mesh_reader(mesh_reader, mesh_extent)
 
 __all__ = ["MESH_SUFFIXES", "fill_lattice", "mesh_reader", "read_mesh"]

@@ -43,15 +43,18 @@ def fill_lattice(vertices, faces, spacing, name: str = "mesh") -> tuple[np.ndarr
     vertices = np.asarray(vertices, dtype=float)
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     h = np.broadcast_to(np.asarray(spacing, dtype=float), (3,)).copy()
-    extent = vertices.max(axis=0) - vertices.min(axis=0)
+    with np.errstate(over="ignore"):
+        extent = vertices.max(axis=0) - vertices.min(axis=0)
     if not (np.isfinite(h).all() and (h > 0).all()):
         raise SceneError(f"mesh file {name}: spacing must be a length > 0 m (got {spacing!r})")
-    origin, counts = lattice_box(vertices, h)
-    total = int(np.prod(counts.astype(float)))
-    if total > MAX_GRID_POINTS:
-        raise SceneError(f"mesh file {name}: spacing {_fmt(h)} m makes a {counts[0]}x{counts[1]}x"
-                         f"{counts[2]} lattice box, over {MAX_GRID_POINTS:.0e} points; "
+    with np.errstate(over="ignore"):  # a huge extent over h: count in float before int64 wraps
+        total = float(np.prod(np.floor(extent / h + 1e-9) + 1.0))
+    if not total <= MAX_GRID_POINTS:
+        counts = np.floor(extent / h + 1e-9) + 1.0
+        raise SceneError(f"mesh file {name}: spacing {_fmt(h)} m makes a {counts[0]:.3g}x{counts[1]:.3g}x"
+                         f"{counts[2]:.3g} lattice box, over {MAX_GRID_POINTS:.0e} points; "
                          f"use a larger spacing")
+    origin, counts = lattice_box(vertices, h)
     inside = inside_grid(vertices, faces, origin, h, counts)
     lattice = np.argwhere(inside).astype(np.int64)
     if len(lattice) == 0:

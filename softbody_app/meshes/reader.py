@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import SceneError
-from .fill import fill_lattice
+from .fill import MAX_GRID_POINTS, fill_lattice
 from .surface import read_mesh, signed_volume
 
 
@@ -34,6 +34,61 @@ def load_surface(path) -> tuple[np.ndarray, np.ndarray]:
     return _read_cached(str(path), stat.st_mtime_ns, stat.st_size)
 
 
+def _scaled_surface(spec, path):
+    """The file's surface times ``spec.scale``, its bounding box centred on the origin (m)."""
+    vertices, faces = load_surface(path)
+    scale = np.broadcast_to(np.asarray(getattr(spec, "scale", 1.0) or 1.0, dtype=float), (3,))
+    if not (np.isfinite(scale).all() and (scale > 0).all()):
+        raise SceneError(f"mesh file {path}: scale must be > 0 (got {spec.scale!r})")
+    with np.errstate(over="ignore", invalid="ignore"):
+        vertices = vertices * scale
+        centre = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
+        vertices = vertices - centre
+    if not np.isfinite(vertices).all():
+        raise SceneError(f"mesh file {path}: scale {spec.scale!r} makes a coordinate overflow float64; "
+                         f"allowed: a scale that keeps the mesh finite")
+    return vertices, faces
+
+
+def mesh_extent(spec, path: str = "body") -> tuple[float, int]:
+    """(volume m^3, lattice box points) of a mesh body from its surface alone: what
+    ``core.preflight`` sizes the body by before any lattice is filled; ``SceneError`` naming
+    ``path``.spacing where the box is beyond ``fill.MAX_GRID_POINTS``."""
+    file = Path(spec.file)
+    vertices, faces = _scaled_surface(spec, file)
+    with np.errstate(over="ignore"):
+        span = np.ptp(vertices, axis=0)
+        counts = np.floor(span / spec.spacing + 1e-9) + 1.0
+        points = float(np.prod(counts))
+    if not points <= MAX_GRID_POINTS:
+        across = "x".join(f"{v:.3g}" for v in span)
+        raise SceneError(f"{path}.spacing: {spec.spacing:g} m over the mesh {file.name} ({across} m at "
+                         f"scale {spec.scale:g}) makes a lattice box of {points:.3g} points, over "
+                         f"{MAX_GRID_POINTS:.0e}; allowed: a larger spacing or a smaller scale")
+    return enclosed_volume(vertices, faces, file), int(points)
+
+
+def enclosed_volume(vertices, faces, file) -> float:
+    """The volume (m^3) the closed surface encloses; ``SceneError`` where it encloses none
+    (a flat closed box, a surface of collinear points) and no lattice could fill it."""
+    with np.errstate(over="ignore"):
+        span = np.ptp(vertices, axis=0)
+    if not np.isfinite(span).all():
+        raise SceneError(f"mesh file {file}: the mesh's extent overflows float64 (at its scale); "
+                         f"allowed: a scale that keeps the mesh finite")
+    size = float(span.max())
+    thinnest = float(span.min())
+    # in units of the mesh's size, so that neither 1e-200 nor 1e200 m under- or overflows;
+    # a surface flat to rounding encloses only rounding error of its size cubed
+    unit_volume = signed_volume(vertices / size, faces) if size > 0.0 else 0.0
+    if not abs(unit_volume) > 1e-9 or thinnest == 0.0:
+        axis = "xyz"[int(np.argmin(span))]
+        raise SceneError(f"mesh file {file}: the surface encloses no volume (it is {thinnest:.3g} m "
+                         f"across along {axis}); a mesh body needs a closed surface around a solid")
+    with np.errstate(over="ignore"):
+        return float(np.float64(unit_volume) * np.float64(size) ** 3)
+
+
 def mesh_reader(spec):
     """``MeshFill`` of a mesh body: its lattice, and its surface to draw, in the body frame.
 
@@ -50,15 +105,10 @@ def mesh_reader(spec):
     from ..core.bodies import MeshFill
 
     path = Path(spec.file)
-    vertices, faces = load_surface(path)
-    scale = np.broadcast_to(np.asarray(getattr(spec, "scale", 1.0) or 1.0, dtype=float), (3,))
-    if not (np.isfinite(scale).all() and (scale > 0).all()):
-        raise SceneError(f"mesh file {path}: scale must be > 0 (got {spec.scale!r})")
-    vertices = vertices * scale
-    centre = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
-    vertices = vertices - centre
+    vertices, faces = _scaled_surface(spec, path)
+    volume = enclosed_volume(vertices, faces, path)
     lattice, origin = fill_lattice(vertices, faces, spec.spacing, name=str(path))
     # the enclosed volume (m^3), not the particle count times h^3: a density body gets the
     # mass of the shape the user drew at any spacing
     return MeshFill(lattice=lattice, origin=origin, vertices=vertices, faces=np.array(faces),
-                    volume=signed_volume(vertices, faces))
+                    volume=volume)
