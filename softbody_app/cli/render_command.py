@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 import time
 from pathlib import Path
@@ -73,6 +74,8 @@ def _color_range(text):
         low, high = (float(p) for p in parts)
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be two numbers LOW,HIGH (got {text!r})") from None
+    if not (math.isfinite(low) and math.isfinite(high)):  # a colour scale needs finite ends
+        raise argparse.ArgumentTypeError(f"must be two finite numbers LOW,HIGH (got {text!r})")
     if not high > low:
         raise argparse.ArgumentTypeError(f"must have LOW < HIGH (got {text!r})")
     return low, high
@@ -128,7 +131,7 @@ def add_parser(subparsers):
                      help="replay a timed list of grabs, drags, releases and pins (TOML [[event]] "
                           "tables: time, action, particle, target; File > Save interaction in the GUI)")
     add_progress_arguments(out)
-    parser.set_defaults(run=run)
+    parser.set_defaults(run=run, size_flag="--cube-size")
     return parser
 
 

@@ -84,7 +84,7 @@ def scene_from_args(args):
         scene = load_scene(args.scene)
     else:
         try:
-            scene = load_preset(args.preset or "plane")
+            scene = load_preset("plane" if args.preset is None else args.preset)  # "" is no preset
         except SceneError as exc:
             raise SceneError(f"--{exc}") from None
     values = {}
@@ -108,15 +108,22 @@ def scene_from_args(args):
     try:
         return scene.with_values(values)
     except SceneError as exc:
-        raise SceneError(_with_flag(str(exc))) from None
+        raise SceneError(_with_flag(str(exc), getattr(args, "size_flag", "--size"))) from None
 
 
-def _with_flag(message: str) -> str:
-    """Name the command-line flag next to the scene key an error is about."""
+def _with_flag(message: str, size_flag: str = "--size") -> str:
+    """Name the command-line flag next to the scene key an error is about (``size_flag``:
+    the flag of body.size, which is ``--cube-size`` where ``--size`` means something else)."""
     key = message.split(":", 1)[0]
+    # the flags set the first body, which a [[bodies]] scene names bodies[0]
+    if key.startswith("bodies[0]."):
+        key = "body." + key[len("bodies[0]."):]
+    if key.startswith("body.springs."):
+        key = key[len("body."):]
     for name, (dotted, _kind, _text) in SCENE_FLAGS.items():
         if dotted == key:
-            return f"--{name.replace('_', '-')}: {message}"
+            flag = size_flag if name == "size" else f"--{name.replace('_', '-')}"
+            return f"{flag}: {message}"
     if key.startswith("springs.") and key.endswith(".stiffness"):
         return f"--spring-k: {message}"
     if key.startswith("springs.") and key.endswith(".damping"):

@@ -30,8 +30,12 @@ class Pins:
         return self.index.size > 0
 
     def _checked(self, indices) -> np.ndarray:
-        idx = np.asarray(list(np.atleast_1d(indices)), dtype=np.int64).ravel()
+        given = np.asarray(list(np.atleast_1d(indices))).ravel()
         n = self.mask.size
+        if given.size and (given.dtype.kind not in "iu"):  # 1.7 or True would pin another particle
+            bad = next(v for v in given.tolist() if isinstance(v, bool) or not isinstance(v, int))
+            raise ValueError(f"pinned: particle indices must be integers in [0, {n - 1}] (got {bad!r})")
+        idx = given.astype(np.int64)
         bad = idx[(idx < 0) | (idx >= n)]
         if bad.size:
             raise ValueError(f"pinned: particle indices must be in [0, {n - 1}] (got {int(bad[0])})")

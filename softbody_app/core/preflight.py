@@ -298,6 +298,9 @@ def check_start(scene, speed_limit: float) -> None:
     for b, body in enumerate(scene.bodies):
         prefix = body_key(scene, b)
         x, centres = body_start(body, prefix)
+        if body.pinned and max(body.pinned) >= len(x):  # the scene knows only a bound for spheres
+            raise SceneError(f"{prefix}.pinned: particle indices must be < {len(x)}, this {body.shape}'s "
+                             f"particle count (got {max(body.pinned)})")
         omega = np.asarray(body.angular_velocity, float)
         linear = float(np.linalg.norm(body.velocity))
         v = np.asarray(body.velocity, float) + np.cross(omega, x - np.asarray(body.center))
@@ -309,7 +312,14 @@ def check_start(scene, speed_limit: float) -> None:
         probes = np.concatenate([x, centres])
         tolerance = scene.contact.tolerance
         for i, spec in enumerate(scene.colliders):
-            phi = build_collider(spec).signed_distance(probes)
+            collider = build_collider(spec)
+            if spec.type == "sphere" and in_body(body, np.asarray([collider.center], float), prefix)[0]:
+                # a ball smaller than a lattice cell holds no particle and no cell centre
+                what = "the cube" if body.shape == "cube" and one else f"the {body.shape}"
+                raise SceneError(f"{prefix}.center: collider colliders[{i}] (sphere of radius "
+                                 f"{collider.radius:g} m) lies inside {what} at the start; allowed: bodies "
+                                 f"outside the colliders (move {prefix}.center or the collider)")
+            phi = collider.signed_distance(probes)
             finite = phi[np.isfinite(phi)]
             depth = float(-finite.min()) if finite.size else 0.0
             if depth > tolerance:
@@ -317,6 +327,22 @@ def check_start(scene, speed_limit: float) -> None:
                 raise SceneError(f"{prefix}.center: {what} starts {depth:.3g} m inside collider "
                                  f"colliders[{i}] ({spec.type}); allowed: at most the contact tolerance "
                                  f"{tolerance:g} m (move {prefix}.center or the collider)")
+
+
+def in_body(spec, points: np.ndarray, path: str = "body") -> np.ndarray:
+    """(P,) bool: which ``points`` (m) lie in a complete lattice cell of the body at its start."""
+    from . import bodies
+
+    lay = bodies.layout(spec, path)
+    rotation = lattice.rotation_matrix(spec.rotation_axis, spec.rotation)
+    full = np.zeros(tuple(lay.lattice.max(axis=0) + 1), dtype=bool)
+    full[tuple(bodies.complete_cells(lay.lattice).T)] = True
+    local = ((points - np.asarray(spec.center)) @ rotation - lay.offset) / lay.spacing
+    cell = np.floor(local).astype(np.int64)
+    ok = np.all((cell >= 0) & (cell < np.asarray(full.shape)), axis=1)
+    inside = np.zeros(len(points), dtype=bool)
+    inside[ok] = full[tuple(cell[ok].T)]
+    return inside
 
 
 def check_bodies_apart(scene) -> None:

@@ -13,6 +13,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .colors import check_color
 from .errors import SceneError
 from .textfile import read_toml
 
@@ -93,7 +94,7 @@ class Body:
     same jelly at every resolution; the default of sphere and mesh bodies)."""
     shape: str = _choice("cube", BODY_SHAPES, doc="cube | box | sphere | mesh")
     name: str = field(default="", metadata=dict(kind="str", doc="a short name (default: body 1, 2, ...)"))
-    color: str | None = field(default=None, metadata=dict(kind="str", doc="drawing colour (a colour name or #rrggbb)"))
+    color: str | None = field(default=None, metadata=dict(kind="color", doc="drawing colour (a colour name or #rrggbb)"))
     n: int = _int(10, low=2, doc="cube: particles per edge")
     dims: tuple | None = field(default=None, metadata=dict(kind="int3", low=2, doc="box: particles along x, y, z"))
     size: object = field(default=4.0, metadata=dict(kind="size", unit="m", doc="cube: edge length; box: [Lx, Ly, Lz]"))
@@ -242,14 +243,22 @@ class Scene:
                 parts = ["bodies", "0", "springs"] + parts[1:]
             target = data
             *parents, leaf = parts
-            for key in parents:
+            for depth, key in enumerate(parents):
                 if isinstance(target, list):
-                    index = int(key)
-                    if not 0 <= index < len(target):
-                        raise SceneError(f"{dotted}: there is no body {index} (allowed: 0..{len(target) - 1})")
-                    target = target[index]
+                    section = parts[depth - 1] if depth else "item"
+                    what = "body" if section == "bodies" else section.rstrip("s")
+                    if not (key.isdigit() and int(key) < len(target)):
+                        allowed = f"allowed: 0..{len(target) - 1}" if target else "the list is empty"
+                        raise SceneError(f"{dotted}: there is no {what} {key} ({allowed})")
+                    target = target[int(key)]
                 else:
                     target = target.setdefault(key, {})
+                if not isinstance(target, (dict, list)):  # solver.dt.x: dt is a number, not a table
+                    raise SceneError(f"{dotted}: {'.'.join(parts[:depth + 1])} is a value, not a table "
+                                     f"(allowed: {'.'.join(parts[:depth + 1])} itself)")
+            if isinstance(target, list):
+                raise SceneError(f"{dotted}: {'.'.join(parents)} is a list; name an item by its index "
+                                 f"(allowed: {'.'.join(parents)}.<i>.<key>)")
             target[leaf] = value
         return scene_from_dict(data)
 
@@ -329,6 +338,10 @@ def _check_value(path: str, value, meta):
         if not isinstance(value, str):
             raise SceneError(f"{path}: must be a string (got {value!r})")
         return value
+    if kind == "color":
+        if not isinstance(value, str):
+            raise SceneError(f"{path}: must be a colour name or #rrggbb string (got {value!r})")
+        return value if not value.strip() else check_color(path, value)  # blank: the palette's
     raise AssertionError(kind)
 
 
@@ -380,6 +393,8 @@ def _check_body(body, data, path):
             raise SceneError(f"{path}.file: a mesh body needs file = \"<path to an STL, OBJ, PLY, VTK or VTP file>\"")
         if body.spacing is None:
             raise SceneError(f"{path}.spacing: a mesh body needs the lattice spacing in m")
+        if "\x00" in body.file:  # no file system takes it; the reader would fail after the work
+            raise SceneError(f"{path}.file: must be a file name without a NUL character (got {body.file!r})")
     material = [k for k in ("density", "youngs_modulus", "damping_ratio") if k in data]
     seed = [k for k in ("mass", "springs") if k in data]
     if material and seed:
@@ -518,7 +533,7 @@ def scene_to_dict(scene) -> dict:
         if not plain.get("name"):
             plain.pop("name", None)
         body_out.append(plain)
-    if not any(out["body_contact"].values()):
+    if not out["body_contact"]:  # unset (None) values are left out; a 0 is a value
         out.pop("body_contact")
     items = list(out.items())
     if _is_one_cube(scene):

@@ -7,7 +7,7 @@ import numpy as np
 
 from .contact import max_penetration
 from .energy import energies
-from .errors import SimulationDiverged, StepNotConverged
+from .errors import SceneError, SimulationDiverged, StepNotConverged
 from .explicit import RK4, ExplicitEuler, Midpoint
 from .grab import GrabSpring, default_grab_damping, default_grab_stiffness
 from .lattice import SPRING_TYPES
@@ -52,8 +52,7 @@ class Simulation:
 
     def __init__(self, model, integrator: str = "explicit-euler", dt: float = 0.001,
                  speed_limit: float = SPEED_LIMIT, pinned=(), **implicit_options):
-        if not dt > 0:
-            raise ValueError(f"dt: must be > 0 s (got {dt})")
+        _check_number("dt", dt, low=0.0, low_open=True)  # an infinite step runs no physics
         self.model = model
         self.dt = float(dt)
         self.speed_limit = speed_limit
@@ -76,6 +75,11 @@ class Simulation:
         check_memory(scene)  # arithmetic on the scene: a MemoryError traceback is no answer
         s = scene.solver
         model = build_model(scene)
+        for b, (info, spec) in enumerate(zip(model.bodies, scene.bodies)):
+            if spec.pinned and max(spec.pinned) >= info.num_particles:  # else it pins another body
+                key = "body" if len(scene.bodies) == 1 else f"bodies[{b}]"
+                raise SceneError(f"{key}.pinned: particle indices must be < {info.num_particles}, this "
+                                 f"{spec.shape}'s particle count (got {max(spec.pinned)})")
         pinned = [info.start + i for info, spec in zip(model.bodies, scene.bodies) for i in (spec.pinned or ())]
         return cls(model, s.integrator, s.dt, pinned=pinned, **implicit_options(s))
 
