@@ -200,3 +200,14 @@ def test_render_cube_size_is_named_as_cube_size_not_the_frame_size(capsys, tmp_p
     code, _, err = cli(["simulate", "--size", "0", "--duration", "0.01",
                         "--output", str(tmp_path / "o.npz")], capsys)
     one_line(code, err, "--size: ", "body.size")
+
+
+@pytest.mark.parametrize("flags", [["--camera-view-up", "1e-9,0,0"], ["--camera-view-up", "0,0,1e120"],
+                                   ["--gravity", "0,-1e-200,0"]])
+def test_a_short_or_long_view_up_the_scene_allows_renders(capsys, tmp_path, flags):
+    """The scene allows up vectors of length 1e-150 to 1e150; pyvista refused one under 1e-8
+    (a traceback after the stepping), and the default up is -gravity."""
+    still = tmp_path / "s.png"
+    code, _, err = cli(["render", "--n", "2", "--size", "64x48", "--no-progress", *flags,
+                        "--screenshot", str(still)], capsys)
+    assert code == 0 and still.stat().st_size > 0, err

@@ -313,20 +313,19 @@ def check_start(scene, speed_limit: float) -> None:
         tolerance = scene.contact.tolerance
         for i, spec in enumerate(scene.colliders):
             collider = build_collider(spec)
-            if spec.type == "sphere" and in_body(body, np.asarray([collider.center], float), prefix)[0]:
-                # a ball smaller than a lattice cell holds no particle and no cell centre
-                what = "the cube" if body.shape == "cube" and one else f"the {body.shape}"
-                raise SceneError(f"{prefix}.center: collider colliders[{i}] (sphere of radius "
-                                 f"{collider.radius:g} m) lies inside {what} at the start; allowed: bodies "
-                                 f"outside the colliders (move {prefix}.center or the collider)")
             phi = collider.signed_distance(probes)
             finite = phi[np.isfinite(phi)]
             depth = float(-finite.min()) if finite.size else 0.0
+            what = "the cube" if body.shape == "cube" and one else f"the {body.shape}"
             if depth > tolerance:
-                what = "the cube" if body.shape == "cube" and one else f"the {body.shape}"
                 raise SceneError(f"{prefix}.center: {what} starts {depth:.3g} m inside collider "
                                  f"colliders[{i}] ({spec.type}); allowed: at most the contact tolerance "
                                  f"{tolerance:g} m (move {prefix}.center or the collider)")
+            if spec.type == "sphere" and in_body(body, np.asarray([collider.center], float), prefix)[0]:
+                # a ball smaller than a lattice cell holds no particle and no cell centre
+                raise SceneError(f"{prefix}.center: collider colliders[{i}] (sphere of radius "
+                                 f"{collider.radius:g} m) lies inside {what} at the start; allowed: bodies "
+                                 f"outside the colliders (move {prefix}.center or the collider)")
 
 
 def in_body(spec, points: np.ndarray, path: str = "body") -> np.ndarray:

@@ -376,8 +376,11 @@ class SceneView:
         cam = self.camera
         focal = np.asarray(cam.focal_point, float) if cam is not None and cam.focal_point is not None else center
         g = np.asarray(self.model.gravity, float)
-        default_up = -g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else np.array([0.0, 1.0, 0.0])
-        up = np.asarray(cam.view_up, float) if cam is not None and cam.view_up is not None else default_up
+        up = -g if cam is None or cam.view_up is None else np.asarray(cam.view_up, float)
+        # a unit vector: pyvista refuses an up shorter than 1e-8 (the scene allows 1e-150), and
+        # |g| of [1e300, 1e300, 0] overflows; scaling by the largest component first avoids both
+        largest = float(np.abs(up).max())
+        up = up / largest / np.linalg.norm(up / largest) if largest > 0 else np.array([0.0, 1.0, 0.0])
         if cam is not None and cam.position is not None:
             position = np.asarray(cam.position, float)
         else:
