@@ -211,3 +211,11 @@ def test_a_short_or_long_view_up_the_scene_allows_renders(capsys, tmp_path, flag
     code, _, err = cli(["render", "--n", "2", "--size", "64x48", "--no-progress", *flags,
                         "--screenshot", str(still)], capsys)
     assert code == 0 and still.stat().st_size > 0, err
+
+
+def test_a_huge_bad_value_is_shown_cut_short_in_its_one_line(tmp_path, capsys):
+    path = tmp_path / "long.toml"
+    path.write_text("[solver]\ndt = [" + ",".join(["1"] * 200_000) + "]\n")
+    code, _, err = cli(["simulate", "--scene", str(path)], capsys)
+    one_line(code, err, "solver.dt", "[1, 1, 1", "...")
+    assert len(err) < 300, len(err)

@@ -35,3 +35,10 @@ class StepNotConverged(RuntimeError):
     """An implicit step whose Newton solve met its tolerance neither at the step's dt nor
     in halved substeps; the message says what was tried.  ``Simulation.step`` reports it
     as ``SimulationDiverged``."""
+
+
+def shown(value, limit: int = 80) -> str:
+    """``repr(value)`` for a message, cut to ``limit`` characters: a 100 000-item list in a
+    scene file must not make the one-line error a megabyte long."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."

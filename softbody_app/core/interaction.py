@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import SceneError
+from .errors import SceneError, shown
 from .textfile import read_toml
 
 ACTIONS = ("grab", "drag", "release", "pin", "unpin")
@@ -52,7 +52,7 @@ def _number(path, value, low=None):
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or (
             low is not None and value < low):
         allowed = f"a number >= {low:g}" if low is not None else "a finite number"
-        raise SceneError(f"{path}: must be {allowed} (got {value!r})")
+        raise SceneError(f"{path}: must be {allowed} (got {shown(value)})")
     return float(value)
 
 
@@ -60,13 +60,13 @@ def _vector(path, value):
     ok = (isinstance(value, (list, tuple)) and len(value) == 3
           and all(isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in value))
     if not ok:
-        raise SceneError(f"{path}: must be a list of 3 finite numbers [x, y, z] (got {value!r})")
+        raise SceneError(f"{path}: must be a list of 3 finite numbers [x, y, z] (got {shown(value)})")
     return tuple(float(c) for c in value)
 
 
 def event_from_dict(data, path: str, num_particles: int | None = None) -> Event:
     if not isinstance(data, dict):
-        raise SceneError(f"{path}: must be a table (got {data!r})")
+        raise SceneError(f"{path}: must be a table (got {shown(data)})")
     action = data.get("action")
     if action not in ACTIONS:
         raise SceneError(f"{path}.action: must be one of {', '.join(ACTIONS)} (got {action!r})")
@@ -108,7 +108,7 @@ class InteractionScript:
             raise SceneError(f"{extra[0]}: unknown key (an interaction script holds [[event]] tables)")
         items = data.get("event", [])
         if not isinstance(items, list):
-            raise SceneError(f"event: must be a list of [[event]] tables (got {items!r})")
+            raise SceneError(f"event: must be a list of [[event]] tables (got {shown(items)})")
         events = [event_from_dict(item, f"event[{i}]", num_particles) for i, item in enumerate(items)]
         for i in range(1, len(events)):
             if events[i].time < events[i - 1].time:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .colors import check_color
-from .errors import SceneError
+from .errors import SceneError, shown
 from .textfile import read_toml
 
 INTEGRATOR_NAMES = ("explicit-euler", "midpoint", "rk4", "implicit-euler")
@@ -277,7 +277,7 @@ def _check_value(path: str, value, meta):
     kind = meta["kind"]
     if kind == "float":
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise SceneError(f"{path}: must be {_allowed_range(meta)} (got {value!r})")
+            raise SceneError(f"{path}: must be {_allowed_range(meta)} (got {shown(value)})")
         value = float(value)
         low, high = meta.get("low"), meta.get("high")
         bad = not math.isfinite(value)
@@ -291,7 +291,7 @@ def _check_value(path: str, value, meta):
         return value
     if kind == "int":
         if isinstance(value, bool) or not isinstance(value, int):
-            raise SceneError(f"{path}: must be an integer >= {meta['low']} (got {value!r})")
+            raise SceneError(f"{path}: must be an integer >= {meta['low']} (got {shown(value)})")
         if meta.get("low") is not None and value < meta["low"]:
             raise SceneError(f"{path}: must be an integer >= {meta['low']} (got {value})")
         return int(value)
@@ -299,7 +299,7 @@ def _check_value(path: str, value, meta):
         ok = (isinstance(value, (list, tuple)) and len(value) == 3
               and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in value))
         if not ok or not all(math.isfinite(float(c)) for c in value):
-            raise SceneError(f"{path}: must be a list of 3 finite numbers [x, y, z] (got {value!r})")
+            raise SceneError(f"{path}: must be a list of 3 finite numbers [x, y, z] (got {shown(value)})")
         if meta.get("nonzero") and not any(float(c) != 0.0 for c in value):
             raise SceneError(f"{path}: must be a non-zero vector (got {list(value)!r})")
         if meta.get("nonzero") and not 0.0 < sum(float(c) * float(c) for c in value) < math.inf:
@@ -309,17 +309,17 @@ def _check_value(path: str, value, meta):
         return _vec(*value)
     if kind == "choice":
         if value not in meta["choices"]:
-            raise SceneError(f"{path}: must be one of {', '.join(meta['choices'])} (got {value!r})")
+            raise SceneError(f"{path}: must be one of {', '.join(meta['choices'])} (got {shown(value)})")
         return value
     if kind == "bool":
         if not isinstance(value, bool):
-            raise SceneError(f"{path}: must be true or false (got {value!r})")
+            raise SceneError(f"{path}: must be true or false (got {shown(value)})")
         return value
     if kind == "indices":
         ok = isinstance(value, (list, tuple)) and all(
             isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in value)
         if not ok:
-            raise SceneError(f"{path}: must be a list of particle indices (integers >= 0) (got {value!r})")
+            raise SceneError(f"{path}: must be a list of particle indices (integers >= 0) (got {shown(value)})")
         return tuple(sorted(set(int(i) for i in value)))
     if kind == "size":
         if isinstance(value, (list, tuple)):
@@ -332,22 +332,22 @@ def _check_value(path: str, value, meta):
         ok = (isinstance(value, (list, tuple)) and len(value) == 3
               and all(isinstance(c, int) and not isinstance(c, bool) and c >= meta["low"] for c in value))
         if not ok:
-            raise SceneError(f"{path}: must be a list of 3 integers >= {meta['low']} [nx, ny, nz] (got {value!r})")
+            raise SceneError(f"{path}: must be a list of 3 integers >= {meta['low']} [nx, ny, nz] (got {shown(value)})")
         return tuple(int(c) for c in value)
     if kind == "str":
         if not isinstance(value, str):
-            raise SceneError(f"{path}: must be a string (got {value!r})")
+            raise SceneError(f"{path}: must be a string (got {shown(value)})")
         return value
     if kind == "color":
         if not isinstance(value, str):
-            raise SceneError(f"{path}: must be a colour name or #rrggbb string (got {value!r})")
+            raise SceneError(f"{path}: must be a colour name or #rrggbb string (got {shown(value)})")
         return value if not value.strip() else check_color(path, value)  # blank: the palette's
     raise AssertionError(kind)
 
 
 def _build(cls, data, path: str):
     if not isinstance(data, dict):
-        raise SceneError(f"{path or 'scene'}: must be a table (got {data!r})")
+        raise SceneError(f"{path or 'scene'}: must be a table (got {shown(data)})")
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))
     if unknown:
@@ -421,7 +421,7 @@ def _build_bodies(value, path):
     if isinstance(value, dict):
         value = [value]
     if not isinstance(value, (list, tuple)) or not value:
-        raise SceneError(f"{path}: must be a non-empty list of body tables ([[bodies]]) (got {value!r})")
+        raise SceneError(f"{path}: must be a non-empty list of body tables ([[bodies]]) (got {shown(value)})")
     bodies = []
     for i, item in enumerate(value):
         bodies.append(_build(Body, item, f"{path}[{i}]"))
@@ -443,7 +443,7 @@ def _legacy_to_bodies(data: dict) -> dict:
     body = data.pop("body", {})
     springs = data.pop("springs", None)
     if not isinstance(body, dict):
-        raise SceneError(f"body: must be a table (got {body!r})")
+        raise SceneError(f"body: must be a table (got {shown(body)})")
     body = dict(body)
     for key in body:
         if key not in ONE_CUBE_BODY_KEYS:
@@ -458,7 +458,7 @@ def _build_colliders(value, path):
     if isinstance(value, (str, dict)):
         value = [value]
     if not isinstance(value, (list, tuple)):
-        raise SceneError(f"{path}: must be a list of collider tables (got {value!r})")
+        raise SceneError(f"{path}: must be a list of collider tables (got {shown(value)})")
     colliders = []
     for i, item in enumerate(value):
         if isinstance(item, str):
@@ -480,7 +480,7 @@ def scene_from_dict(data: dict) -> Scene:
     """A validated ``Scene`` from nested plain data (as TOML gives); the one-cube format
     (``[body]``, ``[springs]``) is one cube body."""
     if not isinstance(data, dict):
-        raise SceneError(f"scene: must be a table (got {data!r})")
+        raise SceneError(f"scene: must be a table (got {shown(data)})")
     try:
         return _build(Scene, _legacy_to_bodies(data), "")
     except SceneError as exc:
