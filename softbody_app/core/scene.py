@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -570,9 +569,9 @@ def load_scene(path) -> Scene:
 
 
 def _resolve_files(scene: Scene, folder: Path) -> Scene:
-    """Mesh files named relative to the scene file, as absolute paths (links not followed, so
-    that messages name the file as the scene does)."""
-    bodies = tuple(dataclasses.replace(b, file=os.path.normpath(folder / b.file))
+    """Mesh files named relative to the scene file, as absolute paths: the folders resolved,
+    the file's own name kept (a link to /dev/zero is then named as the scene names it)."""
+    bodies = tuple(dataclasses.replace(b, file=str((folder / b.file).parent.resolve() / Path(b.file).name))
                    if b.file and not Path(b.file).is_absolute() else b for b in scene.bodies)
     return scene.replace(bodies=bodies) if bodies != scene.bodies else scene
 
