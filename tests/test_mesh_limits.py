@@ -96,3 +96,11 @@ def test_a_surface_enclosing_no_volume_says_so_not_a_spacing(tmp_path, make, nam
             check(mesh_scene(file=str(tmp_path / name), spacing=0.1))
         message = str(caught.value)
         assert "encloses no volume" in message and "spacing <" not in message, message
+
+
+def test_pinned_beyond_a_mesh_bodys_particles_is_refused_naming_the_key():
+    scene = mesh_scene(spacing=0.2, scale=2.0, center=[0, 4, 0], pinned=[5000])
+    count = len(bodies.layout(scene.bodies[0], "body").lattice)
+    assert count < 5000
+    with pytest.raises(SceneError, match=rf"body\.pinned: particle indices must be < {count}"):
+        preflight.check_scene(scene)
