@@ -136,3 +136,17 @@ def test_a_junk_mesh_prints_only_the_one_line(tmp_path, suffix):
     scene.write_text(f'[[bodies]]\nshape = "mesh"\nfile = "junk.{suffix}"\nspacing = 0.1\n')
     code, out, err = run_cli("simulate", "--scene", str(scene), "--duration", "0.01")
     one_line(code, err, f"junk.{suffix}", "cannot read it")
+
+
+def test_a_bad_script_is_refused_before_the_model_is_built(tmp_path, capsys, monkeypatch):
+    from softbody_app.core import simulation
+
+    def no_model(*args, **kwargs):
+        raise AssertionError("the model was built before the script was read")
+    monkeypatch.setattr(simulation.Simulation, "from_scene", classmethod(no_model))
+    script = tmp_path / "bad.toml"
+    script.write_bytes(SCRIPT.encode("utf-16"))
+    code, _, err = cli(["render", "--n", "2", "--script", str(script), "--screenshot",
+                        str(tmp_path / "s.png")], capsys)
+    one_line(code, err, "--script", "not UTF-8")
+    assert not (tmp_path / "s.png").exists()

@@ -224,6 +224,13 @@ def run(args) -> int:
         found = preflight("render", scene, say=False)
     except SceneError as exc:
         return _fail(str(exc), 2)
+    if args.script is not None:  # the file and its events, before the model is built
+        from ..core.interaction import load_script
+
+        try:
+            load_script(args.script)
+        except SceneError as exc:
+            return _fail(f"--script: {exc}", 2)
     _say_estimate(args, scene, found)
     stops = getattr(args, "stops", None) or NoStops()
     if args.screenshot is None and scene.solver.dt > 1.0 / args.fps * (1 + 1e-9):
