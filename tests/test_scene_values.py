@@ -219,3 +219,33 @@ def test_a_huge_bad_value_is_shown_cut_short_in_its_one_line(tmp_path, capsys):
     code, _, err = cli(["simulate", "--scene", str(path)], capsys)
     one_line(code, err, "solver.dt", "[1, 1, 1", "...")
     assert len(err) < 300, len(err)
+
+
+@pytest.mark.parametrize("body, key", [
+    ({"shape": "sphere", "radius": 1e300}, "radius"),          # its volume overflowed: a traceback
+    ({"shape": "sphere", "radius": 1e-300}, "radius"),         # its volume was 0: NaN at t = 0
+    ({"shape": "sphere", "radius": 1.0, "spacing": 1e-300}, "spacing"),
+    ({"shape": "cube", "n": 3, "size": 1e300}, "size"),
+    ({"shape": "box", "dims": [2, 2, 2], "size": [1.0, 1e-200, 1.0]}, "size"),
+])
+def test_lengths_whose_cube_leaves_float64_are_refused(body, key):
+    with pytest.raises(SceneError, match=rf"bodies\[0\]\.{key}: must be .*between 1e-100 and 1e\+100 m"):
+        scene_from_dict({"bodies": [body]})
+
+
+def test_a_sphere_spacing_beyond_any_machine_is_refused_without_overflow():
+    scene = scene_from_dict({"bodies": [{"shape": "sphere", "radius": 1e90, "spacing": 1e-90}]})
+    with pytest.raises(SceneError, match=r"body\.spacing: .* makes about 4.19e\+300 particles"):
+        preflight.check_scene(scene)
+    fine = scene_from_dict({"bodies": [{"shape": "sphere", "radius": 1.0, "spacing": 1e-4}]})
+    with pytest.raises(SceneError, match="of memory"):   # counted by formula, refused by memory
+        preflight.check_memory(fine, available=10 ** 10)
+
+
+def test_the_sphere_formula_count_is_close_to_the_lattice():
+    spec = scene_from_dict({"bodies": [{"shape": "sphere", "radius": 1.0, "spacing": 0.01}]}).bodies[0]
+    assert preflight._sphere_bound(spec) > preflight._COUNT_BY_FORMULA
+    from softbody_app.core import bodies
+    exact = len(bodies.sphere_lattice(1.0, 0.01))
+    particles, _ = preflight.body_counts(spec)
+    assert exact <= particles < 1.02 * exact    # errs on the side of refusing

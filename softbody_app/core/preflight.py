@@ -144,6 +144,8 @@ def estimate(scene, frames: int = 0) -> Estimate:
 
 #: a lattice larger than this many points is counted by formula, not built, before the run
 _COUNT_BY_FORMULA = 2_000_000
+#: sphere radius over spacing above which the body is refused outright (~4e15 particles)
+MAX_SPHERE_RATIO = 1e5
 
 
 def body_counts(spec, path: str = "body") -> tuple[int, int]:
@@ -153,6 +155,12 @@ def body_counts(spec, path: str = "body") -> tuple[int, int]:
         particles = n ** 3
         springs = spring_count(n, None if spec.uses_material else spec.springs)
         return particles, springs
+    if spec.shape == "sphere":
+        ratio = spec.radius / (spec.spacing or spec.radius / 4.5)
+        if ratio > MAX_SPHERE_RATIO:  # beyond any machine; counting it would overflow float64
+            raise SceneError(f"{path}.spacing: {spec.spacing:g} m in a sphere of radius {spec.radius:g} m "
+                             f"makes about {4.0 / 3.0 * math.pi * min(ratio, 1e100) ** 3:.3g} particles; allowed: "
+                             f"a spacing of at least radius / {MAX_SPHERE_RATIO:g}")
     if spec.shape == "box" or (spec.shape == "sphere" and _sphere_bound(spec) > _COUNT_BY_FORMULA):
         dims = spec.dims if spec.shape == "box" else (_sphere_side(spec),) * 3
         particles = dims[0] * dims[1] * dims[2]
@@ -165,8 +173,8 @@ def body_counts(spec, path: str = "body") -> tuple[int, int]:
             for off in offsets:
                 springs += math.prod(max(d - abs(o), 0) for d, o in zip(dims, off))
         if spec.shape == "sphere":  # the ball's share of its bounding cube
-            share = math.pi / 6.0
-            return int(particles * share), int(springs * share)
+            share = (355, 678)  # pi / 6 as a fraction: integer arithmetic cannot overflow
+            return particles * share[0] // share[1], springs * share[0] // share[1]
         return particles, springs
     from . import bodies
     if spec.shape == "mesh":

@@ -29,6 +29,8 @@ TERRAIN_NAMES = ("plane", "tilted-plane", "sphere", "bowl")
 #: a scene file is a few hundred bytes; anything this large is the wrong file
 MAX_SCENE_BYTES = 2 ** 20
 SPRING_TYPE_NAMES = ("structural", "shear", "bending")
+#: m: a body's lengths, whose cube (its volume) must neither overflow nor underflow float64
+MIN_LENGTH, MAX_LENGTH = 1e-100, 1e100
 
 
 def _vec(*values):
@@ -339,7 +341,7 @@ def _check_value(path: str, value, meta):
         return value
     if kind == "color":
         if not isinstance(value, str):
-            raise SceneError(f"{path}: must be a colour name or #rrggbb string (got {shown(value)})")
+            raise SceneError(f"{path}: must be a string, a colour name or #rrggbb (got {shown(value)})")
         return value if not value.strip() else check_color(path, value)  # blank: the palette's
     raise AssertionError(kind)
 
@@ -387,6 +389,14 @@ def _check_body(body, data, path):
                          f"(got {list(body.size)!r}); [Lx, Ly, Lz] is for shape = \"box\"")
     if body.shape == "sphere" and body.radius is None:
         raise SceneError(f"{path}.radius: a sphere body needs a radius (m)")
+    for key in ("size", "radius", "spacing"):
+        value = getattr(body, key) if key in data else None
+        lengths = value if isinstance(value, tuple) else (value,)
+        if value is not None and not all(MIN_LENGTH <= v <= MAX_LENGTH for v in lengths):
+            # a body's volume is a length cubed (times a density): it must stay a float64
+            what = "lengths" if isinstance(value, tuple) else "a length"
+            raise SceneError(f"{path}.{key}: must be {what} between {MIN_LENGTH:g} and {MAX_LENGTH:g} m "
+                             f"(got {shown(list(value) if isinstance(value, tuple) else value)})")
     if body.shape == "mesh":
         if not body.file:
             raise SceneError(f"{path}.file: a mesh body needs file = \"<path to an STL, OBJ, PLY, VTK or VTP file>\"")
