@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from softbody_app.core import SceneError, Simulation, SimulationDiverged, load_preset
 from softbody_app.core.interaction import ACTIONS, load_script
-from test_fuzz import CASES, check_outcome, report, run_main, toml_value
+from test_fuzz import CASES, check_outcome, compiled_kernels, report, run_main, toml_value  # noqa: F401
 
 PARTICLES = 8   # the n = 2 cube
 junk = st.one_of(st.text(max_size=6), st.booleans(), st.lists(st.integers(-3, 3), max_size=4),
