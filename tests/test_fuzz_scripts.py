@@ -136,8 +136,8 @@ def test_fuzz_render_script(tmp_path, capsys):
     def case(content):
         path.write_bytes(content)
         argv = ["render", "--preset", "plane", "--n", "2", "--cube-size", "1", "--center", "0,1.5,0",
-                "--dt", "0.002", "--no-progress", "--size", "64x48", "--script", str(path), "--screenshot", str(still),
-                "--at", "0.05"]
+                "--dt", "0.002", "--no-progress", "--size", "64x48", "--script", str(path),
+                "--screenshot", str(still), "--at", "0.05"]
         code, out, err = run_main(argv, capsys)
         outcomes[f"exit {code}"] += 1
         check_outcome(code, err, tmp_path)
