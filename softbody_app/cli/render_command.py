@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 import time
 from pathlib import Path
@@ -73,6 +74,8 @@ def _color_range(text):
         low, high = (float(p) for p in parts)
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be two numbers LOW,HIGH (got {text!r})") from None
+    if not (math.isfinite(low) and math.isfinite(high)):  # a colour scale needs finite ends
+        raise argparse.ArgumentTypeError(f"must be two finite numbers LOW,HIGH (got {text!r})")
     if not high > low:
         raise argparse.ArgumentTypeError(f"must have LOW < HIGH (got {text!r})")
     return low, high
@@ -128,7 +131,7 @@ def add_parser(subparsers):
                      help="replay a timed list of grabs, drags, releases and pins (TOML [[event]] "
                           "tables: time, action, particle, target; File > Save interaction in the GUI)")
     add_progress_arguments(out)
-    parser.set_defaults(run=run)
+    parser.set_defaults(run=run, size_flag="--cube-size")
     return parser
 
 
@@ -221,6 +224,13 @@ def run(args) -> int:
         found = preflight("render", scene, say=False)
     except SceneError as exc:
         return _fail(str(exc), 2)
+    if args.script is not None:  # the file and its events, before the model is built
+        from ..core.interaction import load_script
+
+        try:
+            load_script(args.script)
+        except SceneError as exc:
+            return _fail(f"--script: {exc}", 2)
     _say_estimate(args, scene, found)
     stops = getattr(args, "stops", None) or NoStops()
     if args.screenshot is None and scene.solver.dt > 1.0 / args.fps * (1 + 1e-9):

@@ -19,16 +19,14 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-try:  # Python 3.11+
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
-
-from .errors import SceneError
+from .errors import SceneError, shown
+from .textfile import read_toml
 
 ACTIONS = ("grab", "drag", "release", "pin", "unpin")
 _KEYS = {"grab": ("particle", "target"), "drag": ("target",), "release": (),
          "pin": ("particle",), "unpin": ("particle",)}
+#: a recorded script holds ~100 bytes per event; this is far more than any hand can record
+MAX_SCRIPT_BYTES = 16 * 2 ** 20
 _OPTIONAL = {"grab": ("stiffness",), "drag": ("velocity",)}
 
 
@@ -54,7 +52,7 @@ def _number(path, value, low=None):
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or (
             low is not None and value < low):
         allowed = f"a number >= {low:g}" if low is not None else "a finite number"
-        raise SceneError(f"{path}: must be {allowed} (got {value!r})")
+        raise SceneError(f"{path}: must be {allowed} (got {shown(value)})")
     return float(value)
 
 
@@ -62,13 +60,13 @@ def _vector(path, value):
     ok = (isinstance(value, (list, tuple)) and len(value) == 3
           and all(isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in value))
     if not ok:
-        raise SceneError(f"{path}: must be a list of 3 finite numbers [x, y, z] (got {value!r})")
+        raise SceneError(f"{path}: must be a list of 3 finite numbers [x, y, z] (got {shown(value)})")
     return tuple(float(c) for c in value)
 
 
 def event_from_dict(data, path: str, num_particles: int | None = None) -> Event:
     if not isinstance(data, dict):
-        raise SceneError(f"{path}: must be a table (got {data!r})")
+        raise SceneError(f"{path}: must be a table (got {shown(data)})")
     action = data.get("action")
     if action not in ACTIONS:
         raise SceneError(f"{path}.action: must be one of {', '.join(ACTIONS)} (got {action!r})")
@@ -110,7 +108,7 @@ class InteractionScript:
             raise SceneError(f"{extra[0]}: unknown key (an interaction script holds [[event]] tables)")
         items = data.get("event", [])
         if not isinstance(items, list):
-            raise SceneError(f"event: must be a list of [[event]] tables (got {items!r})")
+            raise SceneError(f"event: must be a list of [[event]] tables (got {shown(items)})")
         events = [event_from_dict(item, f"event[{i}]", num_particles) for i, item in enumerate(items)]
         for i in range(1, len(events)):
             if events[i].time < events[i - 1].time:
@@ -146,14 +144,7 @@ class InteractionScript:
 def load_script(path, num_particles: int | None = None) -> InteractionScript:
     """Read and validate an interaction script (SceneError naming the file and key)."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise SceneError(f"script file {path}: cannot be read ({exc.strerror or exc})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SceneError(f"script file {path}: not valid TOML ({exc})") from None
+    data = read_toml(path, "script file", MAX_SCRIPT_BYTES)
     try:
         return InteractionScript.from_dict(data, num_particles)
     except SceneError as exc:

@@ -144,6 +144,8 @@ def estimate(scene, frames: int = 0) -> Estimate:
 
 #: a lattice larger than this many points is counted by formula, not built, before the run
 _COUNT_BY_FORMULA = 2_000_000
+#: sphere radius over spacing above which the body is refused outright (~4e15 particles)
+MAX_SPHERE_RATIO = 1e5
 
 
 def body_counts(spec, path: str = "body") -> tuple[int, int]:
@@ -153,6 +155,12 @@ def body_counts(spec, path: str = "body") -> tuple[int, int]:
         particles = n ** 3
         springs = spring_count(n, None if spec.uses_material else spec.springs)
         return particles, springs
+    if spec.shape == "sphere":
+        ratio = spec.radius / (spec.spacing or spec.radius / 4.5)
+        if ratio > MAX_SPHERE_RATIO:  # beyond any machine; counting it would overflow float64
+            raise SceneError(f"{path}.spacing: {spec.spacing:g} m in a sphere of radius {spec.radius:g} m "
+                             f"makes about {4.0 / 3.0 * math.pi * min(ratio, 1e100) ** 3:.3g} particles; allowed: "
+                             f"a spacing of at least radius / {MAX_SPHERE_RATIO:g}")
     if spec.shape == "box" or (spec.shape == "sphere" and _sphere_bound(spec) > _COUNT_BY_FORMULA):
         dims = spec.dims if spec.shape == "box" else (_sphere_side(spec),) * 3
         particles = dims[0] * dims[1] * dims[2]
@@ -165,13 +173,30 @@ def body_counts(spec, path: str = "body") -> tuple[int, int]:
             for off in offsets:
                 springs += math.prod(max(d - abs(o), 0) for d, o in zip(dims, off))
         if spec.shape == "sphere":  # the ball's share of its bounding cube
-            share = math.pi / 6.0
-            return int(particles * share), int(springs * share)
+            share = (355, 678)  # pi / 6 as a fraction: integer arithmetic cannot overflow
+            return particles * share[0] // share[1], springs * share[0] // share[1]
         return particles, springs
     from . import bodies
+    if spec.shape == "mesh":
+        sized = bodies.mesh_extent(spec, path)
+        if sized is not None and sized[1] > _COUNT_BY_FORMULA:
+            # the lattice fills the enclosed volume; every particle starts at most one spring
+            # per offset, so this errs on the side of refusing
+            particles = int(math.ceil(sized[0] / spec.spacing ** 3))
+            offsets = sum(len(o) for name, o in lattice.SPRING_OFFSETS.items() if _built(spec, name))
+            return particles, particles * offsets
     coords = bodies.layout(spec, path).lattice
-    springs = sum(len(bodies.lattice_springs(coords, offsets)) for offsets in lattice.SPRING_OFFSETS.values())
+    springs = sum(bodies.lattice_spring_count(coords, offsets)
+                  for name, offsets in lattice.SPRING_OFFSETS.items() if _built(spec, name))
     return len(coords), springs
+
+
+def _built(spec, name: str) -> bool:
+    """Whether ``build_model`` builds springs of type ``name`` for this body."""
+    if spec.uses_material:
+        return True
+    params = getattr(spec.springs, name)
+    return not (params.stiffness == 0.0 and params.damping == 0.0)
 
 
 def _sphere_side(spec) -> int:
@@ -281,6 +306,9 @@ def check_start(scene, speed_limit: float) -> None:
     for b, body in enumerate(scene.bodies):
         prefix = body_key(scene, b)
         x, centres = body_start(body, prefix)
+        if body.pinned and max(body.pinned) >= len(x):  # the scene knows only a bound for spheres
+            raise SceneError(f"{prefix}.pinned: particle indices must be < {len(x)}, this {body.shape}'s "
+                             f"particle count (got {max(body.pinned)})")
         omega = np.asarray(body.angular_velocity, float)
         linear = float(np.linalg.norm(body.velocity))
         v = np.asarray(body.velocity, float) + np.cross(omega, x - np.asarray(body.center))
@@ -292,14 +320,36 @@ def check_start(scene, speed_limit: float) -> None:
         probes = np.concatenate([x, centres])
         tolerance = scene.contact.tolerance
         for i, spec in enumerate(scene.colliders):
-            phi = build_collider(spec).signed_distance(probes)
+            collider = build_collider(spec)
+            phi = collider.signed_distance(probes)
             finite = phi[np.isfinite(phi)]
             depth = float(-finite.min()) if finite.size else 0.0
+            what = "the cube" if body.shape == "cube" and one else f"the {body.shape}"
             if depth > tolerance:
-                what = "the cube" if body.shape == "cube" and one else f"the {body.shape}"
                 raise SceneError(f"{prefix}.center: {what} starts {depth:.3g} m inside collider "
                                  f"colliders[{i}] ({spec.type}); allowed: at most the contact tolerance "
                                  f"{tolerance:g} m (move {prefix}.center or the collider)")
+            if spec.type == "sphere" and in_body(body, np.asarray([collider.center], float), prefix)[0]:
+                # a ball smaller than a lattice cell holds no particle and no cell centre
+                raise SceneError(f"{prefix}.center: collider colliders[{i}] (sphere of radius "
+                                 f"{collider.radius:g} m) lies inside {what} at the start; allowed: bodies "
+                                 f"outside the colliders (move {prefix}.center or the collider)")
+
+
+def in_body(spec, points: np.ndarray, path: str = "body") -> np.ndarray:
+    """(P,) bool: which ``points`` (m) lie in a complete lattice cell of the body at its start."""
+    from . import bodies
+
+    lay = bodies.layout(spec, path)
+    rotation = lattice.rotation_matrix(spec.rotation_axis, spec.rotation)
+    full = np.zeros(tuple(lay.lattice.max(axis=0) + 1), dtype=bool)
+    full[tuple(bodies.complete_cells(lay.lattice).T)] = True
+    local = ((points - np.asarray(spec.center)) @ rotation - lay.offset) / lay.spacing
+    cell = np.floor(local).astype(np.int64)
+    ok = np.all((cell >= 0) & (cell < np.asarray(full.shape)), axis=1)
+    inside = np.zeros(len(points), dtype=bool)
+    inside[ok] = full[tuple(cell[ok].T)]
+    return inside
 
 
 def check_bodies_apart(scene) -> None:

@@ -12,12 +12,9 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-try:  # Python 3.11+
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
-
-from .errors import SceneError
+from .colors import check_color
+from .errors import SceneError, shown
+from .textfile import read_toml
 
 INTEGRATOR_NAMES = ("explicit-euler", "midpoint", "rk4", "implicit-euler")
 #: implicit Euler's CG preconditioner (``ImplicitEuler.coarse_level``)
@@ -32,6 +29,8 @@ TERRAIN_NAMES = ("plane", "tilted-plane", "sphere", "bowl")
 #: a scene file is a few hundred bytes; anything this large is the wrong file
 MAX_SCENE_BYTES = 2 ** 20
 SPRING_TYPE_NAMES = ("structural", "shear", "bending")
+#: m: a body's lengths, whose cube (its volume) must neither overflow nor underflow float64
+MIN_LENGTH, MAX_LENGTH = 1e-100, 1e100
 
 
 def _vec(*values):
@@ -96,7 +95,7 @@ class Body:
     same jelly at every resolution; the default of sphere and mesh bodies)."""
     shape: str = _choice("cube", BODY_SHAPES, doc="cube | box | sphere | mesh")
     name: str = field(default="", metadata=dict(kind="str", doc="a short name (default: body 1, 2, ...)"))
-    color: str | None = field(default=None, metadata=dict(kind="str", doc="drawing colour (a colour name or #rrggbb)"))
+    color: str | None = field(default=None, metadata=dict(kind="color", doc="drawing colour (a colour name or #rrggbb)"))
     n: int = _int(10, low=2, doc="cube: particles per edge")
     dims: tuple | None = field(default=None, metadata=dict(kind="int3", low=2, doc="box: particles along x, y, z"))
     size: object = field(default=4.0, metadata=dict(kind="size", unit="m", doc="cube: edge length; box: [Lx, Ly, Lz]"))
@@ -245,14 +244,22 @@ class Scene:
                 parts = ["bodies", "0", "springs"] + parts[1:]
             target = data
             *parents, leaf = parts
-            for key in parents:
+            for depth, key in enumerate(parents):
                 if isinstance(target, list):
-                    index = int(key)
-                    if not 0 <= index < len(target):
-                        raise SceneError(f"{dotted}: there is no body {index} (allowed: 0..{len(target) - 1})")
-                    target = target[index]
+                    section = parts[depth - 1] if depth else "item"
+                    what = "body" if section == "bodies" else section.rstrip("s")
+                    if not (key.isdigit() and int(key) < len(target)):
+                        allowed = f"allowed: 0..{len(target) - 1}" if target else "the list is empty"
+                        raise SceneError(f"{dotted}: there is no {what} {key} ({allowed})")
+                    target = target[int(key)]
                 else:
                     target = target.setdefault(key, {})
+                if not isinstance(target, (dict, list)):  # solver.dt.x: dt is a number, not a table
+                    raise SceneError(f"{dotted}: {'.'.join(parts[:depth + 1])} is a value, not a table "
+                                     f"(allowed: {'.'.join(parts[:depth + 1])} itself)")
+            if isinstance(target, list):
+                raise SceneError(f"{dotted}: {'.'.join(parents)} is a list; name an item by its index "
+                                 f"(allowed: {'.'.join(parents)}.<i>.<key>)")
             target[leaf] = value
         return scene_from_dict(data)
 
@@ -271,7 +278,7 @@ def _check_value(path: str, value, meta):
     kind = meta["kind"]
     if kind == "float":
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise SceneError(f"{path}: must be {_allowed_range(meta)} (got {value!r})")
+            raise SceneError(f"{path}: must be {_allowed_range(meta)} (got {shown(value)})")
         value = float(value)
         low, high = meta.get("low"), meta.get("high")
         bad = not math.isfinite(value)
@@ -285,7 +292,7 @@ def _check_value(path: str, value, meta):
         return value
     if kind == "int":
         if isinstance(value, bool) or not isinstance(value, int):
-            raise SceneError(f"{path}: must be an integer >= {meta['low']} (got {value!r})")
+            raise SceneError(f"{path}: must be an integer >= {meta['low']} (got {shown(value)})")
         if meta.get("low") is not None and value < meta["low"]:
             raise SceneError(f"{path}: must be an integer >= {meta['low']} (got {value})")
         return int(value)
@@ -293,7 +300,7 @@ def _check_value(path: str, value, meta):
         ok = (isinstance(value, (list, tuple)) and len(value) == 3
               and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in value))
         if not ok or not all(math.isfinite(float(c)) for c in value):
-            raise SceneError(f"{path}: must be a list of 3 finite numbers [x, y, z] (got {value!r})")
+            raise SceneError(f"{path}: must be a list of 3 finite numbers [x, y, z] (got {shown(value)})")
         if meta.get("nonzero") and not any(float(c) != 0.0 for c in value):
             raise SceneError(f"{path}: must be a non-zero vector (got {list(value)!r})")
         if meta.get("nonzero") and not 0.0 < sum(float(c) * float(c) for c in value) < math.inf:
@@ -303,17 +310,17 @@ def _check_value(path: str, value, meta):
         return _vec(*value)
     if kind == "choice":
         if value not in meta["choices"]:
-            raise SceneError(f"{path}: must be one of {', '.join(meta['choices'])} (got {value!r})")
+            raise SceneError(f"{path}: must be one of {', '.join(meta['choices'])} (got {shown(value)})")
         return value
     if kind == "bool":
         if not isinstance(value, bool):
-            raise SceneError(f"{path}: must be true or false (got {value!r})")
+            raise SceneError(f"{path}: must be true or false (got {shown(value)})")
         return value
     if kind == "indices":
         ok = isinstance(value, (list, tuple)) and all(
             isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in value)
         if not ok:
-            raise SceneError(f"{path}: must be a list of particle indices (integers >= 0) (got {value!r})")
+            raise SceneError(f"{path}: must be a list of particle indices (integers >= 0) (got {shown(value)})")
         return tuple(sorted(set(int(i) for i in value)))
     if kind == "size":
         if isinstance(value, (list, tuple)):
@@ -326,18 +333,22 @@ def _check_value(path: str, value, meta):
         ok = (isinstance(value, (list, tuple)) and len(value) == 3
               and all(isinstance(c, int) and not isinstance(c, bool) and c >= meta["low"] for c in value))
         if not ok:
-            raise SceneError(f"{path}: must be a list of 3 integers >= {meta['low']} [nx, ny, nz] (got {value!r})")
+            raise SceneError(f"{path}: must be a list of 3 integers >= {meta['low']} [nx, ny, nz] (got {shown(value)})")
         return tuple(int(c) for c in value)
     if kind == "str":
         if not isinstance(value, str):
-            raise SceneError(f"{path}: must be a string (got {value!r})")
+            raise SceneError(f"{path}: must be a string (got {shown(value)})")
         return value
+    if kind == "color":
+        if not isinstance(value, str):
+            raise SceneError(f"{path}: must be a string, a colour name or #rrggbb (got {shown(value)})")
+        return value if not value.strip() else check_color(path, value)  # blank: the palette's
     raise AssertionError(kind)
 
 
 def _build(cls, data, path: str):
     if not isinstance(data, dict):
-        raise SceneError(f"{path or 'scene'}: must be a table (got {data!r})")
+        raise SceneError(f"{path or 'scene'}: must be a table (got {shown(data)})")
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))
     if unknown:
@@ -378,11 +389,21 @@ def _check_body(body, data, path):
                          f"(got {list(body.size)!r}); [Lx, Ly, Lz] is for shape = \"box\"")
     if body.shape == "sphere" and body.radius is None:
         raise SceneError(f"{path}.radius: a sphere body needs a radius (m)")
+    for key in ("size", "radius", "spacing"):
+        value = getattr(body, key) if key in data else None
+        lengths = value if isinstance(value, tuple) else (value,)
+        if value is not None and not all(MIN_LENGTH <= v <= MAX_LENGTH for v in lengths):
+            # a body's volume is a length cubed (times a density): it must stay a float64
+            what = "lengths" if isinstance(value, tuple) else "a length"
+            raise SceneError(f"{path}.{key}: must be {what} between {MIN_LENGTH:g} and {MAX_LENGTH:g} m "
+                             f"(got {shown(list(value) if isinstance(value, tuple) else value)})")
     if body.shape == "mesh":
         if not body.file:
             raise SceneError(f"{path}.file: a mesh body needs file = \"<path to an STL, OBJ, PLY, VTK or VTP file>\"")
         if body.spacing is None:
             raise SceneError(f"{path}.spacing: a mesh body needs the lattice spacing in m")
+        if "\x00" in body.file:  # no file system takes it; the reader would fail after the work
+            raise SceneError(f"{path}.file: must be a file name without a NUL character (got {body.file!r})")
     material = [k for k in ("density", "youngs_modulus", "damping_ratio") if k in data]
     seed = [k for k in ("mass", "springs") if k in data]
     if material and seed:
@@ -409,7 +430,7 @@ def _build_bodies(value, path):
     if isinstance(value, dict):
         value = [value]
     if not isinstance(value, (list, tuple)) or not value:
-        raise SceneError(f"{path}: must be a non-empty list of body tables ([[bodies]]) (got {value!r})")
+        raise SceneError(f"{path}: must be a non-empty list of body tables ([[bodies]]) (got {shown(value)})")
     bodies = []
     for i, item in enumerate(value):
         bodies.append(_build(Body, item, f"{path}[{i}]"))
@@ -431,7 +452,7 @@ def _legacy_to_bodies(data: dict) -> dict:
     body = data.pop("body", {})
     springs = data.pop("springs", None)
     if not isinstance(body, dict):
-        raise SceneError(f"body: must be a table (got {body!r})")
+        raise SceneError(f"body: must be a table (got {shown(body)})")
     body = dict(body)
     for key in body:
         if key not in ONE_CUBE_BODY_KEYS:
@@ -446,7 +467,7 @@ def _build_colliders(value, path):
     if isinstance(value, (str, dict)):
         value = [value]
     if not isinstance(value, (list, tuple)):
-        raise SceneError(f"{path}: must be a list of collider tables (got {value!r})")
+        raise SceneError(f"{path}: must be a list of collider tables (got {shown(value)})")
     colliders = []
     for i, item in enumerate(value):
         if isinstance(item, str):
@@ -468,7 +489,7 @@ def scene_from_dict(data: dict) -> Scene:
     """A validated ``Scene`` from nested plain data (as TOML gives); the one-cube format
     (``[body]``, ``[springs]``) is one cube body."""
     if not isinstance(data, dict):
-        raise SceneError(f"scene: must be a table (got {data!r})")
+        raise SceneError(f"scene: must be a table (got {shown(data)})")
     try:
         return _build(Scene, _legacy_to_bodies(data), "")
     except SceneError as exc:
@@ -521,7 +542,7 @@ def scene_to_dict(scene) -> dict:
         if not plain.get("name"):
             plain.pop("name", None)
         body_out.append(plain)
-    if not any(out["body_contact"].values()):
+    if not out["body_contact"]:  # unset (None) values are left out; a 0 is a value
         out.pop("body_contact")
     items = list(out.items())
     if _is_one_cube(scene):
@@ -549,22 +570,7 @@ def scene_to_dict(scene) -> dict:
 def load_scene(path) -> Scene:
     """Read and validate a scene TOML file."""
     path = Path(path)
-    try:  # /dev/zero, a FIFO or a disk image would be read without end
-        if path.exists() and not path.is_dir() and not path.is_file():
-            raise SceneError(f"scene file {path}: not a regular file (allowed: a TOML text file)")
-        if path.is_file() and path.stat().st_size > MAX_SCENE_BYTES:
-            raise SceneError(f"scene file {path}: {path.stat().st_size} bytes is too large for a scene "
-                             f"(allowed: a TOML text file of at most {MAX_SCENE_BYTES // 2 ** 20} MiB)")
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise SceneError(f"scene file {path}: cannot be read ({exc.strerror or exc})") from None
-    except UnicodeDecodeError as exc:  # a binary or differently encoded file
-        raise SceneError(f"scene file {path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at "
-                         f"offset {exc.start}); allowed: a TOML text file in UTF-8") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SceneError(f"scene file {path}: not valid TOML ({exc})") from None
+    data = read_toml(path, "scene file", MAX_SCENE_BYTES)
     try:
         scene = scene_from_dict(data)
     except SceneError as exc:
@@ -573,8 +579,9 @@ def load_scene(path) -> Scene:
 
 
 def _resolve_files(scene: Scene, folder: Path) -> Scene:
-    """Mesh files named relative to the scene file, as absolute paths."""
-    bodies = tuple(dataclasses.replace(b, file=str((folder / b.file).resolve()))
+    """Mesh files named relative to the scene file, as absolute paths: the folders resolved,
+    the file's own name kept (a link to /dev/zero is then named as the scene names it)."""
+    bodies = tuple(dataclasses.replace(b, file=str((folder / b.file).parent.resolve() / Path(b.file).name))
                    if b.file and not Path(b.file).is_absolute() else b for b in scene.bodies)
     return scene.replace(bodies=bodies) if bodies != scene.bodies else scene
 
