@@ -35,3 +35,17 @@ class StepNotConverged(RuntimeError):
     """An implicit step whose Newton solve met its tolerance neither at the step's dt nor
     in halved substeps; the message says what was tried.  ``Simulation.step`` reports it
     as ``SimulationDiverged``."""
+
+
+class StepSizeUnderflow(RuntimeError):
+    """An adaptive integrator's controller asked for a step below its floor (s): the
+    tolerance cannot be met there (a stiff or singular right-hand side).  ``Simulation.step``
+    reports it as ``SimulationDiverged``."""
+
+    def __init__(self, integrator: str, step: float, time: float, floor: float):
+        self.integrator = integrator
+        self.step = step
+        self.time = time
+        self.floor = floor
+        super().__init__(f"{integrator}'s step fell to {step:.3g} s at t={time:.4f} s, below the "
+                         f"{floor:g} s floor: the tolerance cannot be met")

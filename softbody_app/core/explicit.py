@@ -42,6 +42,16 @@ class Accelerations:
         self.pins.zero_rows(a)
         return a
 
+    def into(self, x, v, out) -> None:
+        """The same accelerations written into ``out`` (N, 3), allocating nothing."""
+        internal_forces(self.model, x, v, out=self.force)
+        if self.grab is not None:
+            self.grab.add_force(x, v, self.force)
+        self.evaluations += 1
+        np.multiply(self.force, self.inv_mass, out=out)
+        out += self.model.gravity
+        self.pins.zero_rows(out)
+
 
 class _ExplicitMethod:
     """Shared by the explicit methods: the right-hand side with contact, the impacts at the end."""

@@ -19,7 +19,9 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 
 from .errors import SceneError
 
-INTEGRATOR_NAMES = ("explicit-euler", "midpoint", "rk4", "implicit-euler")
+INTEGRATOR_NAMES = ("explicit-euler", "midpoint", "rk4", "implicit-euler", "dopri5")
+#: the error-controlled ones: ``solver.dt`` is their first trial step and an upper bound
+ADAPTIVE_INTEGRATORS = ("dopri5",)
 #: implicit Euler's CG preconditioner (``ImplicitEuler.coarse_level``)
 COARSE_LEVELS = ("auto", "on", "off")
 #: "auto" adds the coarse level where a step's h^2 k / m (largest over the particles, k
@@ -157,7 +159,8 @@ _COLLIDER_KEYS = {"plane": ("point", "normal"), "tilted-plane": ("point", "norma
 @dataclass(frozen=True)
 class Solver:
     integrator: str = _choice("explicit-euler", INTEGRATOR_NAMES, doc="time integrator")
-    dt: float = _num(0.001, low=0.0, low_open=True, unit="s", doc="time step")
+    dt: float = _num(0.001, low=0.0, low_open=True, unit="s",
+                     doc="time step (adaptive integrators: the first trial step and an upper bound)")
     duration: float = _num(5.0, low=0.0, unit="s", doc="simulated time")
     newton_tolerance: float = _num(1e-4, low=0.0, low_open=True, unit="m/s",
                                    doc="implicit: stop Newton when no particle's backward Euler "
@@ -166,6 +169,11 @@ class Solver:
     cg_tolerance: float = _num(1e-3, low=0.0, low_open=True,
                                doc="implicit: relative residual at which each CG solve stops")
     linearized: bool = _bool(False, doc="implicit: one Newton iteration, Baraff & Witkin's linearised step")
+    rtol: float = _num(1e-6, low=0.0, low_open=True,
+                       doc="adaptive: relative tolerance of the error per step")
+    atol: object = field(default=None, metadata=dict(
+        kind="atol", doc="adaptive: absolute tolerance, m for positions and m/s for velocities: "
+                         "a number or [atol_x, atol_v] (default: rtol's value)"))
     coarse_level: str = _choice("auto", COARSE_LEVELS,
                                 doc="implicit: two-level CG preconditioner; auto: where h^2 k/m > "
                                     f"{COARSE_STIFFNESS_RATIO:g} and n >= {COARSE_MIN_EDGE}")
@@ -322,6 +330,18 @@ def _check_value(path: str, value, meta):
                 raise SceneError(f"{path}: must be positive lengths [Lx, Ly, Lz] in m (got {list(value)!r})")
             return value
         return _check_value(path, value, dict(kind="float", low=0.0, low_open=True, unit="m"))
+    if kind == "atol":
+        if isinstance(value, (list, tuple)):
+            ok = (len(value) == 2 and all(isinstance(c, (int, float)) and not isinstance(c, bool)
+                                          and math.isfinite(c) and c > 0 for c in value))
+            if not ok:
+                raise SceneError(f"{path}: must be a number > 0 or a pair [atol_x m, atol_v m/s] "
+                                 f"of numbers > 0 (got {list(value)!r})")
+            return _vec(*value)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+            raise SceneError(f"{path}: must be a number > 0 (m and m/s) or a pair [atol_x m, atol_v m/s] "
+                             f"(got {value!r})")
+        return float(value)
     if kind == "int3":
         ok = (isinstance(value, (list, tuple)) and len(value) == 3
               and all(isinstance(c, int) and not isinstance(c, bool) and c >= meta["low"] for c in value))

@@ -7,19 +7,27 @@ import numpy as np
 
 from .contact import max_penetration
 from .energy import energies
-from .errors import SimulationDiverged, StepNotConverged
+from .adaptive import DEFAULT_RTOL, DormandPrince
+from .errors import SimulationDiverged, StepNotConverged, StepSizeUnderflow
 from .explicit import RK4, ExplicitEuler, Midpoint
 from .grab import GrabSpring, default_grab_damping, default_grab_stiffness
 from .lattice import SPRING_TYPES
 from .model import State, _readonly, build_model
 from .pins import Pins
-from .scene import INTEGRATOR_NAMES
+from .scene import ADAPTIVE_INTEGRATORS, INTEGRATOR_NAMES
 from .stability import fastest_mode, stable_dt_limit, suggest_dt
 
 #: |v| above this (m/s) counts as divergence (the template used |v|^2 > 1e6).
 SPEED_LIMIT = 1000.0
 #: the implicit-solver options (``ImplicitEuler`` arguments, scene ``[solver]`` keys)
 IMPLICIT_OPTIONS = ("newton_tolerance", "max_newton_iterations", "cg_tolerance", "linearized", "coarse_level")
+#: the adaptive integrators' options (scene ``[solver]`` keys)
+ADAPTIVE_OPTIONS = ("rtol", "atol")
+
+
+def is_adaptive(name: str) -> bool:
+    """True for an error-controlled integrator: dt is its first trial step and upper bound."""
+    return name in ADAPTIVE_INTEGRATORS
 
 
 def implicit_options(solver) -> dict:
@@ -28,11 +36,15 @@ def implicit_options(solver) -> dict:
 
 
 def make_integrator(name: str, model, **options):
+    """The integrator called ``name``; options: IMPLICIT_OPTIONS for implicit Euler,
+    ADAPTIVE_OPTIONS for the adaptive ones (each ignores the other's)."""
     classes = {"explicit-euler": ExplicitEuler, "midpoint": Midpoint, "rk4": RK4}
     if name == "implicit-euler":
         from .implicit_euler import ImplicitEuler
 
-        return ImplicitEuler(model, **options)
+        return ImplicitEuler(model, **{k: v for k, v in options.items() if k not in ADAPTIVE_OPTIONS})
+    if name == "dopri5":
+        return DormandPrince(model, **{k: v for k, v in options.items() if k in ADAPTIVE_OPTIONS})
     if name not in classes:
         raise ValueError(f"integrator: must be one of {', '.join(INTEGRATOR_NAMES)} (got {name!r})")
     return classes[name](model)
@@ -42,7 +54,9 @@ class Simulation:
     """Steps a ``State`` with a constant ``Model``; the GUI, renderer and CLI drive this.
 
     ``implicit_options`` are IMPLICIT_OPTIONS (see ``ImplicitEuler``).  ``pinned``:
-    indices of particles fixed in place (``pin``).
+    indices of particles fixed in place (``pin``).  ``rtol`` and ``atol`` (m and m/s, a
+    number or a pair) are the adaptive integrators' tolerances (``core.adaptive``); with
+    one of those, every step covers dt exactly in as many error-controlled steps as needed.
 
     The user's hand acts through ``grab``/``move_grab``/``release`` (a spring from one
     particle to a target, ``core.grab``) and ``pin``/``unpin`` (constraints, ``core.pins``);
@@ -51,13 +65,15 @@ class Simulation:
     """
 
     def __init__(self, model, integrator: str = "explicit-euler", dt: float = 0.001,
-                 speed_limit: float = SPEED_LIMIT, pinned=(), **implicit_options):
+                 speed_limit: float = SPEED_LIMIT, pinned=(), rtol: float = DEFAULT_RTOL, atol=None,
+                 **implicit_options):
         if not dt > 0:
             raise ValueError(f"dt: must be > 0 s (got {dt})")
         self.model = model
         self.dt = float(dt)
         self.speed_limit = speed_limit
         self.implicit_options = implicit_options
+        self.tolerances = {"rtol": rtol, "atol": atol}
         self._eigenvalue = None
         self.pins = Pins(model.num_particles, pinned)
         self.grab_spring: GrabSpring | None = None
@@ -77,12 +93,15 @@ class Simulation:
         s = scene.solver
         model = build_model(scene)
         pinned = [info.start + i for info, spec in zip(model.bodies, scene.bodies) for i in (spec.pinned or ())]
-        return cls(model, s.integrator, s.dt, pinned=pinned, **implicit_options(s))
+        return cls(model, s.integrator, s.dt, pinned=pinned, rtol=s.rtol, atol=s.atol,
+                   **implicit_options(s))
 
     # --- control --------------------------------------------------------------------
-    def set_integrator(self, name: str, **implicit_options):
-        self.implicit_options.update(implicit_options)
-        self.integrator = make_integrator(name, self.model, **self.implicit_options)
+    def set_integrator(self, name: str, **options):
+        """Switch integrator; options: IMPLICIT_OPTIONS and ADAPTIVE_OPTIONS (rtol, atol)."""
+        self.tolerances.update({k: v for k, v in options.items() if k in ADAPTIVE_OPTIONS})
+        self.implicit_options.update({k: v for k, v in options.items() if k not in ADAPTIVE_OPTIONS})
+        self.integrator = make_integrator(name, self.model, **self.implicit_options, **self.tolerances)
         self.integrator_name = name
         self.integrator.pins = self.pins
         self.integrator.grab = self.grab_spring
@@ -261,6 +280,8 @@ class Simulation:
         accel = getattr(old, "accel", None)
         if accel is not None:
             self.integrator.accel.evaluations = accel.evaluations
+        if getattr(old, "adaptive", False):  # the controller's step goes on too
+            self.integrator.h = old.h
         self.material_changes.append(self.state.t)
 
     @property
@@ -271,25 +292,38 @@ class Simulation:
     def step(self, steps: int = 1) -> State:
         """Advance ``steps`` steps; on divergence keep the last good state and raise."""
         for _ in range(steps):
-            if self.player is not None:
-                self.player.apply_due(self)
-            if self.grab_spring is not None:
-                if self._grab_rule is not None and self._grab_rule != (self.dt, self.integrator_name):
-                    self._follow_grab_rule()
-                self.grab_spring.advance_to(self.state.t + self.dt)  # the hand at the step's end
-            try:
-                new = self.integrator.step(self.state, self.dt)
-            except StepNotConverged as exc:  # implicit Euler, even in halved substeps
-                raise SimulationDiverged(self.integrator_name, self.dt, self.state.t, str(exc),
-                                         self.suggested_dt()) from exc
-            reason = self._divergence(new)
-            if reason:
-                suggested, advice = self._divergence_advice()
-                raise SimulationDiverged(self.integrator_name, self.dt, self.state.t, reason,
-                                         suggested, advice)
-            self.state = new
-            self.steps += 1
+            self._take(self.dt)
         return self.state
+
+    def _take(self, dt: float) -> None:
+        """One step of dt s (for an adaptive integrator: exactly dt in error-controlled steps)."""
+        if self.player is not None:
+            self.player.apply_due(self)
+        if self.grab_spring is not None:
+            if self._grab_rule is not None and self._grab_rule != (self.dt, self.integrator_name):
+                self._follow_grab_rule()
+            self.grab_spring.advance_to(self.state.t + dt)  # the hand at the step's end
+        try:
+            if getattr(self.integrator, "adaptive", False):  # self.dt bounds its steps
+                new = self.integrator.step(self.state, dt, max_step=self.dt)
+            else:
+                new = self.integrator.step(self.state, dt)
+        except StepNotConverged as exc:  # implicit Euler, even in halved substeps
+            raise SimulationDiverged(self.integrator_name, self.dt, self.state.t, str(exc),
+                                     self.suggested_dt()) from exc
+        except StepSizeUnderflow as exc:  # the controller gave up: a divergence, never a hang
+            raise SimulationDiverged(
+                self.integrator_name, self.dt, exc.time, str(exc), self.dt,
+                f"loosen solver.rtol/solver.atol (now {self.tolerances['rtol']:g}/"
+                f"{self.tolerances['atol'] or self.tolerances['rtol']}), or use the implicit-euler "
+                "integrator for a stiff scene") from exc
+        reason = self._divergence(new)
+        if reason:
+            suggested, advice = self._divergence_advice()
+            raise SimulationDiverged(self.integrator_name, self.dt, self.state.t, reason,
+                                     suggested, advice)
+        self.state = new
+        self.steps += 1
 
     def steps_in_chunks(self, steps: int, every: int):
         """Take ``steps`` steps, yielding the state after every ``every`` steps and after the last.
@@ -305,8 +339,17 @@ class Simulation:
             yield self.state
 
     def advance(self, duration: float) -> State:
-        """Advance by ``duration`` s of simulated time (rounded to whole steps)."""
-        return self.step(int(round(duration / self.dt)))
+        """Advance by ``duration`` s of simulated time (rounded to whole steps of dt; an
+        adaptive integrator lands exactly on the time, in whole steps of dt and one shorter
+        last step)."""
+        if not is_adaptive(self.integrator_name):
+            return self.step(int(round(duration / self.dt)))
+        target = self.state.t + duration
+        self.step(int(np.floor(duration / self.dt * (1 + 1e-12))))
+        rest = target - self.state.t
+        if rest > 1e-12 * max(1.0, abs(target)):
+            self._take(rest)
+        return self.state
 
     def _divergence(self, state: State) -> str:
         if not (np.isfinite(state.x).all() and np.isfinite(state.v).all()):
@@ -322,6 +365,14 @@ class Simulation:
         if start:  # the last good state is itself past the limit: no dt helps
             return self.dt, (f"the state it started from is already past the limit ({start}), so no "
                              "time step helps: start slower (body.velocity, body.angular_velocity)")
+        if is_adaptive(self.integrator_name):
+            try:
+                suggested = self.suggested_dt()
+            except (ArithmeticError, ValueError, RuntimeError):
+                suggested = self.dt / 2
+            rtol = self.tolerances["rtol"]
+            return suggested, (f"try a tighter solver.rtol={rtol / 100:g} (now {rtol:g}) or dt={suggested:.3g} s "
+                               "as the step's upper bound, or the implicit-euler integrator")
         if self.integrator_name != "implicit-euler":
             try:
                 return self.suggested_dt(), None
@@ -360,6 +411,8 @@ class Simulation:
         if accel is not None:
             counts["force_evaluations"] = accel.evaluations
         counts.update(getattr(self.integrator, "counters", {}))
+        if getattr(self.integrator, "adaptive", False) and counts.get("last_dt") is None:
+            counts["last_dt"] = self.dt  # nothing taken yet: the first trial step
         return counts
 
 

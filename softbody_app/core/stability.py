@@ -18,6 +18,8 @@ STABILITY_POLYNOMIALS = {
     "explicit-euler": lambda z: 1 + z,
     "midpoint": lambda z: 1 + z + z * z / 2,
     "rk4": lambda z: 1 + z + z * z / 2 + z ** 3 / 6 + z ** 4 / 24,
+    # Dormand-Prince 5(4)'s fifth-order solution (seven stages): Hairer and Wanner, ODEs II, IV.2
+    "dopri5": lambda z: 1 + z + z * z / 2 + z ** 3 / 6 + z ** 4 / 24 + z ** 5 / 120 + z ** 6 / 600,
 }
 
 

@@ -1,0 +1,307 @@
+"""Dormand-Prince 5(4): an embedded explicit Runge-Kutta pair with error control.
+
+``DormandPrince.step(state, dt)`` covers exactly ``dt`` seconds in as many internal steps
+as the tolerances need, each at most ``dt`` long: the simulation's dt is the first trial
+step and an upper bound, and every step of the caller (a saved frame, a GUI frame) lands on
+its time.  The controller's proposal is kept across calls, so a clipped last step does not
+shrink the next one.  The constants, the error norm and the contact rule (an impact inside
+a step is located, not smeared into the next error estimate) and why: docs/adaptive.md.
+
+Tableau, error coefficients and dense output: Dormand and Prince (1980); Hairer, Norsett
+and Wanner, "Solving ODEs I", section II.5 and the DOPRI5 code; the same numbers as
+``scipy.integrate.RK45``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .adaptive_kernels import dense_value, error_norm, stage_argument, stiffness_ratio
+from .contact import constrain_accelerations, resolve_contacts
+from .errors import StepSizeUnderflow
+from .explicit import _ExplicitMethod
+from .model import State
+
+C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
+A = [np.array(r, dtype=float) for r in (
+    [],
+    [1 / 5],
+    [3 / 40, 9 / 40],
+    [44 / 45, -56 / 15, 32 / 9],
+    [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729],
+    [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656],
+    [35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84],
+)]
+#: fifth-order weights (= the last row of A: first same as last)
+B = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0.0])
+#: B minus the embedded fourth-order weights: h sum E_j k_j estimates the local error
+E = np.array([-71 / 57600, 0.0, 71 / 16695, -71 / 1920, 17253 / 339200, -22 / 525, 1 / 40])
+#: continuous extension (Shampine, 1986): y(t0 + s h) = y0 + h sum_j (P @ [s, s^2, s^3, s^4])_j k_j
+P = np.array([
+    [1, -8048581381 / 2820520608, 8663915743 / 2820520608, -12715105075 / 11282082432],
+    [0, 0, 0, 0],
+    [0, 131558114200 / 32700410799, -68118460800 / 10900136933, 87487479700 / 32700410799],
+    [0, -1754552775 / 470086768, 14199869525 / 1410260304, -10690763975 / 1880347072],
+    [0, 127303824393 / 49829197408, -318862633887 / 49829197408, 701980252875 / 199316789632],
+    [0, -282668133 / 205662961, 2019193451 / 616988883, -1453857185 / 822651844],
+    [0, 40617522 / 29380423, -110615467 / 29380423, 69997945 / 29380423],
+])
+
+#: the step-size controller (Hairer's DOPRI5 defaults; docs/adaptive.md): the new step is
+#: h * SAFETY / err^ALPHA * err_old^BETA, its ratio to h kept in [FAC_MIN, FAC_MAX]
+SAFETY = 0.9
+FAC_MIN = 0.2
+FAC_MAX = 10.0
+BETA = 0.04
+ALPHA = 0.2 - 0.75 * BETA
+#: err_old never below this: a nearly exact step must not make the next one jump
+ERR_OLD_FLOOR = 1e-4
+#: Hairer's stiffness test: h |lambda| above this (dopri5's stability boundary on the negative
+#: real axis is 3.31) in STIFF_STEPS accepted steps of a row means stability, not accuracy,
+#: limits the step; NONSTIFF_STEPS steps below it in a row clear the count
+STIFF_BOUNDARY = 3.25
+STIFF_STEPS = 15
+NONSTIFF_STEPS = 6
+#: s: a step this short means the controller cannot meet the tolerance (``StepSizeUnderflow``)
+MIN_STEP = 1e-12
+#: an impact whose position correction exceeds the tolerance is located at most this many
+#: times per step (secant on the signed distance); after that the step is taken as it is
+MAX_EVENT_RETRIES = 8
+
+DEFAULT_RTOL = 1e-6
+
+
+def tolerances(rtol: float = DEFAULT_RTOL, atol=None) -> tuple[float, float, float]:
+    """(rtol, atol_x in m, atol_v in m/s); atol: a float for both halves, a pair, or None
+    (rtol's value in m and m/s: one number asks for an accuracy)."""
+    if atol is None:
+        atol = rtol
+    if isinstance(atol, (tuple, list, np.ndarray)):
+        atol_x, atol_v = (float(a) for a in atol)
+    else:
+        atol_x = atol_v = float(atol)
+    for name, value in (("rtol", rtol), ("atol", atol_x), ("atol", atol_v)):
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{name}: must be a number > 0 (got {value!r})")
+    return float(rtol), atol_x, atol_v
+
+
+class DormandPrince(_ExplicitMethod):
+    """Dormand-Prince 5(4) with FSAL, PI step control and dense output.  Order 5.
+
+    rtol (dimensionless) and atol (m for positions, m/s for velocities; ``tolerances``)
+    set the error per step: Hairer's RMS norm of the embedded estimate is kept <= 1.
+    ``counters`` holds the accepted and rejected steps, the last step's size (s) and error
+    norm, the impacts located (``event_retries``) and a stiffness warning (``stiffness_warning``, None until the test fires).
+    """
+
+    name = "dopri5"
+    order = 5
+    adaptive = True
+    C, A, B, E, P = C, A, B, E, P
+    stages = 7
+
+    def __init__(self, model, rtol: float = DEFAULT_RTOL, atol=None, min_step: float = MIN_STEP):
+        super().__init__(model)
+        self.rtol, self.atol_x, self.atol_v = tolerances(rtol, atol)
+        self.min_step = float(min_step)
+        n = 3 * model.num_particles
+        self._half = n
+        self.k = np.zeros((self.stages, 2 * n))
+        self.y0 = np.zeros(2 * n)
+        self.y1 = np.zeros(2 * n)
+        self.y_prev = np.zeros(2 * n)  # the stage before the last, for the stiffness test
+        self.y_stage = np.zeros(2 * n)
+        self._accel_views = [self.k[s, n:].reshape(-1, 3) for s in range(self.stages)]
+        self.h = None  # the controller's proposal (s); None: the caller's dt
+        self.err_old = ERR_OLD_FLOOR
+        self._fsal_state = None  # the State whose k[0] is k[-1] of the step that made it
+        self._stiff = 0
+        self._nonstiff = 0
+        #: keep the last accepted step's stages for ``dense_output`` (a copy per step: off by default)
+        self.keep_dense = False
+        self._dense = None  # (t0, h, y0, k) of the last accepted step
+        self.counters = {"steps": 0, "rejected_steps": 0, "event_retries": 0,
+                         "last_dt": None, "last_error": None,
+                         "stiffness_warning": None}
+
+    # --- one Runge-Kutta attempt ---------------------------------------------------------
+    def _evaluate(self, s: int, y, x0, h: float) -> None:
+        """k[s] = (v, a(x, v)) at the stage argument y, with the contact forces of every stage."""
+        n = self._half
+        x = y[:n].reshape(-1, 3)
+        v = y[n:].reshape(-1, 3)
+        self.accel.into(x, v, self._accel_views[s])
+        if self.model.colliders:
+            constrain_accelerations(self.model, x, v, self._accel_views[s], x0, h)
+
+    def _attempt(self, h: float, x0) -> float:
+        """The stages of one step of h from self.y0 (k[0] already set); y1 gets the
+        fifth-order solution; returns the error norm."""
+        k = self.k
+        last = self.stages - 1
+        if self.model.colliders:  # the contact forces depend on the step: no first same as last
+            k[0, :self._half] = self.y0[self._half:]
+            self._evaluate(0, self.y0, x0, h)
+        for s in range(1, self.stages):
+            out = self.y1 if s == last else (self.y_prev if s == last - 1 else self.y_stage)
+            stage_argument(self.y0, k, self.A[s], h, out, k[s])
+            self._evaluate(s, out, x0, h)
+        return error_norm(self.y0, self.y1, k, self.E, h, self.atol_x, self.atol_v, self.rtol)
+
+    # --- contact inside a step -------------------------------------------------------------
+    def _impact_check(self, state: State, h: float):
+        """(x, v, None) after the end-of-step impacts, or (None, None, h_new) when an impact's
+        position correction is larger than the tolerance: then the step is retried with the
+        step that ends just past the first touch (secant on the signed distance)."""
+        n = self._half
+        x1 = self.y1[:n].reshape(-1, 3)
+        x = x1.copy()
+        v = self.y1[n:].reshape(-1, 3).copy()
+        impacts = resolve_contacts(self.model, state.x, state.v, x, v, h)
+        if not impacts:
+            return x, v, None
+        moved = np.abs(x - x1)
+        limit = self.atol_x + self.rtol * np.abs(x1)
+        over = (moved > limit).any(axis=1)
+        if not over.any():
+            return x, v, None
+        fraction = 1.0
+        for collider in self.model.colliders:
+            phi0 = collider.signed_distance(state.x[over], state.x[over])
+            phi1 = collider.signed_distance(x1[over], state.x[over])
+            crossing = (phi1 < 0) & (phi0 > 0) & np.isfinite(phi0) & np.isfinite(phi1)
+            if crossing.any():
+                closing = phi0[crossing] - phi1[crossing]
+                # end the step half a tolerance past the first touch
+                s = (phi0[crossing] + 0.5 * self.atol_x) / closing
+                fraction = min(fraction, float(s.min()))
+        if fraction >= 1.0:  # no crossing to locate (it started inside): shrink instead
+            fraction = 0.5
+        return None, None, h * min(max(fraction, 0.05), 0.9)
+
+    # --- the caller's step -----------------------------------------------------------------
+    def step(self, state: State, dt: float, max_step: float | None = None) -> State:
+        """Advance exactly ``dt`` s in error-controlled steps of at most ``max_step`` s
+        (default dt); a last step cut short to land on dt leaves the proposal as it was."""
+        n = self._half
+        bound = dt if max_step is None else max_step
+        h = bound if self.h is None else min(self.h, bound)
+        start, done = state.t, 0.0
+        t = start
+        counters = self.counters
+        self.y0[:n] = state.x.ravel()
+        self.y0[n:] = state.v.ravel()
+        # first same as last: the last stage of the previous step is this one's first,
+        # unless contact (stage forces depend on the step), the hand or an impact changed it
+        if not self.model.colliders and not (self._fsal_state is state and self.accel.grab is None):
+            self.k[0, :n] = self.y0[n:]
+            self._evaluate(0, self.y0, state.x, h)
+        rejected_last = False
+        retries = 0
+        while done < dt:
+            remaining = dt - done
+            clipped = h >= remaining * (1.0 - 1e-9)
+            h_try = remaining if clipped else h
+            err = self._attempt(h_try, state.x)
+            if not np.isfinite(err):
+                err = np.inf
+            x = v = None
+            if err <= 1.0:
+                x, v, h_event = self._impact_check(state, h_try) if self.model.colliders else (None, None, None)
+                if h_event is not None and retries < MAX_EVENT_RETRIES and h_event >= self.min_step:
+                    retries += 1
+                    counters["event_retries"] += 1
+                    h = h_event
+                    continue
+            if err <= 1.0:
+                factor_11 = err ** ALPHA
+                factor = factor_11 / self.err_old ** BETA
+                factor = min(1.0 / FAC_MIN, max(1.0 / FAC_MAX, factor / SAFETY))
+                h_new = h_try / factor
+                if rejected_last:
+                    h_new = min(h_new, h_try)
+                if clipped:  # a step cut short to land on the caller's time keeps the proposal
+                    h_new = max(h_new, h)
+                self.err_old = max(err, ERR_OLD_FLOOR)
+                self._stiffness_test(h_try)
+                if self.keep_dense:
+                    self._keep_dense(t, h_try)
+                if x is None:
+                    x = self.y1[:n].reshape(-1, 3).copy()
+                    v = self.y1[n:].reshape(-1, 3).copy()
+                if self.body_contact is not None:
+                    pins = self.accel.pins
+                    self.body_contact.resolve(state.x, state.v, x, v, h_try, pins.mask if pins else None)
+                    if self.model.colliders:
+                        resolve_contacts(self.model, state.x, state.v, x, v, h_try)
+                self.accel.pins.hold(x, v, state.x)
+                done = dt if clipped else done + h_try
+                t = start + done
+                state = State(x, v, t)
+                counters["steps"] += 1
+                counters["last_dt"] = h_try
+                counters["last_error"] = err
+                rejected_last = False
+                retries = 0
+                h = min(h_new, bound)
+                if done < dt:
+                    self.y0[:n] = state.x.ravel()
+                    self.y0[n:] = state.v.ravel()
+                    if self.body_contact is not None and not self.model.colliders:
+                        self.k[0, :n] = self.y0[n:]  # the impacts changed the state
+                        self._evaluate(0, self.y0, state.x, h)
+                    elif not self.model.colliders:
+                        self.k[0] = self.k[-1]
+            else:
+                factor_11 = err ** ALPHA if np.isfinite(err) else np.inf
+                h = h_try / min(1.0 / FAC_MIN, factor_11 / SAFETY)
+                counters["rejected_steps"] += 1
+                rejected_last = True
+                if h < self.min_step:
+                    raise StepSizeUnderflow(self.name, h, t, self.min_step)
+        self.h = h
+        self._fsal_state = state if not (self.model.colliders or self.body_contact is not None) else None
+        if self._fsal_state is not None:
+            self.k[0] = self.k[-1]
+        return state
+
+    def _stiffness_test(self, h: float) -> None:
+        """Hairer's test: h times the Lipschitz estimate from the last two stages (both at
+        t + h) above the stability boundary, STIFF_STEPS times in a row, is stiffness."""
+        if self.counters["stiffness_warning"] is not None:
+            return
+        lipschitz = stiffness_ratio(self.k[-1], self.k[-2], self.y1, self.y_prev)
+        if h * lipschitz > STIFF_BOUNDARY:
+            self._nonstiff = 0
+            self._stiff += 1
+            if self._stiff >= STIFF_STEPS:
+                self.counters["stiffness_warning"] = (
+                    f"{self.name} is limited by stability, not by the tolerance (h |lambda| ~ "
+                    f"{h * lipschitz:.3g} at its stability boundary for {STIFF_STEPS} steps in a row, "
+                    f"h ~ {h:.3g} s): the scene is stiff; the implicit-euler integrator takes far larger steps")
+        else:
+            self._nonstiff += 1
+            if self._nonstiff >= NONSTIFF_STEPS:
+                self._stiff = 0
+
+    def _keep_dense(self, t0: float, h: float) -> None:
+        if self._dense is None:
+            self._dense = [0.0, 0.0, np.empty_like(self.y0), np.empty_like(self.k)]
+        self._dense[0], self._dense[1] = t0, h
+        np.copyto(self._dense[2], self.y0)
+        np.copyto(self._dense[3], self.k)
+
+    def dense_output(self, t: float) -> State:
+        """The state at time t (s) inside the last accepted step, from the continuous
+        extension (fourth order, no contact impulses)."""
+        if self._dense is None:
+            raise ValueError("dense_output: no step taken yet")
+        t0, h, y0, k = self._dense
+        s = (t - t0) / h
+        if not -1e-9 <= s <= 1 + 1e-9:
+            raise ValueError(f"t: must be in the last step [{t0:g}, {t0 + h:g}] s (got {t:g})")
+        weights = self.P @ np.array([s, s * s, s ** 3, s ** 4])
+        out = np.empty_like(y0)
+        dense_value(y0, k, weights, h, out)
+        n = self._half
+        return State(out[:n].reshape(-1, 3), out[n:].reshape(-1, 3), t)
