@@ -10,9 +10,10 @@ import pytest
 
 from core_helpers import two_particle_model
 from softbody_app.core import Simulation, SimulationDiverged, State
-from softbody_app.core.adaptive import DormandPrince
+from softbody_app.core import adaptive, dop853_tableau
+from softbody_app.core.adaptive import Dop853, DormandPrince
 from softbody_app.core.simulation import is_adaptive
-from softbody_app.core.stability import stable_dt_limit
+from softbody_app.core.stability import STABILITY_POLYNOMIALS, runge_kutta_polynomial, stable_dt_limit
 
 # the damped spring of test_integrators.py: s'' + 2 (D/m) s' + (2K/m) s = 0
 K, D, MASS, REST, STRETCH = 50.0, 0.5, 1.0, 1.0, 0.2   # N/m, N s/m, kg, m, m
@@ -30,8 +31,8 @@ def spring_start() -> State:
     return State(np.array([[-STRETCH / 2, 0.0, 0.0], [REST + STRETCH / 2, 0.0, 0.0]]), np.zeros((2, 3)), 0.0)
 
 
-def spring_sim(dt, rtol, atol=None) -> Simulation:
-    sim = Simulation(two_particle_model(K, D, MASS, REST), "dopri5", dt, rtol=rtol, atol=atol)
+def spring_sim(dt, rtol, atol=None, integrator="dopri5") -> Simulation:
+    sim = Simulation(two_particle_model(K, D, MASS, REST), integrator, dt, rtol=rtol, atol=atol)
     sim.reset(spring_start())
     return sim
 
@@ -40,16 +41,17 @@ def stretch(state) -> float:
     return state.x[1, 0] - state.x[0, 0] - REST
 
 
-def test_dopri5_is_adaptive_and_the_fixed_step_methods_are_not():
-    assert is_adaptive("dopri5") and DormandPrince.adaptive
+def test_dopri5_and_dop853_are_adaptive_and_the_fixed_step_methods_are_not():
+    assert is_adaptive("dopri5") and DormandPrince.adaptive and is_adaptive("dop853") and Dop853.adaptive
     assert not any(is_adaptive(name) for name in ("explicit-euler", "midpoint", "rk4", "implicit-euler"))
 
 
+@pytest.mark.parametrize("integrator", ["dopri5", "dop853"])
 @pytest.mark.parametrize("tolerance", [1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8])
-def test_achieved_error_tracks_the_requested_tolerance(tolerance):
+def test_achieved_error_tracks_the_requested_tolerance(integrator, tolerance):
     # dt = the whole run: the controller alone chooses the steps; the error is checked at four
     # landing times against the closed form, in units of the tolerance (the state is ~1 m, ~1 m/s)
-    sim = spring_sim(2.0, tolerance, tolerance)
+    sim = spring_sim(2.0, tolerance, tolerance, integrator)
     worst = 0.0
     for _ in range(4):
         sim.advance(0.5)
@@ -66,6 +68,15 @@ def one_step(h: float, rtol=1e-30, atol=1.0):
     assert integrator.counters["steps"] == 1 and integrator.counters["rejected_steps"] == 0
     # with rtol ~ 0 and atol = 1, the error norm is the estimate's RMS in m and m/s
     return abs(stretch(state) - stretch_exact(h)), integrator.counters["last_error"]
+
+
+def test_dop853_local_error_is_of_order_eight():
+    errors = []
+    for h in (0.08, 0.04):
+        integrator = Dop853(two_particle_model(K, D, MASS, REST), rtol=1e-30, atol=1.0)
+        state = integrator.step(spring_start(), h)
+        errors.append(abs(stretch(state) - stretch_exact(h)))
+    assert math.log2(errors[0] / errors[1]) == pytest.approx(9, abs=0.5)  # local: h^(8+1)
 
 
 def test_embedded_pair_has_local_orders_five_and_four():
@@ -139,3 +150,15 @@ def test_a_tolerance_that_cannot_be_met_stops_with_advice():
 def test_stable_limit_of_dopri5_on_the_negative_real_axis():
     # |R(z)| <= 1 on [-3.3066, 0]: Hairer & Wanner's value for DOPRI5
     assert stable_dt_limit("dopri5", -1.0) == pytest.approx(3.3066, abs=2e-3)
+
+
+def test_stability_polynomials_follow_from_the_tableaus():
+    dopri5 = runge_kutta_polynomial(adaptive.A)
+    z = np.linspace(-4.0, 1.0, 11) + 0.5j
+    assert np.allclose(dopri5(z), STABILITY_POLYNOMIALS["dopri5"](z))
+    # an order-8 method matches exp(z) to z^8; 12 stages: degree 12
+    dop853 = runge_kutta_polynomial(dop853_tableau.ROWS).coef
+    assert np.allclose(dop853[:9], [1 / math.factorial(k) for k in range(9)], rtol=1e-12)
+    assert len(dop853) == 13 and not np.isclose(dop853[9], 1 / math.factorial(9))
+    # DOP853's real stability interval is about twice dopri5's (for twice the stages)
+    assert 6.0 < stable_dt_limit("dop853", -1.0) < 6.6

@@ -1,6 +1,6 @@
-"""Dormand-Prince 5(4): an embedded explicit Runge-Kutta pair with error control.
+"""Embedded explicit Runge-Kutta pairs with error control: Dormand-Prince 5(4) and DOP853.
 
-``DormandPrince.step(state, dt)`` covers exactly ``dt`` seconds in as many internal steps
+``DormandPrince.step(state, dt)`` (and ``Dop853``'s) covers exactly ``dt`` seconds in as many internal steps
 as the tolerances need, each at most ``dt`` long: the simulation's dt is the first trial
 step and an upper bound, and every step of the caller (a saved frame, a GUI frame) lands on
 its time.  The controller's proposal is kept across calls, so a clipped last step does not
@@ -9,13 +9,14 @@ a step is located, not smeared into the next error estimate) and why: docs/adapt
 
 Tableau, error coefficients and dense output: Dormand and Prince (1980); Hairer, Norsett
 and Wanner, "Solving ODEs I", section II.5 and the DOPRI5 code; the same numbers as
-``scipy.integrate.RK45``.
+``scipy.integrate.RK45``.  DOP853's: ``dop853_tableau``.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .adaptive_kernels import dense_value, error_norm, stage_argument, stiffness_ratio
+from . import dop853_tableau
+from .adaptive_kernels import combine, dense_value, error_norm, stage_argument, stiffness_ratio, sum_of_squares
 from .contact import constrain_accelerations, resolve_contacts
 from .errors import StepSizeUnderflow
 from .explicit import _ExplicitMethod
@@ -46,19 +47,17 @@ P = np.array([
     [0, 40617522 / 29380423, -110615467 / 29380423, 69997945 / 29380423],
 ])
 
-#: the step-size controller (Hairer's DOPRI5 defaults; docs/adaptive.md): the new step is
-#: h * SAFETY / err^ALPHA * err_old^BETA, its ratio to h kept in [FAC_MIN, FAC_MAX]
+#: the step-size controller (Hairer's codes; docs/adaptive.md): the new step is
+#: h * SAFETY / err^alpha * err_old^beta, its ratio to h kept in [fac_min, fac_max]; the
+#: per-method constants (alpha, beta, fac_min, fac_max) are class attributes
 SAFETY = 0.9
-FAC_MIN = 0.2
-FAC_MAX = 10.0
-BETA = 0.04
-ALPHA = 0.2 - 0.75 * BETA
+#: the smallest ratio new/old of a rejected first trial step (dt, a guess)
+FIRST_STEP_FAC_MIN = 1e-3
 #: err_old never below this: a nearly exact step must not make the next one jump
 ERR_OLD_FLOOR = 1e-4
-#: Hairer's stiffness test: h |lambda| above this (dopri5's stability boundary on the negative
-#: real axis is 3.31) in STIFF_STEPS accepted steps of a row means stability, not accuracy,
-#: limits the step; NONSTIFF_STEPS steps below it in a row clear the count
-STIFF_BOUNDARY = 3.25
+#: Hairer's stiffness test: h |lambda| above the method's ``stiff_boundary`` (a little inside
+#: its stability boundary on the negative real axis) in STIFF_STEPS accepted steps of a row
+#: means stability, not accuracy, limits the step; NONSTIFF_STEPS below it clear the count
 STIFF_STEPS = 15
 NONSTIFF_STEPS = 6
 #: s: a step this short means the controller cannot meet the tolerance (``StepSizeUnderflow``)
@@ -85,20 +84,25 @@ def tolerances(rtol: float = DEFAULT_RTOL, atol=None) -> tuple[float, float, flo
     return float(rtol), atol_x, atol_v
 
 
-class DormandPrince(_ExplicitMethod):
-    """Dormand-Prince 5(4) with FSAL, PI step control and dense output.  Order 5.
+class EmbeddedRungeKutta(_ExplicitMethod):
+    """An explicit pair with FSAL whose last stage argument is the solution y1.
 
+    ``rows``: the tableau rows of stages 1..S-1 (the last one is the weights B); a subclass
+    gives them and its error norm (``_error``) and controller constants.
     rtol (dimensionless) and atol (m for positions, m/s for velocities; ``tolerances``)
     set the error per step: Hairer's RMS norm of the embedded estimate is kept <= 1.
     ``counters`` holds the accepted and rejected steps, the last step's size (s) and error
     norm, the impacts located (``event_retries``) and a stiffness warning (``stiffness_warning``, None until the test fires).
     """
 
-    name = "dopri5"
-    order = 5
+    name = ""
+    order = 0
     adaptive = True
-    C, A, B, E, P = C, A, B, E, P
-    stages = 7
+    rows: list = []
+    stages = 0
+    alpha = beta = 0.0
+    fac_min, fac_max = 0.2, 10.0
+    stiff_boundary = 0.0
 
     def __init__(self, model, rtol: float = DEFAULT_RTOL, atol=None, min_step: float = MIN_STEP):
         super().__init__(model)
@@ -111,6 +115,9 @@ class DormandPrince(_ExplicitMethod):
         self.y1 = np.zeros(2 * n)
         self.y_prev = np.zeros(2 * n)  # the stage before the last, for the stiffness test
         self.y_stage = np.zeros(2 * n)
+        self.scratch = np.zeros(2 * n)
+        self.scratch_low = np.zeros(2 * n)
+        self.zeros = np.zeros(2 * n)
         self._accel_views = [self.k[s, n:].reshape(-1, 3) for s in range(self.stages)]
         self.h = None  # the controller's proposal (s); None: the caller's dt
         self.err_old = ERR_OLD_FLOOR
@@ -119,6 +126,7 @@ class DormandPrince(_ExplicitMethod):
         self._nonstiff = 0
         #: keep the last accepted step's stages for ``dense_output`` (a copy per step: off by default)
         self.keep_dense = False
+        self.P = getattr(type(self), "P", None)
         self._dense = None  # (t0, h, y0, k) of the last accepted step
         self.counters = {"steps": 0, "rejected_steps": 0, "event_retries": 0,
                          "last_dt": None, "last_error": None,
@@ -144,9 +152,12 @@ class DormandPrince(_ExplicitMethod):
             self._evaluate(0, self.y0, x0, h)
         for s in range(1, self.stages):
             out = self.y1 if s == last else (self.y_prev if s == last - 1 else self.y_stage)
-            stage_argument(self.y0, k, self.A[s], h, out, k[s])
+            stage_argument(self.y0, k, self.rows[s], h, out, k[s])
             self._evaluate(s, out, x0, h)
-        return error_norm(self.y0, self.y1, k, self.E, h, self.atol_x, self.atol_v, self.rtol)
+        return self._error(h)
+
+    def _error(self, h: float) -> float:
+        raise NotImplementedError
 
     # --- contact inside a step -------------------------------------------------------------
     def _impact_check(self, state: State, h: float):
@@ -214,9 +225,9 @@ class DormandPrince(_ExplicitMethod):
                     h = h_event
                     continue
             if err <= 1.0:
-                factor_11 = err ** ALPHA
-                factor = factor_11 / self.err_old ** BETA
-                factor = min(1.0 / FAC_MIN, max(1.0 / FAC_MAX, factor / SAFETY))
+                factor_11 = err ** self.alpha
+                factor = factor_11 / self.err_old ** self.beta
+                factor = min(1.0 / self.fac_min, max(1.0 / self.fac_max, factor / SAFETY))
                 h_new = h_try / factor
                 if rejected_last:
                     h_new = min(h_new, h_try)
@@ -239,8 +250,8 @@ class DormandPrince(_ExplicitMethod):
                 t = start + done
                 state = State(x, v, t)
                 counters["steps"] += 1
-                counters["last_dt"] = h_try
-                counters["last_error"] = err
+                counters["last_dt"] = float(h_try)
+                counters["last_error"] = float(err)
                 rejected_last = False
                 retries = 0
                 h = min(h_new, bound)
@@ -253,8 +264,11 @@ class DormandPrince(_ExplicitMethod):
                     elif not self.model.colliders:
                         self.k[0] = self.k[-1]
             else:
-                factor_11 = err ** ALPHA if np.isfinite(err) else np.inf
-                h = h_try / min(1.0 / FAC_MIN, factor_11 / SAFETY)
+                factor_11 = err ** self.alpha if np.isfinite(err) else np.inf
+                # before the first accepted step the trial is the caller's guess (dt): shrink
+                # as far as the estimate says, down to FIRST_STEP_FAC_MIN, not 1/5 at a time
+                fac_min = FIRST_STEP_FAC_MIN if counters["steps"] == 0 else self.fac_min
+                h = h_try / min(1.0 / fac_min, factor_11 / SAFETY)
                 counters["rejected_steps"] += 1
                 rejected_last = True
                 if h < self.min_step:
@@ -271,7 +285,7 @@ class DormandPrince(_ExplicitMethod):
         if self.counters["stiffness_warning"] is not None:
             return
         lipschitz = stiffness_ratio(self.k[-1], self.k[-2], self.y1, self.y_prev)
-        if h * lipschitz > STIFF_BOUNDARY:
+        if h * lipschitz > self.stiff_boundary:
             self._nonstiff = 0
             self._stiff += 1
             if self._stiff >= STIFF_STEPS:
@@ -285,6 +299,8 @@ class DormandPrince(_ExplicitMethod):
                 self._stiff = 0
 
     def _keep_dense(self, t0: float, h: float) -> None:
+        if self.P is None:
+            return
         if self._dense is None:
             self._dense = [0.0, 0.0, np.empty_like(self.y0), np.empty_like(self.k)]
         self._dense[0], self._dense[1] = t0, h
@@ -294,6 +310,8 @@ class DormandPrince(_ExplicitMethod):
     def dense_output(self, t: float) -> State:
         """The state at time t (s) inside the last accepted step, from the continuous
         extension (fourth order, no contact impulses)."""
+        if self.P is None:
+            raise ValueError(f"dense_output: {self.name} has no continuous extension here")
         if self._dense is None:
             raise ValueError("dense_output: no step taken yet")
         t0, h, y0, k = self._dense
@@ -305,3 +323,54 @@ class DormandPrince(_ExplicitMethod):
         dense_value(y0, k, weights, h, out)
         n = self._half
         return State(out[:n].reshape(-1, 3), out[n:].reshape(-1, 3), t)
+
+
+class DormandPrince(EmbeddedRungeKutta):
+    """Dormand-Prince 5(4) with FSAL, PI step control and dense output.  Order 5."""
+
+    name = "dopri5"
+    order = 5
+    C, B, E, P = C, B, E, P
+    rows = A
+    stages = 7
+    # Hairer's DOPRI5: beta = 0.04 and alpha = 1/5 - 0.75 beta; the step may shrink to 1/5 or
+    # grow tenfold; stability boundary on the negative real axis 3.31
+    beta = 0.04
+    alpha = 0.2 - 0.75 * beta
+    fac_min, fac_max = 0.2, 10.0
+    stiff_boundary = 3.25
+
+    def _error(self, h: float) -> float:
+        return error_norm(self.y0, self.y1, self.k, self.E, h, self.atol_x, self.atol_v, self.rtol,
+                          self.scratch)
+
+
+class Dop853(EmbeddedRungeKutta):
+    """Hairer's DOP853: order 8 with the error estimators of orders 5 and 3.  Order 8.
+
+    Twelve stages and the FSAL one; the error norm is Hairer's blend
+    err5^2 / sqrt(err5^2 + 0.01 err3^2), which is the fifth-order estimate where both agree
+    and stays honest where the fifth-order one happens to vanish.  No dense output here.
+    """
+
+    name = "dop853"
+    order = 8
+    rows = dop853_tableau.ROWS
+    stages = 13
+    E5, E3 = dop853_tableau.E5, dop853_tableau.E3
+    P = None
+    # Hairer's DOP853: beta = 0 (a plain I controller) and alpha = 1/8 - 0.2 beta; the step
+    # may shrink to 1/3 or grow sixfold; stability boundary on the negative real axis 6.0
+    beta = 0.0
+    alpha = 1.0 / 8.0 - 0.2 * beta
+    fac_min, fac_max = 0.333, 6.0
+    stiff_boundary = 6.1
+
+    def _error(self, h: float) -> float:
+        combine(self.zeros, self.k, self.E5, h, self.scratch)
+        combine(self.zeros, self.k, self.E3, h, self.scratch_low)
+        err5 = sum_of_squares(self.scratch, self.y0, self.y1, self.atol_x, self.atol_v, self.rtol)
+        err3 = sum_of_squares(self.scratch_low, self.y0, self.y1, self.atol_x, self.atol_v, self.rtol)
+        if err5 == 0.0 and err3 == 0.0:
+            return 0.0
+        return err5 / np.sqrt((err5 + 0.01 * err3) * self.y0.size)

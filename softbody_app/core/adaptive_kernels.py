@@ -12,46 +12,68 @@ from numba import njit
 
 
 @njit(cache=True, nogil=True)
+def combine(y0, k, row, h, out):
+    """out = y0 + h sum_j row[j] k[j]; one contiguous sweep per non-zero weight."""
+    n = y0.shape[0]
+    for i in range(n):
+        out[i] = y0[i]
+    for j in range(row.shape[0]):
+        c = h * row[j]
+        if c != 0.0:
+            kj = k[j]
+            for i in range(n):
+                out[i] += c * kj[i]
+
+
+@njit(cache=True, nogil=True)
 def stage_argument(y0, k, row, h, out, slope):
     """out = y0 + h sum_j row[j] k[j]; and slope[:3N] = out[3N:] (a stage's dx/dt is its v).
 
     y0, out: (6N,); k: (S, 6N) slopes; row: the tableau row, len(row) <= S; slope: the
     stage's own (6N,) slope row, whose velocity half (dv/dt) the caller fills afterwards.
     """
-    n = y0.shape[0]
-    half = n // 2
-    stages = row.shape[0]
-    for i in range(n):
-        acc = 0.0
-        for j in range(stages):
-            acc += row[j] * k[j, i]
-        out[i] = y0[i] + h * acc
+    combine(y0, k, row, h, out)
+    half = y0.shape[0] // 2
     for i in range(half):
         slope[i] = out[half + i]
 
 
 @njit(cache=True, nogil=True)
-def error_norm(y0, y1, k, e, h, atol_x, atol_v, rtol):
-    """Hairer's RMS norm of the error estimate h sum_j e[j] k[j] (dimensionless).
-
-    Each component is scaled by atol_i + rtol max(|y0_i|, |y1_i|), atol_i = atol_x (m) for
-    a position and atol_v (m/s) for a velocity; the step is accepted when this is <= 1.
-    """
+def sum_of_squares(d, y0, y1, atol_x, atol_v, rtol):
+    """sum_i (d_i / sc_i)^2 with Hairer's scale sc_i = atol_i + rtol max(|y0_i|, |y1_i|),
+    atol_i = atol_x (m) for a position and atol_v (m/s) for a velocity."""
     n = y0.shape[0]
     half = n // 2
-    stages = e.shape[0]
     total = 0.0
     for i in range(n):
-        d = 0.0
-        for j in range(stages):
-            d += e[j] * k[j, i]
-        d *= h
-        a = y0[i] if y0[i] >= 0.0 else -y0[i]
-        b = y1[i] if y1[i] >= 0.0 else -y1[i]
+        a = abs(y0[i])
+        b = abs(y1[i])
         scale = (atol_x if i < half else atol_v) + rtol * (a if a > b else b)
-        r = d / scale
+        r = d[i] / scale
         total += r * r
-    return math.sqrt(total / n)
+    return total
+
+
+@njit(cache=True, nogil=True)
+def scaled_rms(d, y0, y1, atol_x, atol_v, rtol):
+    """Hairer's RMS norm of the error vector d (dimensionless, ``sum_of_squares``); a step
+    is accepted when this is <= 1."""
+    return math.sqrt(sum_of_squares(d, y0, y1, atol_x, atol_v, rtol) / y0.shape[0])
+
+
+@njit(cache=True, nogil=True)
+def error_norm(y0, y1, k, e, h, atol_x, atol_v, rtol, scratch):
+    """``scaled_rms`` of the embedded estimate h sum_j e[j] k[j]; scratch: a (6N,) buffer."""
+    n = y0.shape[0]
+    for i in range(n):
+        scratch[i] = 0.0
+    for j in range(e.shape[0]):
+        c = h * e[j]
+        if c != 0.0:
+            kj = k[j]
+            for i in range(n):
+                scratch[i] += c * kj[i]
+    return scaled_rms(scratch, y0, y1, atol_x, atol_v, rtol)
 
 
 @njit(cache=True, nogil=True)
@@ -73,9 +95,4 @@ def stiffness_ratio(k_last, k_prev, y_last, y_prev):
 @njit(cache=True, nogil=True)
 def dense_value(y0, k, weights, h, out):
     """out = y0 + h sum_j weights[j] k[j]: a point of the continuous extension."""
-    n = y0.shape[0]
-    for i in range(n):
-        acc = 0.0
-        for j in range(weights.shape[0]):
-            acc += weights[j] * k[j, i]
-        out[i] = y0[i] + h * acc
+    combine(y0, k, weights, h, out)

@@ -19,9 +19,9 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 
 from .errors import SceneError
 
-INTEGRATOR_NAMES = ("explicit-euler", "midpoint", "rk4", "implicit-euler", "dopri5")
+INTEGRATOR_NAMES = ("explicit-euler", "midpoint", "rk4", "implicit-euler", "dopri5", "dop853")
 #: the error-controlled ones: ``solver.dt`` is their first trial step and an upper bound
-ADAPTIVE_INTEGRATORS = ("dopri5",)
+ADAPTIVE_INTEGRATORS = ("dopri5", "dop853")
 #: implicit Euler's CG preconditioner (``ImplicitEuler.coarse_level``)
 COARSE_LEVELS = ("auto", "on", "off")
 #: "auto" adds the coarse level where a step's h^2 k / m (largest over the particles, k

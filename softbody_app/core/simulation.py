@@ -7,7 +7,7 @@ import numpy as np
 
 from .contact import max_penetration
 from .energy import energies
-from .adaptive import DEFAULT_RTOL, DormandPrince
+from .adaptive import DEFAULT_RTOL, Dop853, DormandPrince
 from .errors import SimulationDiverged, StepNotConverged, StepSizeUnderflow
 from .explicit import RK4, ExplicitEuler, Midpoint
 from .grab import GrabSpring, default_grab_damping, default_grab_stiffness
@@ -43,8 +43,9 @@ def make_integrator(name: str, model, **options):
         from .implicit_euler import ImplicitEuler
 
         return ImplicitEuler(model, **{k: v for k, v in options.items() if k not in ADAPTIVE_OPTIONS})
-    if name == "dopri5":
-        return DormandPrince(model, **{k: v for k, v in options.items() if k in ADAPTIVE_OPTIONS})
+    if name in ADAPTIVE_INTEGRATORS:
+        adaptive = {"dopri5": DormandPrince, "dop853": Dop853}[name]
+        return adaptive(model, **{k: v for k, v in options.items() if k in ADAPTIVE_OPTIONS})
     if name not in classes:
         raise ValueError(f"integrator: must be one of {', '.join(INTEGRATOR_NAMES)} (got {name!r})")
     return classes[name](model)

@@ -14,13 +14,37 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from . import dop853_tableau
+
+def runge_kutta_polynomial(rows):
+    """R(z) = 1 + z b^T (I - z A)^-1 1 of an explicit tableau, as a polynomial:
+    1 + sum_k b^T A^(k-1) 1 z^k.  rows: stage rows a_sj (j < s), the last one the weights b."""
+    stages = len(rows) - 1
+    a = np.zeros((stages, stages))
+    for s, row in enumerate(rows[:stages]):
+        a[s, :len(row)] = row
+    b = np.zeros(stages)
+    b[:len(rows[-1])] = rows[-1][:stages]
+    coefficients, power = [1.0], np.ones(stages)
+    for _ in range(stages):
+        coefficients.append(float(b @ power))
+        power = a @ power
+    return np.polynomial.Polynomial(coefficients)
+
+
 STABILITY_POLYNOMIALS = {
     "explicit-euler": lambda z: 1 + z,
     "midpoint": lambda z: 1 + z + z * z / 2,
     "rk4": lambda z: 1 + z + z * z / 2 + z ** 3 / 6 + z ** 4 / 24,
     # Dormand-Prince 5(4)'s fifth-order solution (seven stages): Hairer and Wanner, ODEs II, IV.2
     "dopri5": lambda z: 1 + z + z * z / 2 + z ** 3 / 6 + z ** 4 / 24 + z ** 5 / 120 + z ** 6 / 600,
+    # DOP853's eighth-order solution: from its tableau (a degree-12 polynomial)
+    "dop853": runge_kutta_polynomial(dop853_tableau.ROWS),
 }
+
+
+#: |h lambda| up to which ``stable_dt_limit`` searches (4 covers the others' regions)
+STABILITY_REACH = {"dop853": 8.0}
 
 
 def rest_matrices(model):
@@ -74,7 +98,7 @@ def stable_dt_limit(integrator: str, eigenvalue: complex) -> float:
         return np.inf
     R = STABILITY_POLYNOMIALS[integrator]
     lam = complex(eigenvalue)
-    hi = 4.0 / abs(lam)
+    hi = STABILITY_REACH.get(integrator, 4.0) / abs(lam)
     grid = np.linspace(hi / 4000, hi, 4000)
     ok = np.abs(R(grid * lam)) <= 1.0 + 1e-9
     if not ok[0]:
