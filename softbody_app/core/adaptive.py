@@ -65,6 +65,8 @@ MIN_STEP = 1e-12
 #: an impact whose position correction exceeds the tolerance is located at most this many
 #: times per step (secant on the signed distance); after that the step is taken as it is
 MAX_EVENT_RETRIES = 8
+#: a located step is at least this fraction of the step it replaces
+MIN_EVENT_FRACTION = 1e-3
 
 DEFAULT_RTOL = 1e-6
 
@@ -161,34 +163,48 @@ class EmbeddedRungeKutta(_ExplicitMethod):
 
     # --- contact inside a step -------------------------------------------------------------
     def _impact_check(self, state: State, h: float):
-        """(x, v, None) after the end-of-step impacts, or (None, None, h_new) when an impact's
-        position correction is larger than the tolerance: then the step is retried with the
-        step that ends just past the first touch (secant on the signed distance)."""
+        """(x, v, h_retry, h_cross): the state after the end-of-step impacts, and (None, None);
+        or where an impact's position correction is larger than the tolerance, the step to
+        retry with and the one to take after it.  The first touch is located by a secant on the
+        signed distance: the retried step ends half a tolerance above the surface and the next
+        one, of h_cross, crosses it by less than a tolerance, so that no stage of a long step
+        sees the contact switch on; a particle already that close gets a retried step that ends
+        half a tolerance past the touch (h_cross None)."""
         n = self._half
         x1 = self.y1[:n].reshape(-1, 3)
+        v1 = self.y1[n:].reshape(-1, 3)
         x = x1.copy()
-        v = self.y1[n:].reshape(-1, 3).copy()
-        impacts = resolve_contacts(self.model, state.x, state.v, x, v, h)
+        v = v1.copy()
+        # the approach is the velocity at the step's end, within the tolerance of the touch
+        # (the fixed-step rule's v0 is up to a whole step of gravity off), and the tangential
+        # "no creep" shift is over the time in contact, which a located impact makes ~0
+        impacts = resolve_contacts(self.model, state.x, v1, x, v, 0.0)
         if not impacts:
-            return x, v, None
+            return x, v, None, None
         moved = np.abs(x - x1)
         limit = self.atol_x + self.rtol * np.abs(x1)
         over = (moved > limit).any(axis=1)
         if not over.any():
-            return x, v, None
-        fraction = 1.0
+            return x, v, None, None
+        margin = 0.5 * self.atol_x
+        past, before, cross = 1.0, None, None
         for collider in self.model.colliders:
             phi0 = collider.signed_distance(state.x[over], state.x[over])
             phi1 = collider.signed_distance(x1[over], state.x[over])
             crossing = (phi1 < 0) & (phi0 > 0) & np.isfinite(phi0) & np.isfinite(phi1)
             if crossing.any():
-                closing = phi0[crossing] - phi1[crossing]
-                # end the step half a tolerance past the first touch
-                s = (phi0[crossing] + 0.5 * self.atol_x) / closing
-                fraction = min(fraction, float(s.min()))
-        if fraction >= 1.0:  # no crossing to locate (it started inside): shrink instead
-            fraction = 0.5
-        return None, None, h * min(max(fraction, 0.05), 0.9)
+                closing = phi0[crossing] - phi1[crossing]  # m over the step
+                first = int(np.argmin((phi0[crossing] + margin) / closing))
+                fraction = float((phi0[crossing][first] + margin) / closing[first])
+                if fraction < past:
+                    past = fraction
+                    before = float((phi0[crossing][first] - margin) / closing[first])
+                    cross = 1.8 * margin * h / float(closing[first])
+        if past >= 1.0:  # no crossing to locate (it started inside): shrink instead
+            return x, v, 0.5 * h, None
+        if before is not None and before > MIN_EVENT_FRACTION:
+            return x, v, h * min(before, 0.9), cross
+        return x, v, h * min(max(past, MIN_EVENT_FRACTION), 0.9), None
 
     # --- the caller's step -----------------------------------------------------------------
     def step(self, state: State, dt: float, max_step: float | None = None) -> State:
@@ -209,6 +225,7 @@ class EmbeddedRungeKutta(_ExplicitMethod):
             self._evaluate(0, self.y0, state.x, h)
         rejected_last = False
         retries = 0
+        pending_cross = None  # the step that crosses a located touch, after the one before it
         while done < dt:
             remaining = dt - done
             clipped = h >= remaining * (1.0 - 1e-9)
@@ -218,11 +235,12 @@ class EmbeddedRungeKutta(_ExplicitMethod):
                 err = np.inf
             x = v = None
             if err <= 1.0:
-                x, v, h_event = self._impact_check(state, h_try) if self.model.colliders else (None, None, None)
+                x, v, h_event, h_cross = (self._impact_check(state, h_try) if self.model.colliders
+                                          else (None, None, None, None))
                 if h_event is not None and retries < MAX_EVENT_RETRIES and h_event >= self.min_step:
                     retries += 1
                     counters["event_retries"] += 1
-                    h = h_event
+                    h, pending_cross = h_event, h_cross
                     continue
             if err <= 1.0:
                 factor_11 = err ** self.alpha
@@ -231,7 +249,9 @@ class EmbeddedRungeKutta(_ExplicitMethod):
                 h_new = h_try / factor
                 if rejected_last:
                     h_new = min(h_new, h_try)
-                if clipped:  # a step cut short to land on the caller's time keeps the proposal
+                if pending_cross is not None:  # the step before a located touch: cross it next
+                    h_new, pending_cross = max(pending_cross, self.min_step), None
+                elif clipped:  # a step cut short to land on the caller's time keeps the proposal
                     h_new = max(h_new, h)
                 self.err_old = max(err, ERR_OLD_FLOOR)
                 self._stiffness_test(h_try)
@@ -271,6 +291,7 @@ class EmbeddedRungeKutta(_ExplicitMethod):
                 h = h_try / min(1.0 / fac_min, factor_11 / SAFETY)
                 counters["rejected_steps"] += 1
                 rejected_last = True
+                pending_cross = None
                 if h < self.min_step:
                     raise StepSizeUnderflow(self.name, h, t, self.min_step)
         self.h = h

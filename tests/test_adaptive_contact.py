@@ -1,0 +1,90 @@
+"""The adaptive integrators with contact: a located impact keeps the error at the tolerance
+(a bounce against its closed form), the presets' terrains run as with the fixed-step methods
+and the plane preset comes to rest."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from core_helpers import center_of_mass, run_recording, two_particle_model
+from softbody_app.core import Simulation, State, load_preset
+from softbody_app.core.colliders import Plane
+from softbody_app.core.model import ContactParameters
+from test_presets import CHECKS
+
+G, HEIGHT, RESTITUTION = 9.8, 1.0, 0.8  # m/s^2, m, e
+#: s after the impact at which the rebound is compared with the closed form
+AFTER = 0.2
+
+
+def bounce_error(integrator, dt, **tolerances):
+    """Two free particles dropped from HEIGHT onto the plane y = 0: |y - y_exact| (m) and
+    |v - v_exact| (m/s) AFTER s past the impact, and the run's stats."""
+    model = two_particle_model(0.0, 0.0, 1.0, 1.0, gravity=(0.0, -G, 0.0),
+                               colliders=(Plane((0.0, 0.0, 0.0), (0.0, 1.0, 0.0)),),
+                               contact=ContactParameters(restitution=RESTITUTION, friction=0.0))
+    sim = Simulation(model, integrator, dt, **tolerances)
+    sim.reset(State(np.array([[0.0, HEIGHT, 0.0], [1.0, HEIGHT, 0.0]]), np.zeros((2, 3)), 0.0))
+    impact = math.sqrt(2 * HEIGHT / G)
+    rebound = RESTITUTION * G * impact
+    sim.advance(impact + AFTER)
+    y_exact = rebound * AFTER - G * AFTER ** 2 / 2
+    v_exact = rebound - G * AFTER
+    return abs(sim.state.x[0, 1] - y_exact), abs(sim.state.v[0, 1] - v_exact), sim.stats
+
+
+@pytest.mark.parametrize("integrator", ["dopri5", "dop853"])
+@pytest.mark.parametrize("tolerance", [1e-3, 1e-5, 1e-7])
+def test_a_located_impact_keeps_the_error_at_the_tolerance(integrator, tolerance):
+    # dt = 0.1 s, an impact inside a step: the touch is located (the step before ends just
+    # above the plane) and the rebound then follows the closed form to within 10 tolerances
+    # (m and m/s); a fixed step smears the impact over a step: rk4 at 0.1 ms is 1e-4 off
+    y_error, v_error, stats = bounce_error(integrator, 0.1, rtol=tolerance, atol=tolerance)
+    assert stats["event_retries"] >= 1
+    assert y_error < 10 * tolerance and v_error < 10 * tolerance
+    _, rk4_error, rk4 = bounce_error("rk4", 1e-4)
+    assert rk4_error > 1e-4 and stats["force_evaluations"] < rk4["force_evaluations"] / 40
+
+
+def small(preset: str, integrator: str = "dopri5"):
+    return load_preset(preset).with_values({"body.n": 4, "solver.integrator": integrator,
+                                            "solver.rtol": 1e-4})
+
+
+@pytest.mark.parametrize("preset", list(CHECKS))
+def test_presets_run_under_dopri5_like_the_fixed_step_methods(preset):
+    # the checks of test_presets.py: finite, never deeper than the contact tolerance, no energy
+    # from nowhere, and each terrain's own outcome (resting, sliding, in the bowl's bottom)
+    scene = small(preset)
+    sim, start, deepest, highest = run_recording(scene, "dopri5", 0.01, 3.0, sample_every=5)
+    assert np.isfinite(sim.state.x).all() and np.isfinite(sim.state.v).all()
+    assert sim.time == pytest.approx(3.0)
+    assert deepest <= sim.model.contact.tolerance
+    assert highest - start <= 1e-6 * abs(start)
+    if preset != "plane":  # the small cube still bounces at 3 s: its rest is the next test's
+        CHECKS[preset](sim, scene)
+
+
+def test_plane_preset_comes_to_rest_under_dopri5():
+    scene = small("plane")
+    sim = Simulation.from_scene(scene)
+    sim.dt = 0.01
+    kinetic, deepest = [], 0.0
+    for _ in range(16):
+        sim.advance(0.5)
+        kinetic.append(sim.energies()["kinetic"])
+        deepest = max(deepest, sim.max_penetration())
+    assert np.isfinite(sim.state.x).all()
+    assert deepest == 0.0  # impacts put particles back on the plane within the step
+    assert kinetic[-1] < 1e-3 * max(kinetic)
+    assert max(kinetic[-3:]) < 1e-2 * max(kinetic[:4])
+    # at rest where rk4 at 1 ms puts the small cube (it tumbles about 6 m before it settles)
+    reference = Simulation.from_scene(scene.with_values({"solver.integrator": "rk4", "solver.dt": 0.001}))
+    reference.advance(8.0)
+    com = center_of_mass(sim.model, sim.state.x)
+    assert np.linalg.norm(com - center_of_mass(sim.model, reference.state.x)) < 0.1
+    assert 0.35 * 4.0 < com[1] + 1.0 < 0.75 * 4.0  # on a face or an edge, not flying
+    stats = sim.stats
+    assert stats["event_retries"] > 0 and stats["rejected_steps"] > 0  # impacts located, counted
