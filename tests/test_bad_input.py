@@ -347,3 +347,44 @@ def test_implicit_advice_names_what_it_tried_and_what_got_through(monkeypatch, m
     assert expect in str(info.value) and "implicit-euler integrator" not in str(info.value)
     if max_dt:   # the suggested dt is one the retry really took
         assert info.value.suggested_dt <= max_dt < 2 * info.value.suggested_dt
+
+
+# --- the adaptive integrators' tolerances ----------------------------------------------------
+@pytest.mark.parametrize("argv, words", [
+    (["--rtol", "0"], ["--rtol", "solver.rtol", "[1e-14, 1]"]),
+    (["--rtol", "1e-17"], ["--rtol", "solver.rtol", "[1e-14, 1]"]),
+    (["--rtol", "tight"], ["--rtol", "must be a number"]),
+    (["--atol=-1e-6"], ["--atol", "solver.atol", "> 0"]),
+    (["--atol", "1e-6,0"], ["--atol", "solver.atol", "[atol_x m, atol_v m/s]"]),
+    (["--atol", "1,2,3"], ["--atol", "AX,AV"]),
+    (["--atol", "nan"], ["--atol", "solver.atol"]),
+])
+def test_bad_tolerances_are_one_line_errors(argv, words, capsys):
+    code, out, err = cli(["simulate", *SMALL, "--integrator", "dopri5", "--duration", "0.01", *argv], capsys)
+    one_line_error(code, err, *words)
+
+
+def test_bad_tolerance_in_a_scene_file_names_the_key(tmp_path, capsys):
+    scene = tmp_path / "loose.toml"
+    scene.write_text('[solver]\nintegrator = "dopri5"\natol = [1e-6, "fast"]\n')
+    code, out, err = cli(["simulate", "--scene", str(scene)], capsys)
+    one_line_error(code, err, "solver.atol", "pair")
+
+
+def test_a_tolerance_the_controller_cannot_meet_exits_3_with_advice(capsys, monkeypatch):
+    from softbody_app.core import adaptive
+
+    monkeypatch.setattr(adaptive, "MIN_STEP", 5e-3)  # a floor above the steps 1e-12 needs
+    code, out, err = cli(["simulate", "--preset", "free", "--n", "3", "--integrator", "dopri5",
+                          "--rtol", "1e-12", "--duration", "0.1", "--dt", "0.01"], capsys)
+    assert code == 3 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert "below the 0.005 s floor" in err and "solver.rtol" in err and "implicit-euler" in err
+
+
+def test_fixed_step_integrators_ignore_the_tolerances(capsys):
+    plain = cli(["simulate", *SMALL, "--integrator", "rk4", "--duration", "0.05", "--json"], capsys)
+    tight = cli(["simulate", *SMALL, "--integrator", "rk4", "--duration", "0.05", "--json",
+                 "--rtol", "1e-3", "--atol", "1e-2,1e-1"], capsys)
+    assert plain[0] == tight[0] == 0
+    a, b = (json.loads(run[1].strip().splitlines()[-1]) for run in (plain, tight))
+    assert a["energy"] == b["energy"] and "accepted_steps" not in b

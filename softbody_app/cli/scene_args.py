@@ -29,6 +29,18 @@ def _number(text):
         raise argparse.ArgumentTypeError(f"must be a number (got {text!r})") from None
 
 
+def _tolerance(text):
+    """argparse type for an absolute tolerance: A (m and m/s) or AX,AV."""
+    parts = text.split(",")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) not in (1, 2):
+        raise argparse.ArgumentTypeError(f"must be a number or two numbers AX,AV (m, m/s) (got {text!r})")
+    return values[0] if len(values) == 1 else values
+
+
 def _integer(text):
     try:
         return int(text)
@@ -38,7 +50,10 @@ def _integer(text):
 
 SCENE_FLAGS = {
     "integrator": ("solver.integrator", str, f"time integrator: {', '.join(INTEGRATOR_NAMES)}"),
-    "dt": ("solver.dt", _number, "time step, s"),
+    "dt": ("solver.dt", _number, "time step, s (dopri5, dop853: the first trial step and upper bound)"),
+    "rtol": ("solver.rtol", _number, "dopri5, dop853: relative tolerance per step (default 1e-6)"),
+    "atol": ("solver.atol", _tolerance, "dopri5, dop853: absolute tolerance, m and m/s: A or AX,AV "
+                                        "(default: rtol's value)"),
     "duration": ("solver.duration", _number, "simulated time, s"),
     "n": ("body.n", _integer, "particles per edge (>= 2)"),
     "size": ("body.size", _number, "cube edge length, m"),

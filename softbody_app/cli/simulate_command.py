@@ -136,6 +136,12 @@ def run(args) -> int:
                 "coarse_level_steps", "contact_changes", "force_evaluations"):
         if key in stats:
             summary[key] = stats[key]
+    if getattr(sim.integrator, "adaptive", False):
+        # "steps" above counts steps of dt; the integrator's own are these
+        summary.update(rtol=sim.integrator.rtol, atol=[sim.integrator.atol_x, sim.integrator.atol_v],
+                       accepted_steps=stats["steps"], rejected_steps=stats["rejected_steps"],
+                       located_impacts=stats["event_retries"], last_dt=stats["last_dt"],
+                       stiffness_warning=stats["stiffness_warning"])
     if diverged is not None:
         summary["suggested_dt"] = diverged.suggested_dt
     if not args.json:
@@ -148,6 +154,12 @@ def run(args) -> int:
         if stats.get("split_steps"):
             print(f"note: {stats['split_steps']} steps did not converge at dt={sim.dt:g} s and were taken "
                   f"as {stats['substeps']} halved substeps (each counts as one step of dt)", file=sys.stderr)
+        if "accepted_steps" in summary:
+            print(f"{sim.integrator_name}: rtol={summary['rtol']:g}, atol={summary['atol'][0]:g} m, "
+                  f"{summary['atol'][1]:g} m/s: {summary['accepted_steps']} steps accepted, "
+                  f"{summary['rejected_steps']} rejected, {stats.get('force_evaluations', 0)} force evaluations")
+        if summary.get("stiffness_warning") and diverged is None:  # a divergence has its own advice
+            print(f"note: {summary['stiffness_warning']}", file=sys.stderr)
         if args.output is not None:
             print(f"wrote {len(frames_t)} frames to {args.output}")
     else:

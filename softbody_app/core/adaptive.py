@@ -106,10 +106,10 @@ class EmbeddedRungeKutta(_ExplicitMethod):
     fac_min, fac_max = 0.2, 10.0
     stiff_boundary = 0.0
 
-    def __init__(self, model, rtol: float = DEFAULT_RTOL, atol=None, min_step: float = MIN_STEP):
+    def __init__(self, model, rtol: float = DEFAULT_RTOL, atol=None, min_step: float | None = None):
         super().__init__(model)
         self.rtol, self.atol_x, self.atol_v = tolerances(rtol, atol)
-        self.min_step = float(min_step)
+        self.min_step = MIN_STEP if min_step is None else float(min_step)
         n = 3 * model.num_particles
         self._half = n
         self.k = np.zeros((self.stages, 2 * n))
@@ -254,7 +254,8 @@ class EmbeddedRungeKutta(_ExplicitMethod):
                 elif clipped:  # a step cut short to land on the caller's time keeps the proposal
                     h_new = max(h_new, h)
                 self.err_old = max(err, ERR_OLD_FLOOR)
-                self._stiffness_test(h_try)
+                if not clipped and h_try < 0.99 * bound:  # a step the controller chose
+                    self._stiffness_test(h_try)
                 if self.keep_dense:
                     self._keep_dense(t, h_try)
                 if x is None:

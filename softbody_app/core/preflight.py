@@ -21,7 +21,9 @@ from . import lattice
 from .errors import SceneError
 
 #: bytes per spring (ends, rest length, coefficients, per-step scratch, sort buffers at build)
-BYTES_PER_SPRING = {"explicit-euler": 160, "midpoint": 160, "rk4": 160, "implicit-euler": 220}
+BYTES_PER_SPRING = {"explicit-euler": 160, "midpoint": 160, "rk4": 160, "implicit-euler": 220,
+                    # plus the stages: 7 (13) slopes of 6 floats a particle, ~13 springs a particle
+                    "dopri5": 190, "dop853": 210}
 #: bytes per particle (positions, velocities, masses, forces, stage buffers, Hessian diagonal)
 BYTES_PER_PARTICLE = 600
 #: one stored trajectory frame: x and v, 3 float64 each, held twice while the file is written
@@ -30,7 +32,9 @@ BYTES_PER_FRAME_PARTICLE = 2 * 2 * 3 * 8
 BASE_BYTES = 200 * 2 ** 20
 #: seconds per spring per step: the perf bench's default-scene cost over its 12876 springs
 SECONDS_PER_SPRING_STEP = {"explicit-euler": 0.153e-3 / 12876, "midpoint": 0.270e-3 / 12876,
-                           "rk4": 0.490e-3 / 12876, "implicit-euler": 2.64e-3 / 12876}
+                           "rk4": 0.490e-3 / 12876, "implicit-euler": 2.64e-3 / 12876,
+                           # a lower bound: one step of 6 (12) evaluations per dt, at rk4's cost each
+                           "dopri5": 6 / 4 * 0.490e-3 / 12876, "dop853": 12 / 4 * 0.490e-3 / 12876}
 #: seconds per step whatever the size (Python and kernel-call overhead), from an n = 2 cube
 #: (docs/robustness.md)
 SECONDS_PER_STEP = {"explicit-euler": 0.03e-3, "midpoint": 0.05e-3, "rk4": 0.05e-3,

@@ -169,8 +169,9 @@ class Solver:
     cg_tolerance: float = _num(1e-3, low=0.0, low_open=True,
                                doc="implicit: relative residual at which each CG solve stops")
     linearized: bool = _bool(False, doc="implicit: one Newton iteration, Baraff & Witkin's linearised step")
-    rtol: float = _num(1e-6, low=0.0, low_open=True,
-                       doc="adaptive: relative tolerance of the error per step")
+    rtol: float = _num(1e-6, low=1e-14, high=1.0,
+                       doc="adaptive: relative tolerance of the error per step (at least 100 times "
+                           "float64's round-off)")
     atol: object = field(default=None, metadata=dict(
         kind="atol", doc="adaptive: absolute tolerance, m for positions and m/s for velocities: "
                          "a number or [atol_x, atol_v] (default: rtol's value)"))
