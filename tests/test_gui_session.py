@@ -167,3 +167,32 @@ def test_a_long_frame_is_sampled_every_10_ms_and_matches_free_fall(scene):
     # exactly under explicit Euler, so kinetic energy = 1/2 M (g t)^2 with M = 64 kg
     np.testing.assert_allclose(data["kinetic"], 0.5 * 64 * (9.8 * data["time"]) ** 2, rtol=1e-9,
                                atol=1e-9)
+
+
+def test_tolerances_apply_live_to_the_adaptive_integrator():
+    from softbody_app.core.errors import SceneError
+
+    # the free, spinning cube: its springs work from the start, so the tolerance matters
+    session = Session(load_preset("free").with_values({"body.n": 4, "solver.integrator": "dopri5",
+                                                       "solver.dt": 0.01}))
+    session.step_frame()
+    before = session.sim.stats
+    session.change({"solver.rtol": 1e-3, "solver.atol": [1e-4, 1e-2]})
+    integrator = session.sim.integrator
+    assert (integrator.rtol, integrator.atol_x, integrator.atol_v) == (1e-3, 1e-4, 1e-2)
+    assert session.sim.stats["steps"] == before["steps"]  # the same run goes on
+    with pytest.raises(SceneError, match="solver.rtol"):
+        session.change({"solver.rtol": "tight"})
+    assert integrator.rtol == 1e-3
+    session.change({"solver.atol": None})  # an emptied field: rtol's value again
+    assert (integrator.atol_x, integrator.atol_v) == (1e-3, 1e-3)
+    # a tighter tolerance costs more steps over the same simulated time
+    session.change({"solver.rtol": 1e-8, "solver.atol": 1e-8})
+    steps = session.sim.stats["steps"]
+    t = session.time
+    session.sim.advance(0.2)
+    tight = session.sim.stats["steps"] - steps
+    session.change({"solver.rtol": 1e-2, "solver.atol": 1e-2})
+    steps = session.sim.stats["steps"]
+    session.sim.advance(0.2)
+    assert session.sim.stats["steps"] - steps < tight and session.time == pytest.approx(t + 0.4)

@@ -146,6 +146,32 @@ def test_cg_preconditioner_choice_reaches_the_implicit_solver(make_window):
     assert not combo.isEnabled()
 
 
+def test_adaptive_integrator_and_its_tolerances_from_the_solver_panel(make_window):
+    """Choosing dopri5 enables the tolerance fields; a typed rtol reaches the running
+    integrator, a bad one is the core's one-line message in the status bar, and each frame
+    still lands on its steps of dt."""
+    window = make_window(small_scene())
+    panel = window.solver_panel
+    assert not panel.rtol.isEnabled() and not panel.atol.isEnabled()  # explicit Euler: no tolerance
+    combo = panel.integrator
+    combo.setCurrentIndex(combo.findData("dopri5"))
+    combo.activated.emit(combo.currentIndex())
+    assert panel.rtol.isEnabled() and panel.atol.isEnabled() and panel.rtol.text() == "1e-06"
+    panel.rtol.setText("1e-4")
+    panel.rtol.editingFinished.emit()
+    panel.atol.setText("1e-5, 1e-3")
+    panel.atol.editingFinished.emit()
+    sim = window.session.sim
+    assert sim.integrator_name == "dopri5"
+    assert (sim.integrator.rtol, sim.integrator.atol_x, sim.integrator.atol_v) == (1e-4, 1e-5, 1e-3)
+    panel.rtol.setText("tight")
+    panel.rtol.editingFinished.emit()
+    assert "solver.rtol" in window.statusBar().currentMessage() and sim.integrator.rtol == 1e-4
+    steps = window.session.step_frame()
+    assert window.session.time == pytest.approx(steps * sim.dt, rel=1e-12)
+    assert sim.stats["steps"] >= 1 and sim.stats["force_evaluations"] >= 6
+
+
 def test_play_pause_step_and_reset_from_the_keyboard(make_window, qtbot):
     from PySide6.QtCore import Qt
 

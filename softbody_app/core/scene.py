@@ -332,6 +332,8 @@ def _check_value(path: str, value, meta):
             return value
         return _check_value(path, value, dict(kind="float", low=0.0, low_open=True, unit="m"))
     if kind == "atol":
+        if value is None:  # unset (with_values from the GUI's empty field): rtol's value
+            return None
         if isinstance(value, (list, tuple)):
             ok = (len(value) == 2 and all(isinstance(c, (int, float)) and not isinstance(c, bool)
                                           and math.isfinite(c) and c > 0 for c in value))

@@ -7,7 +7,7 @@ import numpy as np
 
 from .contact import max_penetration
 from .energy import energies
-from .adaptive import DEFAULT_RTOL, Dop853, DormandPrince
+from .adaptive import DEFAULT_RTOL, Dop853, DormandPrince, tolerances
 from .errors import SimulationDiverged, StepNotConverged, StepSizeUnderflow
 from .explicit import RK4, ExplicitEuler, Midpoint
 from .grab import GrabSpring, default_grab_damping, default_grab_stiffness
@@ -106,6 +106,14 @@ class Simulation:
         self.integrator_name = name
         self.integrator.pins = self.pins
         self.integrator.grab = self.grab_spring
+
+    def set_tolerances(self, rtol: float, atol=None) -> None:
+        """The adaptive integrators' tolerances (``core.adaptive.tolerances``), applied to the
+        running one at once (its step and counters go on); fixed-step ones keep them for later."""
+        values = tolerances(rtol, atol)  # ValueError naming rtol or atol
+        self.tolerances = {"rtol": rtol, "atol": atol}
+        if getattr(self.integrator, "adaptive", False):
+            self.integrator.rtol, self.integrator.atol_x, self.integrator.atol_v = values
 
     def reset(self, state: State | None = None):
         self.state = self.model.initial_state() if state is None else state.copy()

@@ -118,6 +118,8 @@ class Session:
         options = {k: getattr(solver, k) for k in IMPLICIT_OPTIONS if f"solver.{k}" in values}
         if "solver.integrator" in values or options:
             self.sim.set_integrator(solver.integrator, **options)
+        if "solver.rtol" in values or "solver.atol" in values:
+            self.sim.set_tolerances(solver.rtol, solver.atol)
         if sections & {"solver"}:
             self.divergence = None  # a new dt or integrator may run on from the kept state
             self._debt = 0.0

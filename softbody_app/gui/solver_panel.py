@@ -1,19 +1,21 @@
-"""Solver panel: integrator, time step with the core's stable limit, steps per frame."""
+"""Solver panel: integrator, time step with the core's stable limit, steps per frame, and the
+adaptive integrators' tolerances."""
 from __future__ import annotations
 
 import math
 
 from PySide6.QtCore import Signal
 from PySide6.QtWidgets import (QCheckBox, QComboBox, QFormLayout, QGroupBox, QHBoxLayout, QLabel,
-                               QPushButton, QWidget)
+                               QLineEdit, QPushButton, QWidget)
 
 from ..core import INTEGRATOR_NAMES
-from ..core.scene import COARSE_LEVELS, COARSE_MIN_EDGE, COARSE_STIFFNESS_RATIO
+from ..core.scene import ADAPTIVE_INTEGRATORS, COARSE_LEVELS, COARSE_MIN_EDGE, COARSE_STIFFNESS_RATIO
 from .fields import integer_field, number_field, set_quietly
 from .session import DISPLAY_STEP
 
 INTEGRATOR_LABELS = {"explicit-euler": "Explicit Euler", "midpoint": "Midpoint (RK2)",
-                     "rk4": "Runge-Kutta 4", "implicit-euler": "Implicit Euler (backward)"}
+                     "rk4": "Runge-Kutta 4", "implicit-euler": "Implicit Euler (backward)",
+                     "dopri5": "Dormand-Prince 5(4), adaptive", "dop853": "DOP853, adaptive"}
 COARSE_LEVEL_LABELS = {"auto": "auto (two-level where it pays)", "on": "two-level",
                        "off": "block Jacobi"}
 
@@ -85,6 +87,18 @@ class SolverPanel(QGroupBox):
         self.coarse_level.activated.connect(
             lambda _i: self.edited.emit({"solver.coarse_level": self.coarse_level.currentData()}))
         form.addRow("CG preconditioner", self.coarse_level)
+
+        # tolerances as text: 1e-6 reads as typed, and the core's validator words any mistake
+        self.rtol = QLineEdit()
+        self.rtol.setToolTip("Adaptive integrators: relative error allowed per step "
+                             "(dt is then the first trial step and the upper bound)")
+        self.rtol.editingFinished.connect(lambda: self.edited.emit({"solver.rtol": _number(self.rtol.text())}))
+        form.addRow("Relative tolerance", self.rtol)
+        self.atol = QLineEdit()
+        self.atol.setToolTip("Adaptive integrators: absolute error allowed per step, m for positions "
+                             "and m/s for velocities: one number, or two as 'x, v' (empty: rtol's value)")
+        self.atol.editingFinished.connect(lambda: self.edited.emit({"solver.atol": _atol(self.atol.text())}))
+        form.addRow("Absolute tolerance", self.atol)
         self.refresh(scene)
 
     def _use_clicked(self):
@@ -101,6 +115,13 @@ class SolverPanel(QGroupBox):
         set_quietly(self.newton, solver.newton_tolerance)
         set_quietly(self.linearized, solver.linearized)
         set_quietly(self.coarse_level, solver.coarse_level)
+        self.rtol.setText(f"{solver.rtol:g}")
+        atol = solver.atol
+        self.atol.setText("" if atol is None else ", ".join(f"{a:g}" for a in atol)
+                          if isinstance(atol, tuple) else f"{atol:g}")
+        adaptive = solver.integrator in ADAPTIVE_INTEGRATORS
+        self.rtol.setEnabled(adaptive)
+        self.atol.setEnabled(adaptive)
         implicit = solver.integrator == "implicit-euler"
         self.newton.setEnabled(implicit)
         self.linearized.setEnabled(implicit)
@@ -126,3 +147,20 @@ class SolverPanel(QGroupBox):
         self.limit.setText(f"≤ {limit * 1e3:.3g} ms · use {suggested * 1e3:.3g} ms")
         self.limit.setStyleSheet("color: #c62828; font-weight: bold" if above else "color: #2e7d32")
         self.use.setEnabled(True)
+
+
+def _number(text: str):
+    """The typed number, or the text itself for the scene's validator to word the mistake."""
+    try:
+        return float(text)
+    except ValueError:
+        return text.strip()
+
+
+def _atol(text: str):
+    """'' (rtol's value), one number, or 'x, v' as a pair; else the text, for the validator."""
+    parts = [p for p in text.replace(";", ",").split(",") if p.strip()]
+    if not parts:
+        return None
+    values = [_number(p) for p in parts]
+    return values[0] if len(values) == 1 else values
