@@ -78,18 +78,24 @@ def error_norm(y0, y1, k, e, h, atol_x, atol_v, rtol, scratch):
 
 @njit(cache=True, nogil=True)
 def stiffness_ratio(k_last, k_prev, y_last, y_prev):
-    """|k_last - k_prev| / |y_last - y_prev| (1/s): the local Lipschitz estimate of
-    Hairer's stiffness test from two stages at the same time (c = 1); 0 when they agree."""
+    """|lambda| (1/s) of the mode that dominates the difference of two stages at the same time
+    (c = 1), for Hairer's stiffness test: (|da| / |dx|)^(1/2), da and dx the accelerations'
+    and positions' differences.  For a mode x ~ exp(lambda t), da = lambda^2 dx whatever the
+    damping; the quotient of whole (x, v) vectors would mix m and m/s and read anything
+    between |lambda| and |lambda|^2.  0 when the positions agree to 1e-10 of |x| (round-off)."""
+    half = y_last.shape[0] // 2
     num = 0.0
     den = 0.0
-    for i in range(y_last.shape[0]):
-        dk = k_last[i] - k_prev[i]
-        dy = y_last[i] - y_prev[i]
-        num += dk * dk
-        den += dy * dy
-    if den <= 0.0:
+    size = 0.0
+    for i in range(half):
+        da = k_last[half + i] - k_prev[half + i]
+        dx = y_last[i] - y_prev[i]
+        num += da * da
+        den += dx * dx
+        size += y_last[i] * y_last[i]
+    if den <= 1e-20 * size or den == 0.0:
         return 0.0
-    return math.sqrt(num / den)
+    return math.sqrt(math.sqrt(num / den))
 
 
 @njit(cache=True, nogil=True)

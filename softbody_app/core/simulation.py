@@ -102,7 +102,8 @@ class Simulation:
         """Switch integrator; options: IMPLICIT_OPTIONS and ADAPTIVE_OPTIONS (rtol, atol)."""
         self.tolerances.update({k: v for k, v in options.items() if k in ADAPTIVE_OPTIONS})
         self.implicit_options.update({k: v for k, v in options.items() if k not in ADAPTIVE_OPTIONS})
-        self.integrator = make_integrator(name, self.model, **self.implicit_options, **self.tolerances)
+        options = self.tolerances if is_adaptive(name) else self.implicit_options
+        self.integrator = make_integrator(name, self.model, **options)
         self.integrator_name = name
         self.integrator.pins = self.pins
         self.integrator.grab = self.grab_spring
@@ -380,8 +381,12 @@ class Simulation:
             except (ArithmeticError, ValueError, RuntimeError):
                 suggested = self.dt / 2
             rtol = self.tolerances["rtol"]
-            return suggested, (f"try a tighter solver.rtol={rtol / 100:g} (now {rtol:g}) or dt={suggested:.3g} s "
-                               "as the step's upper bound, or the implicit-euler integrator")
+            # a tolerance that lets an unstable mode grow a little per step is what diverges;
+            # a smaller bound on the step helps too, where the linear limit is a sensible one
+            bound = (f", or dt={suggested:.3g} s as the step's upper bound"
+                     if 1e-3 * self.dt < suggested < self.dt else "")
+            return suggested, (f"try a tighter solver.rtol={rtol / 100:g} (now {rtol:g}){bound}, "
+                               "or the implicit-euler integrator")
         if self.integrator_name != "implicit-euler":
             try:
                 return self.suggested_dt(), None
