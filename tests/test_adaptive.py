@@ -162,3 +162,25 @@ def test_stability_polynomials_follow_from_the_tableaus():
     assert len(dop853) == 13 and not np.isclose(dop853[9], 1 / math.factorial(9))
     # DOP853's real stability interval is about twice dopri5's (for twice the stages)
     assert 6.0 < stable_dt_limit("dop853", -1.0) < 6.6
+
+
+@pytest.mark.parametrize("integrator", ["dopri5", "dop853"])
+def test_pins_and_the_hand_act_in_every_adaptive_step(integrator):
+    from softbody_app.core import load_preset
+
+    def held(name, dt):
+        """A 3^3 cube pinned at one corner and pulled at the opposite one for 0.5 s."""
+        scene = load_preset("plane").with_values({"body.n": 3, "solver.integrator": name,
+                                                  "solver.dt": dt, "solver.rtol": 1e-7})
+        sim = Simulation.from_scene(scene)
+        sim.pin([0])
+        start = sim.state.x[0].copy()
+        sim.grab(26, sim.state.x[26] + np.array([0.0, 1.0, 0.0]), stiffness=2500.0, damping=50.0)
+        sim.advance(0.5)
+        assert np.array_equal(sim.state.x[0], start) and not sim.state.v[0].any()
+        return sim
+
+    adaptive = held(integrator, 0.01)
+    fixed = held("rk4", 2.5e-4)  # the same forces: the same motion, to rk4's error
+    assert np.abs(adaptive.state.x - fixed.state.x).max() < 1e-5
+    assert adaptive.stats["steps"] >= 50 and adaptive.time == pytest.approx(0.5)

@@ -223,6 +223,7 @@ class EmbeddedRungeKutta(_ExplicitMethod):
         if not self.model.colliders and not (self._fsal_state is state and self.accel.grab is None):
             self.k[0, :n] = self.y0[n:]
             self._evaluate(0, self.y0, state.x, h)
+        smooth = not self.model.colliders and self.body_contact is None
         rejected_last = False
         retries = 0
         pending_cross = None  # the step that crosses a located touch, after the one before it
@@ -258,6 +259,20 @@ class EmbeddedRungeKutta(_ExplicitMethod):
                     self._stiffness_test(h_try)
                 if self.keep_dense:
                     self._keep_dense(t, h_try)
+                counters["steps"] += 1
+                counters["last_dt"] = float(h_try)
+                counters["last_error"] = float(err)
+                rejected_last = False
+                retries = 0
+                h = min(h_new, bound)
+                done = dt if clipped else done + h_try
+                t = start + done
+                if smooth:  # no impacts: y1 becomes the next y0 in place, FSAL, no State yet
+                    self.accel.pins.hold(self.y1[:n].reshape(-1, 3), self.y1[n:].reshape(-1, 3),
+                                         self.y0[:n].reshape(-1, 3))
+                    self.y0, self.y1 = self.y1, self.y0
+                    self.k[0] = self.k[-1]
+                    continue
                 if x is None:
                     x = self.y1[:n].reshape(-1, 3).copy()
                     v = self.y1[n:].reshape(-1, 3).copy()
@@ -267,23 +282,13 @@ class EmbeddedRungeKutta(_ExplicitMethod):
                     if self.model.colliders:
                         resolve_contacts(self.model, state.x, state.v, x, v, h_try)
                 self.accel.pins.hold(x, v, state.x)
-                done = dt if clipped else done + h_try
-                t = start + done
                 state = State(x, v, t)
-                counters["steps"] += 1
-                counters["last_dt"] = float(h_try)
-                counters["last_error"] = float(err)
-                rejected_last = False
-                retries = 0
-                h = min(h_new, bound)
                 if done < dt:
                     self.y0[:n] = state.x.ravel()
                     self.y0[n:] = state.v.ravel()
-                    if self.body_contact is not None and not self.model.colliders:
-                        self.k[0, :n] = self.y0[n:]  # the impacts changed the state
+                    if not self.model.colliders:  # body impacts changed the state: no FSAL
+                        self.k[0, :n] = self.y0[n:]
                         self._evaluate(0, self.y0, state.x, h)
-                    elif not self.model.colliders:
-                        self.k[0] = self.k[-1]
             else:
                 factor_11 = err ** self.alpha if np.isfinite(err) else np.inf
                 # before the first accepted step the trial is the caller's guess (dt): shrink
@@ -296,9 +301,9 @@ class EmbeddedRungeKutta(_ExplicitMethod):
                 if h < self.min_step:
                     raise StepSizeUnderflow(self.name, h, t, self.min_step)
         self.h = h
-        self._fsal_state = state if not (self.model.colliders or self.body_contact is not None) else None
-        if self._fsal_state is not None:
-            self.k[0] = self.k[-1]
+        if smooth:
+            state = State(self.y0[:n].reshape(-1, 3).copy(), self.y0[n:].reshape(-1, 3).copy(), start + dt)
+        self._fsal_state = state if smooth else None
         return state
 
     def _stiffness_test(self, h: float) -> None:
