@@ -64,8 +64,9 @@ def test_new_presets_are_listed_and_hold_their_bodies():
 
 
 #: (integrator, dt s, duration s): explicit Euler at the reference 1 ms, implicit Euler at a
-#: display-rate step; both long enough for the upper cube to land (at about 0.6 s) and bounce
-RUNS = (("explicit-euler", 0.001, 1.2), ("implicit-euler", 1 / 60, 1.5))
+#: display-rate step, dopri5 with 4 ms as its largest step; all long enough for the upper cube
+#: to land (at about 0.6 s) and bounce
+RUNS = (("explicit-euler", 0.001, 1.2), ("implicit-euler", 1 / 60, 1.5), ("dopri5", 0.004, 1.2))
 #: body-on-body contact comes with issue 22's contact work (core/body_contact.py)
 HAS_BODY_CONTACT = importlib.util.find_spec("softbody_app.core.body_contact") is not None
 
