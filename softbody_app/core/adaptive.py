@@ -94,12 +94,14 @@ class EmbeddedRungeKutta(_ExplicitMethod):
     rtol (dimensionless) and atol (m for positions, m/s for velocities; ``tolerances``)
     set the error per step: Hairer's RMS norm of the embedded estimate is kept <= 1.
     ``counters`` holds the accepted and rejected steps, the last step's size (s) and error
-    norm, the impacts located (``event_retries``) and a stiffness warning (``stiffness_warning``, None until the test fires).
+    norm, the impacts located (``event_retries``) and ``stiffness_warning`` (None until
+    the stiffness test fires, then one sentence).
     """
 
     name = ""
     order = 0
     adaptive = True
+    P = None  # the continuous extension's coefficients, where the pair has one
     rows: list = []
     stages = 0
     alpha = beta = 0.0
@@ -128,7 +130,6 @@ class EmbeddedRungeKutta(_ExplicitMethod):
         self._nonstiff = 0
         #: keep the last accepted step's stages for ``dense_output`` (a copy per step: off by default)
         self.keep_dense = False
-        self.P = getattr(type(self), "P", None)
         self._dense = None  # (t0, h, y0, k) of the last accepted step
         self.counters = {"steps": 0, "rejected_steps": 0, "event_retries": 0,
                          "last_dt": None, "last_error": None,
