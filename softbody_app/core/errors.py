@@ -42,3 +42,17 @@ def shown(value, limit: int = 80) -> str:
     scene file must not make the one-line error a megabyte long."""
     text = repr(value)
     return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+class StepSizeUnderflow(RuntimeError):
+    """An adaptive integrator's controller asked for a step below its floor (s): the
+    tolerance cannot be met there (a stiff or singular right-hand side).  ``Simulation.step``
+    reports it as ``SimulationDiverged``."""
+
+    def __init__(self, integrator: str, step: float, time: float, floor: float):
+        self.integrator = integrator
+        self.step = step
+        self.time = time
+        self.floor = floor
+        super().__init__(f"{integrator}'s step fell to {step:.3g} s at t={time:.4f} s, below the "
+                         f"{floor:g} s floor: the tolerance cannot be met")
