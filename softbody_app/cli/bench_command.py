@@ -8,7 +8,7 @@ from pathlib import Path
 from ..fileio import writable_problem, write_text_atomic
 from .failure import fail
 
-SECTION_NAMES = ("work-precision", "contact", "stability", "scaling", "perf", "sweep", "bodies")
+SECTION_NAMES = ("work-precision", "contact", "stability", "scaling", "perf", "sweep", "bodies", "peers")
 
 
 def add_parser(subparsers):
@@ -17,8 +17,9 @@ def add_parser(subparsers):
         description="Work-precision diagrams against scipy.integrate.solve_ivp, stable dt by "
                     "bisection against the predicted limit, ms per step against body size, and the "
                     "per-step cost of every integrator on the default scene (perf), a "
-                    "36-point sweep on every core against one after another (sweep), and two "
-                    "default cubes in contact against one (bodies). "
+                    "36-point sweep on every core against one after another (sweep), two "
+                    "default cubes in contact against one (bodies), and NVIDIA Newton and Warp on "
+                    "our lattice (peers, needs pip install '.[peers]'). "
                     "Writes report.md, perf.md, sweep.md, PNG plots and CSVs into --out.")
     parser.add_argument("--quick", action="store_true",
                         help="fewer points, smaller bodies, shorter runs (about 5 minutes)")
@@ -72,6 +73,10 @@ def run(args) -> int:
     for section, what, filename in _TIMED_SECTIONS:
         if section not in sections:
             continue
+        skipped = _peers_skipped() if section == "peers" else None
+        if skipped:
+            print(skipped)  # an optional extra: its absence is no failure
+            continue
         out.mkdir(parents=True, exist_ok=True)
         if not args.no_progress:
             print(f"softbody bench: {what} ({section}) ...", file=sys.stderr)
@@ -87,7 +92,15 @@ _TIMED_SECTIONS = (
     ("perf", "timing every integrator on the default scene", "perf.md"),
     ("sweep", "a 36-point sweep on every core against one after another", "sweep.md"),
     ("bodies", "timing two default cubes in contact against one", "bodies.md"),
+    ("peers", "our steps against NVIDIA Newton and Warp on the same lattice", "peers.md"),
 )
+
+
+def _peers_skipped() -> str | None:
+    """The one line to print instead of the peers section when its extra is not installed."""
+    from ..bench.peers import SKIP_LINE, missing_extra
+
+    return SKIP_LINE if missing_extra() else None
 
 
 def _run_timed_section(section: str, quick: bool) -> str:
@@ -99,6 +112,10 @@ def _run_timed_section(section: str, quick: bool) -> str:
         from ..bench.body_contact import format_body_contact_bench, run_body_contact_bench
 
         return format_body_contact_bench(run_body_contact_bench(quick=quick))
+    if section == "peers":
+        from ..bench.peers import format_peers, run_peers
+
+        return format_peers(run_peers(quick=quick))
     from ..bench.sweep_bench import format_sweep_bench, run_sweep_bench
 
     return format_sweep_bench(run_sweep_bench(quick=quick))
