@@ -21,6 +21,7 @@ kernels are serial).  How to read the table: docs/benchmarks.md.
 from __future__ import annotations
 
 import importlib.util
+import os
 import statistics
 import time
 
@@ -28,6 +29,7 @@ import numpy as np
 
 from ..core import Simulation
 from ..core.spring_forces import internal_forces
+from .machine import load_average
 from .peer_lattice import free_cube_model, peer_lattice, spring_coloring
 
 #: what ``softbody bench --only peers`` prints without the extra (cli/bench_command.py)
@@ -269,7 +271,8 @@ def explicit_row(n: int, steps: int, windows: int) -> dict:
     return {"n": n, "particles": model.num_particles, "springs": model.num_springs,
             "ours_ms": ms["ours"], "newton_ms": ms["newton"], "warp_ms": ms["warp"],
             "newton_ratio": ms["newton"] / ms["ours"], "warp_ratio": ms["warp"] / ms["ours"],
-            "warp_error_m": warp_error, "newton_error_m": newton_error}
+            "warp_error_m": warp_error, "newton_error_m": newton_error,
+            "launch": engines["newton"].launch_mode}
 
 
 def _timed_run(engine, steps: int) -> tuple[float, np.ndarray]:
@@ -277,6 +280,33 @@ def _timed_run(engine, steps: int) -> tuple[float, np.ndarray]:
     start = time.perf_counter()
     engine.step(steps)
     return 1e3 * (time.perf_counter() - start) / steps, engine.positions()
+
+
+def _equal_time_vbd(lattice, ms: dict, trials: int = 12):
+    """The most VBD iterations whose step, measured, costs at most ours (at least one):
+    (iterations, ms per step, final positions).  Starts where VBD's cost, affine in its
+    iterations, meets ours between the two timed counts, and walks up or down from there."""
+    lo, hi = VBD_ITERATIONS
+    per_iteration = (ms[f"vbd{hi}"] - ms[f"vbd{lo}"]) / (hi - lo)
+    fixed = ms[f"vbd{lo}"] - lo * per_iteration
+    guess = max(1, round((ms["ours"] - fixed) / per_iteration)) if per_iteration > 0 else 1
+    measured = {}
+
+    def run(it):
+        if it not in measured:
+            measured[it] = _timed_run(_NewtonSolver(lattice, IMPLICIT_DT, "vbd", it), IMPLICIT_STEPS)
+        return measured[it][0] <= ms["ours"]
+
+    it = guess
+    if run(it):
+        while len(measured) < trials and run(it + 1):
+            it += 1
+    else:
+        while it > 1 and len(measured) < trials and not run(it - 1):
+            it -= 1
+        it = max(1, it - 1)
+        run(it)
+    return (it, *measured[it])
 
 
 def implicit_row(n: int, windows: int) -> dict:
@@ -298,12 +328,7 @@ def implicit_row(n: int, windows: int) -> dict:
             ms.setdefault(name, []).append(t)
             error[name] = _distance(x, reference)
     ms = {name: statistics.median(values) for name, values in ms.items()}
-    # VBD's cost is affine in its iterations: the count that costs our step, from the two runs
-    lo, hi = VBD_ITERATIONS
-    per_iteration = (ms[f"vbd{hi}"] - ms[f"vbd{lo}"]) / (hi - lo)
-    fixed = ms[f"vbd{lo}"] - lo * per_iteration
-    equal = max(1, int((ms["ours"] - fixed) / per_iteration)) if per_iteration > 0 else lo
-    t, x = _timed_run(_NewtonSolver(lattice, IMPLICIT_DT, "vbd", equal), IMPLICIT_STEPS)
+    equal, t, x = _equal_time_vbd(lattice, ms)
     row = {"n": n, "particles": model.num_particles, "springs": model.num_springs,
            "ours_ms": ms["ours"], "ours_error_m": error["ours"],
            "equal_time_iterations": equal, "equal_time_ms": t, "equal_time_error_m": _distance(x, reference)}
@@ -323,11 +348,17 @@ def run_peers(quick: bool = False) -> dict | None:
 
     wp.config.log_level = wp.LOG_ERROR  # no start-up banner or compile lines in the table
     wp.init()
+    import numba
+
     steps, windows = (100, 3) if quick else (400, 5)
     explicit_n = EXPLICIT_N[:2] if quick else EXPLICIT_N
-    return {"warp": wp.__version__, "newton": newton.__version__,
-            "explicit": [explicit_row(n, steps, windows) for n in explicit_n],
-            "implicit": [implicit_row(n, 1 if quick else 3) for n in IMPLICIT_N]}
+    results = {"warp": wp.__version__, "newton": newton.__version__, "cores": os.cpu_count(),
+               "numba_threads": numba.get_num_threads(), "load_start": load_average(),
+               "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+    results["explicit"] = [explicit_row(n, steps, windows) for n in explicit_n]
+    results["implicit"] = [implicit_row(n, 1 if quick else 3) for n in IMPLICIT_N]
+    results["load_end"] = load_average()
+    return results
 
 
 def format_peers(results) -> str:
@@ -335,6 +366,12 @@ def format_peers(results) -> str:
         return SKIP_LINE
     e, i = results["explicit"], results["implicit"]
     lines = [f"# Peers: Newton {results['newton']} and Warp {results['warp']} on our lattice, CPU", "",
+             f"{results['date']}, {results['cores']} cores, numba threads {results['numba_threads']}, "
+             f"load average (1, 5, 15 min) {results['load_start']} at start, {results['load_end']} "
+             "at end. Warp's CPU kernels run on one thread; Newton and the Warp kernel are "
+             + ("launched as captured Warp graphs (no Python between kernels)."
+                if all(r["launch"] == "graph" for r in e) else "launched kernel by kernel "
+                "(this Warp cannot capture CPU graphs)."), "",
              "Free preset's spinning cube, no terrain. Time ÷ ours: peer ms per step over ours "
              "(below 1: the peer is faster).", "",
              f"## Explicit, dt = {EXPLICIT_DT * 1e3:g} ms", "",
