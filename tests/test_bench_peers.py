@@ -107,6 +107,24 @@ def test_symplectic_euler_reference_differs_from_explicit_euler_by_h2_a():
     assert np.abs(a0).max() > 1.0  # the check is not vacuous
 
 
+@pytest.mark.parametrize("cost, expected", [
+    (lambda it: 1.0 + it, 4),         # the affine fit is right: its guess is kept
+    (lambda it: 3.0 + 0.5 * it, 5),   # cheaper than fitted: walks up
+    (lambda it: 1.0 + 2.0 * it, 2),   # dearer than fitted: walks down
+    (lambda it: 9.0 + it, 1),         # even one iteration costs more than ours: one
+])
+def test_equal_time_vbd_keeps_the_most_iterations_within_our_time(monkeypatch, cost, expected):
+    from softbody_app.bench import peers
+
+    # a fake VBD whose measured ms per step is cost(iterations); the timed runs fit 1 + it
+    monkeypatch.setattr(peers, "_NewtonSolver", lambda lattice, dt, kind, it: it)
+    monkeypatch.setattr(peers, "_timed_run", lambda it, steps: (cost(it), np.full((1, 3), it)))
+    ms = {"ours": 5.5, "vbd10": 11.0, "vbd50": 51.0}
+    iterations, t, x = peers._equal_time_vbd(None, ms)
+    assert iterations == expected and t == cost(expected) and x[0, 0] == expected
+    assert expected == 1 or cost(expected) <= ms["ours"] < cost(expected + 1)
+
+
 # --- with the extra installed (skipped in CI) ---------------------------------------------------
 
 def _warp():
