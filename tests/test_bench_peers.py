@@ -157,3 +157,21 @@ def test_newton_semi_implicit_steps_symplectic_euler_on_our_lattice():
     newton.step(40)
     error = np.linalg.norm(newton.positions() - symplectic_euler(model, 40, 1e-3), axis=1).max()
     assert error < NEWTON_AGREEMENT
+
+
+def test_vbd_on_our_lattice_converges_to_our_backward_euler():
+    """VBD's iterations approach our exact backward Euler: the same lattice, the same step."""
+    _warp()
+    from softbody_app.bench.peers import EXACT_OPTIONS, IMPLICIT_DT, _NewtonSolver, _Ours
+
+    model = free_cube_model(4)
+    exact = _Ours(model, "implicit-euler", IMPLICIT_DT, **EXACT_OPTIONS)
+    exact.step(6)
+    distance = {}
+    for iterations in (2, 50):
+        vbd = _NewtonSolver(peer_lattice(model), IMPLICIT_DT, "vbd", iterations)
+        vbd.step(6)
+        distance[iterations] = np.linalg.norm(vbd.positions() - exact.positions(), axis=1).max()
+    moved = np.linalg.norm(exact.positions() - model.rest_positions, axis=1).max()
+    assert moved > 0.1
+    assert distance[50] < 1e-4 < distance[2]
