@@ -39,6 +39,9 @@ IMPLICIT_N = (10, 20)
 EXPLICIT_DT = 1e-3            #: s, our explicit Euler's default step
 IMPLICIT_DT = 1 / 60          #: s, one frame
 VBD_ITERATIONS = (10, 50)
+#: issue 32: with all threads, our explicit Euler step at most this share of Newton's
+TARGET_OURS_OVER_NEWTON = 0.6
+TARGET_N = (20, 30)
 CHECK_STEPS = 50              #: explicit steps compared position by position
 IMPLICIT_STEPS = 30           #: implicit steps (0.5 s) before the distance is taken
 #: exact backward Euler: Newton stops at this velocity correction (m/s), CG at this residual
@@ -385,6 +388,13 @@ def format_peers(results) -> str:
                      f"{r['newton_ms']:.3f} | {r['newton_ratio']:.2f} | {r['warp_ms']:.3f} | "
                      f"{r['warp_ratio']:.2f} | {r['warp_error_m']:.1e}{warp_ok} | "
                      f"{r['newton_error_m']:.1e}{newton_ok} |")
+    target = [r for r in e if r["n"] in TARGET_N]
+    if target:
+        ours_over_newton = ", ".join(f"{1 / r['newton_ratio']:.2f} (n = {r['n']})" for r in target)
+        met = all(1 / r["newton_ratio"] <= TARGET_OURS_OVER_NEWTON for r in target)
+        lines += ["", f"Target: our step at most {TARGET_OURS_OVER_NEWTON:g} × Newton's at n = "
+                  f"{' and '.join(str(n) for n in TARGET_N)}; ours ÷ Newton = {ours_over_newton}: "
+                  f"{'met' if met else 'not met'}."]
     lines += ["", f"Positions after {CHECK_STEPS} steps, largest particle distance; agreement "
               f"means at most {WARP_AGREEMENT:g} m (float64) and {NEWTON_AGREEMENT:g} m (float32).", "",
               f"## Implicit, dt = 1/60 s, {IMPLICIT_STEPS} steps, undamped", "",
