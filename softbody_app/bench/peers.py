@@ -15,8 +15,9 @@ peer_lattice.py``): the free preset's spinning cube, no terrain, no gravity.
   distance (m) after ``IMPLICIT_STEPS`` steps from exact backward Euler (ours with
   tight Newton and CG tolerances).
 
-Times are the median of windows of wall time per step on one thread each (Warp's CPU
-kernels are serial).  How to read the table: docs/benchmarks.md.
+Times are medians of windows of wall time per step, the engines interleaved.  Warp runs
+its CPU kernels on one thread; ours run on the threads numba is given (the table's head
+says how many).  How to read the table: docs/benchmarks.md.
 """
 from __future__ import annotations
 
