@@ -10,8 +10,9 @@ import sys
 import numpy as np
 import pytest
 
+from softbody_app.bench.peer_engines import symplectic_euler
 from softbody_app.bench.peer_lattice import free_cube_model, peer_lattice, spring_coloring
-from softbody_app.bench.peers import SKIP_LINE, missing_extra, symplectic_euler
+from softbody_app.bench.peers import SKIP_LINE, missing_extra
 from softbody_app.cli.main import main
 from softbody_app.core import Simulation
 
@@ -117,7 +118,7 @@ def test_equal_time_vbd_keeps_the_most_iterations_within_our_time(monkeypatch, c
     from softbody_app.bench import peers
 
     # a fake VBD whose measured ms per step is cost(iterations); the timed runs fit 1 + it
-    monkeypatch.setattr(peers, "_NewtonSolver", lambda lattice, dt, kind, it: it)
+    monkeypatch.setattr(peers, "NewtonSolver", lambda lattice, dt, kind, it: it)
     monkeypatch.setattr(peers, "_timed_run", lambda it, steps: (cost(it), np.full((1, 3), it)))
     ms = {"ours": 5.5, "vbd10": 11.0, "vbd50": 51.0}
     iterations, t, x = peers._equal_time_vbd(None, ms)
@@ -137,10 +138,10 @@ def _warp():
 
 def test_warp_kernel_steps_our_explicit_euler_in_float64():
     _warp()
-    from softbody_app.bench.peers import _Ours, _WarpEuler
+    from softbody_app.bench.peer_engines import OurSimulation, WarpEuler
 
     model = free_cube_model(4, damped=True)
-    ours, warp_euler = _Ours(model, "explicit-euler", 1e-3), _WarpEuler(peer_lattice(model), 1e-3)
+    ours, warp_euler = OurSimulation(model, "explicit-euler", 1e-3), WarpEuler(peer_lattice(model), 1e-3)
     for engine in (ours, warp_euler):
         engine.step(40)
     moved = np.linalg.norm(ours.positions() - model.rest_positions, axis=1).max()
@@ -150,10 +151,11 @@ def test_warp_kernel_steps_our_explicit_euler_in_float64():
 
 def test_newton_semi_implicit_steps_symplectic_euler_on_our_lattice():
     _warp()
-    from softbody_app.bench.peers import NEWTON_AGREEMENT, _NewtonSolver
+    from softbody_app.bench.peer_engines import NewtonSolver
+    from softbody_app.bench.peers import NEWTON_AGREEMENT
 
     model = free_cube_model(4, damped=True)
-    newton = _NewtonSolver(peer_lattice(model), 1e-3, "semi-implicit")
+    newton = NewtonSolver(peer_lattice(model), 1e-3, "semi-implicit")
     newton.step(40)
     error = np.linalg.norm(newton.positions() - symplectic_euler(model, 40, 1e-3), axis=1).max()
     assert error < NEWTON_AGREEMENT
@@ -162,14 +164,15 @@ def test_newton_semi_implicit_steps_symplectic_euler_on_our_lattice():
 def test_vbd_on_our_lattice_converges_to_our_backward_euler():
     """VBD's iterations approach our exact backward Euler: the same lattice, the same step."""
     _warp()
-    from softbody_app.bench.peers import EXACT_OPTIONS, IMPLICIT_DT, _NewtonSolver, _Ours
+    from softbody_app.bench.peer_engines import NewtonSolver, OurSimulation
+    from softbody_app.bench.peers import EXACT_OPTIONS, IMPLICIT_DT
 
     model = free_cube_model(4)
-    exact = _Ours(model, "implicit-euler", IMPLICIT_DT, **EXACT_OPTIONS)
+    exact = OurSimulation(model, "implicit-euler", IMPLICIT_DT, **EXACT_OPTIONS)
     exact.step(6)
     distance = {}
     for iterations in (2, 50):
-        vbd = _NewtonSolver(peer_lattice(model), IMPLICIT_DT, "vbd", iterations)
+        vbd = NewtonSolver(peer_lattice(model), IMPLICIT_DT, "vbd", iterations)
         vbd.step(6)
         distance[iterations] = np.linalg.norm(vbd.positions() - exact.positions(), axis=1).max()
     moved = np.linalg.norm(exact.positions() - model.rest_positions, axis=1).max()
