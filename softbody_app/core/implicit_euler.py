@@ -19,6 +19,7 @@ from .implicit_body_contacts import BodyContacts, has_body_contact, pair_matrix
 from .implicit_contacts import STICK, ActiveSet
 from .implicit_terms import potential, potential_and_gradient, spring_directions, spring_hessian_blocks
 from .model import State
+from .multilevel import Multilevel
 from .pcg import NO_COARSE_LEVEL, NO_PAIRS, FilteredPCG, dot
 from .pins import Pins
 from .scene import COARSE_LEVELS, COARSE_MIN_PARTICLES, COARSE_STIFFNESS_RATIO
@@ -491,7 +492,7 @@ class ImplicitEuler:
     def uses_coarse_level(self, dt: float) -> bool:
         """Whether a step of dt uses the two-level preconditioner."""
         if self.coarse_level != "auto":
-            return self.coarse_level == "on"
+            return self.coarse_level != "off"
         return (self.model.num_particles >= COARSE_MIN_PARTICLES
                 and self.stiffness_ratio(dt) > COARSE_STIFFNESS_RATIO)
 
@@ -502,12 +503,15 @@ class ImplicitEuler:
         if not self.uses_coarse_level(h):
             return NO_COARSE_LEVEL
         if self._coarse is None:
-            self._coarse = CoarseLevel(self.model)
+            multilevel = self.coarse_level == "multilevel"
+            self._coarse = Multilevel(self.model) if multilevel else CoarseLevel(self.model)
         if not self._coarse_step:
             self._assemble(x, h, True)
             self._coarse.update(self.model, self._blocks, self._filter_mode(), self.contacts.normal)
             self._coarse_step = True
         c = self._coarse
+        if isinstance(c, Multilevel):
+            return c
         return c.aggregate, c.factor, c.rhs, c.solution
 
     def _newton_direction(self, x, h, grad, guess, tolerance, precise=True):
@@ -543,9 +547,13 @@ class ImplicitEuler:
         for clamp in (False, True):
             self._assemble(x, h, clamp)
             direction = guess.copy()
-            iterations = self._pcg.solve(self._blocks, self._diagonal, rhs, direction, constrained,
-                                         self.contacts.normal, rtol, atol, _MAX_CG_ITERATIONS, coarse,
-                                         mass, self._pairs)
+            if isinstance(coarse, Multilevel):
+                iterations = coarse.solve(self._pcg, self._blocks, self._diagonal, rhs, direction, constrained,
+                                          self.contacts.normal, rtol, atol, _MAX_CG_ITERATIONS, mass, self._pairs)
+            else:
+                iterations = self._pcg.solve(self._blocks, self._diagonal, rhs, direction, constrained,
+                                             self.contacts.normal, rtol, atol, _MAX_CG_ITERATIONS, coarse,
+                                             mass, self._pairs)
             total += abs(iterations)
             # negative curvature met after some progress: CG's iterate up to there
             # (Steihaug's truncated Newton step) lowers the quadratic model and is a descent

@@ -21,7 +21,7 @@ from .errors import SceneError
 
 INTEGRATOR_NAMES = ("explicit-euler", "midpoint", "rk4", "implicit-euler")
 #: implicit Euler's CG preconditioner (``ImplicitEuler.coarse_level``)
-COARSE_LEVELS = ("auto", "on", "off")
+COARSE_LEVELS = ("auto", "on", "off", "multilevel")
 #: "auto" adds the coarse level where a step's h^2 k / m (largest over the particles, k
 #: summed over a particle's springs) exceeds this on a body of at least COARSE_MIN_PARTICLES
 #: (n >= COARSE_MIN_EDGE); dimensionless, and why these values: docs/implicit-solver.md
