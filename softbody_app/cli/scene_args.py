@@ -55,7 +55,7 @@ SCENE_FLAGS = {
     "friction": ("contact.friction", _number, "Coulomb friction coefficient (>= 0)"),
     "newton_tolerance": ("solver.newton_tolerance", _number, "implicit: Newton stop, m/s"),
     "linearized": ("solver.linearized", None, "implicit: one Newton iteration (Baraff & Witkin)"),
-    "coarse_level": ("solver.coarse_level", str, "implicit: two-level CG preconditioner, auto, on or off"),
+    "coarse_level": ("solver.coarse_level", str, "implicit: CG preconditioner's coarse level, auto, on, off or multilevel"),
 }
 
 

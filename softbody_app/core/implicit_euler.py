@@ -69,8 +69,10 @@ class ImplicitEuler:
     cg_tolerance: relative (preconditioned) residual of each linear solve.
     linearized: a single Newton iteration per active-set round; without contact this
     is exactly Baraff & Witkin's linearised step.
-    coarse_level: "auto", "on" or "off": whether CG's block-Jacobi preconditioner gets
-    the two-level coarse correction (``coarse_level``); "auto" adds it where it pays: a
+    coarse_level: "auto", "on", "off" or "multilevel": whether CG's block-Jacobi
+    preconditioner gets the two-level coarse correction (``coarse_level``) or the
+    multilevel one (``multilevel``: a V-cycle over the lattice hierarchy, opt-in, see
+    docs/implicit-solver.md); "auto" adds the two-level one where it pays: a
     step's stiffness ratio h^2 k / m above COARSE_STIFFNESS_RATIO on a body of at least
     COARSE_MIN_PARTICLES.
     """

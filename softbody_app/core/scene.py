@@ -167,7 +167,8 @@ class Solver:
                                doc="implicit: relative residual at which each CG solve stops")
     linearized: bool = _bool(False, doc="implicit: one Newton iteration, Baraff & Witkin's linearised step")
     coarse_level: str = _choice("auto", COARSE_LEVELS,
-                                doc="implicit: two-level CG preconditioner; auto: where h^2 k/m > "
+                                doc="implicit: CG preconditioner's coarse level (on: two-level, "
+                                    "multilevel: V-cycle over the lattice hierarchy); auto: two-level where h^2 k/m > "
                                     f"{COARSE_STIFFNESS_RATIO:g} and n >= {COARSE_MIN_EDGE}")
 
 

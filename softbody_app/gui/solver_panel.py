@@ -15,7 +15,7 @@ from .session import DISPLAY_STEP
 INTEGRATOR_LABELS = {"explicit-euler": "Explicit Euler", "midpoint": "Midpoint (RK2)",
                      "rk4": "Runge-Kutta 4", "implicit-euler": "Implicit Euler (backward)"}
 COARSE_LEVEL_LABELS = {"auto": "auto (two-level where it pays)", "on": "two-level",
-                       "off": "block Jacobi"}
+                       "off": "block Jacobi", "multilevel": "multilevel (V-cycle)"}
 
 
 class SolverPanel(QGroupBox):
@@ -79,7 +79,8 @@ class SolverPanel(QGroupBox):
         for name in COARSE_LEVELS:
             self.coarse_level.addItem(COARSE_LEVEL_LABELS.get(name, name), name)
         self.coarse_level.setToolTip("Implicit Euler: CG's preconditioner. Two-level adds a coarse "
-                                     "correction over blocks of the lattice to block Jacobi; auto "
+                                     "correction over blocks of the lattice to block Jacobi, multilevel a V-cycle over "
+                                     "ever coarser blocks; auto "
                                      f"uses it where h^2 k/m > {COARSE_STIFFNESS_RATIO:g} on bodies of "
                                      f"n >= {COARSE_MIN_EDGE}")
         self.coarse_level.activated.connect(
