@@ -2,12 +2,14 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from softbody_app.core import Simulation, load_preset
 from softbody_app.core.implicit_euler import ImplicitEuler
 from softbody_app.core.implicit_terms import spring_directions
+from softbody_app.core import multilevel
 from softbody_app.core.multilevel import Multilevel
 from softbody_app.core.pcg import NO_COARSE_LEVEL, FilteredPCG
 from test_coarse_level import _filter, _filter_matrix, _jelly, _system
@@ -153,29 +155,33 @@ def _rest_pose_iterations(n, multilevel):
 def test_multilevel_iterations_stay_bounded_as_the_same_jelly_is_refined():
     """h^2 k / m grows as n^2 on a refined jelly and block Jacobi's iterations about as n
     (31, 62, 93 at n = 10, 20, 30); the V-cycle removes the slow errors at every scale, so
-    its count barely grows (17, 22, 25): a bound that block Jacobi breaks by n = 20."""
+    its count grows only slowly (22, 28, 33): bounds that block Jacobi breaks by n = 20."""
     one = {n: _rest_pose_iterations(n, False) for n in (10, 20, 30)}
     many = {n: _rest_pose_iterations(n, True) for n in (10, 20, 30)}
     assert one[30] > 2.5 * one[10], one                     # the problem it is for
-    assert max(many.values()) <= 30 < one[20], (one, many)
+    assert max(many.values()) <= 35 < one[20], (one, many)
     assert many[30] < 1.6 * many[10], many
 
 
-def test_a_landing_with_the_multilevel_preconditioner_lands_where_two_level_does():
-    """The preconditioner changes how CG gets there, not the steps: the same jelly on a
-    16^3 lattice dropped on the plane ends within a few Newton tolerances' worth of motion
-    of the two-level run."""
-    from softbody_app.bench.scaling_cases import LANDING, same_jelly_values
-    finals = {}
-    for level in ("on", "multilevel"):
-        scene = load_preset(LANDING[0]).with_values({**LANDING[1], **same_jelly_values(16),
-                                                     "solver.integrator": "implicit-euler",
-                                                     "solver.dt": 1 / 60, "solver.coarse_level": level})
+@pytest.mark.parametrize("preset, start", [("plane", {"body.center": [0.0, 2.0, 0.0]}), ("bowl", {})])
+def test_a_run_with_the_multilevel_preconditioner_lands_where_block_jacobi_does(preset, start, monkeypatch):
+    """The preconditioner changes how CG gets there, not the steps: a cube of 1000 kg on a
+    9^3 lattice pressed onto the plane or dropped into the bowl, solved tightly, ends in the
+    same state with block Jacobi and with a two-level V-cycle (27 first-level nodes, 8 on
+    the coarsest), after 30 steps with contacts sticking, sliding and changing."""
+    monkeypatch.setattr(multilevel, "COARSEST_NODES", 8)
+    scene = load_preset(preset).with_values({"body.n": 9, "body.mass": 1000.0 / 729, "body.velocity": [0.0, -3.0, 0.0],
+                                             "solver.integrator": "implicit-euler", "solver.dt": 1 / 60, **start})
+    ends = {}
+    for level in ("multilevel", "off"):
         sim = Simulation.from_scene(scene)
-        sim.step(30)
-        finals[level] = sim.state
-        assert sim.stats["unconverged_steps"] == 0
-    # Newton's tolerance is 1e-4 m/s per step: 30 steps of 1/60 s drift by at most a few
-    # tolerances' worth of position
-    assert np.abs(finals["on"].v - finals["multilevel"].v).max() < 5e-3
-    assert np.abs(finals["on"].x - finals["multilevel"].x).max() < 1e-3
+        sim.set_integrator("implicit-euler", newton_tolerance=1e-8, cg_tolerance=1e-10, coarse_level=level)
+        contact_steps = 0
+        for _ in range(30):
+            sim.step(1)
+            contact_steps += sim.integrator.last_step["contacts"] > 0
+        assert contact_steps >= 5
+        if level == "multilevel":
+            assert sim.integrator._coarse.sizes == [27, 8]
+        ends[level] = sim.state.x
+    assert np.abs(ends["multilevel"] - ends["off"]).max() < 1e-6

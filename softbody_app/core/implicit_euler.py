@@ -507,7 +507,11 @@ class ImplicitEuler:
         if self._coarse is None:
             multilevel = self.coarse_level == "multilevel"
             self._coarse = Multilevel(self.model) if multilevel else CoarseLevel(self.model)
-        if not self._coarse_step:
+        c = self._coarse
+        # the multilevel's first level has small aggregates, which a contact change that the
+        # levels do not know of leaves a poor match (more Newton iterations): rebuild then
+        if not self._coarse_step or (isinstance(c, Multilevel)
+                                     and not np.array_equal(c.modes, self._filter_mode())):
             self._assemble(x, h, True)
             self._coarse.update(self.model, self._blocks, self._filter_mode(), self.contacts.normal)
             self._coarse_step = True

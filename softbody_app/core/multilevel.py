@@ -27,7 +27,7 @@ from .pcg import _filter, _filter_dot, _invert_diagonal, _largest_per_mass, _new
     _precondition, _update_precondition, dot, hessian_product, pair_product
 
 #: particles per edge of the first level's aggregates; each coarser level joins 2^3 nodes
-FIRST_EDGE = 2
+FIRST_EDGE = 3
 #: the coarsest level has at most this many nodes (3 unknowns each) and is factorised densely
 COARSEST_NODES = 64
 #: Gauss-Seidel sweeps before (forward) and after (backward) each coarser correction
@@ -60,7 +60,9 @@ def _coarsen(coords, body, edge):
 class Multilevel:
     """The hierarchy of one model's lattices and, after ``update``, its coarse matrices."""
 
-    def __init__(self, model, first_edge: int = FIRST_EDGE, coarsest_nodes: int = COARSEST_NODES):
+    def __init__(self, model, first_edge: int | None = None, coarsest_nodes: int | None = None):
+        first_edge = FIRST_EDGE if first_edge is None else first_edge
+        coarsest_nodes = COARSEST_NODES if coarsest_nodes is None else coarsest_nodes
         coords = np.concatenate([info.lattice for info in model.bodies]).astype(np.int64)
         body = np.concatenate([np.full(info.stop - info.start, b) for b, info in enumerate(model.bodies)])
         self.aggregate, coords, body = _coarsen(coords, body, first_edge)
@@ -113,10 +115,12 @@ class Multilevel:
         self.rhs = np.zeros(3 * sizes[0])       # Z_1^T r, filled by the PCG's update pass
         self.solution = np.zeros(3 * sizes[0])  # B_1 rhs
         self.sizes = sizes
+        self.modes = None  # the contact filter's modes at the last ``update``
 
     def update(self, model, blocks, constrained, normal):
         """Every level's matrix for the positive semi-definite spring ``blocks`` and the contact
         filter, the inverses of their diagonal blocks and the coarsest's Cholesky factor."""
+        self.modes = constrained.copy()
         first_level_matrix(model.spring_ends, blocks, model.mass, self.aggregate, self.diagonal,
                            self.spring_slots, constrained, normal, self.values)
         galerkin(self.values, self.coarse_slot, self.nnz_offset)
@@ -182,7 +186,7 @@ def _add_block(values, slot, sign, H, S, T):
             values[slot, 3 * i + j] += sign * total
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath={"contract", "reassoc", "arcp", "nsz"})
 def first_level_matrix(ends, blocks, mass, aggregate, diagonal, spring_slots, constrained, normal, values):
     """The first level's blocks of A_1 = Z_1^T S H S Z_1 (only its entries; the coarser
     levels' are summed from them by ``galerkin``)."""
@@ -199,18 +203,27 @@ def first_level_matrix(ends, blocks, mass, aggregate, diagonal, spring_slots, co
         a = ends[s, 0]
         b = ends[s, 1]
         free = constrained[a] == 0 and constrained[b] == 0
-        if free and aggregate[a] == aggregate[b]:
-            continue  # a rigid translation does not stretch a spring inside its aggregate
+        if free:
+            if aggregate[a] == aggregate[b]:
+                continue  # a rigid translation does not stretch a spring inside its aggregate
+            for t in range(4):
+                sign = 1.0 if t < 2 else -1.0
+                v = spring_slots[s, t]
+                h0, h1, h2 = sign * blocks[s, 0], sign * blocks[s, 1], sign * blocks[s, 2]
+                h3, h4, h5 = sign * blocks[s, 3], sign * blocks[s, 4], sign * blocks[s, 5]
+                values[v, 0] += h0
+                values[v, 1] += h1
+                values[v, 2] += h2
+                values[v, 3] += h1
+                values[v, 4] += h3
+                values[v, 5] += h4
+                values[v, 6] += h2
+                values[v, 7] += h4
+                values[v, 8] += h5
+            continue
         H[0], H[1], H[2] = blocks[s, 0], blocks[s, 1], blocks[s, 2]
         H[3], H[4], H[5] = blocks[s, 1], blocks[s, 3], blocks[s, 4]
         H[6], H[7], H[8] = blocks[s, 2], blocks[s, 4], blocks[s, 5]
-        if free:
-            for k in range(9):
-                values[spring_slots[s, 0], k] += H[k]
-                values[spring_slots[s, 1], k] += H[k]
-                values[spring_slots[s, 2], k] -= H[k]
-                values[spring_slots[s, 3], k] -= H[k]
-            continue
         filter_matrix(a, constrained, normal, Sa)
         filter_matrix(b, constrained, normal, Sb)
         _add_block(values, spring_slots[s, 0], 1.0, H, Sa, Sa)
