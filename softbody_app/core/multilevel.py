@@ -133,7 +133,13 @@ class Multilevel:
         dense[:, empty] = 0.0
         dense[empty, empty] = scale
         dense[np.diag_indices_from(dense)] += _SHIFT * scale
-        self.cholesky[:] = np.linalg.cholesky(dense)
+        try:
+            self.cholesky[:] = np.linalg.cholesky(dense)
+        except np.linalg.LinAlgError:
+            # semi-definite beyond the shift by rounding (constraints that nearly remove a
+            # direction): a larger shift still leaves the V-cycle SPD
+            dense[np.diag_indices_from(dense)] += 1e3 * _SHIFT * scale
+            self.cholesky[:] = np.linalg.cholesky(dense)
 
     def arrays(self):
         """The arguments ``multilevel_pcg`` takes after the fine system's."""
