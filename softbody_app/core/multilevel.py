@@ -14,8 +14,12 @@ forward before the coarser correction, backward after it) stands for A_1^-1, so 
 is symmetric positive definite on the filtered subspace (a V-cycle with mutually adjoint
 smoothers that converge on an SPD matrix is SPD) and CG keeps its guarantees.  The coarse
 matrices are kept as 3x3 blocks in compressed rows whose pattern is fixed per model, so
-each step only refills values.  Why, and what it measured: docs/implicit-solver.md,
-"Scaling with body size".
+each step only refills values.  The levels are rebuilt whenever the contact filter
+changes (small aggregates built for another contact set are a poor match), and CG stops
+on the block-Jacobi part of its preconditioned residual, as block Jacobi does.  It is
+opt-in (``coarse_level = "multilevel"``): on the perf bench's landings it cuts CG
+iterations but not the time of a step.  Why, and what it measured:
+docs/implicit-solver.md, "The multilevel preconditioner".
 """
 from __future__ import annotations
 
@@ -23,7 +27,7 @@ import numpy as np
 from numba import njit
 
 from .coarse_level import filter_matrix
-from .pcg import _filter, _filter_dot, _invert_diagonal, _largest_per_mass, _new_direction, \
+from .pcg import NO_PAIRS, _filter, _filter_dot, _invert_diagonal, _largest_per_mass, _new_direction, \
     _precondition, _update_precondition, dot, hessian_product, pair_product
 
 #: particles per edge of the first level's aggregates; each coarser level joins 2^3 nodes
@@ -147,12 +151,10 @@ class Multilevel:
                 self.values, self.inv_diag, self.parent, self.cholesky, self.x, self.b)
 
     def solve(self, pcg, blocks, diagonal, b, y, constrained, normal, rtol, atol, max_iterations,
-              mass=None, pairs=None):
+              mass=None, pairs=NO_PAIRS):
         """``FilteredPCG.solve`` (``pcg``'s buffers) with this preconditioner, as updated last."""
-        from .pcg import NO_PAIRS
         m = pcg.model
         mass = m.mass if mass is None else mass
-        pairs = NO_PAIRS if pairs is None else pairs
         return multilevel_pcg(m.spring_ends, blocks, mass, pcg.inv_mass, diagonal, pcg.inv_diag, b, y,
                               constrained, normal, rtol, atol, max_iterations, pcg.work, *pairs, *self.arrays())
 
