@@ -492,7 +492,7 @@ class ImplicitEuler:
         return dt * dt * self._stiffness_per_mass
 
     def uses_coarse_level(self, dt: float) -> bool:
-        """Whether a step of dt uses the two-level preconditioner."""
+        """Whether a step of dt uses a coarse level (two-level, or multilevel where chosen)."""
         if self.coarse_level != "auto":
             return self.coarse_level != "off"
         return (self.model.num_particles >= COARSE_MIN_PARTICLES
@@ -500,7 +500,8 @@ class ImplicitEuler:
 
     def _coarse_arrays(self, x, h):
         """The coarse level's arrays for filtered_pcg, its matrix rebuilt at the step's
-        first solve; empty arrays where the step uses block Jacobi alone.  (It assembles
+        first solve; empty arrays where the step uses block Jacobi alone; the ``Multilevel``
+        itself where chosen (rebuilt also when the contact filter changed).  (It assembles
         the clamped blocks into the solver's own buffers, which the solve then overwrites.)"""
         if not self.uses_coarse_level(h):
             return NO_COARSE_LEVEL
@@ -513,9 +514,8 @@ class ImplicitEuler:
         if not self._coarse_step or (isinstance(c, Multilevel)
                                      and not np.array_equal(c.modes, self._filter_mode())):
             self._assemble(x, h, True)
-            self._coarse.update(self.model, self._blocks, self._filter_mode(), self.contacts.normal)
+            c.update(self.model, self._blocks, self._filter_mode(), self.contacts.normal)
             self._coarse_step = True
-        c = self._coarse
         if isinstance(c, Multilevel):
             return c
         return c.aggregate, c.factor, c.rhs, c.solution
