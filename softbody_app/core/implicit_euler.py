@@ -19,6 +19,7 @@ from .implicit_body_contacts import BodyContacts, has_body_contact, pair_matrix
 from .implicit_contacts import STICK, ActiveSet
 from .implicit_terms import potential, potential_and_gradient, spring_directions, spring_hessian_blocks
 from .model import State
+from .multilevel import Multilevel
 from .pcg import NO_COARSE_LEVEL, NO_PAIRS, FilteredPCG, dot
 from .pins import Pins
 from .scene import COARSE_LEVELS, COARSE_MIN_PARTICLES, COARSE_STIFFNESS_RATIO
@@ -68,8 +69,10 @@ class ImplicitEuler:
     cg_tolerance: relative (preconditioned) residual of each linear solve.
     linearized: a single Newton iteration per active-set round; without contact this
     is exactly Baraff & Witkin's linearised step.
-    coarse_level: "auto", "on" or "off": whether CG's block-Jacobi preconditioner gets
-    the two-level coarse correction (``coarse_level``); "auto" adds it where it pays: a
+    coarse_level: "auto", "on", "off" or "multilevel": whether CG's block-Jacobi
+    preconditioner gets the two-level coarse correction (``coarse_level``) or the
+    multilevel one (``multilevel``: a V-cycle over the lattice hierarchy, opt-in, see
+    docs/implicit-solver.md); "auto" adds the two-level one where it pays: a
     step's stiffness ratio h^2 k / m above COARSE_STIFFNESS_RATIO on a body of at least
     COARSE_MIN_PARTICLES.
     """
@@ -489,25 +492,32 @@ class ImplicitEuler:
         return dt * dt * self._stiffness_per_mass
 
     def uses_coarse_level(self, dt: float) -> bool:
-        """Whether a step of dt uses the two-level preconditioner."""
+        """Whether a step of dt uses a coarse level (two-level, or multilevel where chosen)."""
         if self.coarse_level != "auto":
-            return self.coarse_level == "on"
+            return self.coarse_level != "off"
         return (self.model.num_particles >= COARSE_MIN_PARTICLES
                 and self.stiffness_ratio(dt) > COARSE_STIFFNESS_RATIO)
 
     def _coarse_arrays(self, x, h):
         """The coarse level's arrays for filtered_pcg, its matrix rebuilt at the step's
-        first solve; empty arrays where the step uses block Jacobi alone.  (It assembles
+        first solve; empty arrays where the step uses block Jacobi alone; the ``Multilevel``
+        itself where chosen (rebuilt also when the contact filter changed).  (It assembles
         the clamped blocks into the solver's own buffers, which the solve then overwrites.)"""
         if not self.uses_coarse_level(h):
             return NO_COARSE_LEVEL
         if self._coarse is None:
-            self._coarse = CoarseLevel(self.model)
-        if not self._coarse_step:
-            self._assemble(x, h, True)
-            self._coarse.update(self.model, self._blocks, self._filter_mode(), self.contacts.normal)
-            self._coarse_step = True
+            multilevel = self.coarse_level == "multilevel"
+            self._coarse = Multilevel(self.model) if multilevel else CoarseLevel(self.model)
         c = self._coarse
+        # the multilevel's first level has small aggregates, which a contact change that the
+        # levels do not know of leaves a poor match (more Newton iterations): rebuild then
+        if not self._coarse_step or (isinstance(c, Multilevel)
+                                     and not np.array_equal(c.modes, self._filter_mode())):
+            self._assemble(x, h, True)
+            c.update(self.model, self._blocks, self._filter_mode(), self.contacts.normal)
+            self._coarse_step = True
+        if isinstance(c, Multilevel):
+            return c
         return c.aggregate, c.factor, c.rhs, c.solution
 
     def _newton_direction(self, x, h, grad, guess, tolerance, precise=True):
@@ -543,9 +553,13 @@ class ImplicitEuler:
         for clamp in (False, True):
             self._assemble(x, h, clamp)
             direction = guess.copy()
-            iterations = self._pcg.solve(self._blocks, self._diagonal, rhs, direction, constrained,
-                                         self.contacts.normal, rtol, atol, _MAX_CG_ITERATIONS, coarse,
-                                         mass, self._pairs)
+            if isinstance(coarse, Multilevel):
+                iterations = coarse.solve(self._pcg, self._blocks, self._diagonal, rhs, direction, constrained,
+                                          self.contacts.normal, rtol, atol, _MAX_CG_ITERATIONS, mass, self._pairs)
+            else:
+                iterations = self._pcg.solve(self._blocks, self._diagonal, rhs, direction, constrained,
+                                             self.contacts.normal, rtol, atol, _MAX_CG_ITERATIONS, coarse,
+                                             mass, self._pairs)
             total += abs(iterations)
             # negative curvature met after some progress: CG's iterate up to there
             # (Steihaug's truncated Newton step) lowers the quadratic model and is a descent

@@ -20,7 +20,7 @@ INTEGRATOR_NAMES = ("explicit-euler", "midpoint", "rk4", "implicit-euler", "dopr
 #: the error-controlled ones: ``solver.dt`` is their first trial step and an upper bound
 ADAPTIVE_INTEGRATORS = ("dopri5", "dop853")
 #: implicit Euler's CG preconditioner (``ImplicitEuler.coarse_level``)
-COARSE_LEVELS = ("auto", "on", "off")
+COARSE_LEVELS = ("auto", "on", "off", "multilevel")
 #: "auto" adds the coarse level where a step's h^2 k / m (largest over the particles, k
 #: summed over a particle's springs) exceeds this on a body of at least COARSE_MIN_PARTICLES
 #: (n >= COARSE_MIN_EDGE); dimensionless, and why these values: docs/implicit-solver.md
@@ -175,7 +175,8 @@ class Solver:
         kind="atol", doc="adaptive: absolute tolerance, m for positions and m/s for velocities: "
                          "a number or [atol_x, atol_v] (default: rtol's value)"))
     coarse_level: str = _choice("auto", COARSE_LEVELS,
-                                doc="implicit: two-level CG preconditioner; auto: where h^2 k/m > "
+                                doc="implicit: CG preconditioner's coarse level (on: two-level, "
+                                    "multilevel: V-cycle over the lattice hierarchy); auto: two-level where h^2 k/m > "
                                     f"{COARSE_STIFFNESS_RATIO:g} and n >= {COARSE_MIN_EDGE}")
 
 

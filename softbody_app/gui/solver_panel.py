@@ -17,7 +17,7 @@ INTEGRATOR_LABELS = {"explicit-euler": "Explicit Euler", "midpoint": "Midpoint (
                      "rk4": "Runge-Kutta 4", "implicit-euler": "Implicit Euler (backward)",
                      "dopri5": "Dormand-Prince 5(4), adaptive", "dop853": "DOP853, adaptive"}
 COARSE_LEVEL_LABELS = {"auto": "auto (two-level where it pays)", "on": "two-level",
-                       "off": "block Jacobi"}
+                       "off": "block Jacobi", "multilevel": "multilevel (V-cycle)"}
 
 
 class SolverPanel(QGroupBox):
@@ -81,7 +81,8 @@ class SolverPanel(QGroupBox):
         for name in COARSE_LEVELS:
             self.coarse_level.addItem(COARSE_LEVEL_LABELS.get(name, name), name)
         self.coarse_level.setToolTip("Implicit Euler: CG's preconditioner. Two-level adds a coarse "
-                                     "correction over blocks of the lattice to block Jacobi; auto "
+                                     "correction over blocks of the lattice to block Jacobi, multilevel a V-cycle over "
+                                     "ever coarser blocks; auto "
                                      f"uses it where h^2 k/m > {COARSE_STIFFNESS_RATIO:g} on bodies of "
                                      f"n >= {COARSE_MIN_EDGE}")
         self.coarse_level.activated.connect(
