@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import contact_kernels
+from . import contact_kernels, parallel
 
 #: m: a particle this close to a collider is touching it.  Only round-off: the step-end
 #: projection puts a particle on the surface to ~1e-15 m, and a miss would leave a resting
@@ -56,9 +56,10 @@ def constrain_accelerations(model, x, v, a, x0, dt):
     holds the particle, up to the cone).
     """
     mu = model.contact.friction
+    kernels = contact_kernels.CONSTRAIN_THREADED if parallel.threaded() else contact_kernels.CONSTRAIN
     for collider in model.colliders:
         kind, parameters = collider.kernel
-        contact_kernels.CONSTRAIN[kind](parameters, x, v, a, x0, dt, mu, TOUCH_DISTANCE)
+        kernels[kind](parameters, x, v, a, x0, dt, mu, TOUCH_DISTANCE)
 
 
 def resolve_contacts(model, x0, v0, x, v, dt) -> int:
@@ -76,9 +77,10 @@ def resolve_contacts(model, x0, v0, x, v, dt) -> int:
     """
     c = model.contact
     count = 0
+    kernels = contact_kernels.IMPACTS_THREADED if parallel.threaded() else contact_kernels.IMPACTS
     for collider in model.colliders:
         kind, parameters = collider.kernel
-        count += contact_kernels.IMPACTS[kind](parameters, x0, v0, x, v, dt, c.restitution,
+        count += kernels[kind](parameters, x0, v0, x, v, dt, c.restitution,
                                                c.friction, c.restitution_threshold)
     return count
 

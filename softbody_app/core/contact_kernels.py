@@ -4,12 +4,17 @@ A collider is a ``kind`` (``PLANE``, ``SPHERE``, ``BOWL``) and a flat parameter 
 (``colliders.*.kernel``); ``CONSTRAIN[kind]`` and ``IMPACTS[kind]`` are the loops compiled for
 that kind.  Every stage of every explicit step calls one, so each is compiled for its kind
 rather than branching per particle (the costs: docs/benchmarks.md, "Other measured facts").
+``CONSTRAIN_THREADED`` and ``IMPACTS_THREADED`` spread the particles over the threads in
+chunks; each particle's update reads and writes only its own rows, so the bits are the same.
 """
 from __future__ import annotations
 
 import math
 
-from numba import njit
+import numpy as np
+from numba import njit, prange
+
+from .parallel import CHUNK
 
 PLANE, SPHERE, BOWL = 0, 1, 2
 
@@ -45,13 +50,14 @@ def _geometry(kind, p, x, x0, i):
 
 
 @njit(inline="always")
-def _constrain(kind, p, x, v, a, x0, dt, mu, touch):
-    """Add the touching particles' contact forces per mass to ``a`` in place (see ``contact``)."""
+def _constrain(kind, p, x, v, a, x0, dt, mu, touch, lo, hi):
+    """Add the touching particles' contact forces per mass to ``a`` in place (see ``contact``),
+    for the particles in [lo, hi)."""
     # a multiplication in the loop, not a division: with the division the loop cost 20 ns per
     # particle even where no particle touches (1000 particles: 19 us against 2 us)
     inv_dt = 1.0 / dt
     leaving = touch * inv_dt
-    for i in range(x.shape[0]):
+    for i in range(lo, hi):
         phi, n0, n1, n2 = _geometry(kind, p, x, x0, i)
         if not phi <= touch:
             continue
@@ -73,10 +79,11 @@ def _constrain(kind, p, x, v, a, x0, dt, mu, touch):
 
 
 @njit(inline="always")
-def _impacts(kind, p, x0, v0, x, v, dt, restitution, mu, threshold):
-    """Resolve the particles that end the step inside the collider, in place; returns how many."""
+def _impacts(kind, p, x0, v0, x, v, dt, restitution, mu, threshold, lo, hi):
+    """Resolve the particles in [lo, hi) that end the step inside the collider, in place;
+    returns how many."""
     count = 0
-    for i in range(x.shape[0]):
+    for i in range(lo, hi):
         phi, n0, n1, n2 = _geometry(kind, p, x, x0, i)
         if not phi < 0.0:
             continue
@@ -115,13 +122,30 @@ def _specialise(kind):
 
     @njit(cache=True, nogil=True)
     def constrain(p, x, v, a, x0, dt, mu, touch):
-        _constrain(kind, p, x, v, a, x0, dt, mu, touch)
+        _constrain(kind, p, x, v, a, x0, dt, mu, touch, 0, x.shape[0])
 
     @njit(cache=True, nogil=True)
     def impacts(p, x0, v0, x, v, dt, restitution, mu, threshold):
-        return _impacts(kind, p, x0, v0, x, v, dt, restitution, mu, threshold)
+        return _impacts(kind, p, x0, v0, x, v, dt, restitution, mu, threshold, 0, x.shape[0])
 
-    return constrain, impacts
+    @njit(cache=True, nogil=True, parallel=True)
+    def constrain_threaded(p, x, v, a, x0, dt, mu, touch):
+        n = x.shape[0]
+        for c in prange((n + CHUNK - 1) // CHUNK):
+            _constrain(kind, p, x, v, a, x0, dt, mu, touch, c * CHUNK, min(n, c * CHUNK + CHUNK))
+
+    @njit(cache=True, nogil=True, parallel=True)
+    def impacts_threaded(p, x0, v0, x, v, dt, restitution, mu, threshold):
+        n = x.shape[0]
+        chunks = (n + CHUNK - 1) // CHUNK
+        counts = np.empty(chunks, dtype=np.int64)
+        for c in prange(chunks):
+            counts[c] = _impacts(kind, p, x0, v0, x, v, dt, restitution, mu, threshold,
+                                 c * CHUNK, min(n, c * CHUNK + CHUNK))
+        return counts.sum()
+
+    return constrain, impacts, constrain_threaded, impacts_threaded
 
 
-CONSTRAIN, IMPACTS = zip(*(_specialise(kind) for kind in (PLANE, SPHERE, BOWL)))
+CONSTRAIN, IMPACTS, CONSTRAIN_THREADED, IMPACTS_THREADED = zip(
+    *(_specialise(kind) for kind in (PLANE, SPHERE, BOWL)))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import parallel
 from .body_contact import BodyContact, has_several_bodies
 from .contact import constrain_accelerations, resolve_contacts
 from .model import State
@@ -38,7 +39,7 @@ class Accelerations:
         if self.grab is not None:
             self.grab.add_force(x, v, self.force)
         self.evaluations += 1
-        a = self.force * self.inv_mass + self.model.gravity
+        a = parallel.accelerations(self.force, self.inv_mass, self.model.gravity)
         self.pins.zero_rows(a)
         return a
 
@@ -101,7 +102,7 @@ class ExplicitEuler(_ExplicitMethod):
 
     def step(self, state: State, dt: float) -> State:
         a = self._slope(state.x, state.v, state.x, dt)
-        return self._finish(state, state.x + dt * state.v, state.v + dt * a, dt)
+        return self._finish(state, parallel.axpy(state.x, dt, state.v), parallel.axpy(state.v, dt, a), dt)
 
 
 class Midpoint(_ExplicitMethod):
@@ -114,9 +115,9 @@ class Midpoint(_ExplicitMethod):
         half = 0.5 * dt
         x0 = state.x
         a0 = self._slope(x0, state.v, x0, dt)
-        vm = state.v + half * a0
-        am = self._slope(x0 + half * state.v, vm, x0, dt)
-        return self._finish(state, x0 + dt * vm, state.v + dt * am, dt)
+        vm = parallel.axpy(state.v, half, a0)
+        am = self._slope(parallel.axpy(x0, half, state.v), vm, x0, dt)
+        return self._finish(state, parallel.axpy(x0, dt, vm), parallel.axpy(state.v, dt, am), dt)
 
 
 class RK4(_ExplicitMethod):
@@ -129,12 +130,14 @@ class RK4(_ExplicitMethod):
         h = dt
         x0, v0 = state.x, state.v
         k1x, k1v = v0, self._slope(x0, v0, x0, h)
-        k2x = v0 + 0.5 * h * k1v
-        k2v = self._slope(x0 + 0.5 * h * k1x, k2x, x0, h)
-        k3x = v0 + 0.5 * h * k2v
-        k3v = self._slope(x0 + 0.5 * h * k2x, k3x, x0, h)
-        k4x = v0 + h * k3v
-        k4v = self._slope(x0 + h * k3x, k4x, x0, h)
-        x = x0 + (h / 6.0) * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
-        v = v0 + (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+        # the stage sums on the threads in use, with numpy's order of operations
+        axpy = parallel.axpy
+        k2x = axpy(v0, 0.5 * h, k1v)
+        k2v = self._slope(axpy(x0, 0.5 * h, k1x), k2x, x0, h)
+        k3x = axpy(v0, 0.5 * h, k2v)
+        k3v = self._slope(axpy(x0, 0.5 * h, k2x), k3x, x0, h)
+        k4x = axpy(v0, h, k3v)
+        k4v = self._slope(axpy(x0, h, k3x), k4x, x0, h)
+        x = parallel.rk4_sum(x0, h / 6.0, k1x, k2x, k3x, k4x)
+        v = parallel.rk4_sum(v0, h / 6.0, k1v, k2v, k3v, k4v)
         return self._finish(state, x, v, dt)

@@ -19,7 +19,8 @@ from .implicit_body_contacts import BodyContacts, has_body_contact, pair_matrix
 from .implicit_contacts import STICK, ActiveSet
 from .implicit_terms import potential, potential_and_gradient, spring_directions, spring_hessian_blocks
 from .model import State
-from .pcg import NO_COARSE_LEVEL, NO_PAIRS, FilteredPCG, dot
+from .parallel import dot_product as dot
+from .pcg import NO_COARSE_LEVEL, NO_PAIRS, FilteredPCG
 from .pins import Pins
 from .scene import COARSE_LEVELS, COARSE_MIN_PARTICLES, COARSE_STIFFNESS_RATIO
 from .sparsity import hessian_matrix

@@ -14,13 +14,20 @@ every iterate.  The preconditioner is block Jacobi: the inverse of each particle
 the subspace and so keeps CG's guarantees.  Where a step is stiff against the masses,
 a coarse correction over aggregates of the lattice is added to it (``coarse_level``).
 The solver around it, and why: docs/implicit-solver.md, sections 2 and 3.
+
+Each CG iteration's passes (the product, the dot products, the vector updates) have a
+threaded twin (``parallel``): the product gathers each particle's springs in spring order
+and the sums run over fixed chunks, so the iterates have the same bits on any thread count.
+Those passes are compiled without fast-math for the same reason.
 """
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .coarse_level import coarse_solve
+from . import parallel
+from .parallel import CHUNK, dot, dot_threaded
 from .spring_forces import add_to_ends
 
 # reassociation and fused multiply-adds let the loops vectorise; no-NaN assumptions
@@ -59,7 +66,21 @@ def _filter(v, constrained, normal):
         v[i, 0], v[i, 1], v[i, 2] = _filtered(i, v[i, 0], v[i, 1], v[i, 2], constrained, normal)
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(inline="always")
+def _block_times(blocks, ends, p, s):
+    """H_s (p_a - p_b) for spring s."""
+    a = ends[s, 0]
+    b = ends[s, 1]
+    d0 = p[a, 0] - p[b, 0]
+    d1 = p[a, 1] - p[b, 1]
+    d2 = p[a, 2] - p[b, 2]
+    f0 = blocks[s, 0] * d0 + blocks[s, 1] * d1 + blocks[s, 2] * d2
+    f1 = blocks[s, 1] * d0 + blocks[s, 3] * d1 + blocks[s, 4] * d2
+    f2 = blocks[s, 2] * d0 + blocks[s, 4] * d1 + blocks[s, 5] * d2
+    return f0, f1, f2
+
+
+@njit(cache=True, nogil=True)
 def hessian_product(ends, blocks, mass, p, out):
     """out = H p with H = M + sum_s G_s^T H_s G_s (``blocks`` holds H_s as 6 entries)."""
     for i in range(out.shape[0]):
@@ -68,15 +89,37 @@ def hessian_product(ends, blocks, mass, p, out):
         out[i, 1] = m * p[i, 1]
         out[i, 2] = m * p[i, 2]
     for s in range(ends.shape[0]):
-        a = ends[s, 0]
-        b = ends[s, 1]
-        d0 = p[a, 0] - p[b, 0]
-        d1 = p[a, 1] - p[b, 1]
-        d2 = p[a, 2] - p[b, 2]
-        f0 = blocks[s, 0] * d0 + blocks[s, 1] * d1 + blocks[s, 2] * d2
-        f1 = blocks[s, 1] * d0 + blocks[s, 3] * d1 + blocks[s, 4] * d2
-        f2 = blocks[s, 2] * d0 + blocks[s, 4] * d1 + blocks[s, 5] * d2
-        add_to_ends(out, a, b, f0, f1, f2)
+        f0, f1, f2 = _block_times(blocks, ends, p, s)
+        add_to_ends(out, ends[s, 0], ends[s, 1], f0, f1, f2)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def hessian_product_threaded(ends, blocks, mass, p, out, offsets, spring, sign, per_spring):
+    """``hessian_product`` on the threads: H_s (p_a - p_b) per spring into ``per_spring``
+    (S, 3), then each particle gathers its springs' in spring order (the same bits)."""
+    springs = ends.shape[0]
+    for c in prange((springs + CHUNK - 1) // CHUNK):
+        for s in range(c * CHUNK, min(springs, c * CHUNK + CHUNK)):
+            f0, f1, f2 = _block_times(blocks, ends, p, s)
+            per_spring[s, 0] = f0
+            per_spring[s, 1] = f1
+            per_spring[s, 2] = f2
+    n = out.shape[0]
+    for c in prange((n + CHUNK - 1) // CHUNK):
+        for i in range(c * CHUNK, min(n, c * CHUNK + CHUNK)):
+            m = mass[i]
+            f0 = m * p[i, 0]
+            f1 = m * p[i, 1]
+            f2 = m * p[i, 2]
+            for e in range(offsets[i], offsets[i + 1]):
+                s = spring[e]
+                g = sign[e]
+                f0 += g * per_spring[s, 0]
+                f1 += g * per_spring[s, 1]
+                f2 += g * per_spring[s, 2]
+            out[i, 0] = f0
+            out[i, 1] = f1
+            out[i, 2] = f2
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -145,10 +188,9 @@ def _coarse_correction(r, aggregate, factor, rhs, solution):
     return coarse_solve(factor, rhs, solution)
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _new_direction(c, s, beta, aggregate, solution, coarse, constrained, normal):
-    """c = s + S Z u + beta c, with u the coarse solution (left out without a coarse level)."""
-    for i in range(c.shape[0]):
+@njit(inline="always")
+def _direction_rows(lo, hi, c, s, beta, aggregate, solution, coarse, constrained, normal):
+    for i in range(lo, hi):
         s0, s1, s2 = s[i, 0], s[i, 1], s[i, 2]
         if coarse:
             g = 3 * aggregate[i]
@@ -161,14 +203,22 @@ def _new_direction(c, s, beta, aggregate, solution, coarse, constrained, normal)
         c[i, 2] = s2 + beta * c[i, 2]
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def dot(a, b):
-    """Sum of a * b over (N, 3) arrays, in this thread (np.vdot of large arrays wakes
-    OpenBLAS's thread pool, which then spins on the other cores for no gain)."""
-    total = 0.0
-    for i in range(a.shape[0]):
-        total += a[i, 0] * b[i, 0] + a[i, 1] * b[i, 1] + a[i, 2] * b[i, 2]
-    return total
+@njit(cache=True, nogil=True)
+def _new_direction(c, s, beta, aggregate, solution, coarse, constrained, normal):
+    """c = s + S Z u + beta c, with u the coarse solution (left out without a coarse level)."""
+    _direction_rows(0, c.shape[0], c, s, beta, aggregate, solution, coarse, constrained, normal)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _new_direction_threaded(c, s, beta, aggregate, solution, coarse, constrained, normal):
+    n = c.shape[0]
+    for k in prange((n + CHUNK - 1) // CHUNK):
+        _direction_rows(k * CHUNK, min(n, k * CHUNK + CHUNK), c, s, beta, aggregate, solution, coarse,
+                        constrained, normal)
+
+
+# ``dot`` (``parallel``): chunk sums in order, in this thread (np.vdot of large arrays wakes
+# OpenBLAS's thread pool, which then spins on the other cores for no gain)
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -183,11 +233,10 @@ def _largest_per_mass(r, inv_mass):
     return largest
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _filter_dot(q, c, constrained, normal):
-    """Filter q in place and return c . q (one pass)."""
+@njit(inline="always")
+def _filter_dot_rows(lo, hi, q, c, constrained, normal):
     total = 0.0
-    for i in range(q.shape[0]):
+    for i in range(lo, hi):
         q0, q1, q2 = _filtered(i, q[i, 0], q[i, 1], q[i, 2], constrained, normal)
         q[i, 0] = q0
         q[i, 1] = q1
@@ -196,15 +245,36 @@ def _filter_dot(q, c, constrained, normal):
     return total
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass, constrained, normal, aggregate, rhs, coarse):
-    """y += alpha c, r -= alpha q, s = S D^-1 r and, with a ``coarse`` level, rhs = Z^T r;
-    returns r . s and max |r_i| / m_i (one pass)."""
+@njit(cache=True, nogil=True)
+def _filter_dot(q, c, constrained, normal):
+    """Filter q in place and return c . q (one pass; chunk sums in order)."""
+    n = q.shape[0]
+    total = 0.0
+    for k in range((n + CHUNK - 1) // CHUNK):
+        total += _filter_dot_rows(k * CHUNK, min(n, k * CHUNK + CHUNK), q, c, constrained, normal)
+    return total
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _filter_dot_threaded(q, c, constrained, normal):
+    n = q.shape[0]
+    count = (n + CHUNK - 1) // CHUNK
+    partial = np.empty(count)
+    for k in prange(count):
+        partial[k] = _filter_dot_rows(k * CHUNK, min(n, k * CHUNK + CHUNK), q, c, constrained, normal)
+    total = 0.0
+    for k in range(count):
+        total += partial[k]
+    return total
+
+
+@njit(inline="always")
+def _update_rows(lo, hi, alpha, c, q, y, r, s, inv_diag, inv_mass, constrained, normal):
+    """y += alpha c, r -= alpha q, s = S D^-1 r over rows [lo, hi); returns their r . s and
+    max |r_i| / m_i."""
     total = 0.0
     largest = 0.0
-    if coarse:
-        rhs[:] = 0.0
-    for i in range(r.shape[0]):
+    for i in range(lo, hi):
         for k in range(3):
             y[i, k] += alpha * c[i, k]
             r[i, k] -= alpha * q[i, k]
@@ -214,11 +284,6 @@ def _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass, constrained, 
         r0 = r[i, 0]
         r1 = r[i, 1]
         r2 = r[i, 2]
-        if coarse:
-            g = 3 * aggregate[i]
-            rhs[g] += r0
-            rhs[g + 1] += r1
-            rhs[g + 2] += r2
         s0, s1, s2 = _preconditioned(inv_diag, i, r0, r1, r2, constrained, normal)
         s[i, 0] = s0
         s[i, 1] = s1
@@ -227,9 +292,49 @@ def _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass, constrained, 
     return total, largest
 
 
+@njit(cache=True, nogil=True)
+def _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass, constrained, normal, aggregate, rhs, coarse):
+    """y += alpha c, r -= alpha q, s = S D^-1 r and, with a ``coarse`` level, rhs = Z^T r;
+    returns r . s (chunk sums in order) and max |r_i| / m_i."""
+    n = r.shape[0]
+    total = 0.0
+    largest = 0.0
+    for k in range((n + CHUNK - 1) // CHUNK):
+        part, top = _update_rows(k * CHUNK, min(n, k * CHUNK + CHUNK), alpha, c, q, y, r, s, inv_diag,
+                                 inv_mass, constrained, normal)
+        total += part
+        if top > largest:
+            largest = top
+    if coarse:
+        _restrict(r, aggregate, rhs)
+    return total, largest
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _update_precondition_threaded(alpha, c, q, y, r, s, inv_diag, inv_mass, constrained, normal, aggregate,
+                                  rhs, coarse):
+    n = r.shape[0]
+    count = (n + CHUNK - 1) // CHUNK
+    partial = np.empty(count)
+    tops = np.empty(count)
+    for k in prange(count):
+        partial[k], tops[k] = _update_rows(k * CHUNK, min(n, k * CHUNK + CHUNK), alpha, c, q, y, r, s,
+                                           inv_diag, inv_mass, constrained, normal)
+    total = 0.0
+    largest = 0.0
+    for k in range(count):
+        total += partial[k]
+        if tops[k] > largest:
+            largest = tops[k]
+    if coarse:
+        _restrict(r, aggregate, rhs)
+    return total, largest
+
+
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constrained, normal, rtol, atol,
-                 max_iterations, aggregate, factor, rhs, solution, work, pair_ends, pair_weights, pair_blocks):
+                 max_iterations, aggregate, factor, rhs, solution, work, pair_ends, pair_weights, pair_blocks,
+                 offsets, spring, sign, per_spring, threaded):
     """Solve S H S y = S b for y in the filtered subspace, starting from ``y`` (in place).
 
     H is the spring-block Hessian (``ends``, ``blocks``, ``mass``) and ``diagonal`` its
@@ -239,7 +344,10 @@ def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constra
     an empty ``factor`` means block Jacobi alone.  ``inv_mass`` (N,) holds 1 / mass,
     ``inv_diag`` (N, 6) and ``work`` (4, N, 3) are buffers (``FilteredPCG`` owns them).
     ``pair_*`` are extra terms of H over four particles each (``pair_product``; body
-    contact), whose share of the diagonal is already in ``diagonal``.
+    contact), whose share of the diagonal is already in ``diagonal``.  With ``threaded``
+    the iterations' passes run on numba's threads, the product gathering through the
+    incidence ``offsets``, ``spring``, ``sign`` into the buffer ``per_spring`` (S, 3)
+    (``parallel.Incidence``); the iterates have the same bits either way.
 
     Stops when the preconditioned residual norm falls below ``rtol`` times that of
     the right-hand side, or when no particle's residual exceeds ``atol`` times its
@@ -263,20 +371,23 @@ def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constra
             r[i, k] = b[i, k]  # first S b, for the reference norm
     _filter(r, constrained, normal)
     _precondition(inv_diag, r, s, constrained, normal)
-    reference = dot(r, s)
+    reference = dot_threaded(r, s) if threaded else dot(r, s)
     if coarse:
         reference += _coarse_correction(r, aggregate, factor, rhs, solution)
     if reference <= 0.0 or _largest_per_mass(r, inv_mass) <= atol:
         y[:] = 0.0
         return 0
-    hessian_product(ends, blocks, mass, y, q)
+    if threaded:
+        hessian_product_threaded(ends, blocks, mass, y, q, offsets, spring, sign, per_spring)
+    else:
+        hessian_product(ends, blocks, mass, y, q)
     pair_product(pair_ends, pair_weights, pair_blocks, y, q)
     for i in range(n):
         for k in range(3):
             r[i, k] = b[i, k] - q[i, k]
     _filter(r, constrained, normal)
     _precondition(inv_diag, r, s, constrained, normal)
-    delta = dot(r, s)
+    delta = dot_threaded(r, s) if threaded else dot(r, s)
     if coarse:
         delta += _coarse_correction(r, aggregate, factor, rhs, solution)
     _new_direction(c, s, 0.0, aggregate, solution, coarse, constrained, normal)
@@ -284,19 +395,32 @@ def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constra
     target = rtol * rtol * reference
     it = 0
     while delta > target and largest > atol and it < max_iterations:
-        hessian_product(ends, blocks, mass, c, q)
+        if threaded:
+            hessian_product_threaded(ends, blocks, mass, c, q, offsets, spring, sign, per_spring)
+        else:
+            hessian_product(ends, blocks, mass, c, q)
         pair_product(pair_ends, pair_weights, pair_blocks, c, q)
-        curvature = _filter_dot(q, c, constrained, normal)
+        if threaded:
+            curvature = _filter_dot_threaded(q, c, constrained, normal)
+        else:
+            curvature = _filter_dot(q, c, constrained, normal)
         if curvature <= 0.0:
             return -(it + 1)
         alpha = delta / curvature
-        new_delta, largest = _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass,
-                                                  constrained, normal, aggregate, rhs, coarse)
+        if threaded:
+            new_delta, largest = _update_precondition_threaded(alpha, c, q, y, r, s, inv_diag, inv_mass,
+                                                               constrained, normal, aggregate, rhs, coarse)
+        else:
+            new_delta, largest = _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass,
+                                                      constrained, normal, aggregate, rhs, coarse)
         if coarse:
             new_delta += coarse_solve(factor, rhs, solution)
         beta = new_delta / delta
         delta = new_delta
-        _new_direction(c, s, beta, aggregate, solution, coarse, constrained, normal)
+        if threaded:
+            _new_direction_threaded(c, s, beta, aggregate, solution, coarse, constrained, normal)
+        else:
+            _new_direction(c, s, beta, aggregate, solution, coarse, constrained, normal)
         it += 1
     return it
 
@@ -317,8 +441,10 @@ class FilteredPCG:
         (aggregate, factor, rhs, solution) or NO_COARSE_LEVEL.  ``mass`` (N,), default the
         model's, is H's isotropic diagonal (the grab spring adds h^2 k at its particle).
         ``pairs`` (ends, weights, blocks): H's body-contact terms (``pair_product``).
-        Returns what ``filtered_pcg`` returns."""
+        Returns what ``filtered_pcg`` returns.  Runs on ``parallel``'s threads."""
         m = self.model
         mass = m.mass if mass is None else mass
+        adj = parallel.incidence(m.spring_ends, m.num_particles)
         return filtered_pcg(m.spring_ends, blocks, mass, self.inv_mass, diagonal, self.inv_diag, b, y,
-                            constrained, normal, rtol, atol, max_iterations, *coarse, self.work, *pairs)
+                            constrained, normal, rtol, atol, max_iterations, *coarse, self.work, *pairs,
+                            adj.offsets, adj.spring, adj.sign, adj.force, parallel.threaded())

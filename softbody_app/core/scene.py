@@ -169,6 +169,9 @@ class Solver:
     coarse_level: str = _choice("auto", COARSE_LEVELS,
                                 doc="implicit: two-level CG preconditioner; auto: where h^2 k/m > "
                                     f"{COARSE_STIFFNESS_RATIO:g} and n >= {COARSE_MIN_EDGE}")
+    threads: int | None = field(default=None, metadata=dict(
+        kind="threads", doc="threads a step uses (default: every core; one below "
+                            "a small-scene threshold); the results do not depend on it"))
 
 
 @dataclass(frozen=True)
@@ -289,6 +292,13 @@ def _check_value(path: str, value, meta):
         if meta.get("low") is not None and value < meta["low"]:
             raise SceneError(f"{path}: must be an integer >= {meta['low']} (got {value})")
         return int(value)
+    if kind == "threads":
+        from .parallel import check_threads
+
+        try:
+            return check_threads(value, path)
+        except ValueError as exc:
+            raise SceneError(str(exc)) from None
     if kind == "vec3":
         ok = (isinstance(value, (list, tuple)) and len(value) == 3
               and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in value))

@@ -5,6 +5,7 @@ import dataclasses
 
 import numpy as np
 
+from . import parallel
 from .contact import max_penetration
 from .energy import energies
 from .errors import SimulationDiverged, StepNotConverged
@@ -42,7 +43,9 @@ class Simulation:
     """Steps a ``State`` with a constant ``Model``; the GUI, renderer and CLI drive this.
 
     ``implicit_options`` are IMPLICIT_OPTIONS (see ``ImplicitEuler``).  ``pinned``:
-    indices of particles fixed in place (``pin``).
+    indices of particles fixed in place (``pin``).  ``threads``: how many threads a step
+    uses (None: every core; ``threads_in_use`` is one for a small model); the states do not
+    depend on it, bit for bit (``core.parallel``).
 
     The user's hand acts through ``grab``/``move_grab``/``release`` (a spring from one
     particle to a target, ``core.grab``) and ``pin``/``unpin`` (constraints, ``core.pins``);
@@ -51,9 +54,11 @@ class Simulation:
     """
 
     def __init__(self, model, integrator: str = "explicit-euler", dt: float = 0.001,
-                 speed_limit: float = SPEED_LIMIT, pinned=(), **implicit_options):
+                 speed_limit: float = SPEED_LIMIT, pinned=(), threads: int | None = None,
+                 **implicit_options):
         if not dt > 0:
             raise ValueError(f"dt: must be > 0 s (got {dt})")
+        self.threads = None if threads is None else parallel.check_threads(threads)
         self.model = model
         self.dt = float(dt)
         self.speed_limit = speed_limit
@@ -77,7 +82,7 @@ class Simulation:
         s = scene.solver
         model = build_model(scene)
         pinned = [info.start + i for info, spec in zip(model.bodies, scene.bodies) for i in (spec.pinned or ())]
-        return cls(model, s.integrator, s.dt, pinned=pinned, **implicit_options(s))
+        return cls(model, s.integrator, s.dt, pinned=pinned, threads=s.threads, **implicit_options(s))
 
     # --- control --------------------------------------------------------------------
     def set_integrator(self, name: str, **implicit_options):
@@ -267,9 +272,15 @@ class Simulation:
     def time(self) -> float:
         return self.state.t
 
+    @property
+    def threads_in_use(self) -> int:
+        """The threads a step uses: ``threads`` (None: every core), one for a small model."""
+        return parallel.threads_for(self.model.num_particles, self.threads)
+
     # --- stepping -------------------------------------------------------------------
     def step(self, steps: int = 1) -> State:
         """Advance ``steps`` steps; on divergence keep the last good state and raise."""
+        parallel.use_threads(self.threads_in_use)
         for _ in range(steps):
             if self.player is not None:
                 self.player.apply_due(self)

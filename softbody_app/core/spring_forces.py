@@ -8,13 +8,18 @@ no direction; they get u = 0 and hence no force rather than a NaN.
 
 The loops are compiled with numba (approved for hot kernels, issue 6): a numpy version
 with gathers and ``np.add.at`` costs well over 1 ms per evaluation on the default cube.
+On several threads the forces are computed per spring and then gathered per particle in
+spring order (``parallel``), which gives the serial scatter loop's bits exactly.
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
+
+from . import parallel
+from .parallel import CHUNK, gather_rows
 
 
 @njit(inline="always")
@@ -39,22 +44,44 @@ def add_to_ends(out, a, b, f0, f1, f2):
     out[b, 2] -= f2
 
 
+@njit(inline="always")
+def _spring_force(x, v, ends, rest_length, stiffness, damping, s):
+    """The force (N) of spring and damper s on its first end (the second takes minus it)."""
+    a = ends[s, 0]
+    b = ends[s, 1]
+    dx, dy, dz, length, inv = spring_vector(x, a, b)
+    ux = dx * inv
+    uy = dy * inv
+    uz = dz * inv
+    closing = (v[a, 0] - v[b, 0]) * ux + (v[a, 1] - v[b, 1]) * uy + (v[a, 2] - v[b, 2]) * uz
+    magnitude = -stiffness[s] * (length - rest_length[s]) - damping[s] * closing
+    return magnitude * ux, magnitude * uy, magnitude * uz
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def spring_forces_threaded(x, v, ends, rest_length, stiffness, damping, offsets, spring, sign,
+                           per_spring, force):
+    """``force`` (N, 3) = every spring's and damper's force (N), overwritten: per spring into
+    ``per_spring`` (S, 3), then each particle gathers its own (``parallel.Incidence``)."""
+    springs = ends.shape[0]
+    for c in prange((springs + CHUNK - 1) // CHUNK):
+        for s in range(c * CHUNK, min(springs, c * CHUNK + CHUNK)):
+            f0, f1, f2 = _spring_force(x, v, ends, rest_length, stiffness, damping, s)
+            per_spring[s, 0] = f0
+            per_spring[s, 1] = f1
+            per_spring[s, 2] = f2
+    n = force.shape[0]
+    for c in prange((n + CHUNK - 1) // CHUNK):
+        force[c * CHUNK:min(n, c * CHUNK + CHUNK)] = 0.0
+        gather_rows(c * CHUNK, min(n, c * CHUNK + CHUNK), offsets, spring, sign, per_spring, force, force)
+
+
 @njit(cache=True, nogil=True)
 def add_spring_forces(x, v, ends, rest_length, stiffness, damping, force):
     """Add every spring's and damper's force (N) to ``force`` (N, 3) in place."""
     for s in range(ends.shape[0]):
-        a = ends[s, 0]
-        b = ends[s, 1]
-        dx, dy, dz, length, inv = spring_vector(x, a, b)
-        ux = dx * inv
-        uy = dy * inv
-        uz = dz * inv
-        closing = (v[a, 0] - v[b, 0]) * ux + (v[a, 1] - v[b, 1]) * uy + (v[a, 2] - v[b, 2]) * uz
-        magnitude = -stiffness[s] * (length - rest_length[s]) - damping[s] * closing
-        fx = magnitude * ux
-        fy = magnitude * uy
-        fz = magnitude * uz
-        add_to_ends(force, a, b, fx, fy, fz)
+        fx, fy, fz = _spring_force(x, v, ends, rest_length, stiffness, damping, s)
+        add_to_ends(force, ends[s, 0], ends[s, 1], fx, fy, fz)
 
 
 @njit(cache=True, nogil=True)
@@ -69,11 +96,15 @@ def spring_energy(x, ends, rest_length, stiffness):
 
 
 def internal_forces(model, x, v, out=None):
-    """Spring plus damper forces (N, 3) in N on every particle."""
+    """Spring plus damper forces (N, 3) in N on every particle (on ``parallel``'s threads)."""
     if out is None:
         out = np.zeros_like(x)
-    else:
-        out[:] = 0.0
+    if parallel.threaded():
+        adj = parallel.incidence(model.spring_ends, model.num_particles)
+        spring_forces_threaded(x, v, model.spring_ends, model.rest_length, model.spring_stiffness,
+                               model.spring_damping, adj.offsets, adj.spring, adj.sign, adj.force, out)
+        return out
+    out[:] = 0.0
     add_spring_forces(x, v, model.spring_ends, model.rest_length,
                       model.spring_stiffness, model.spring_damping, out)
     return out
