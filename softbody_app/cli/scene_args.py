@@ -56,6 +56,8 @@ SCENE_FLAGS = {
     "newton_tolerance": ("solver.newton_tolerance", _number, "implicit: Newton stop, m/s"),
     "linearized": ("solver.linearized", None, "implicit: one Newton iteration (Baraff & Witkin)"),
     "coarse_level": ("solver.coarse_level", str, "implicit: two-level CG preconditioner, auto, on or off"),
+    "threads": ("solver.threads", _integer, "threads a step uses, 1 to the cores (default every core; "
+                "sweep: 1 per worker); results do not depend on it"),
 }
 
 

@@ -117,6 +117,7 @@ def run(args) -> int:
         "dt": sim.dt,
         "particles": sim.model.num_particles,
         "springs": sim.model.num_springs,
+        "threads": sim.threads_in_use,
         "steps": sim.steps,
         "sim_seconds": sim.time,
         "wall_seconds": wall,

@@ -29,6 +29,7 @@ CHUNK = 256
 SMALL_SCENE_PARTICLES = 1500
 
 _in_use = 1  # the threads the kernels use now (``use_threads``)
+_default = None  # the threads of a Simulation given none (None: every core)
 
 
 def available_threads() -> int:
@@ -48,10 +49,17 @@ def check_threads(value, name: str = "threads") -> int:
     return int(value)
 
 
+def set_default_threads(count: int | None) -> None:
+    """The threads of a step that asks for none (None: every core); ``bench`` sets 1 so its
+    single-thread sections stay single-threaded."""
+    global _default
+    _default = None if count is None else check_threads(count)
+
+
 def threads_for(num_particles: int, requested: int | None = None) -> int:
-    """The threads a step of a scene of ``num_particles`` uses: ``requested`` (None: all cores),
-    or one below ``SMALL_SCENE_PARTICLES`` where threads do not pay."""
-    wanted = available_threads() if requested is None else requested
+    """The threads a step of a scene of ``num_particles`` uses: ``requested`` (None: the
+    default, every core), or one below ``SMALL_SCENE_PARTICLES`` where threads do not pay."""
+    wanted = requested if requested is not None else _default if _default is not None else available_threads()
     return 1 if num_particles < SMALL_SCENE_PARTICLES else wanted
 
 

@@ -249,6 +249,8 @@ class MainWindow(QMainWindow):
         for key, tip in (("time", "simulated time"), ("rate", "simulated seconds per wall second"),
                          ("step", "wall time per step and steps per frame"),
                          ("fps", "frames drawn per second"), ("energy", "total energy"),
+                         ("threads", "threads a step uses (--threads, solver.threads; one for a "
+                                     "small model, where threads do not pay)"),
                          ("frame", "ms per frame spent stepping the simulation, drawing the 3D view "
                                    "and redrawing the energy plot (running means): what makes a "
                                    "slow frame slow")):
@@ -406,6 +408,8 @@ class MainWindow(QMainWindow):
         labels["fps"].setText(f"{self._fps:.0f} FPS")
         latest = s.history.latest()
         labels["energy"].setText(f"E = {latest['total'] / 1e3:.3f} kJ" if latest else "")
+        threads = s.threads
+        labels["threads"].setText(f"{threads} thread{'s' if threads != 1 else ''}")
         self._readout_count += 1
         if self.energy_dock.isVisible() and (self._readout_count % PLOT_EVERY == 1 or not s.running):
             start = time.perf_counter()

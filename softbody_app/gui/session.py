@@ -115,6 +115,8 @@ class Session:
         solver = scene.solver
         if "solver.dt" in values:
             self.sim.dt = solver.dt
+        if "solver.threads" in values:
+            self.sim.threads = solver.threads
         options = {k: getattr(solver, k) for k in IMPLICIT_OPTIONS if f"solver.{k}" in values}
         if "solver.integrator" in values or options:
             self.sim.set_integrator(solver.integrator, **options)
@@ -391,6 +393,11 @@ class Session:
     @property
     def state(self):
         return self.sim.state
+
+    @property
+    def threads(self) -> int:
+        """The threads a step uses (one for a small model; ``core.parallel``)."""
+        return self.sim.threads_in_use
 
     def realtime_factor(self) -> float | None:
         """Simulated seconds per wall second over the last frames (None when idle)."""

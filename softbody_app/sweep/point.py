@@ -48,6 +48,7 @@ def run_point(task) -> dict:
 
 def _measure(scene, record: dict) -> None:
     sim = Simulation.from_scene(scene)
+    sim.threads = scene.solver.threads or 1  # one thread a point unless asked: the workers fill the cores
     model = sim.model
     e_start = sim.energies()["total"]
     scale = energy_scale(model, sim.state)
