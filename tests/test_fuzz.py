@@ -57,6 +57,7 @@ SCENE_KEYS = {
     ("solver", "duration"): duration,
     ("solver", "linearized"): st.one_of(st.booleans(), junk),
     ("solver", "coarse_level"): st.one_of(st.sampled_from(["auto", "on", "off"]), junk),
+    ("solver", "threads"): st.one_of(st.integers(-1, 4), junk),
     ("contact", "restitution"): st.one_of(st.floats(0, 1), any_float),
     ("contact", "friction"): st.one_of(st.floats(0, 2), any_float),
     ("world", "gravity"): vector,

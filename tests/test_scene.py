@@ -66,6 +66,7 @@ BAD_VALUES = [
     ("solver.linearized", "yes", ["true or false"]),
     ("solver.linearized", 1, ["true or false"]),
     ("solver.coarse_level", "always", ["one of auto, on, off"]),
+    ("solver.threads", 0, ["an integer in [1, "]),
     ("contact.restitution", -0.1, ["a number in [0, 1]"]),
     ("contact.restitution", 1.1, ["a number in [0, 1]"]),
     ("contact.friction", -0.3, [NUMBER_GE0]),

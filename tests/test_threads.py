@@ -22,7 +22,7 @@ N = 12  # 1728 particles
 
 def _one_cube(integrator, dt):
     scene = load_preset("plane").with_values({
-        "body.n": N, "body.rotation": 0.0, "body.center": [0.0, 2.6, 0.0], "body.velocity": [1.0, -3.0, 0.5],
+        "body.n": N, "body.rotation": 0.0, "body.center": [0.0, 1.6, 0.0], "body.velocity": [1.0, -3.0, 0.5],
         "solver.integrator": integrator, "solver.dt": dt})
     return scene
 
@@ -51,7 +51,8 @@ def run_cases(threads: int) -> dict:
         x, v = sim.state.x, sim.state.v
         body = np.asarray(sim.model.body) if sim.model.body is not None else np.zeros(len(x), int)
         out[name] = {"state": (x.tobytes() + v.tobytes()).hex(), "in_use": sim.threads_in_use,
-                     "lowest": float(x[:, 1].min()), "last_body_vy": float(v[body == body.max(), 1].mean())}
+                     "lowest": float(x[:, 1].min()), "last_body_vy": float(v[body == body.max(), 1].mean()),
+                     "cg_iterations": sim.stats.get("cg_iterations", 0)}
     return out
 
 
@@ -80,11 +81,13 @@ def test_final_state_is_the_same_bits_on_1_2_and_3_threads(runs, case):
 
 
 def test_the_compared_runs_reach_their_contact(runs):
-    """The bit-for-bit comparison covers contact: the cubes reached the plane (within its
-    contact tolerance of y = 0), and the dropped cube of two was slowed by the lower one."""
+    """The bit-for-bit comparison covers contact: the cubes reached the plane (y = -1 m, within
+    its contact tolerance), implicit Euler's Newton steps ran CG, and the dropped cube of two
+    was slowed by the lower one."""
     result = runs[1]
     for case in ("explicit-euler", "rk4", "implicit-euler"):
-        assert result[case]["lowest"] < 0.02, case
+        assert result[case]["lowest"] < -0.98, case
+    assert result["implicit-euler"]["cg_iterations"] > 0
     # falling freely it would reach -6.45 m/s; the lower cube slowed it below its start speed
     assert result["two-cubes"]["last_body_vy"] > -4.0
 

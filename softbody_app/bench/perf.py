@@ -154,6 +154,8 @@ def integrator_cost(scene, integrator, dt, duration, repeats):
 
 
 def _subprocess_json(code: str) -> dict:
+    # one thread there too, as in every section but ``threads``
+    code = "from softbody_app.core import parallel; parallel.set_default_threads(1)\n" + code
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 

@@ -8,7 +8,7 @@ from pathlib import Path
 from ..fileio import writable_problem, write_text_atomic
 from .failure import fail
 
-SECTION_NAMES = ("work-precision", "contact", "stability", "scaling", "perf", "sweep", "bodies")
+SECTION_NAMES = ("work-precision", "contact", "stability", "scaling", "perf", "sweep", "bodies", "threads")
 
 
 def add_parser(subparsers):
@@ -29,6 +29,9 @@ def add_parser(subparsers):
     parser.add_argument("--cache", metavar="DIR", default=None,
                         help="reference-solution cache (default ~/.cache/softbody_app/bench)")
     parser.add_argument("--no-progress", action="store_true", help="do not show the progress bar")
+    parser.add_argument("--threads", type=int, default=None, metavar="N",
+                        help="threads of the threads section's parallel runs (default every core); "
+                             "the other sections run on one thread")
     parser.set_defaults(run=run)
     return parser
 
@@ -45,6 +48,14 @@ def run(args) -> int:
         if bad or not sections:
             return _fail(f"--only: must be a comma list of {', '.join(SECTION_NAMES)} "
                          f"(got {args.only!r})")
+    from ..core import parallel
+
+    if args.threads is not None:
+        try:
+            parallel.check_threads(args.threads, "--threads")
+        except ValueError as exc:
+            return _fail(str(exc))
+    parallel.set_default_threads(1)  # every section measures one thread unless it says otherwise
     if args.out == "":
         return _fail("--out: must be a folder name (got an empty path)")
     out = Path(args.out)
@@ -75,7 +86,7 @@ def run(args) -> int:
         out.mkdir(parents=True, exist_ok=True)
         if not args.no_progress:
             print(f"softbody bench: {what} ({section}) ...", file=sys.stderr)
-        text = _run_timed_section(section, args.quick)
+        text = _run_timed_section(section, args.quick, args.threads)
         write_text_atomic(out / filename, text)
         print(text)
         print(f"wrote {out / filename}")
@@ -87,10 +98,15 @@ _TIMED_SECTIONS = (
     ("perf", "timing every integrator on the default scene", "perf.md"),
     ("sweep", "a 36-point sweep on every core against one after another", "sweep.md"),
     ("bodies", "timing two default cubes in contact against one", "bodies.md"),
+    ("threads", "timing steps on one thread against every thread", "threads.md"),
 )
 
 
-def _run_timed_section(section: str, quick: bool) -> str:
+def _run_timed_section(section: str, quick: bool, threads: int | None = None) -> str:
+    if section == "threads":
+        from ..bench.threads import format_threads, run_threads
+
+        return format_threads(run_threads(quick=quick, threads=threads))
     if section == "perf":
         from ..bench.perf import format_perf, run_perf
 
@@ -113,4 +129,6 @@ def _argv_of(args) -> list[str]:
     argv += ["--out", args.out]
     if args.cache:
         argv += ["--cache", args.cache]
+    if args.threads is not None:
+        argv += ["--threads", str(args.threads)]
     return argv

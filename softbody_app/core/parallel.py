@@ -18,7 +18,14 @@ and numba's thread pool is never started (a forked sweep worker must not inherit
 """
 from __future__ import annotations
 
-import numba
+import os
+
+# numba's OpenMP threads sleep at a barrier instead of spinning: on a host shared with other
+# work a spinning thread holds a core the descheduled partner needs, and a threaded step took
+# many times the one-thread step (docs/threads.md); set it to ACTIVE to spin on a quiet host
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numba  # noqa: E402 (after the OpenMP setting, which is read when its library loads)
 import numpy as np
 from numba import njit, prange
 

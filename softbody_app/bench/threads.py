@@ -1,0 +1,100 @@
+"""Per-step cost on one thread against every thread (``core.parallel``), and where threads pay.
+
+``python -m softbody_app.bench.threads`` (or ``softbody bench --only threads``) prints, for a
+cube of n = 10, 20, 30 particles per edge dropped on the plane, the wall ms per step with one
+thread and with all (explicit Euler at 1 ms, RK4 at 2 ms, implicit Euler at 1/60 s) and the
+speedup, and a small-scene table (explicit Euler, threads forced on below the threshold) from
+which ``parallel.SMALL_SCENE_PARTICLES`` was chosen.  The two settings step the same run in
+turn, a few steps each, and the medians are compared, so a load that comes and goes on a shared
+host falls on both alike.  Wall time, not CPU time: threads spend more CPU to take less wall.
+"""
+from __future__ import annotations
+
+import statistics
+import time
+
+from ..core import Simulation, load_preset, parallel
+
+#: (integrator, dt s)
+INTEGRATORS = (("explicit-euler", 0.001), ("rk4", 0.002), ("implicit-euler", 1 / 60))
+#: done-when targets at n = 30, all threads against one, on a 2-core host
+TARGETS = {"explicit-euler": 1.7, "rk4": 1.7, "implicit-euler": 1.5}
+SIZES = (10, 20, 30)
+SMALL_SIZES = (6, 8, 10, 11, 12, 14)
+
+
+def _scene(n: int, integrator: str, dt: float):
+    # the jelly starts 0.3 m above the plane (y = -1 m) and lands within the timed steps
+    return load_preset("plane").with_values({
+        "body.n": n, "body.rotation": 0.0, "body.center": [0.0, 1.3, 0.0],
+        "solver.integrator": integrator, "solver.dt": dt})
+
+
+def time_in_turn(sim, settings, steps: int, rounds: int) -> dict:
+    """Median wall ms per step of ``sim`` under each thread count in ``settings``, taking
+    ``steps`` steps with each in turn for ``rounds`` rounds (after one warm-up round)."""
+    samples = {k: [] for k in settings}
+    for round_ in range(rounds + 1):
+        for k in settings:
+            sim.threads = k
+            start = time.perf_counter()
+            sim.step(steps)
+            if round_:
+                samples[k].append(1e3 * (time.perf_counter() - start) / steps)
+    return {k: statistics.median(v) for k, v in samples.items()}
+
+
+def run_threads(quick: bool = False, threads: int | None = None) -> dict:
+    """The rows of both tables; ``threads``: the 'all' setting (default every core)."""
+    every = threads or parallel.available_threads()
+    rows = []
+    for n in SIZES[:2] if quick else SIZES:
+        for integrator, dt in INTEGRATORS:
+            sim = Simulation.from_scene(_scene(n, integrator, dt))
+            per_step = 1 if integrator == "implicit-euler" else (20 if n <= 20 else 5)
+            ms = time_in_turn(sim, (1, every), per_step, 3 if quick else 7)
+            rows.append({"n": n, "particles": sim.model.num_particles, "integrator": integrator,
+                         "dt": dt, "one": ms[1], "all": ms[every], "speedup": ms[1] / ms[every],
+                         "threads": parallel.threads_for(sim.model.num_particles, every)})
+    small = []
+    threshold = parallel.SMALL_SCENE_PARTICLES
+    try:
+        parallel.SMALL_SCENE_PARTICLES = 0  # threads forced on, to see where they start to pay
+        for n in SMALL_SIZES[::2] if quick else SMALL_SIZES:
+            sim = Simulation.from_scene(_scene(n, "explicit-euler", 0.001))
+            ms = time_in_turn(sim, (1, every), 50, 3 if quick else 9)
+            small.append({"n": n, "particles": sim.model.num_particles, "one": ms[1], "all": ms[every],
+                          "speedup": ms[1] / ms[every]})
+    finally:
+        parallel.SMALL_SCENE_PARTICLES = threshold
+    return {"rows": rows, "small": small, "threads": every, "threshold": threshold,
+            "cores": parallel.available_threads()}
+
+
+def format_threads(result: dict) -> str:
+    every = result["threads"]
+    lines = [f"## Threads: ms per step on 1 thread and on {every} (numba's pool: {result['cores']})", "",
+             f"| n | particles | integrator, dt | 1 thread ms | {every} threads ms | speedup | target (n = 30) |",
+             "|---|---|---|---|---|---|---|"]
+    for r in result["rows"]:
+        target = TARGETS[r["integrator"]] if r["n"] == 30 else None
+        note = "" if r["threads"] == every else f" (ran on {r['threads']}: below the threshold)"
+        mark = "" if target is None else f">= {target:g}x {'met' if r['speedup'] >= target else 'NOT met'}"
+        lines.append(f"| {r['n']} | {r['particles']} | {r['integrator']}, {r['dt']:.4g} s | {r['one']:.3f} | "
+                     f"{r['all']:.3f}{note} | {r['speedup']:.2f}x | {mark} |")
+    lines += ["", f"Small scenes, explicit Euler at 1 ms with threads forced on (below "
+              f"{result['threshold']} particles a step stays on one thread):", "",
+              f"| n | particles | 1 thread ms | {every} threads ms | speedup |", "|---|---|---|---|---|"]
+    for r in result["small"]:
+        lines.append(f"| {r['n']} | {r['particles']} | {r['one']:.3f} | {r['all']:.3f} | {r['speedup']:.2f}x |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--threads", type=int, default=None)
+    args = parser.parse_args()
+    print(format_threads(run_threads(quick=args.quick, threads=args.threads)))
