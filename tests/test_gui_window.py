@@ -381,3 +381,15 @@ def test_implicit_euler_offers_one_step_per_displayed_frame(make_window):
     combo.setCurrentIndex(combo.findData("rk4"))
     combo.activated.emit(combo.currentIndex())
     assert panel.use.text() == "Use"               # back to the explicit suggestion
+
+
+def test_status_bar_shows_the_threads_a_step_uses(make_window, qtbot):
+    from softbody_app.core import parallel
+
+    window = make_window(small_scene(**{"solver.threads": parallel.available_threads()}))
+    # 64 particles: below the small-scene threshold a step stays on one thread, whatever is asked
+    qtbot.waitUntil(lambda: window.status_labels["threads"].text() == "1 thread", timeout=3000)
+    if parallel.available_threads() >= 2:
+        window = make_window(small_scene(**{"body.n": 12, "solver.threads": 2}))
+        assert window.session.model.num_particles >= parallel.SMALL_SCENE_PARTICLES
+        qtbot.waitUntil(lambda: window.status_labels["threads"].text() == "2 threads", timeout=3000)

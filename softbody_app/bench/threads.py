@@ -10,6 +10,7 @@ host falls on both alike.  Wall time, not CPU time: threads spend more CPU to ta
 """
 from __future__ import annotations
 
+import os
 import statistics
 import time
 
@@ -44,8 +45,17 @@ def time_in_turn(sim, settings, steps: int, rounds: int) -> dict:
     return {k: statistics.median(v) for k, v in samples.items()}
 
 
+def _on_every_core() -> None:
+    """Undo the bench's pinning to one core (``machine.pin_to_one_core``): threads need cores."""
+    try:
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    except (AttributeError, OSError):  # not Linux, or CPUs outside this process's set
+        pass
+
+
 def run_threads(quick: bool = False, threads: int | None = None) -> dict:
     """The rows of both tables; ``threads``: the 'all' setting (default every core)."""
+    _on_every_core()
     every = threads or parallel.available_threads()
     rows = []
     for n in SIZES[:2] if quick else SIZES:
