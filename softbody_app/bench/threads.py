@@ -25,9 +25,10 @@ SMALL_SIZES = (6, 8, 10, 11, 12, 14)
 
 
 def _scene(n: int, integrator: str, dt: float):
-    # the jelly starts 0.3 m above the plane (y = -1 m) and lands within the timed steps
+    # the jelly starts 5 cm above the plane (y = -1 m) at 2 m/s: it lands in the warm-up
+    # round, so the timed steps include contact (and implicit Euler's Newton iterations)
     return load_preset("plane").with_values({
-        "body.n": n, "body.rotation": 0.0, "body.center": [0.0, 1.3, 0.0],
+        "body.n": n, "body.rotation": 0.0, "body.center": [0.0, 1.05, 0.0], "body.velocity": [0.0, -2.0, 0.0],
         "solver.integrator": integrator, "solver.dt": dt})
 
 
@@ -61,7 +62,7 @@ def run_threads(quick: bool = False, threads: int | None = None) -> dict:
     for n in SIZES[:2] if quick else SIZES:
         for integrator, dt in INTEGRATORS:
             sim = Simulation.from_scene(_scene(n, integrator, dt))
-            per_step = 1 if integrator == "implicit-euler" else (20 if n <= 20 else 5)
+            per_step = 2 if integrator == "implicit-euler" else (20 if n <= 20 else 5)
             ms = time_in_turn(sim, (1, every), per_step, 3 if quick else 7)
             rows.append({"n": n, "particles": sim.model.num_particles, "integrator": integrator,
                          "dt": dt, "one": ms[1], "all": ms[every], "speedup": ms[1] / ms[every],

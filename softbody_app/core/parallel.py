@@ -73,10 +73,9 @@ def threads_for(num_particles: int, requested: int | None = None) -> int:
 def use_threads(count: int) -> None:
     """Run the following kernels on ``count`` threads (1: the serial kernels)."""
     global _in_use
-    if count != _in_use:
-        if count > 1:
-            numba.set_num_threads(count)
-        _in_use = count
+    if count > 1:
+        numba.set_num_threads(count)  # numba keeps it per calling thread: set it every time
+    _in_use = count
 
 
 def threads_in_use() -> int:
