@@ -438,6 +438,9 @@ def format_perf(result: dict) -> str:
 
 def main(argv=None) -> int:
     quick = "--quick" in (argv if argv is not None else sys.argv[1:])
+    from ..core import parallel
+
+    parallel.set_default_threads(1)  # the costs of one thread, as under ``softbody bench``
     print(format_perf(run_perf(quick=quick)))
     return 0
 

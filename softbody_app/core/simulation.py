@@ -58,7 +58,7 @@ class Simulation:
                  **implicit_options):
         if not dt > 0:
             raise ValueError(f"dt: must be > 0 s (got {dt})")
-        self.threads = None if threads is None else parallel.check_threads(threads)
+        self.threads = threads
         self.model = model
         self.dt = float(dt)
         self.speed_limit = speed_limit
@@ -271,6 +271,15 @@ class Simulation:
     @property
     def time(self) -> float:
         return self.state.t
+
+    @property
+    def threads(self) -> int | None:
+        """The threads asked for (None: every core); ValueError unless an integer in [1, cores]."""
+        return self._threads
+
+    @threads.setter
+    def threads(self, count: int | None) -> None:
+        self._threads = None if count is None else parallel.check_threads(count)
 
     @property
     def threads_in_use(self) -> int:
