@@ -12,7 +12,9 @@ same bits on 1, 2 or 64 threads:
   ``CHUNK`` rows, a size that does not depend on the thread count, and the serial kernels
   sum the same way.
 
-Kernels are compiled without fast-math, so the compiler may not reassociate a sum either.
+Kernels are compiled without fast-math, so the compiler may not reassociate a sum either;
+those called from a fast-math function say ``fastmath=False`` explicitly, since numba
+otherwise compiles a callee with its caller's fast-math.
 ``use_threads`` sets how many threads the next kernels use; with one, the serial kernels run
 and numba's thread pool is never started (a forked sweep worker must not inherit it).
 """
@@ -157,7 +159,7 @@ def _dot_rows(lo, hi, a, b):
     return total
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)  # explicit: not inherited from a fast-math caller
 def dot(a, b):
     """Sum of a * b over (N, 3) arrays: chunk sums added in order (``dot_threaded``'s bits)."""
     n = a.shape[0]
@@ -167,7 +169,7 @@ def dot(a, b):
     return total
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=False)
 def dot_threaded(a, b):
     """``dot`` with the chunks spread over the threads."""
     n = a.shape[0]

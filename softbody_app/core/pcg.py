@@ -34,6 +34,11 @@ from .spring_forces import add_to_ends
 # stay off, so a NaN still propagates to the divergence check
 _FAST = {"contract", "reassoc", "arcp", "nsz"}
 
+# the passes with a threaded twin say fast-math off explicitly: a callee compiled from
+# filtered_pcg would otherwise inherit its fast-math, and the two twins could then
+# reassociate their sums differently
+_STRICT = False
+
 #: filtered_pcg's last four arguments for block Jacobi alone (no coarse level)
 NO_COARSE_LEVEL = (np.zeros(0, dtype=np.int64), np.zeros((0, 0)), np.zeros(0), np.zeros(0))
 #: filtered_pcg's pair terms where there are none (``implicit_body_contacts``)
@@ -80,7 +85,7 @@ def _block_times(blocks, ends, p, s):
     return f0, f1, f2
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_STRICT)
 def hessian_product(ends, blocks, mass, p, out):
     """out = H p with H = M + sum_s G_s^T H_s G_s (``blocks`` holds H_s as 6 entries)."""
     for i in range(out.shape[0]):
@@ -93,7 +98,7 @@ def hessian_product(ends, blocks, mass, p, out):
         add_to_ends(out, ends[s, 0], ends[s, 1], f0, f1, f2)
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, fastmath=_STRICT, parallel=True)
 def hessian_product_threaded(ends, blocks, mass, p, out, offsets, spring, sign, per_spring):
     """``hessian_product`` on the threads: H_s (p_a - p_b) per spring into ``per_spring``
     (S, 3), then each particle gathers its springs' in spring order (the same bits)."""
@@ -203,13 +208,13 @@ def _direction_rows(lo, hi, c, s, beta, aggregate, solution, coarse, constrained
         c[i, 2] = s2 + beta * c[i, 2]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_STRICT)
 def _new_direction(c, s, beta, aggregate, solution, coarse, constrained, normal):
     """c = s + S Z u + beta c, with u the coarse solution (left out without a coarse level)."""
     _direction_rows(0, c.shape[0], c, s, beta, aggregate, solution, coarse, constrained, normal)
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, fastmath=_STRICT, parallel=True)
 def _new_direction_threaded(c, s, beta, aggregate, solution, coarse, constrained, normal):
     n = c.shape[0]
     for k in prange((n + CHUNK - 1) // CHUNK):
@@ -245,7 +250,7 @@ def _filter_dot_rows(lo, hi, q, c, constrained, normal):
     return total
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_STRICT)
 def _filter_dot(q, c, constrained, normal):
     """Filter q in place and return c . q (one pass; chunk sums in order)."""
     n = q.shape[0]
@@ -255,7 +260,7 @@ def _filter_dot(q, c, constrained, normal):
     return total
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, fastmath=_STRICT, parallel=True)
 def _filter_dot_threaded(q, c, constrained, normal):
     n = q.shape[0]
     count = (n + CHUNK - 1) // CHUNK
@@ -292,7 +297,7 @@ def _update_rows(lo, hi, alpha, c, q, y, r, s, inv_diag, inv_mass, constrained, 
     return total, largest
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_STRICT)
 def _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass, constrained, normal, aggregate, rhs, coarse):
     """y += alpha c, r -= alpha q, s = S D^-1 r and, with a ``coarse`` level, rhs = Z^T r;
     returns r . s (chunk sums in order) and max |r_i| / m_i."""
@@ -310,7 +315,7 @@ def _update_precondition(alpha, c, q, y, r, s, inv_diag, inv_mass, constrained, 
     return total, largest
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, fastmath=_STRICT, parallel=True)
 def _update_precondition_threaded(alpha, c, q, y, r, s, inv_diag, inv_mass, constrained, normal, aggregate,
                                   rhs, coarse):
     n = r.shape[0]
