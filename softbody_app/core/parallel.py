@@ -100,7 +100,8 @@ class Incidence:
 
     Particle i's springs are ``spring[offsets[i]:offsets[i + 1]]`` with ``sign`` +1 where i
     is the spring's first end (a) and -1 where it is the second (b); ``force``, ``blocks``
-    and ``share`` are per-spring buffers the threaded kernels write before they gather."""
+    and ``share`` are per-spring buffers the threaded kernels write before they gather (shared
+    by every simulation of one model: two of them must not step at once in two threads)."""
 
     def __init__(self, ends: np.ndarray, num_particles: int):
         flat = np.ascontiguousarray(ends).reshape(-1)
