@@ -79,7 +79,47 @@ def run_threads(quick: bool = False, threads: int | None = None) -> dict:
     finally:
         parallel.SMALL_SCENE_PARTICLES = threshold
     return {"rows": rows, "small": small, "threads": every, "threshold": threshold,
-            "cores": parallel.available_threads()}
+            "cores": parallel.available_threads(), "kernel": force_kernel_rows(20 if quick else 30, every)}
+
+
+def force_kernel_rows(n: int, every: int, repeats: int = 15) -> list:
+    """Median ms of one force evaluation at ``n``: the serial scatter, and the threaded
+    kernel (per spring, then gather) on one thread and on ``every``, interleaved."""
+    import numba
+    import numpy as np
+
+    from ..core.model import build_model
+    from ..core.spring_forces import add_spring_forces, spring_forces_threaded
+
+    model = build_model(_scene(n, "explicit-euler", 0.001))
+    rng = np.random.default_rng(0)
+    x = model.rest_positions + 0.01 * model.size / n * rng.standard_normal(model.rest_positions.shape)
+    v = rng.standard_normal(x.shape)
+    adj = parallel.incidence(model.spring_ends, model.num_particles)
+    coefficients = (model.spring_ends, model.rest_length, model.spring_stiffness, model.spring_damping)
+    out = np.zeros_like(x)
+
+    def serial():
+        out[:] = 0.0
+        add_spring_forces(x, v, *coefficients, out)
+
+    def threaded():
+        spring_forces_threaded(x, v, *coefficients, adj.offsets, adj.spring, adj.sign, adj.force, out)
+
+    runs = {"serial scatter": (serial, 1), "threaded, 1 thread": (threaded, 1),
+            f"threaded, {every} threads": (threaded, every)}
+    samples = {name: [] for name in runs}
+    for round_ in range(repeats + 1):
+        for name, (kernel, count) in runs.items():
+            numba.set_num_threads(count)
+            start = time.perf_counter()
+            kernel()
+            if round_:
+                samples[name].append(1e3 * (time.perf_counter() - start))
+    numba.set_num_threads(parallel.available_threads())
+    parallel.use_threads(1)
+    return [{"n": n, "springs": model.num_springs, "kernel": name, "ms": statistics.median(v)}
+            for name, v in samples.items()]
 
 
 def format_threads(result: dict) -> str:
@@ -98,6 +138,10 @@ def format_threads(result: dict) -> str:
               f"| n | particles | 1 thread ms | {every} threads ms | speedup |", "|---|---|---|---|---|"]
     for r in result["small"]:
         lines.append(f"| {r['n']} | {r['particles']} | {r['one']:.3f} | {r['all']:.3f} | {r['speedup']:.2f}x |")
+    lines += ["", "One spring-force evaluation (a slightly deformed state), the kernels alone:", "",
+              "| n | springs | kernel | ms |", "|---|---|---|---|"]
+    for r in result["kernel"]:
+        lines.append(f"| {r['n']} | {r['springs']} | {r['kernel']} | {r['ms']:.3f} |")
     return "\n".join(lines) + "\n"
 
 
