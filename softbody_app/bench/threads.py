@@ -10,9 +10,13 @@ host falls on both alike.  Wall time, not CPU time: threads spend more CPU to ta
 """
 from __future__ import annotations
 
+import math
 import os
 import statistics
 import time
+
+import numpy as np
+from numba import njit, prange
 
 from ..core import Simulation, load_preset, parallel
 
@@ -79,7 +83,40 @@ def run_threads(quick: bool = False, threads: int | None = None) -> dict:
     finally:
         parallel.SMALL_SCENE_PARTICLES = threshold
     return {"rows": rows, "small": small, "threads": every, "threshold": threshold,
-            "cores": parallel.available_threads(), "kernel": force_kernel_rows(20 if quick else 30, every)}
+            "cores": parallel.available_threads(), "kernel": force_kernel_rows(20 if quick else 30, every),
+            "host": host_check(every)}
+
+
+@njit(parallel=True, nogil=True, cache=True)
+def _busy_sum(values):
+    count = (values.shape[0] + parallel.CHUNK - 1) // parallel.CHUNK
+    partial = np.empty(count)
+    for c in prange(count):
+        total = 0.0
+        for i in range(c * parallel.CHUNK, min(values.shape[0], c * parallel.CHUNK + parallel.CHUNK)):
+            total += math.sin(values[i])
+        partial[c] = total
+    return partial.sum()
+
+
+def host_check(every: int, repeats: int = 5) -> dict:
+    """Wall and process CPU seconds of an embarrassingly parallel kernel (no memory traffic
+    to speak of) on one thread and on ``every``: whether this host lets threads pay at all."""
+    import numba
+
+    values = np.linspace(0.0, 1.0, 4_000_000)
+    _busy_sum(values)
+    out = {}
+    for count in (1, every, 1, every):
+        numba.set_num_threads(count)
+        wall, cpu = time.perf_counter(), time.process_time()
+        for _ in range(repeats):
+            _busy_sum(values)
+        out.setdefault(count, []).append((time.perf_counter() - wall, time.process_time() - cpu))
+    numba.set_num_threads(parallel.available_threads())
+    best = {k: min(v) for k, v in out.items()}
+    return {"one_wall": best[1][0], "one_cpu": best[1][1], "all_wall": best[every][0],
+            "all_cpu": best[every][1], "speedup": best[1][0] / best[every][0]}
 
 
 def force_kernel_rows(n: int, every: int, repeats: int = 15) -> list:
@@ -138,6 +175,11 @@ def format_threads(result: dict) -> str:
               f"| n | particles | 1 thread ms | {every} threads ms | speedup |", "|---|---|---|---|---|"]
     for r in result["small"]:
         lines.append(f"| {r['n']} | {r['particles']} | {r['one']:.3f} | {r['all']:.3f} | {r['speedup']:.2f}x |")
+    h = result["host"]
+    lines += ["", f"Host check, an embarrassingly parallel kernel: 1 thread {h['one_wall']:.2f} s wall "
+              f"({h['one_cpu']:.2f} s CPU), {every} threads {h['all_wall']:.2f} s wall ({h['all_cpu']:.2f} s CPU): "
+              f"{h['speedup']:.2f}x. Below about {0.8 * every:.1f}x the host is not giving this process "
+              f"{every} free cores, and the tables above cannot show what threads save."]
     lines += ["", "One spring-force evaluation (a slightly deformed state), the kernels alone:", "",
               "| n | springs | kernel | ms |", "|---|---|---|---|"]
     for r in result["kernel"]:
