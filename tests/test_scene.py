@@ -72,6 +72,7 @@ BAD_VALUES = [
     ("solver.atol", -1e-6, ["a number > 0", "[atol_x m, atol_v m/s]"]),
     ("solver.atol", [1e-6], ["a pair [atol_x m, atol_v m/s]"]),
     ("solver.atol", [1e-6, 0.0], ["a pair [atol_x m, atol_v m/s]"]),
+    ("solver.threads", 0, ["an integer in [1, "]),
     ("contact.restitution", -0.1, ["a number in [0, 1]"]),
     ("contact.restitution", 1.1, ["a number in [0, 1]"]),
     ("contact.friction", -0.3, [NUMBER_GE0]),

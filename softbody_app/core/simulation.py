@@ -5,6 +5,7 @@ import dataclasses
 
 import numpy as np
 
+from . import parallel
 from .contact import max_penetration
 from .energy import energies
 from .adaptive import DEFAULT_RTOL, Dop853, DormandPrince, tolerances
@@ -58,6 +59,9 @@ class Simulation:
     indices of particles fixed in place (``pin``).  ``rtol`` and ``atol`` (m and m/s, a
     number or a pair) are the adaptive integrators' tolerances (``core.adaptive``); with
     one of those, every step covers dt exactly in as many error-controlled steps as needed.
+    ``threads``: how many threads a step
+    uses (None: every core; ``threads_in_use`` is one for a small model); the states do not
+    depend on it, bit for bit (``core.parallel``).
 
     The user's hand acts through ``grab``/``move_grab``/``release`` (a spring from one
     particle to a target, ``core.grab``) and ``pin``/``unpin`` (constraints, ``core.pins``);
@@ -67,8 +71,9 @@ class Simulation:
 
     def __init__(self, model, integrator: str = "explicit-euler", dt: float = 0.001,
                  speed_limit: float = SPEED_LIMIT, pinned=(), rtol: float = DEFAULT_RTOL, atol=None,
-                 **implicit_options):
+                 threads: int | None = None, **implicit_options):
         _check_number("dt", dt, low=0.0, low_open=True)  # an infinite step runs no physics
+        self.threads = threads
         self.model = model
         self.dt = float(dt)
         self.speed_limit = speed_limit
@@ -99,7 +104,7 @@ class Simulation:
                                  f"{spec.shape}'s particle count (got {max(spec.pinned)})")
         pinned = [info.start + i for info, spec in zip(model.bodies, scene.bodies) for i in (spec.pinned or ())]
         return cls(model, s.integrator, s.dt, pinned=pinned, rtol=s.rtol, atol=s.atol,
-                   **implicit_options(s))
+                   threads=s.threads, **implicit_options(s))
 
     # --- control --------------------------------------------------------------------
     def set_integrator(self, name: str, **options):
@@ -302,9 +307,24 @@ class Simulation:
     def time(self) -> float:
         return self.state.t
 
+    @property
+    def threads(self) -> int | None:
+        """The threads asked for (None: every core); ValueError unless an integer in [1, cores]."""
+        return self._threads
+
+    @threads.setter
+    def threads(self, count: int | None) -> None:
+        self._threads = None if count is None else parallel.check_threads(count)
+
+    @property
+    def threads_in_use(self) -> int:
+        """The threads a step uses: ``threads`` (None: every core), one for a small model."""
+        return parallel.threads_for(self.model.num_particles, self.threads)
+
     # --- stepping -------------------------------------------------------------------
     def step(self, steps: int = 1) -> State:
         """Advance ``steps`` steps; on divergence keep the last good state and raise."""
+        parallel.use_threads(self.threads_in_use)
         for _ in range(steps):
             self._take(self.dt)
         return self.state

@@ -1,0 +1,197 @@
+"""Per-step cost on one thread against every thread (``core.parallel``), and where threads pay.
+
+``python -m softbody_app.bench.threads`` (or ``softbody bench --only threads``) prints, for a
+cube of n = 10, 20, 30 particles per edge dropped on the plane, the wall ms per step with one
+thread and with all (explicit Euler at 1 ms, RK4 at 2 ms, implicit Euler at 1/60 s) and the
+speedup, and a small-scene table (explicit Euler, threads forced on below the threshold) from
+which ``parallel.SMALL_SCENE_PARTICLES`` was chosen.  The two settings step the same run in
+turn, a few steps each, and the medians are compared, so a load that comes and goes on a shared
+host falls on both alike.  Wall time, not CPU time: threads spend more CPU to take less wall.
+"""
+from __future__ import annotations
+
+import math
+import os
+import statistics
+import time
+
+import numpy as np
+from numba import njit, prange
+
+from ..core import Simulation, load_preset, parallel
+
+#: (integrator, dt s)
+INTEGRATORS = (("explicit-euler", 0.001), ("rk4", 0.002), ("implicit-euler", 1 / 60))
+#: done-when targets at n = 30, all threads against one, on a 2-core host
+TARGETS = {"explicit-euler": 1.7, "rk4": 1.7, "implicit-euler": 1.5}
+SIZES = (10, 20, 30)
+SMALL_SIZES = (6, 8, 10, 11, 12, 14)
+
+
+def _scene(n: int, integrator: str, dt: float):
+    # the jelly starts 5 cm above the plane (y = -1 m) at 2 m/s: it lands in the warm-up
+    # round, so the timed steps include contact (and implicit Euler's Newton iterations)
+    return load_preset("plane").with_values({
+        "body.n": n, "body.rotation": 0.0, "body.center": [0.0, 1.05, 0.0], "body.velocity": [0.0, -2.0, 0.0],
+        "solver.integrator": integrator, "solver.dt": dt})
+
+
+def time_in_turn(sim, settings, steps: int, rounds: int) -> dict:
+    """Median wall ms per step of ``sim`` under each thread count in ``settings``, taking
+    ``steps`` steps with each in turn for ``rounds`` rounds (after one warm-up round)."""
+    samples = {k: [] for k in settings}
+    for round_ in range(rounds + 1):
+        for k in settings:
+            sim.threads = k
+            start = time.perf_counter()
+            sim.step(steps)
+            if round_:
+                samples[k].append(1e3 * (time.perf_counter() - start) / steps)
+    return {k: statistics.median(v) for k, v in samples.items()}
+
+
+def _on_every_core() -> None:
+    """Undo the bench's pinning to one core (``machine.pin_to_one_core``): threads need cores."""
+    try:
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    except (AttributeError, OSError):  # not Linux, or CPUs outside this process's set
+        pass
+
+
+def run_threads(quick: bool = False, threads: int | None = None) -> dict:
+    """The rows of both tables; ``threads``: the 'all' setting (default every core)."""
+    _on_every_core()
+    every = threads or parallel.available_threads()
+    rows = []
+    for n in SIZES[:2] if quick else SIZES:
+        for integrator, dt in INTEGRATORS:
+            sim = Simulation.from_scene(_scene(n, integrator, dt))
+            per_step = 2 if integrator == "implicit-euler" else (20 if n <= 20 else 5)
+            ms = time_in_turn(sim, (1, every), per_step, 3 if quick else 7)
+            rows.append({"n": n, "particles": sim.model.num_particles, "integrator": integrator,
+                         "dt": dt, "one": ms[1], "all": ms[every], "speedup": ms[1] / ms[every],
+                         "threads": parallel.threads_for(sim.model.num_particles, every)})
+    small = []
+    threshold = parallel.SMALL_SCENE_PARTICLES
+    try:
+        parallel.SMALL_SCENE_PARTICLES = 0  # threads forced on, to see where they start to pay
+        for n in SMALL_SIZES[::2] if quick else SMALL_SIZES:
+            sim = Simulation.from_scene(_scene(n, "explicit-euler", 0.001))
+            ms = time_in_turn(sim, (1, every), 50, 3 if quick else 9)
+            small.append({"n": n, "particles": sim.model.num_particles, "one": ms[1], "all": ms[every],
+                          "speedup": ms[1] / ms[every]})
+    finally:
+        parallel.SMALL_SCENE_PARTICLES = threshold
+    return {"rows": rows, "small": small, "threads": every, "threshold": threshold,
+            "cores": parallel.available_threads(), "kernel": force_kernel_rows(20 if quick else 30, every),
+            "host": host_check(every)}
+
+
+@njit(parallel=True, nogil=True, cache=True)
+def _busy_sum(values):
+    count = (values.shape[0] + parallel.CHUNK - 1) // parallel.CHUNK
+    partial = np.empty(count)
+    for c in prange(count):
+        total = 0.0
+        for i in range(c * parallel.CHUNK, min(values.shape[0], c * parallel.CHUNK + parallel.CHUNK)):
+            total += math.sin(values[i])
+        partial[c] = total
+    return partial.sum()
+
+
+def host_check(every: int, repeats: int = 5) -> dict:
+    """Wall and process CPU seconds of an embarrassingly parallel kernel (no memory traffic
+    to speak of) on one thread and on ``every``: whether this host lets threads pay at all."""
+    import numba
+
+    values = np.linspace(0.0, 1.0, 4_000_000)
+    _busy_sum(values)
+    out = {}
+    for count in (1, every, 1, every):
+        numba.set_num_threads(count)
+        wall, cpu = time.perf_counter(), time.process_time()
+        for _ in range(repeats):
+            _busy_sum(values)
+        out.setdefault(count, []).append((time.perf_counter() - wall, time.process_time() - cpu))
+    numba.set_num_threads(parallel.available_threads())
+    best = {k: min(v) for k, v in out.items()}
+    return {"one_wall": best[1][0], "one_cpu": best[1][1], "all_wall": best[every][0],
+            "all_cpu": best[every][1], "speedup": best[1][0] / best[every][0]}
+
+
+def force_kernel_rows(n: int, every: int, repeats: int = 15) -> list:
+    """Median ms of one force evaluation at ``n``: the serial scatter, and the threaded
+    kernel (per spring, then gather) on one thread and on ``every``, interleaved."""
+    import numba
+    import numpy as np
+
+    from ..core.model import build_model
+    from ..core.spring_forces import add_spring_forces, spring_forces_threaded
+
+    model = build_model(_scene(n, "explicit-euler", 0.001))
+    rng = np.random.default_rng(0)
+    x = model.rest_positions + 0.01 * model.size / n * rng.standard_normal(model.rest_positions.shape)
+    v = rng.standard_normal(x.shape)
+    adj = parallel.incidence(model.spring_ends, model.num_particles)
+    coefficients = (model.spring_ends, model.rest_length, model.spring_stiffness, model.spring_damping)
+    out = np.zeros_like(x)
+
+    def serial():
+        out[:] = 0.0
+        add_spring_forces(x, v, *coefficients, out)
+
+    def threaded():
+        spring_forces_threaded(x, v, *coefficients, adj.offsets, adj.spring, adj.sign, adj.force, out)
+
+    runs = {"serial scatter": (serial, 1), "threaded, 1 thread": (threaded, 1),
+            f"threaded, {every} threads": (threaded, every)}
+    samples = {name: [] for name in runs}
+    for round_ in range(repeats + 1):
+        for name, (kernel, count) in runs.items():
+            numba.set_num_threads(count)
+            start = time.perf_counter()
+            kernel()
+            if round_:
+                samples[name].append(1e3 * (time.perf_counter() - start))
+    numba.set_num_threads(parallel.available_threads())
+    parallel.use_threads(1)
+    return [{"n": n, "springs": model.num_springs, "kernel": name, "ms": statistics.median(v)}
+            for name, v in samples.items()]
+
+
+def format_threads(result: dict) -> str:
+    every = result["threads"]
+    lines = [f"## Threads: ms per step on 1 thread and on {every} (numba's pool: {result['cores']})", "",
+             f"| n | particles | integrator, dt | 1 thread ms | {every} threads ms | speedup | target (n = 30) |",
+             "|---|---|---|---|---|---|---|"]
+    for r in result["rows"]:
+        target = TARGETS[r["integrator"]] if r["n"] == 30 else None
+        note = "" if r["threads"] == every else f" (ran on {r['threads']}: below the threshold)"
+        mark = "" if target is None else f">= {target:g}x {'met' if r['speedup'] >= target else 'NOT met'}"
+        lines.append(f"| {r['n']} | {r['particles']} | {r['integrator']}, {r['dt']:.4g} s | {r['one']:.3f} | "
+                     f"{r['all']:.3f}{note} | {r['speedup']:.2f}x | {mark} |")
+    lines += ["", f"Small scenes, explicit Euler at 1 ms with threads forced on (below "
+              f"{result['threshold']} particles a step stays on one thread):", "",
+              f"| n | particles | 1 thread ms | {every} threads ms | speedup |", "|---|---|---|---|---|"]
+    for r in result["small"]:
+        lines.append(f"| {r['n']} | {r['particles']} | {r['one']:.3f} | {r['all']:.3f} | {r['speedup']:.2f}x |")
+    h = result["host"]
+    lines += ["", f"Host check, an embarrassingly parallel kernel: 1 thread {h['one_wall']:.2f} s wall "
+              f"({h['one_cpu']:.2f} s CPU), {every} threads {h['all_wall']:.2f} s wall ({h['all_cpu']:.2f} s CPU): "
+              f"{h['speedup']:.2f}x. Below about {0.8 * every:.1f}x the host is not giving this process "
+              f"{every} free cores, and the tables above cannot show what threads save."]
+    lines += ["", "One spring-force evaluation (a slightly deformed state), the kernels alone:", "",
+              "| n | springs | kernel | ms |", "|---|---|---|---|"]
+    for r in result["kernel"]:
+        lines.append(f"| {r['n']} | {r['springs']} | {r['kernel']} | {r['ms']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--threads", type=int, default=None)
+    args = parser.parse_args()
+    print(format_threads(run_threads(quick=args.quick, threads=args.threads)))
