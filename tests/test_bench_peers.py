@@ -39,7 +39,7 @@ def test_peers_skip_leaves_the_other_timed_sections_to_run(no_extra, tmp_path, c
 
     ran = []
     monkeypatch.setattr(bench_command, "_run_timed_section",
-                        lambda section, quick: ran.append(section) or f"# {section}\n")
+                        lambda section, quick, threads=None: ran.append(section) or f"# {section}\n")
     assert main(["bench", "--only", "bodies,peers", "--no-progress", "--out", str(tmp_path)]) == 0
     assert ran == ["bodies"]
     assert SKIP_LINE in capsys.readouterr().out.splitlines()
