@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from softbody_app.bench.cost_curves import NOT_REACHED, UPPER_BOUND, cost_at_error, ratio_rows
 from softbody_app.bench.ode_system import FlatSystem
 from softbody_app.bench.reference import position_error, reference_final_state
 from softbody_app.bench.report import cheapest
@@ -50,6 +51,49 @@ def test_cheapest_run_below_an_error_level():
     assert cheapest(rows, 1e-2)["method"] == "b"
     assert cheapest(rows, 1e-3)["method"] == "a"
     assert cheapest(rows, 1e-4) is None
+
+
+def _power_law_rows(method, family, scale, order, costs):
+    """Runs on the curve error = scale * cost^-order (exact in log-log)."""
+    return [{"method": method, "family": family, "cost_s_per_s": c, "error": scale * c ** -order,
+             "status": "ok"} for c in costs]
+
+
+def test_ratio_table_reads_costs_off_power_law_curves():
+    rows = (_power_law_rows("a", "ours", 1e-2, 4, [1, 2, 4, 8, 16, 32])
+            + _power_law_rows("b", "ours", 1e-3, 1, [0.5, 1, 2, 4])
+            + _power_law_rows("S", "scipy", 1e-1, 3, [1, 2, 4, 8, 16]))
+    rows.reverse()  # the sweep order must not matter
+    # a diverged run, far cheaper and "exact", must not count
+    rows.append({"method": "S", "family": "scipy", "cost_s_per_s": 0.01, "error": 1e-12,
+                 "status": "diverged"})
+    table = {r["level"]: r for r in ratio_rows(rows, (1e-2, 1e-3, 1e-4, 1e-5, 1e-9))}
+    # 1e-2: b's cheapest run (2e-3) already meets it: its cost is an upper bound
+    assert table[1e-2]["ours"] == {"method": "b", "cost": 0.5, "how": UPPER_BOUND}
+    assert table[1e-2]["scipy"]["cost"] == pytest.approx(10 ** (1 / 3), rel=1e-12)
+    # 1e-3: b is exactly on a run; a's curve would cost 10^(1/4), more
+    assert table[1e-3]["ours"]["method"] == "b"
+    assert table[1e-3]["ours"]["cost"] == pytest.approx(1.0, rel=1e-12)
+    assert table[1e-3]["ratio"] == pytest.approx(1.0 / 100 ** (1 / 3), rel=1e-12)
+    # 1e-4: beyond b's finest run; a between its runs at costs 2 and 4, S between 8 and 16
+    assert table[1e-4]["ours"]["method"] == "a" and table[1e-4]["ours"]["how"] == "interpolated"
+    assert table[1e-4]["ours"]["cost"] == pytest.approx(10 ** 0.5, rel=1e-12)
+    assert table[1e-4]["scipy"]["cost"] == pytest.approx(10.0, rel=1e-12)
+    assert table[1e-4]["ratio"] == pytest.approx(10 ** -0.5, rel=1e-12)
+    # 1e-5: SciPy's finest run (2.4e-5) does not reach it: no extrapolation, no ratio
+    assert table[1e-5]["ours"]["cost"] == pytest.approx(1000 ** 0.25, rel=1e-12)
+    assert table[1e-5]["scipy"] is None and np.isnan(table[1e-5]["ratio"])
+    assert table[1e-9]["ours"] is None and table[1e-9]["scipy"] is None
+
+
+def test_cost_at_error_takes_the_first_crossing_by_cost():
+    # a noisy curve: the run at cost 3 is worse than the one at cost 2; the level 1e-3 is
+    # first met at cost 2, between (1, 1e-2) and (2, 1e-4): log-log midpoint
+    points = [(3.0, 5e-3), (1.0, 1e-2), (2.0, 1e-4), (4.0, 1e-6)]
+    cost, how = cost_at_error(points, 1e-3)
+    assert how == "interpolated" and cost == pytest.approx(2 ** 0.5, rel=1e-12)
+    assert cost_at_error(points, 1e-7) == (pytest.approx(float("nan"), nan_ok=True), NOT_REACHED)
+    assert cost_at_error([(1.0, float("nan")), (2.0, 0.0)], 1e-3)[1] == NOT_REACHED
 
 
 def test_reference_is_cached_with_its_parameters(tmp_path):

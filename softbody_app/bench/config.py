@@ -5,7 +5,10 @@ from dataclasses import dataclass, field, replace
 
 SECTIONS = ("work-precision", "contact", "stability", "scaling")
 OUR_INTEGRATORS = ("explicit-euler", "midpoint", "rk4", "implicit-euler")
+ADAPTIVE_INTEGRATORS = ("dopri5", "dop853")  #: run where the core has them
 SCIPY_METHODS = ("RK45", "DOP853", "Radau", "BDF", "LSODA")
+#: every decade from 1e-2 to 1e-9: the adaptive methods' rtol sweep
+ADAPTIVE_TOLERANCES = tuple(10.0 ** -k for k in range(2, 10))
 
 
 @dataclass(frozen=True)
@@ -16,7 +19,11 @@ class BenchConfig:
     wp_duration: float = 1.0            #: simulated time, s
     wp_halvings: int = 7                #: dt sweep: this many halvings below the start
     wp_implicit_start_dt: float = 0.02  #: implicit Euler has no limit: start here, s
-    wp_tolerances: tuple = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)  #: solve_ivp rtol
+    #: solve_ivp rtol: down to where RK45, DOP853 and LSODA reach 1e-8 error
+    wp_tolerances: tuple = (1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
+    wp_adaptive_tolerances: tuple = ADAPTIVE_TOLERANCES  #: our adaptive methods' rtol
+    #: s: the adaptive methods' first trial step and upper bound (``solver.dt``)
+    adaptive_dt: float = 0.01
     max_steps: int = 200_000            #: no run of ours takes more steps than this
     run_budget: float = 45.0            #: wall s; a solve_ivp run over it is abandoned
     repeats: int = 3                    #: timing repeats (median) for runs shorter than 1 s
@@ -28,6 +35,7 @@ class BenchConfig:
     contact_start_dt: tuple = (("explicit-euler", 1e-3), ("midpoint", 2e-3), ("rk4", 2e-3),
                                ("implicit-euler", 8e-3))
     contact_halvings: int = 4
+    contact_adaptive_tolerances: tuple = (1e-2, 1e-3, 1e-4, 1e-5, 1e-6)  #: rtol on the drop
     # stability
     stab_presets: tuple = ("plane", "tilted-plane", "sphere", "bowl", "free")
     stab_n: int = 10
@@ -47,6 +55,7 @@ class BenchConfig:
     scaling_seconds: float = 1.0        #: wall time per (n, integrator) timing
     scaling_bodies_n: int = 10          #: particles per edge of each cube of the two-cube row
     integrators: tuple = OUR_INTEGRATORS
+    adaptive_integrators: tuple = ADAPTIVE_INTEGRATORS
     scipy_methods: tuple = SCIPY_METHODS
     sections: tuple = field(default=SECTIONS)
 
@@ -57,7 +66,8 @@ class BenchConfig:
 FULL = BenchConfig("full")
 
 QUICK = BenchConfig(
-    "quick", wp_n=6, wp_halvings=4, wp_tolerances=(1e-3, 1e-5, 1e-7, 1e-9), max_steps=60_000,
+    "quick", wp_n=6, wp_halvings=4, wp_tolerances=(1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10),
+    max_steps=60_000,
     run_budget=10.0, repeats=1, contact_n=6,
     stab_presets=("plane", "bowl", "free"), stab_n=5, stab_max_steps=20_000, stab_precision=0.1,
     hard_n=4, implicit_ladder=(0.002, 0.016, 0.05), damping_n=5, damping_duration=1.0,
@@ -66,6 +76,7 @@ QUICK = BenchConfig(
 #: for the tests: a 3x3x3 body and short runs (well under a minute in all)
 TINY = BenchConfig(
     "tiny", wp_n=3, wp_duration=0.5, wp_halvings=4, wp_tolerances=(1e-4, 1e-7),
+    wp_adaptive_tolerances=(1e-3, 1e-5, 1e-7), contact_adaptive_tolerances=(1e-3, 1e-4),
     max_steps=20_000, run_budget=5.0, repeats=1, contact_n=3, contact_reference_dt=1 / 8000,
     contact_start_dt=(("explicit-euler", 1e-3), ("midpoint", 2e-3), ("rk4", 2e-3),
                       ("implicit-euler", 4e-3)), contact_halvings=2,

@@ -19,7 +19,7 @@ import sys
 from ..core import build_model, load_preset
 from ..core.simulation import implicit_options
 from .reference import position_error
-from .timing import run_steps
+from .timing import run_adaptive, run_steps
 from .work_precision import observed_order
 
 #: the drop: on top of the plane preset (n, rotation 30 degrees about (1, 0, 1), K, D, e, mu)
@@ -51,8 +51,9 @@ def reference(model, duration: float, dt: float, options: dict) -> dict:
             "check_error": position_error(check["x"], ref["x"], model.size)}
 
 
-def run_contact(config, integrators, progress) -> dict:
-    """Rows (integrator, dt, error, cost), the observed orders and the reference's info."""
+def run_contact(config, integrators, progress, adaptive=()) -> dict:
+    """Rows (integrator, dt, error, cost), the observed orders and the reference's info;
+    ``adaptive``: error-controlled integrators run over rtol beside the dt sweeps."""
     scene = drop_scene(config.contact_n)
     model = build_model(scene)
     options = implicit_options(scene.solver)
@@ -79,11 +80,37 @@ def run_contact(config, integrators, progress) -> dict:
                          "cg_iterations": st.get("cg_iterations", ""), "repeats": r["repeats"]})
         # the three smallest dts: events (impacts, stick-slip) make the coarse end irregular
         orders[name] = observed_order(dts, errors, points=3)
+    rows += sweep_adaptive(model, config, adaptive, progress, ref)
     return {"rows": rows, "orders": orders, "reference": ref, "scene": scene}
 
 
-def contact_task_count(config, integrators) -> int:
-    return 1 + len(integrators) * (config.contact_halvings + 1)
+def sweep_adaptive(model, config, names, progress, ref) -> list[dict]:
+    """The adaptive runs of the drop over ``contact_adaptive_tolerances``; ``dt`` is their
+    mean accepted step (duration / steps), for the error-against-dt panel."""
+    duration = config.contact_duration
+    rows = []
+    for name in names:
+        for rtol in config.contact_adaptive_tolerances:
+            progress.advance(f"contact: {name} rtol={rtol:.0e}")
+            r = run_adaptive(model, name, rtol, duration, config.adaptive_dt, config.repeats)
+            error = float("nan") if r["diverged"] else position_error(r["x"], ref["x"], model.size)
+            st = r["stats"]
+            steps = st.get("steps", 0)
+            rows.append({"method": name, "dt": duration / steps if steps else float("nan"),
+                         "steps": steps, "error": error,
+                         "status": "diverged" if r["diverged"] else "ok",
+                         "cost_s_per_s": r["wall"] / duration, "wall_s": r["wall"],
+                         "rhs_evaluations": st.get("force_evaluations", ""),
+                         "newton_iterations": "", "cg_iterations": "", "repeats": r["repeats"],
+                         "adaptive": True, "rtol": rtol, "atol": r["atol"],
+                         "rejected_steps": st.get("rejected_steps", ""),
+                         "last_dt": st.get("last_dt", "")})
+    return rows
+
+
+def contact_task_count(config, integrators, adaptive=()) -> int:
+    return (1 + len(integrators) * (config.contact_halvings + 1)
+            + len(adaptive) * len(config.contact_adaptive_tolerances))
 
 
 def self_convergence(model, name, dts, duration=1.0, factor=8, options=None):

@@ -30,6 +30,7 @@ def _save(plt, fig, path):
 
 
 STYLE = {"explicit-euler": "o-", "midpoint": "s-", "rk4": "^-", "implicit-euler": "D-",
+         "dopri5": "*-", "dop853": "P-",
          "RK45": "o--", "DOP853": "^--", "Radau": "s--", "BDF": "v--", "LSODA": "x--"}
 
 
@@ -45,9 +46,10 @@ def work_precision_plot(rows, path, title):
         if not pts:
             continue
         family = next(r["family"] for r in rows if r["method"] == m)
-        label = m if family == "ours" else f"solve_ivp {m}"
+        adaptive = any(r.get("adaptive") for r in rows if r["method"] == m)
+        label = (f"{m} (adaptive, rtol)" if adaptive else m) if family == "ours" else f"solve_ivp {m}"
         ax.loglog([p[0] for p in pts], [p[1] for p in pts], STYLE.get(m, "o-"), label=label,
-                  ms=4, lw=1.4 if family == "ours" else 1.0)
+                  ms=7 if adaptive else 4, lw=2.2 if adaptive else 1.4 if family == "ours" else 1.0)
     ax.set_xlabel("cost: wall seconds per simulated second (one core)")
     ax.set_ylabel("RMS position error at final time / edge length")
     ax.set_title(title, fontsize=10)
@@ -64,7 +66,8 @@ def contact_precision_plot(rows, orders, path, title):
                      and r["status"] == "ok" and np.isfinite(r["error"]) and r["error"] > 0)
         if not pts:
             continue
-        label = f"{m} (observed order {orders.get(m, float('nan')):.2f})"
+        label = (f"{m} (observed order {orders[m]:.2f})" if m in orders
+                 else f"{m} (adaptive, rtol; x = mean step)")
         axes[0].loglog([p[1] for p in pts], [p[2] for p in pts], STYLE.get(m, "o-"), ms=4, label=label)
         axes[1].loglog([p[0] for p in pts], [p[2] for p in pts], STYLE.get(m, "o-"), ms=4, label=label)
     axes[0].set_xlabel("cost: wall seconds per simulated second (one core)")

@@ -9,8 +9,10 @@ from pathlib import Path
 import numpy as np
 
 from ..fileio import atomic_path, write_text_atomic
+from .cost_curves import NOT_REACHED, UPPER_BOUND, cost_at_error, ratio_rows
 
-ERROR_LEVELS = (1e-2, 1e-4, 1e-6)
+#: the work-precision table's error levels (RMS position error over the edge length)
+ERROR_LEVELS = tuple(10.0 ** -k for k in range(2, 9))
 EXPECTED_ORDER = {"explicit-euler": 1, "midpoint": 2, "rk4": 4, "implicit-euler": 1}
 
 
@@ -42,26 +44,60 @@ def cheapest(rows, level, family=None):
     return min(ok, key=lambda r: r["cost_s_per_s"]) if ok else None
 
 
+def run_name(r) -> str:
+    if r is None:
+        return "none reached it"
+    if r["family"] == "scipy":
+        return f"solve_ivp {r['method']} (rtol {r['parameter']:.0e})"
+    if r.get("adaptive"):
+        return f"{r['method']} (rtol {r['parameter']:.0e})"
+    return f"{r['method']} (dt {r['parameter']:.3g} s)"
+
+
+def _curve_cell(best, prefix="") -> str:
+    if best is None:
+        return "none reached it"
+    bound = "≤ " if best["how"] == UPPER_BOUND else ""
+    return f"{prefix}{best['method']}, {bound}{fmt(best['cost'])}"
+
+
 def level_table(rows) -> list[str]:
-    out = ["| error level | cheapest run | its cost (s per s) | our best | SciPy's best | ours / SciPy cost |",
-           "|---|---|---|---|---|---|"]
-    for level in ERROR_LEVELS:
-        best = cheapest(rows, level)
-        ours = cheapest(rows, level, "ours")
-        scipy = cheapest(rows, level, "scipy")
-
-        def name(r):
-            if r is None:
-                return "none reached it"
-            p = f"dt {r['parameter']:.3g} s" if r["family"] == "ours" else f"rtol {r['parameter']:.0e}"
-            prefix = "" if r["family"] == "ours" else "solve_ivp "
-            return f"{prefix}{r['method']} ({p})"
-
-        ratio = (ours["cost_s_per_s"] / scipy["cost_s_per_s"]) if ours and scipy else float("nan")
-        out.append(f"| {level:.0e} | {name(best)} | {fmt(best['cost_s_per_s']) if best else '—'} | "
-                   f"{name(ours)}{', ' + fmt(ours['cost_s_per_s']) if ours else ''} | "
-                   f"{name(scipy)}{', ' + fmt(scipy['cost_s_per_s']) if scipy else ''} | {fmt(ratio)} |")
+    """Per error level: the cheapest measured run, and each family's cheapest cost read off
+    its methods' cost-against-error curves (``cost_curves``), with ours / SciPy's."""
+    out = ["| error level | cheapest measured run (cost, s per s) | our cheapest (interpolated cost) | "
+           "SciPy's cheapest (interpolated cost) | ours / SciPy |",
+           "|---|---|---|---|---|"]
+    for row in ratio_rows(rows, ERROR_LEVELS):
+        best = cheapest(rows, row["level"])
+        measured = f"{run_name(best)}, {fmt(best['cost_s_per_s'])}" if best else "none reached it"
+        bound = any(b and b["how"] == UPPER_BOUND for b in (row["ours"], row["scipy"]))
+        ratio = fmt(row["ratio"]) + (" (bound)" if bound and math.isfinite(row["ratio"]) else "")
+        out.append(f"| {row['level']:.0e} | {measured} | {_curve_cell(row['ours'])} | "
+                   f"{_curve_cell(row['scipy'], 'solve_ivp ')} | {ratio} |")
     return out
+
+
+def adaptive_table(rows) -> list[str]:
+    """The adaptive runs: requested rtol against the achieved error, with their work."""
+    mine = [r for r in rows if r.get("adaptive")]
+    out = ["| integrator | rtol | atol | error / edge | error / rtol | accepted steps | rejected | "
+           "rhs evaluations | cost (s per s) |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in sorted(mine, key=lambda r: (r["method"], -r["parameter"])):
+        ratio = r["error"] / r["parameter"] if r["status"] == "ok" else float("nan")
+        out.append(f"| {r['method']} | {r['parameter']:.0e} | {fmt(r['atol'], 2)} | "
+                   f"{fmt(r['error'], 2)} | {fmt(ratio, 2)} | {r['steps']} | {r['rejected_steps']} | "
+                   f"{r['rhs_evaluations']} | {fmt(r['cost_s_per_s'])} |")
+    return out
+
+
+def _adaptive_text(rows, config) -> str:
+    names = list(dict.fromkeys(r["method"] for r in rows if r.get("adaptive")))
+    if not names:
+        return "No adaptive integrator in the core: none was run."
+    return (f"Adaptive ({', '.join(names)}): rtol from {max(config.wp_adaptive_tolerances):.0e} to "
+            f"{min(config.wp_adaptive_tolerances):.0e}, atol = rtol x the edge length (in m for "
+            "positions and m/s for velocities), first trial step and upper bound "
+            f"{config.adaptive_dt:g} s; stages on the same compiled forces as the fixed-step methods.")
 
 
 def _shift_text(rows, config) -> str:
@@ -118,7 +154,8 @@ def contact_table(ct) -> list[str]:
     """One row per integrator: its sweep's dts, errors and costs, and the observed order."""
     out = ["| integrator | observed order | dt (s) | error / edge | cost (s per s) |", "|---|---|---|---|---|"]
     for name, p in ct["orders"].items():
-        rows = sorted((r for r in ct["rows"] if r["method"] == name), key=lambda r: -r["dt"])
+        rows = sorted((r for r in ct["rows"] if r["method"] == name and not r.get("adaptive")),
+                      key=lambda r: -r["dt"])
         out.append(f"| {name} | {fmt(p)} | {', '.join(fmt(r['dt'], 3) for r in rows)} | "
                    f"{', '.join(fmt(r['error'], 2) for r in rows)} | "
                    f"{', '.join(fmt(r['cost_s_per_s'], 2) for r in rows)} |")
@@ -141,7 +178,47 @@ def contact_section(ct, config) -> list[str]:
              "resolved at the end of the step with no contact band (docs/contact.md), so every "
              "explicit method converges at first order to one solution.", "",
              "![contact work-precision](contact_precision.png)", ""]
-    return lines + contact_table(ct) + ["", "All runs: `contact_precision.csv`.", ""]
+    lines += contact_table(ct)
+    if any(r.get("adaptive") for r in ct["rows"]):
+        lines += ["", "Adaptive runs of the same drop (atol = rtol x the edge length; mean step = "
+                  "duration / accepted steps), each against the cheapest fixed-step explicit method "
+                  "at the same error, its cost read off that method's curve as in the smooth case:",
+                  ""] + contact_adaptive_table(ct["rows"])
+    return lines + ["", "All runs: `contact_precision.csv`.", ""]
+
+
+#: the fixed-step explicit methods an adaptive contact run is compared with
+EXPLICIT_FIXED = ("explicit-euler", "midpoint", "rk4")
+
+
+def best_fixed_explicit(rows, level):
+    """The fixed-step explicit method reaching ``level`` cheapest: (method, cost, how) or None."""
+    best = None
+    for method in EXPLICIT_FIXED:
+        pts = [(r["cost_s_per_s"], r["error"]) for r in rows
+               if r["method"] == method and r["status"] == "ok" and not r.get("adaptive")]
+        cost, how = cost_at_error(pts, level)
+        if how != NOT_REACHED and (best is None or cost < best[1]):
+            best = (method, cost, how)
+    return best
+
+
+def contact_adaptive_table(rows) -> list[str]:
+    out = ["| integrator | rtol | error / edge | accepted steps | rejected | mean step (s) | "
+           "cost (s per s) | best fixed-step explicit at that error | adaptive / fixed cost | "
+           "adaptive cheaper |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in sorted((r for r in rows if r.get("adaptive")), key=lambda r: (r["method"], -r["rtol"])):
+        best = best_fixed_explicit(rows, r["error"]) if r["status"] == "ok" else None
+        if best is None:
+            fixed, ratio, verdict = "none reached it", float("nan"), "—"
+        else:
+            bound = "≤ " if best[2] == UPPER_BOUND else ""
+            fixed, ratio = f"{best[0]}, {bound}{fmt(best[1])}", r["cost_s_per_s"] / best[1]
+            verdict = "yes" if ratio < 1 else "no"
+        out.append(f"| {r['method']} | {r['rtol']:.0e} | {fmt(r['error'], 2)} | {r['steps']} | "
+                   f"{r['rejected_steps']} | {fmt(r['dt'], 2)} | {fmt(r['cost_s_per_s'])} | {fixed} | "
+                   f"{fmt(ratio)} | {verdict} |")
+    return out
 
 
 def scenes_table(rows, names) -> list[str]:
@@ -205,9 +282,19 @@ def write_report(out_dir: Path, results: dict, config, machine: dict, command: s
                   "dts below about 0.3 ms). "
                   "solve_ivp: rtol as listed, atol = rtol/100; Radau and BDF get the analytic sparse "
                   "Jacobian; LSODA takes no sparse Jacobian (it runs non-stiff Adams here). "
-                  f"A solve_ivp run over {config.run_budget:g} s is abandoned.", "",
-                  "![work-precision](work_precision.png)", ""]
+                  f"A solve_ivp run over {config.run_budget:g} s is abandoned. "
+                  + _adaptive_text(wp["rows"], config), "",
+                  "![work-precision](work_precision.png)", "",
+                  "Cost at each error level: each method's cost read off its cost-against-error "
+                  "curve, linear in log cost against log error between the cheapest run at or below "
+                  "the level and the cheaper run before it (never extrapolated; '≤' is a level the "
+                  "method's cheapest run already meets, so its cost there is an upper bound); ours "
+                  "is the cheapest of our methods (fixed-step and adaptive), SciPy's the cheapest of "
+                  "the solve_ivp methods, both from this run.", ""]
         lines += level_table(wp["rows"])
+        if any(r.get("adaptive") for r in wp["rows"]):
+            lines += ["", "The adaptive runs: achieved error against the requested tolerance.", ""]
+            lines += adaptive_table(wp["rows"])
         lines += ["", "Observed order in the smooth case (slope of log error against log dt over the "
                   "three smallest dts above the reference's accuracy):", "",
                   "| integrator | observed order | classical order |", "|---|---|---|"]

@@ -9,19 +9,21 @@ from ..core.simulation import implicit_options
 from . import contact_precision, plots, report, scaling, stability, work_precision
 from .machine import load_average, machine_info, pin_to_one_core
 from .progress import Progress
-from .timing import available_integrators
+from .timing import available_adaptive, available_integrators
 
 #: a 1-min load average above this during the run means other work shared the machine
 #: (the bench itself, pinned to one core, accounts for about 1)
 SHARED_LOAD = 1.5
 
 
-def warm_up(integrators):
+def warm_up(integrators, adaptive=()):
     """Load numba's compiled kernels and first-call caches before anything is timed."""
     scene = load_preset("plane").with_values({"body.n": 3})
     model = build_model(scene)
     for name in integrators:
         Simulation(model, name, 0.001, **implicit_options(scene.solver)).step(2)
+    for name in adaptive:
+        Simulation(model, name, 0.001, rtol=1e-6, atol=1e-6).advance(0.002)
 
 
 def run_bench(config, out_dir, cache_dir=None, progress_stream=None, show_progress=True,
@@ -32,13 +34,15 @@ def run_bench(config, out_dir, cache_dir=None, progress_stream=None, show_progre
     pinning = pin_to_one_core() if pin else "not pinned (pin=False)"
     start = time.perf_counter()
     integrators = available_integrators(config.integrators)
+    adaptive = available_adaptive(config.adaptive_integrators)
     skipped = [f"{name}: not available in softbody_app.core yet"
-               for name in config.integrators if name not in integrators]
+               for name in config.integrators + config.adaptive_integrators
+               if name not in integrators + adaptive]
     total = 0
     if "work-precision" in config.sections:
-        total += work_precision.smooth_task_count(config, integrators)
+        total += work_precision.smooth_task_count(config, integrators, adaptive)
     if "contact" in config.sections:
-        total += contact_precision.contact_task_count(config, integrators)
+        total += contact_precision.contact_task_count(config, integrators, adaptive)
     if "stability" in config.sections:
         total += stability.preset_task_count(config, integrators)
         total += stability.hard_task_count(config, integrators)
@@ -47,11 +51,11 @@ def run_bench(config, out_dir, cache_dir=None, progress_stream=None, show_progre
         total += scaling.scaling_task_count(config, integrators)
     progress = Progress(total, stream=progress_stream, enabled=show_progress)
     progress.show("warming up (compiled kernels)")
-    warm_up(integrators)
+    warm_up(integrators, adaptive)
     results = {"pinning": pinning, "skipped": skipped}
 
     if "work-precision" in config.sections:
-        wp = work_precision.run_smooth(config, integrators, progress, cache_dir)
+        wp = work_precision.run_smooth(config, integrators, progress, cache_dir, adaptive)
         results["work_precision"] = wp
         report.write_csv(out_dir / "work_precision.csv", wp["rows"])
         plots.work_precision_plot(
@@ -60,7 +64,7 @@ def run_bench(config, out_dir, cache_dir=None, progress_stream=None, show_progre
             f"(ours solid, solve_ivp dashed)")
 
     if "contact" in config.sections:
-        ct = contact_precision.run_contact(config, integrators, progress)
+        ct = contact_precision.run_contact(config, integrators, progress, adaptive)
         results["contact"] = ct
         report.write_csv(out_dir / "contact_precision.csv", ct["rows"])
         plots.contact_precision_plot(ct["rows"], ct["orders"], out_dir / "contact_precision.png",

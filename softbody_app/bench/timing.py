@@ -49,3 +49,53 @@ def run_steps(model, integrator: str, dt: float, steps: int, options: dict, repe
     result["wall"] = statistics.median(walls)
     result["repeats"] = len(walls)
     return result
+
+
+def available_adaptive(names) -> tuple:
+    """The adaptive (error-controlled) integrators among ``names`` that the core has now."""
+    try:
+        from ..core.simulation import is_adaptive
+    except ImportError:
+        return ()
+    out = []
+    for name in names:
+        try:
+            if is_adaptive(name):
+                out.append(name)
+        except (KeyError, ValueError):
+            continue
+    return tuple(out)
+
+
+def tolerance_scale(model) -> float:
+    """m: atol = rtol x this, for positions in m and velocities in m/s alike: the body's
+    edge length, so rtol reads as a fraction of the body's size (per second for speeds)."""
+    return float(model.size)
+
+
+def run_adaptive(model, integrator: str, rtol: float, duration: float, dt: float,
+                 repeats: int = 1, **options) -> dict:
+    """Advance an adaptive integrator to ``duration`` s at ``rtol`` (atol = rtol x the
+    ``tolerance_scale``); ``dt`` is its first trial step and upper bound.  The same dict
+    as ``run_steps``, with ``atol``."""
+    atol = rtol * tolerance_scale(model)
+    walls = []
+    result = {}
+    for attempt in range(max(1, repeats)):
+        sim = Simulation(model, integrator, dt, rtol=rtol, atol=atol, **options)
+        start = time.perf_counter()
+        diverged = ""
+        try:
+            sim.advance(duration)
+        except SimulationDiverged as exc:
+            diverged = str(exc)
+        wall = time.perf_counter() - start
+        walls.append(wall)
+        if attempt == 0:
+            result = {"x": sim.state.x.copy(), "v": sim.state.v.copy(), "stats": dict(sim.stats),
+                      "diverged": diverged, "t": sim.state.t, "atol": atol}
+        if diverged or wall >= REPEAT_BELOW_SECONDS:
+            break
+    result["wall"] = statistics.median(walls)
+    result["repeats"] = len(walls)
+    return result

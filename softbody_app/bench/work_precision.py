@@ -18,7 +18,7 @@ from ..core.simulation import implicit_options
 from ..core.stability import fastest_mode, stable_dt_limit
 from .ode_system import BudgetExceeded, FlatSystem
 from .reference import position_error, reference_final_state
-from .timing import REPEAT_BELOW_SECONDS, run_steps
+from .timing import REPEAT_BELOW_SECONDS, run_adaptive, run_steps
 
 #: errors below this are at the reference's own accuracy and are left out of order fits
 ERROR_FLOOR = 1e-10
@@ -88,6 +88,31 @@ def sweep_ours(scene, config, integrators, progress, x_ref):
     return rows
 
 
+def adaptive_row(name, rtol, r, duration, error) -> dict:
+    """A row of an adaptive run: parameter = rtol; its accepted and rejected steps."""
+    st = r["stats"]
+    row = _row(name, "ours", rtol, st.get("steps", ""), r["wall"], duration, error,
+               "diverged" if r["diverged"] else "ok",
+               rhs_evaluations=st.get("force_evaluations", ""), repeats=r["repeats"])
+    row.update(adaptive=True, rtol=rtol, atol=r["atol"], rejected_steps=st.get("rejected_steps", ""),
+               last_dt=st.get("last_dt", ""))
+    return row
+
+
+def sweep_adaptive(scene, config, names, progress, x_ref):
+    """One row per (adaptive integrator, rtol) with atol = rtol x the edge length."""
+    model = build_model(scene)
+    duration = config.wp_duration
+    rows = []
+    for name in names:
+        for rtol in config.wp_adaptive_tolerances:
+            progress.advance(f"work-precision: {name} rtol={rtol:.0e}")
+            r = run_adaptive(model, name, rtol, duration, config.adaptive_dt, config.repeats)
+            error = float("nan") if r["diverged"] else position_error(r["x"], x_ref, model.size)
+            rows.append(adaptive_row(name, rtol, r, duration, error))
+    return rows
+
+
 def _solve(system, method, rtol, duration):
     kwargs = {}
     if method in ("Radau", "BDF"):
@@ -148,12 +173,15 @@ def smooth_scene(config):
                                             "solver.newton_tolerance": SMOOTH_NEWTON_TOLERANCE})
 
 
-def run_smooth(config, integrators, progress, cache_dir):
-    """All work-precision rows of the smooth case, the reference info and per-method orders."""
+def run_smooth(config, integrators, progress, cache_dir, adaptive=()):
+    """All work-precision rows of the smooth case, the reference info and per-method orders.
+
+    ``adaptive``: the error-controlled integrators, swept over rtol beside the dt sweeps."""
     scene = smooth_scene(config)
     progress.show("work-precision: reference solution (DOP853, rtol 1e-11)")
     x_ref, _v_ref, info = reference_final_state(scene, config.wp_duration, cache_dir)
     rows = sweep_ours(scene, config, integrators, progress, x_ref)
+    rows += sweep_adaptive(scene, config, adaptive, progress, x_ref)
     rows += sweep_scipy(scene, config, progress, x_ref)
     orders = {}
     for name in integrators:
@@ -162,5 +190,6 @@ def run_smooth(config, integrators, progress, cache_dir):
     return {"rows": rows, "reference": info, "orders": orders, "scene": scene}
 
 
-def smooth_task_count(config, integrators) -> int:
-    return len(integrators) * (config.wp_halvings + 1) + len(config.scipy_methods) * len(config.wp_tolerances)
+def smooth_task_count(config, integrators, adaptive=()) -> int:
+    return (len(integrators) * (config.wp_halvings + 1) + len(adaptive) * len(config.wp_adaptive_tolerances)
+            + len(config.scipy_methods) * len(config.wp_tolerances))

@@ -1,0 +1,61 @@
+"""Cost to reach an error level, read off each method's measured cost-against-error curve.
+
+A sweep gives a handful of (cost, error) points per method; comparing methods at fixed
+error levels needs the cost *between* them.  Walking one method's runs by increasing cost,
+the first run whose error is at or below the level and the cheaper run just before it
+(still above the level) are joined by a straight line in log cost against log error, and
+its crossing of the level is the cost.  Work-precision curves are close to power laws
+(error ~ cost^-p for a method of order p at fixed work per step), which this line is
+exact for.  Nothing is extrapolated: a level below every run's error is "not reached",
+and a level the cheapest run already meets gets that run's cost, marked as an upper bound.
+"""
+from __future__ import annotations
+
+import math
+
+#: how a cost was found: between two runs, at the cheapest run (an upper bound), or not at all
+INTERPOLATED, UPPER_BOUND, NOT_REACHED = "interpolated", "upper bound", "not reached"
+
+
+def cost_at_error(points, level: float) -> tuple[float, str]:
+    """(cost, how) at which a curve of (cost, error) points first reaches error <= level."""
+    usable = sorted((c, e) for c, e in points
+                    if c is not None and math.isfinite(c) and c > 0 and math.isfinite(e) and e > 0)
+    for i, (cost, error) in enumerate(usable):
+        if error <= level:
+            if i == 0:
+                return cost, UPPER_BOUND
+            c0, e0 = usable[i - 1]
+            # log-log line through (c0, e0) and (cost, error); e0 > level >= error
+            f = math.log(level / e0) / math.log(error / e0)
+            return math.exp(math.log(c0) + f * math.log(cost / c0)), INTERPOLATED
+    return math.nan, NOT_REACHED
+
+
+def method_points(rows, method) -> list[tuple[float, float]]:
+    """The (cost, error) points of one method's measured runs."""
+    return [(r["cost_s_per_s"], r["error"]) for r in rows
+            if r["method"] == method and r["status"] == "ok"]
+
+
+def cheapest_at(rows, level: float, family: str) -> dict | None:
+    """The method of ``family`` ("ours" or "scipy") that reaches ``level`` at the least cost.
+
+    Returns {"method", "cost", "how"} or None when no method of the family reaches it.
+    """
+    best = None
+    for method in dict.fromkeys(r["method"] for r in rows if r["family"] == family):
+        cost, how = cost_at_error(method_points(rows, method), level)
+        if how != NOT_REACHED and (best is None or cost < best["cost"]):
+            best = {"method": method, "cost": cost, "how": how}
+    return best
+
+
+def ratio_rows(rows, levels) -> list[dict]:
+    """Per error level: our cheapest method and cost, SciPy's, and ours / SciPy."""
+    out = []
+    for level in levels:
+        ours, scipy = cheapest_at(rows, level, "ours"), cheapest_at(rows, level, "scipy")
+        ratio = ours["cost"] / scipy["cost"] if ours and scipy else math.nan
+        out.append({"level": level, "ours": ours, "scipy": scipy, "ratio": ratio})
+    return out
