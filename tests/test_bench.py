@@ -9,9 +9,10 @@ import pytest
 
 from softbody_app.bench.config import TINY
 from softbody_app.bench.runner import run_bench
-from softbody_app.bench.timing import available_integrators
+from softbody_app.bench.timing import available_adaptive, available_integrators
 
 HAS_IMPLICIT = "implicit-euler" in available_integrators(("implicit-euler",))
+ADAPTIVE = available_adaptive(TINY.adaptive_integrators)
 
 
 @pytest.fixture(scope="module")
@@ -49,6 +50,56 @@ def test_errors_shrink_as_dt_halves_and_scipy_meets_its_tolerance(tiny):
     assert all(a < b for a, b in zip(errors, errors[1:]))  # smaller dt, smaller error
     dop = [r for r in rows if r["method"] == "DOP853" and r["status"] == "ok"]
     assert dop and all(r["error"] < 100 * r["parameter"] for r in dop)
+
+
+@pytest.mark.skipif(not ADAPTIVE, reason="no adaptive integrator in the core yet")
+def test_adaptive_runs_reach_their_requested_tolerance(tiny):
+    """Each adaptive run's error (against the DOP853 reference) within a factor of 10 of its
+    rtol (atol = rtol x edge), falling as rtol falls, for more accepted steps."""
+    rows = tiny[1]["work_precision"]["rows"]
+    edge = tiny[1]["work_precision"]["scene"].body.size
+    for name in ADAPTIVE:
+        mine = sorted((r for r in rows if r["method"] == name), key=lambda r: -r["parameter"])
+        assert [r["parameter"] for r in mine] == list(TINY.wp_adaptive_tolerances)
+        for r in mine:
+            assert r["status"] == "ok" and r["adaptive"], r
+            assert 0.1 * r["parameter"] <= r["error"] <= 10 * r["parameter"], r
+            assert r["atol"] == pytest.approx(r["parameter"] * edge)
+            assert isinstance(r["rejected_steps"], int)
+        errors = [r["error"] for r in mine]
+        assert all(a > b for a, b in zip(errors, errors[1:]))
+        assert mine[-1]["steps"] > mine[0]["steps"]
+
+
+def test_report_prints_the_ratio_to_scipy_at_every_error_level(tiny):
+    """One row per decade 1e-2 to 1e-8; each ratio is our cheapest interpolated cost over
+    SciPy's, as the CSV's curves give it."""
+    from softbody_app.bench.cost_curves import ratio_rows
+
+    out, results = tiny
+    text = (out / "report.md").read_text()
+    rows = results["work_precision"]["rows"]
+    for r in ratio_rows(rows, [10.0 ** -k for k in range(2, 9)]):
+        line = next(x for x in text.splitlines() if x.startswith(f"| {r['level']:.0e} |"))
+        if np.isfinite(r["ratio"]):
+            assert f"| {r['ratio']:.3g}" in line, line
+        else:
+            assert line.rstrip().endswith("| — |"), line
+    if ADAPTIVE:
+        assert "achieved error against the requested tolerance" in text
+
+
+@pytest.mark.skipif(not ADAPTIVE, reason="no adaptive integrator in the core yet")
+def test_contact_adaptive_runs_are_compared_with_the_fixed_step_ones(tiny):
+    out, results = tiny
+    ct = results["contact"]
+    adaptive = [r for r in ct["rows"] if r.get("adaptive")]
+    assert {(r["method"], r["rtol"]) for r in adaptive} == {
+        (m, t) for m in ADAPTIVE for t in TINY.contact_adaptive_tolerances}
+    for r in adaptive:
+        assert r["status"] == "ok" and 0 < r["error"] < 0.05, r   # the drop lands and is tracked
+        assert r["dt"] == pytest.approx(TINY.contact_duration / r["steps"])
+    assert "Adaptive runs of the same drop" in (out / "report.md").read_text()
 
 
 def test_rk4_stable_dt_is_larger_than_explicit_eulers(tiny):
@@ -100,7 +151,7 @@ def test_contact_errors_shrink_with_dt_towards_the_reference(tiny):
     # the tilted drop against RK4 at 1/8 ms: every explicit method's error falls with dt (the
     # contact band of old held midpoint's and RK4's at ~1 % of the edge whatever the dt)
     ct = tiny[1]["contact"]
-    finest = min(r["error"] for r in ct["rows"])
+    finest = min(r["error"] for r in ct["rows"] if not r.get("adaptive"))
     assert ct["reference"]["check_error"] < 0.5 * finest         # midpoint at 2x the reference dt: 2e-4
     for name in ("explicit-euler", "midpoint", "rk4"):
         errors = [r["error"] for r in sorted(ct["rows"], key=lambda r: -r["dt"]) if r["method"] == name]
