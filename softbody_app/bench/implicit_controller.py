@@ -73,33 +73,52 @@ def fixed_run(model, dt: float, duration: float, reference) -> dict:
             "rejected": 0, **_counters(integrator)}
 
 
-def local_error_norm(state: State, new: State, h: float, atol: float, rtol: float) -> float:
-    """RMS over components of (h / 2) |v1 - v0| / (atol + rtol |x|)."""
+def local_error_norm(state: State, new: State, h: float, atol: float, rtol: float,
+                     last_acceleration=None) -> float:
+    """RMS over components of (h / 2) |v1 - v0| / (atol + rtol |x|); with the previous
+    step's mean acceleration (m/s^2) also the velocity half, (h / 2) |a1 - a0| over
+    atol (as m/s) + rtol |v|."""
     estimate = 0.5 * h * (new.v - state.v)
     scale = atol + rtol * np.maximum(np.abs(state.x), np.abs(new.x))
-    return float(np.sqrt(np.mean((estimate / scale) ** 2)))
+    squares = np.mean((estimate / scale) ** 2)
+    if last_acceleration is None:
+        return float(np.sqrt(squares))
+    dv = 0.5 * h * ((new.v - state.v) / h - last_acceleration)
+    scale_v = atol + rtol * np.maximum(np.abs(state.v), np.abs(new.v))
+    return float(np.sqrt(0.5 * (squares + np.mean((dv / scale_v) ** 2))))
 
 
 def controlled_run(model, tol: float, duration: float, reference, h_max: float = SAMPLE_EVERY,
-                   h0: float = 1 / 60) -> dict:
-    """Implicit Euler with the controller at tolerance ``tol`` (see the module docstring)."""
+                   h0: float = 1 / 60, velocity: bool = False, pi: bool = False) -> dict:
+    """Implicit Euler with the controller at tolerance ``tol`` (see the module docstring);
+    ``velocity``: the norm includes the velocity estimate; ``pi``: a PI step filter
+    (Gustafsson's, exponents 0.7 / 2 and 0.4 / 2 on this norm and the last accepted one)."""
     integrator = ImplicitEuler(model)
     state = model.initial_state()
     atol = tol * model.size
     h = h0
     errors, steps, rejected, smallest = [], 0, 0, math.inf
+    last_acceleration, last_norm = None, 1.0
     start = time.perf_counter()
     for t_sample, x_ref in zip(sample_times(duration), reference):
         while t_sample - state.t > 1e-12:
             step = min(h, t_sample - state.t)
             new = integrator.step(state, step)
-            norm = local_error_norm(state, new, step, atol, tol)
-            factor = min(GROW, max(SHRINK, SAFETY * norm ** -0.5)) if norm > 0 else GROW
+            norm = local_error_norm(state, new, step, atol, tol, last_acceleration if velocity else None)
+            if norm <= 0:
+                factor = GROW
+            elif pi and norm <= 1.0:
+                factor = SAFETY * norm ** -0.35 * max(last_norm, 1e-4) ** 0.2
+            else:
+                factor = SAFETY * norm ** -0.5
+            factor = min(GROW, max(SHRINK, factor))
             if norm > 1.0 and step > H_MIN:
                 rejected += 1
                 h = max(H_MIN, step * min(factor, SAFETY))
                 continue
             clipped = step < h
+            last_acceleration = (new.v - state.v) / step
+            last_norm = norm
             state = new  # the integrator's own output: its contact set warm-starts the next step
             steps += 1
             smallest = min(smallest, step)
@@ -108,7 +127,8 @@ def controlled_run(model, tol: float, duration: float, reference, h_max: float =
             h = min(h_max, max(H_MIN, h))
         errors.append(position_error(state.x, x_ref, model.size))
     wall = time.perf_counter() - start
-    return {"label": f"controlled tol = {tol:.0e}", "error": max(errors), "wall": wall,
+    variant = ("x, v" if velocity else "x") + (", PI" if pi else "")
+    return {"label": f"controlled tol = {tol:.0e} ({variant})", "error": max(errors), "wall": wall,
             "steps": steps, "rejected": rejected, "smallest_step": smallest, **_counters(integrator)}
 
 
@@ -119,6 +139,8 @@ def main(argv=None) -> int:
     p.add_argument("--reference-dt", type=float, default=1 / 8000)
     p.add_argument("--tol", type=float, nargs="+", default=[1e-2, 3e-3, 1e-3, 3e-4])
     p.add_argument("--fixed", type=float, nargs="+", default=[1 / 60, 1 / 200, 1 / 1000])
+    p.add_argument("--velocity", action="store_true", help="include the velocity error estimate")
+    p.add_argument("--pi", action="store_true", help="PI step filter")
     a = p.parse_args(argv)
     model = plane_model(a.n)
     # compile the kernels before anything is timed
@@ -129,7 +151,8 @@ def main(argv=None) -> int:
     print("| run | error | wall s | steps | rejected | Newton | CG |")
     print("|---|---|---|---|---|---|---|")
     runs = [fixed_run(model, dt, a.duration, reference) for dt in a.fixed]
-    runs += [controlled_run(model, tol, a.duration, reference) for tol in a.tol]
+    runs += [controlled_run(model, tol, a.duration, reference, velocity=a.velocity, pi=a.pi)
+             for tol in a.tol]
     for r in runs:
         print(f"| {r['label']} | {r['error']:.3e} | {r['wall']:.2f} | {r['steps']} | {r['rejected']} | "
               f"{r['newton']} | {r['cg']} |", flush=True)
