@@ -54,8 +54,10 @@ def test_errors_shrink_as_dt_halves_and_scipy_meets_its_tolerance(tiny):
 
 @pytest.mark.skipif(not ADAPTIVE, reason="no adaptive integrator in the core yet")
 def test_adaptive_runs_reach_their_requested_tolerance(tiny):
-    """Each adaptive run's error (against the DOP853 reference) within a factor of 10 of its
-    rtol (atol = rtol x edge), falling as rtol falls, for more accepted steps."""
+    """Each adaptive run's error (against the DOP853 reference) at most 10 x its rtol (atol =
+    rtol x edge), falling as rtol falls, for more accepted steps; dopri5's also at least
+    rtol / 10.  (dop853's error estimate is pessimistic at loose rtol: there it lands 10-40x
+    below the request, docs/benchmarks.md.)"""
     rows = tiny[1]["work_precision"]["rows"]
     edge = tiny[1]["work_precision"]["scene"].body.size
     for name in ADAPTIVE:
@@ -63,7 +65,9 @@ def test_adaptive_runs_reach_their_requested_tolerance(tiny):
         assert [r["parameter"] for r in mine] == list(TINY.wp_adaptive_tolerances)
         for r in mine:
             assert r["status"] == "ok" and r["adaptive"], r
-            assert 0.1 * r["parameter"] <= r["error"] <= 10 * r["parameter"], r
+            assert r["error"] <= 10 * r["parameter"], r
+            if name == "dopri5":
+                assert r["error"] >= 0.1 * r["parameter"], r
             assert r["atol"] == pytest.approx(r["parameter"] * edge)
             assert isinstance(r["rejected_steps"], int)
         errors = [r["error"] for r in mine]

@@ -99,18 +99,12 @@ def adaptive_row(name, rtol, r, duration, error) -> dict:
     return row
 
 
-def sweep_adaptive(scene, config, names, progress, x_ref):
-    """One row per (adaptive integrator, rtol) with atol = rtol x the edge length."""
-    model = build_model(scene)
+def adaptive_run(model, name, rtol, config, x_ref) -> dict:
+    """One adaptive run's row, atol = rtol x the edge length."""
     duration = config.wp_duration
-    rows = []
-    for name in names:
-        for rtol in config.wp_adaptive_tolerances:
-            progress.advance(f"work-precision: {name} rtol={rtol:.0e}")
-            r = run_adaptive(model, name, rtol, duration, config.adaptive_dt, config.repeats)
-            error = float("nan") if r["diverged"] else position_error(r["x"], x_ref, model.size)
-            rows.append(adaptive_row(name, rtol, r, duration, error))
-    return rows
+    r = run_adaptive(model, name, rtol, duration, config.adaptive_dt, config.repeats)
+    error = float("nan") if r["diverged"] else position_error(r["x"], x_ref, model.size)
+    return adaptive_row(name, rtol, r, duration, error)
 
 
 def _solve(system, method, rtol, duration):
@@ -122,42 +116,59 @@ def _solve(system, method, rtol, duration):
                      atol=rtol * 1e-2, t_eval=[duration], **kwargs)
 
 
-def sweep_scipy(scene, config, progress, x_ref):
-    """One row per (solve_ivp method, rtol); atol = rtol / 100. A run over budget ends the sweep."""
-    model = build_model(scene)
+def scipy_run(model, method, rtol, config, x_ref) -> dict:
+    """One solve_ivp run's row (atol = rtol / 100); status "over budget ..." when abandoned."""
     duration = config.wp_duration
     n = model.num_particles
+    walls, sol, error, status = [], None, float("nan"), "ok"
+    for attempt in range(max(1, config.repeats)):
+        system = FlatSystem(model, budget_seconds=config.run_budget)
+        start = time.perf_counter()
+        try:
+            sol = _solve(system, method, rtol, duration)
+        except BudgetExceeded:
+            status = f"over budget ({config.run_budget:g} s)"
+            break
+        walls.append(time.perf_counter() - start)
+        if walls[-1] >= REPEAT_BELOW_SECONDS:
+            break
+    if status == "ok" and not sol.success:
+        status = f"failed: {sol.message}"
+    if status == "ok":
+        error = position_error(sol.y[:3 * n, -1].reshape(n, 3), x_ref, model.size)
+    wall = statistics.median(walls) if walls and status == "ok" else None
+    return _row(method, "scipy", rtol, "", wall, duration, error, status,
+                rhs_evaluations=getattr(sol, "nfev", "") if sol is not None else "",
+                jacobian_evaluations=getattr(sol, "njev", "") if sol is not None else "",
+                lu_decompositions=getattr(sol, "nlu", "") if sol is not None else "",
+                repeats=len(walls))
+
+
+def sweep_tolerances(scene, config, adaptive, progress, x_ref):
+    """Our adaptive runs and solve_ivp's over their rtol sweeps, interleaved: at each rtol,
+    loosest first, every method once, so that the runs a ratio compares are timed within
+    seconds of each other (the host's load changes over minutes).  A solve_ivp run over
+    budget ends that method's sweep."""
+    model = build_model(scene)
+    duration = config.wp_duration
+    over = set()
     rows = []
-    for method in config.scipy_methods:
-        over = False
-        for rtol in config.wp_tolerances:
+    for rtol in sorted(set(config.wp_adaptive_tolerances) | set(config.wp_tolerances), reverse=True):
+        if rtol in config.wp_adaptive_tolerances:
+            for name in adaptive:
+                progress.advance(f"work-precision: {name} rtol={rtol:.0e}")
+                rows.append(adaptive_run(model, name, rtol, config, x_ref))
+        if rtol not in config.wp_tolerances:
+            continue
+        for method in config.scipy_methods:
             progress.advance(f"work-precision: solve_ivp {method} rtol={rtol:.0e}")
-            if over:
+            if method in over:
                 rows.append(_row(method, "scipy", rtol, "", None, duration, float("nan"),
                                  "skipped: a looser tolerance went over budget"))
                 continue
-            walls, sol, error, status = [], None, float("nan"), "ok"
-            for attempt in range(max(1, config.repeats)):
-                system = FlatSystem(model, budget_seconds=config.run_budget)
-                start = time.perf_counter()
-                try:
-                    sol = _solve(system, method, rtol, duration)
-                except BudgetExceeded:
-                    status, over = f"over budget ({config.run_budget:g} s)", True
-                    break
-                walls.append(time.perf_counter() - start)
-                if walls[-1] >= REPEAT_BELOW_SECONDS:
-                    break
-            if status == "ok" and not sol.success:
-                status = f"failed: {sol.message}"
-            if status == "ok":
-                error = position_error(sol.y[:3 * n, -1].reshape(n, 3), x_ref, model.size)
-            wall = statistics.median(walls) if walls and status == "ok" else None
-            rows.append(_row(method, "scipy", rtol, "", wall, duration, error, status,
-                             rhs_evaluations=getattr(sol, "nfev", "") if sol is not None else "",
-                             jacobian_evaluations=getattr(sol, "njev", "") if sol is not None else "",
-                             lu_decompositions=getattr(sol, "nlu", "") if sol is not None else "",
-                             repeats=len(walls)))
+            rows.append(scipy_run(model, method, rtol, config, x_ref))
+            if rows[-1]["status"].startswith("over budget"):
+                over.add(method)
     return rows
 
 
@@ -181,8 +192,7 @@ def run_smooth(config, integrators, progress, cache_dir, adaptive=()):
     progress.show("work-precision: reference solution (DOP853, rtol 1e-11)")
     x_ref, _v_ref, info = reference_final_state(scene, config.wp_duration, cache_dir)
     rows = sweep_ours(scene, config, integrators, progress, x_ref)
-    rows += sweep_adaptive(scene, config, adaptive, progress, x_ref)
-    rows += sweep_scipy(scene, config, progress, x_ref)
+    rows += sweep_tolerances(scene, config, adaptive, progress, x_ref)
     orders = {}
     for name in integrators:
         mine = [r for r in rows if r["method"] == name]
