@@ -56,7 +56,7 @@ def test_errors_shrink_as_dt_halves_and_scipy_meets_its_tolerance(tiny):
 def test_adaptive_runs_reach_their_requested_tolerance(tiny):
     """Each adaptive run's error (against the DOP853 reference) at most 10 x its rtol (atol =
     rtol x edge), falling as rtol falls, for more accepted steps; dopri5's also at least
-    rtol / 10.  (dop853's error estimate is pessimistic at loose rtol: there it lands 10-40x
+    rtol / 10.  (dop853's error estimate is pessimistic at loose rtol: there it lands 10-200x
     below the request, docs/benchmarks.md.)"""
     rows = tiny[1]["work_precision"]["rows"]
     edge = tiny[1]["work_precision"]["scene"].body.size
@@ -83,12 +83,12 @@ def test_report_prints_the_ratio_to_scipy_at_every_error_level(tiny):
     out, results = tiny
     text = (out / "report.md").read_text()
     rows = results["work_precision"]["rows"]
-    for r in ratio_rows(rows, [10.0 ** -k for k in range(2, 9)]):
+    levels = [10.0 ** -k for k in range(2, 9)]
+    for r, count in zip(ratio_rows(rows, levels), ratio_rows(rows, levels, "rhs_evaluations")):
         line = next(x for x in text.splitlines() if x.startswith(f"| {r['level']:.0e} |"))
-        if np.isfinite(r["ratio"]):
-            assert f"| {r['ratio']:.3g}" in line, line
-        else:
-            assert line.rstrip().endswith("| — |"), line
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        for cell, ratio in ((cells[4], r["ratio"]), (cells[5], count["ratio"])):
+            assert cell.split(" ")[0] == (f"{ratio:.3g}" if np.isfinite(ratio) else "—"), line
     if ADAPTIVE:
         assert "achieved error against the requested tolerance" in text
 

@@ -32,30 +32,33 @@ def cost_at_error(points, level: float) -> tuple[float, str]:
     return math.nan, NOT_REACHED
 
 
-def method_points(rows, method) -> list[tuple[float, float]]:
-    """The (cost, error) points of one method's measured runs."""
-    return [(r["cost_s_per_s"], r["error"]) for r in rows
-            if r["method"] == method and r["status"] == "ok"]
+def method_points(rows, method, cost_key="cost_s_per_s") -> list[tuple[float, float]]:
+    """The (cost, error) points of one method's measured runs; ``cost_key``: the row's
+    column that is the cost (wall s per s, or rhs_evaluations, which repeat exactly)."""
+    return [(float(r[cost_key]), r["error"]) for r in rows
+            if r["method"] == method and r["status"] == "ok"
+            and isinstance(r[cost_key], (int, float)) and not isinstance(r[cost_key], bool)]
 
 
-def cheapest_at(rows, level: float, family: str) -> dict | None:
+def cheapest_at(rows, level: float, family: str, cost_key="cost_s_per_s") -> dict | None:
     """The method of ``family`` ("ours" or "scipy") that reaches ``level`` at the least cost.
 
     Returns {"method", "cost", "how"} or None when no method of the family reaches it.
     """
     best = None
     for method in dict.fromkeys(r["method"] for r in rows if r["family"] == family):
-        cost, how = cost_at_error(method_points(rows, method), level)
+        cost, how = cost_at_error(method_points(rows, method, cost_key), level)
         if how != NOT_REACHED and (best is None or cost < best["cost"]):
             best = {"method": method, "cost": cost, "how": how}
     return best
 
 
-def ratio_rows(rows, levels) -> list[dict]:
+def ratio_rows(rows, levels, cost_key="cost_s_per_s") -> list[dict]:
     """Per error level: our cheapest method and cost, SciPy's, and ours / SciPy."""
     out = []
     for level in levels:
-        ours, scipy = cheapest_at(rows, level, "ours"), cheapest_at(rows, level, "scipy")
+        ours = cheapest_at(rows, level, "ours", cost_key)
+        scipy = cheapest_at(rows, level, "scipy", cost_key)
         ratio = ours["cost"] / scipy["cost"] if ours and scipy else math.nan
         out.append({"level": level, "ours": ours, "scipy": scipy, "ratio": ratio})
     return out

@@ -65,16 +65,21 @@ def level_table(rows) -> list[str]:
     """Per error level: the cheapest measured run, and each family's cheapest cost read off
     its methods' cost-against-error curves (``cost_curves``), with ours / SciPy's."""
     out = ["| error level | cheapest measured run (cost, s per s) | our cheapest (interpolated cost) | "
-           "SciPy's cheapest (interpolated cost) | ours / SciPy |",
-           "|---|---|---|---|---|"]
-    for row in ratio_rows(rows, ERROR_LEVELS):
+           "SciPy's cheapest (interpolated cost) | ours / SciPy | ours / SciPy rhs evaluations |",
+           "|---|---|---|---|---|---|"]
+    evaluations = ratio_rows(rows, ERROR_LEVELS, "rhs_evaluations")
+    for row, count in zip(ratio_rows(rows, ERROR_LEVELS), evaluations):
         best = cheapest(rows, row["level"])
         measured = f"{run_name(best)}, {fmt(best['cost_s_per_s'])}" if best else "none reached it"
-        bound = any(b and b["how"] == UPPER_BOUND for b in (row["ours"], row["scipy"]))
-        ratio = fmt(row["ratio"]) + (" (bound)" if bound and math.isfinite(row["ratio"]) else "")
         out.append(f"| {row['level']:.0e} | {measured} | {_curve_cell(row['ours'])} | "
-                   f"{_curve_cell(row['scipy'], 'solve_ivp ')} | {ratio} |")
+                   f"{_curve_cell(row['scipy'], 'solve_ivp ')} | {_ratio_cell(row)} | "
+                   f"{_ratio_cell(count)} |")
     return out
+
+
+def _ratio_cell(row) -> str:
+    bound = any(b and b["how"] == UPPER_BOUND for b in (row["ours"], row["scipy"]))
+    return fmt(row["ratio"]) + (" (bound)" if bound and math.isfinite(row["ratio"]) else "")
 
 
 def adaptive_table(rows) -> list[str]:
