@@ -62,3 +62,41 @@ def ratio_rows(rows, levels, cost_key="cost_s_per_s") -> list[dict]:
         ratio = ours["cost"] / scipy["cost"] if ours and scipy else math.nan
         out.append({"level": level, "ours": ours, "scipy": scipy, "ratio": ratio})
     return out
+
+
+def read_rows(path) -> list[dict]:
+    """A bench ``work_precision.csv`` (or ``contact_precision.csv``) as rows with numbers."""
+    import csv
+
+    def number(text):
+        try:
+            value = float(text)
+        except (TypeError, ValueError):
+            return text
+        return int(value) if value.is_integer() and "." not in text and "e" not in text.lower() else value
+
+    with open(path, newline="") as f:
+        return [{k: number(v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+def main(argv=None) -> int:
+    """Print the ratio table (wall cost and rhs evaluations) of a work_precision.csv."""
+    import sys
+
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 1:
+        print("usage: python -m softbody_app.bench.cost_curves work_precision.csv", file=sys.stderr)
+        return 2
+    rows = read_rows(argv[0])
+    levels = [10.0 ** -k for k in range(2, 9)]
+    print("| error level | ours (cost) | SciPy (cost) | ours / SciPy cost | ours / SciPy rhs evaluations |")
+    print("|---|---|---|---|---|")
+    for r, e in zip(ratio_rows(rows, levels), ratio_rows(rows, levels, "rhs_evaluations")):
+        def cell(b):
+            return "none" if b is None else f"{b['method']} {'≤ ' if b['how'] == UPPER_BOUND else ''}{b['cost']:.3g}"
+        print(f"| {r['level']:.0e} | {cell(r['ours'])} | {cell(r['scipy'])} | {r['ratio']:.3g} | {e['ratio']:.3g} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
