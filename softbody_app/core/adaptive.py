@@ -94,22 +94,24 @@ class EmbeddedRungeKutta(_ExplicitMethod):
     rtol (dimensionless) and atol (m for positions, m/s for velocities; ``tolerances``)
     set the error per step: Hairer's RMS norm of the embedded estimate is kept <= 1.
     ``counters`` holds the accepted and rejected steps, the last step's size (s) and error
-    norm, the impacts located (``event_retries``) and a stiffness warning (``stiffness_warning``, None until the test fires).
+    norm, the impacts located (``event_retries``) and ``stiffness_warning`` (None until
+    the stiffness test fires, then one sentence).
     """
 
     name = ""
     order = 0
     adaptive = True
+    P = None  # the continuous extension's coefficients, where the pair has one
     rows: list = []
     stages = 0
     alpha = beta = 0.0
     fac_min, fac_max = 0.2, 10.0
     stiff_boundary = 0.0
 
-    def __init__(self, model, rtol: float = DEFAULT_RTOL, atol=None, min_step: float = MIN_STEP):
+    def __init__(self, model, rtol: float = DEFAULT_RTOL, atol=None, min_step: float | None = None):
         super().__init__(model)
         self.rtol, self.atol_x, self.atol_v = tolerances(rtol, atol)
-        self.min_step = float(min_step)
+        self.min_step = MIN_STEP if min_step is None else float(min_step)
         n = 3 * model.num_particles
         self._half = n
         self.k = np.zeros((self.stages, 2 * n))
@@ -128,7 +130,6 @@ class EmbeddedRungeKutta(_ExplicitMethod):
         self._nonstiff = 0
         #: keep the last accepted step's stages for ``dense_output`` (a copy per step: off by default)
         self.keep_dense = False
-        self.P = getattr(type(self), "P", None)
         self._dense = None  # (t0, h, y0, k) of the last accepted step
         self.counters = {"steps": 0, "rejected_steps": 0, "event_retries": 0,
                          "last_dt": None, "last_error": None,
@@ -223,6 +224,7 @@ class EmbeddedRungeKutta(_ExplicitMethod):
         if not self.model.colliders and not (self._fsal_state is state and self.accel.grab is None):
             self.k[0, :n] = self.y0[n:]
             self._evaluate(0, self.y0, state.x, h)
+        smooth = not self.model.colliders and self.body_contact is None
         rejected_last = False
         retries = 0
         pending_cross = None  # the step that crosses a located touch, after the one before it
@@ -254,9 +256,24 @@ class EmbeddedRungeKutta(_ExplicitMethod):
                 elif clipped:  # a step cut short to land on the caller's time keeps the proposal
                     h_new = max(h_new, h)
                 self.err_old = max(err, ERR_OLD_FLOOR)
-                self._stiffness_test(h_try)
+                if not clipped and h_try < 0.99 * bound:  # a step the controller chose
+                    self._stiffness_test(h_try)
                 if self.keep_dense:
                     self._keep_dense(t, h_try)
+                counters["steps"] += 1
+                counters["last_dt"] = float(h_try)
+                counters["last_error"] = float(err)
+                rejected_last = False
+                retries = 0
+                h = min(h_new, bound)
+                done = dt if clipped else done + h_try
+                t = start + done
+                if smooth:  # no impacts: y1 becomes the next y0 in place, FSAL, no State yet
+                    self.accel.pins.hold(self.y1[:n].reshape(-1, 3), self.y1[n:].reshape(-1, 3),
+                                         self.y0[:n].reshape(-1, 3))
+                    self.y0, self.y1 = self.y1, self.y0
+                    self.k[0] = self.k[-1]
+                    continue
                 if x is None:
                     x = self.y1[:n].reshape(-1, 3).copy()
                     v = self.y1[n:].reshape(-1, 3).copy()
@@ -266,23 +283,13 @@ class EmbeddedRungeKutta(_ExplicitMethod):
                     if self.model.colliders:
                         resolve_contacts(self.model, state.x, state.v, x, v, h_try)
                 self.accel.pins.hold(x, v, state.x)
-                done = dt if clipped else done + h_try
-                t = start + done
                 state = State(x, v, t)
-                counters["steps"] += 1
-                counters["last_dt"] = float(h_try)
-                counters["last_error"] = float(err)
-                rejected_last = False
-                retries = 0
-                h = min(h_new, bound)
                 if done < dt:
                     self.y0[:n] = state.x.ravel()
                     self.y0[n:] = state.v.ravel()
-                    if self.body_contact is not None and not self.model.colliders:
-                        self.k[0, :n] = self.y0[n:]  # the impacts changed the state
+                    if not self.model.colliders:  # body impacts changed the state: no FSAL
+                        self.k[0, :n] = self.y0[n:]
                         self._evaluate(0, self.y0, state.x, h)
-                    elif not self.model.colliders:
-                        self.k[0] = self.k[-1]
             else:
                 factor_11 = err ** self.alpha if np.isfinite(err) else np.inf
                 # before the first accepted step the trial is the caller's guess (dt): shrink
@@ -295,9 +302,9 @@ class EmbeddedRungeKutta(_ExplicitMethod):
                 if h < self.min_step:
                     raise StepSizeUnderflow(self.name, h, t, self.min_step)
         self.h = h
-        self._fsal_state = state if not (self.model.colliders or self.body_contact is not None) else None
-        if self._fsal_state is not None:
-            self.k[0] = self.k[-1]
+        if smooth:
+            state = State(self.y0[:n].reshape(-1, 3).copy(), self.y0[n:].reshape(-1, 3).copy(), start + dt)
+        self._fsal_state = state if smooth else None
         return state
 
     def _stiffness_test(self, h: float) -> None:

@@ -7,7 +7,7 @@ import numpy as np
 
 from .contact import max_penetration
 from .energy import energies
-from .adaptive import DEFAULT_RTOL, Dop853, DormandPrince
+from .adaptive import DEFAULT_RTOL, Dop853, DormandPrince, tolerances
 from .errors import SimulationDiverged, StepNotConverged, StepSizeUnderflow
 from .explicit import RK4, ExplicitEuler, Midpoint
 from .grab import GrabSpring, default_grab_damping, default_grab_stiffness
@@ -102,10 +102,19 @@ class Simulation:
         """Switch integrator; options: IMPLICIT_OPTIONS and ADAPTIVE_OPTIONS (rtol, atol)."""
         self.tolerances.update({k: v for k, v in options.items() if k in ADAPTIVE_OPTIONS})
         self.implicit_options.update({k: v for k, v in options.items() if k not in ADAPTIVE_OPTIONS})
-        self.integrator = make_integrator(name, self.model, **self.implicit_options, **self.tolerances)
+        options = self.tolerances if is_adaptive(name) else self.implicit_options
+        self.integrator = make_integrator(name, self.model, **options)
         self.integrator_name = name
         self.integrator.pins = self.pins
         self.integrator.grab = self.grab_spring
+
+    def set_tolerances(self, rtol: float, atol=None) -> None:
+        """The adaptive integrators' tolerances (``core.adaptive.tolerances``), applied to the
+        running one at once (its step and counters go on); fixed-step ones keep them for later."""
+        values = tolerances(rtol, atol)  # ValueError naming rtol or atol
+        self.tolerances = {"rtol": rtol, "atol": atol}
+        if getattr(self.integrator, "adaptive", False):
+            self.integrator.rtol, self.integrator.atol_x, self.integrator.atol_v = values
 
     def reset(self, state: State | None = None):
         self.state = self.model.initial_state() if state is None else state.copy()
@@ -372,8 +381,12 @@ class Simulation:
             except (ArithmeticError, ValueError, RuntimeError):
                 suggested = self.dt / 2
             rtol = self.tolerances["rtol"]
-            return suggested, (f"try a tighter solver.rtol={rtol / 100:g} (now {rtol:g}) or dt={suggested:.3g} s "
-                               "as the step's upper bound, or the implicit-euler integrator")
+            # a tolerance that lets an unstable mode grow a little per step is what diverges;
+            # a smaller bound on the step helps too, where the linear limit is a sensible one
+            bound = (f", or dt={suggested:.3g} s as the step's upper bound"
+                     if 1e-3 * self.dt < suggested < self.dt else "")
+            return suggested, (f"try a tighter solver.rtol={rtol / 100:g} (now {rtol:g}){bound}, "
+                               "or the implicit-euler integrator")
         if self.integrator_name != "implicit-euler":
             try:
                 return self.suggested_dt(), None
