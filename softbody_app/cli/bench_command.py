@@ -58,6 +58,14 @@ def run(args) -> int:
         except ValueError as exc:
             return _fail(str(exc))
     parallel.set_default_threads(1)  # every section measures one thread unless it says otherwise
+    try:
+        return _measure(args, sections)
+    finally:  # a library caller's later simulations get every core again
+        parallel.set_default_threads(None)
+
+
+def _measure(args, sections) -> int:
+    """Check the output folders, then run the sections ``args`` names."""
     if args.out == "":
         return _fail("--out: must be a folder name (got an empty path)")
     out = Path(args.out)
