@@ -5,6 +5,7 @@ import statistics
 import time
 
 from ..core import Simulation, SimulationDiverged
+from ..core.simulation import is_adaptive
 
 #: runs shorter than this (s) are repeated to take a median; longer ones are timed once
 REPEAT_BELOW_SECONDS = 1.0
@@ -23,27 +24,24 @@ def available_integrators(names) -> tuple:
     return tuple(out)
 
 
-def run_steps(model, integrator: str, dt: float, steps: int, options: dict, repeats: int = 1) -> dict:
-    """Run ``steps`` steps from the initial state; median wall time (s) of up to ``repeats``.
-
-    Returns wall, the final state x, v, the counters of one run (``sim.stats``) and
-    ``diverged`` (the SimulationDiverged message, or "").
-    """
+def _timed(make_simulation, run, repeats: int, **extra) -> dict:
+    """Run ``run(sim)`` on fresh simulations from ``make_simulation()``: the median wall time
+    (s) of up to ``repeats`` runs, and the final state and counters of the first."""
     walls = []
     result = {}
     for attempt in range(max(1, repeats)):
-        sim = Simulation(model, integrator, dt, **options)
+        sim = make_simulation()
         start = time.perf_counter()
         diverged = ""
         try:
-            sim.step(steps)
+            run(sim)
         except SimulationDiverged as exc:
             diverged = str(exc)
         wall = time.perf_counter() - start
         walls.append(wall)
         if attempt == 0:
             result = {"x": sim.state.x.copy(), "v": sim.state.v.copy(), "stats": dict(sim.stats),
-                      "diverged": diverged, "steps_done": sim.steps}
+                      "diverged": diverged, "steps_done": sim.steps, "t": sim.state.t, **extra}
         if diverged or wall >= REPEAT_BELOW_SECONDS:
             break
     result["wall"] = statistics.median(walls)
@@ -51,20 +49,19 @@ def run_steps(model, integrator: str, dt: float, steps: int, options: dict, repe
     return result
 
 
+def run_steps(model, integrator: str, dt: float, steps: int, options: dict, repeats: int = 1) -> dict:
+    """Run ``steps`` steps from the initial state; median wall time (s) of up to ``repeats``.
+
+    Returns wall, the final state x, v, the counters of one run (``sim.stats``) and
+    ``diverged`` (the SimulationDiverged message, or "").
+    """
+    return _timed(lambda: Simulation(model, integrator, dt, **options), lambda sim: sim.step(steps),
+                  repeats)
+
+
 def available_adaptive(names) -> tuple:
-    """The adaptive (error-controlled) integrators among ``names`` that the core has now."""
-    try:
-        from ..core.simulation import is_adaptive
-    except ImportError:
-        return ()
-    out = []
-    for name in names:
-        try:
-            if is_adaptive(name):
-                out.append(name)
-        except (KeyError, ValueError):
-            continue
-    return tuple(out)
+    """The adaptive (error-controlled) integrators among ``names``."""
+    return tuple(name for name in names if is_adaptive(name))
 
 
 def tolerance_scale(model) -> float:
@@ -79,23 +76,5 @@ def run_adaptive(model, integrator: str, rtol: float, duration: float, dt: float
     ``tolerance_scale``); ``dt`` is its first trial step and upper bound.  The same dict
     as ``run_steps``, with ``atol``."""
     atol = rtol * tolerance_scale(model)
-    walls = []
-    result = {}
-    for attempt in range(max(1, repeats)):
-        sim = Simulation(model, integrator, dt, rtol=rtol, atol=atol, **options)
-        start = time.perf_counter()
-        diverged = ""
-        try:
-            sim.advance(duration)
-        except SimulationDiverged as exc:
-            diverged = str(exc)
-        wall = time.perf_counter() - start
-        walls.append(wall)
-        if attempt == 0:
-            result = {"x": sim.state.x.copy(), "v": sim.state.v.copy(), "stats": dict(sim.stats),
-                      "diverged": diverged, "t": sim.state.t, "atol": atol}
-        if diverged or wall >= REPEAT_BELOW_SECONDS:
-            break
-    result["wall"] = statistics.median(walls)
-    result["repeats"] = len(walls)
-    return result
+    return _timed(lambda: Simulation(model, integrator, dt, rtol=rtol, atol=atol, **options),
+                  lambda sim: sim.advance(duration), repeats, atol=atol)
