@@ -101,8 +101,9 @@ def _adaptive_text(rows, config) -> str:
         return "No adaptive integrator in the core: none was run."
     return (f"Adaptive ({', '.join(names)}): rtol from {max(config.wp_adaptive_tolerances):.0e} to "
             f"{min(config.wp_adaptive_tolerances):.0e}, atol = rtol x the edge length (in m for "
-            "positions and m/s for velocities), first trial step and upper bound "
-            f"{config.adaptive_dt:g} s; stages on the same compiled forces as the fixed-step methods.")
+            "positions and m/s for velocities), first trial step and upper bound the whole run "
+            f"({config.wp_duration:g} s: one frame, as solve_ivp's t_eval); stages on the same "
+            "compiled forces as the fixed-step methods.")
 
 
 def _shift_text(rows, config) -> str:

@@ -102,7 +102,8 @@ def adaptive_row(name, rtol, r, duration, error) -> dict:
 def adaptive_run(model, name, rtol, config, x_ref) -> dict:
     """One adaptive run's row, atol = rtol x the edge length."""
     duration = config.wp_duration
-    r = run_adaptive(model, name, rtol, duration, config.adaptive_dt, config.repeats)
+    # the whole run is one frame, as solve_ivp's t_eval=[duration]: no step is clipped to a frame
+    r = run_adaptive(model, name, rtol, duration, duration, config.repeats)
     error = float("nan") if r["diverged"] else position_error(r["x"], x_ref, model.size)
     return adaptive_row(name, rtol, r, duration, error)
 

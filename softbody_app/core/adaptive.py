@@ -387,9 +387,10 @@ class Dop853(EmbeddedRungeKutta):
     stages = 13
     E5, E3 = dop853_tableau.E5, dop853_tableau.E3
     P = None
-    # Hairer's DOP853: beta = 0 (a plain I controller) and alpha = 1/8 - 0.2 beta; the step
-    # may shrink to 1/3 or grow sixfold; stability boundary on the negative real axis 6.0
-    beta = 0.0
+    # Hairer's DOP853 constants but for beta: his code's plain I controller (beta = 0) keeps
+    # rejecting steps at the stability limit; the PI value 0.04 damps that (docs/adaptive.md).
+    # alpha = 1/8 - 0.2 beta; the step may shrink to 1/3 or grow sixfold
+    beta = 0.04
     alpha = 1.0 / 8.0 - 0.2 * beta
     fac_min, fac_max = 0.333, 6.0
     stiff_boundary = 6.1
