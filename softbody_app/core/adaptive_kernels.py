@@ -12,17 +12,23 @@ from numba import njit
 
 
 @njit(cache=True, nogil=True)
-def combine(y0, k, row, h, out):
-    """out = y0 + h sum_j row[j] k[j]; one contiguous sweep per non-zero weight."""
-    n = y0.shape[0]
-    for i in range(n):
-        out[i] = y0[i]
+def accumulate(k, row, h, out):
+    """out += h sum_j row[j] k[j]; one contiguous sweep per non-zero weight."""
+    n = out.shape[0]
     for j in range(row.shape[0]):
         c = h * row[j]
         if c != 0.0:
             kj = k[j]
             for i in range(n):
                 out[i] += c * kj[i]
+
+
+@njit(cache=True, nogil=True)
+def combine(y0, k, row, h, out):
+    """out = y0 + h sum_j row[j] k[j]."""
+    for i in range(y0.shape[0]):
+        out[i] = y0[i]
+    accumulate(k, row, h, out)
 
 
 @njit(cache=True, nogil=True)
@@ -64,15 +70,9 @@ def scaled_rms(d, y0, y1, atol_x, atol_v, rtol):
 @njit(cache=True, nogil=True)
 def error_norm(y0, y1, k, e, h, atol_x, atol_v, rtol, scratch):
     """``scaled_rms`` of the embedded estimate h sum_j e[j] k[j]; scratch: a (6N,) buffer."""
-    n = y0.shape[0]
-    for i in range(n):
+    for i in range(y0.shape[0]):
         scratch[i] = 0.0
-    for j in range(e.shape[0]):
-        c = h * e[j]
-        if c != 0.0:
-            kj = k[j]
-            for i in range(n):
-                scratch[i] += c * kj[i]
+    accumulate(k, e, h, scratch)
     return scaled_rms(scratch, y0, y1, atol_x, atol_v, rtol)
 
 
