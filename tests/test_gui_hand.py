@@ -86,8 +86,9 @@ def test_ctrl_drag_pulls_the_particle_toward_the_cursor_and_release_throws_it(ma
     x0 = window.session.state.x[grabbed].copy()
     # drag 120 px up; the hand's target is on the camera-facing plane through the particle
     window.session.play()
+    # each move is stamped 25 ms after the one before, as a real mouse's would be
     for dy in range(10, 130, 10):
-        QTest.mouseMove(widget, press - QPoint(0, dy))
+        QTest.mouseMove(widget, press - QPoint(0, dy), 25)
         qtbot.wait(25)
     qtbot.wait(400)
     spring = window.session.sim.grab_spring
@@ -103,16 +104,37 @@ def test_ctrl_drag_pulls_the_particle_toward_the_cursor_and_release_throws_it(ma
     assert np.linalg.norm(now - target) < 0.3 * np.linalg.norm(x0 - target)  # pulled to the cursor
     # a quick flick upward and let go: the particle leaves with the hand's velocity
     for dy in range(160, 320, 40):
-        QTest.mouseMove(widget, press - QPoint(0, dy))
+        QTest.mouseMove(widget, press - QPoint(0, dy), 15)
         qtbot.wait(15)
     assert window.session.sim.grab_spring.velocity[1] > 0.5  # the mouse's, told to the core
     QTest.mouseRelease(widget, Qt.LeftButton, Qt.ControlModifier, press - QPoint(0, 280))
+    assert window.session.sim.grabbed is not None  # released in motion: it follows through
     # the hand follows through at the mouse's velocity for a few frames, then opens
     qtbot.waitUntil(lambda: window.session.sim.grabbed is None, timeout=5000)
     window.session.pause()
     v = window.session.state.v[grabbed]
     assert v[1] > 0.5  # thrown upward
     assert not window.view._hand_actors[0].GetVisibility()
+
+
+def test_a_release_after_the_mouse_rested_opens_the_hand_at_once(make_window, qtbot):
+    """Stillness is read from the events' times: a button let go 300 ms after the last move
+    throws nothing, however busy the event loop was in between."""
+    window = make_window(resting_scene())
+    widget = window.plotter.interactor
+    particle = nearest_top_particle(window)
+    press = widget_point(window, face_point(window, particle))
+    QTest.mousePress(widget, Qt.LeftButton, Qt.ControlModifier, press)
+    assert window.session.sim.grabbed is not None
+    window.session.play()
+    for dy in range(10, 90, 10):
+        QTest.mouseMove(widget, press - QPoint(0, dy), 25)
+        qtbot.wait(25)
+    start = window.session.time
+    qtbot.waitUntil(lambda: window.session.time >= start + 0.3, timeout=20000)
+    QTest.mouseRelease(widget, Qt.LeftButton, Qt.ControlModifier, press - QPoint(0, 80), 300)
+    assert window.session.sim.grabbed is None  # no follow-through: the hand opened
+    window.session.pause()
 
 
 def test_alt_click_pins_a_particle_that_holds_under_gravity(make_window, qtbot):

@@ -7,11 +7,14 @@ plain drag still turns the camera); a click pins or unpins with the Pin tool or 
 held.  The drag moves the hand in the plane through the grabbed particle facing the
 camera, and tells the core the mouse's velocity, so the target glides between frames
 and letting go throws the particle with it.
+
+Motion is timed by the events' own timestamps (when the user moved, not when a busy event
+loop got round to the event), and the glide stops after frames that brought no move, so a
+slow frame neither fakes a stop nor fakes a throw.
 """
 from __future__ import annotations
 
 import collections
-import time
 
 import numpy as np
 from PySide6.QtCore import QEvent, QObject, Qt, Signal
@@ -21,8 +24,12 @@ from ..render.picking import drag_point, pick_particle
 MODES = ("camera", "grab", "pin")
 #: s of mouse motion the hand's velocity is measured over
 VELOCITY_WINDOW = 0.08
-#: s without a mouse move after which the hand stops gliding (the mouse stopped)
+#: s between the last move and the button's release (event times) after which the mouse
+#: counts as held still, so the release throws nothing
 STILL_AFTER = 0.06
+#: frames the event loop runs without delivering a mouse move before the hand stops gliding
+#: (about STILL_AFTER at 60 Hz; a slow mouse may skip a frame between moves)
+STILL_FRAMES = 3
 #: pixels a press may move before its release and still count as a click (selects a body)
 CLICK_SLOP = 4.0
 #: s of simulated time the hand follows through at the mouse's velocity before it opens:
@@ -37,16 +44,16 @@ class HandController(QObject):
 
     changed = Signal(str)  # a status-bar message: grabbed, released, pinned ...
 
-    def __init__(self, window, clock=time.perf_counter):
+    def __init__(self, window):
         super().__init__(window)
         self.window = window
-        self.clock = clock
         self.mode = "camera"
         self.grabbing = False
         self._offset = np.zeros(3)   # particle minus cursor point at the grab (no jump)
         self._anchor = np.zeros(3)   # a point of the drag plane
-        self._samples = collections.deque()  # (wall s, target m)
+        self._samples = collections.deque()  # (event time s, target m)
         self._gliding = False
+        self._frames_since_move = 0
         self._release_at = None      # simulated time at which a pending release lets go
         self._press = None           # display point of a plain left press (a click selects)
         window.plotter.interactor.installEventFilter(self)
@@ -66,26 +73,32 @@ class HandController(QObject):
     def _target(self, event) -> np.ndarray:
         return drag_point(self.window.plotter, *self._display(event), self._anchor) + self._offset
 
+    @staticmethod
+    def _event_time(event) -> float:
+        """When the event happened (s, the window system's clock)."""
+        return event.timestamp() * 1e-3
+
     def velocity(self) -> np.ndarray:
         """The hand's velocity (m/s) over the last VELOCITY_WINDOW of mouse motion."""
-        now = self.clock()
-        while len(self._samples) > 2 and now - self._samples[1][0] > VELOCITY_WINDOW:
-            self._samples.popleft()
-        if len(self._samples) < 2:
+        samples = self._samples
+        while len(samples) > 2 and samples[-1][0] - samples[1][0] > VELOCITY_WINDOW:
+            samples.popleft()
+        if len(samples) < 2:
             return np.zeros(3)
-        (t0, p0), (t1, p1) = self._samples[0], self._samples[-1]
-        if t1 - t0 < 1e-3 or self._still(now):
+        (t0, p0), (t1, p1) = samples[0], samples[-1]
+        if t1 - t0 < 1e-3:
             return np.zeros(3)
         return (p1 - p0) / (t1 - t0)
 
-    def _still(self, now) -> bool:
-        """The mouse stopped: no move for STILL_AFTER, and for half again its own last
-        interval between moves (on a slow display events come a frame apart)."""
+    def _held_still_before(self, t: float) -> bool:
+        """The mouse rested before event time ``t``: no move for STILL_AFTER, and for half
+        again its own last interval between moves (on a slow display events come a frame
+        apart)."""
         if not self._samples:
             return True
         last = self._samples[-1][0]
         rhythm = last - self._samples[-2][0] if len(self._samples) > 1 else 0.0
-        return now - last > max(STILL_AFTER, 1.5 * rhythm)
+        return t - last > max(STILL_AFTER, 1.5 * rhythm)
 
     # --- events ------------------------------------------------------------------------------
     def eventFilter(self, obj, event):
@@ -108,8 +121,9 @@ class HandController(QObject):
             self._drag(event)
             return True
         elif kind == QEvent.MouseButtonRelease and self.grabbing and event.button() == Qt.LeftButton:
+            moving = not self._held_still_before(self._event_time(event))
             self._drag(event)
-            self.release(follow_through=True)
+            self.release(follow_through=moving)
             return True
         return False
 
@@ -152,24 +166,27 @@ class HandController(QObject):
         session.grab(particle, x)
         self.grabbing = True
         self._samples.clear()
-        self._samples.append((self.clock(), x))
+        self._samples.append((self._event_time(event), x))
         self._gliding = False
+        self._frames_since_move = 0
         self.window.hand_moved()
         self.changed.emit(f"grabbed particle {particle}: drag to pull, release to throw")
         return True
 
     def _drag(self, event) -> None:
         target = self._target(event)
-        self._samples.append((self.clock(), target))
+        self._samples.append((self._event_time(event), target))
         velocity = self.velocity()
         self._gliding = bool(velocity.any())
+        self._frames_since_move = 0
         self.window.session.move_grab(target, velocity)
         self.window.hand_moved()
 
     def release(self, follow_through: bool = False) -> None:
         """Let go: the particle flies on with the velocity the hand gave it.  With
-        ``follow_through`` (the mouse button's release) on a running simulation, the hand
-        goes on at the mouse's velocity for FOLLOW_THROUGH of simulated time first."""
+        ``follow_through`` (a button released while the mouse was moving) on a running
+        simulation, the hand goes on at the mouse's velocity for FOLLOW_THROUGH of simulated
+        time first."""
         if not self.grabbing:
             return
         self.grabbing = False
@@ -199,7 +216,10 @@ class HandController(QObject):
             if self.window.session.time >= self._release_at or not self.window.session.running:
                 self._let_go()
             return
-        if self.grabbing and self._gliding and self._still(self.clock()):
+        if not (self.grabbing and self._gliding):
+            return
+        self._frames_since_move += 1
+        if self._frames_since_move >= STILL_FRAMES:
             # back onto the cursor's own point: the glide only bridged the frames between moves
             self.window.session.move_grab(self._samples[-1][1], (0.0, 0.0, 0.0))
             self._gliding = False
