@@ -103,34 +103,186 @@ def two_threads():
     parallel.use_threads(1)
 
 
-@needs_two
-def test_threaded_forces_and_hessian_product_match_the_serial_scatter_bit_for_bit(two_threads):
-    from softbody_app.core.pcg import hessian_product, hessian_product_threaded
-    from softbody_app.core.spring_forces import add_spring_forces, spring_forces_threaded
+def _deformed(model, seed):
+    """A state well off rest (springs stretched and compressed) with random velocities."""
+    rng = np.random.default_rng(seed)
+    x = model.rest_positions + 0.3 * model.size / model.n * rng.standard_normal(model.rest_positions.shape)
+    return rng, x, rng.standard_normal(x.shape)
 
-    model = Simulation.from_scene(_one_cube("explicit-euler", 0.001)).model
-    rng = np.random.default_rng(3)
-    x = model.rest_positions + 0.05 * rng.standard_normal(model.rest_positions.shape)
-    v = rng.standard_normal(x.shape)
+
+def _serial_and_blocked(model, x, v, rng, plan):
+    """Each spring pass by the serial kernel and by the blocked one over ``plan``, as bytes."""
+    from softbody_app.core import implicit_terms as terms
+    from softbody_app.core.pcg import hessian_product, hessian_product_blocked
+    from softbody_app.core.spring_forces import add_spring_forces, spring_forces_blocked
+
+    ends, rest, k, d = model.spring_ends, model.rest_length, model.spring_stiffness, model.spring_damping
+    out = {"serial": {}, "blocked": {}}
     serial = np.zeros_like(x)
-    add_spring_forces(x, v, model.spring_ends, model.rest_length, model.spring_stiffness,
-                      model.spring_damping, serial)
-    adj = parallel.incidence(model.spring_ends, model.num_particles)
-    threaded = np.full_like(x, np.nan)
-    spring_forces_threaded(x, v, model.spring_ends, model.rest_length, model.spring_stiffness,
-                           model.spring_damping, adj.offsets, adj.spring, adj.sign, adj.force, threaded)
-    assert threaded.tobytes() == serial.tobytes()
-    # internal forces sum to zero (Newton's third law), to round-off
-    assert np.abs(threaded.sum(axis=0)).max() < 1e-9 * np.abs(threaded).max() * len(x)
+    add_spring_forces(x, v, ends, rest, k, d, serial)
+    blocked = np.full_like(x, np.nan)
+    spring_forces_blocked(x, v, ends, rest, k, d, *plan.arrays(), blocked)
+    out["serial"]["forces"], out["blocked"]["forces"] = serial, blocked
 
     blocks = rng.standard_normal((model.num_springs, 6))
+    serial, blocked = np.empty_like(x), np.full_like(x, np.nan)
+    hessian_product(ends, blocks, model.mass, v, serial)
+    hessian_product_blocked(ends, blocks, model.mass, v, blocked, *plan.arrays())
+    out["serial"]["product"], out["blocked"]["product"] = serial, blocked
+
+    h = 0.01
+    u0 = np.empty((model.num_springs, 3))
+    terms._spring_directions(model.rest_positions, ends, u0)
+    x0, xhat = model.rest_positions, model.rest_positions + h * v
+    serial, blocked = np.empty_like(x), np.full_like(x, np.nan)
+    e_serial = terms._potential_and_gradient(x, x0, xhat, model.mass, ends, rest, k, d, u0, h, serial, True)
+    e_blocked = terms._potential_and_gradient_blocked(x, x0, xhat, model.mass, ends, rest, k, d, u0, h, blocked,
+                                                      *plan.arrays(), plan.energy)
+    out["serial"]["gradient"], out["blocked"]["gradient"] = serial, blocked
+    out["serial"]["energy"], out["blocked"]["energy"] = np.float64(e_serial), np.float64(e_blocked)
+
+    for clamp in (False, True):
+        hs, hb = np.empty((model.num_springs, 6)), np.full((model.num_springs, 6), np.nan)
+        ds, db = np.empty((len(x), 6)), np.full((len(x), 6), np.nan)
+        terms._spring_hessian_blocks(x, model.mass, ends, rest, k, d, u0, h, clamp, hs, ds)
+        terms._spring_hessian_blocks_blocked(x, model.mass, ends, rest, k, d, u0, h, clamp, hb, db, *plan.arrays())
+        out["serial"][f"blocks {clamp}"], out["blocked"][f"blocks {clamp}"] = hs, hb
+        out["serial"][f"diagonal {clamp}"], out["blocked"][f"diagonal {clamp}"] = ds, db
+    return {kind: {name: a.tobytes() for name, a in values.items()} for kind, values in out.items()}
+
+
+@needs_two
+@pytest.mark.parametrize("threads", [1, 2])
+def test_blocked_spring_passes_give_the_serial_scatter_bits_for_any_cut(threads):
+    model = Simulation.from_scene(_one_cube("explicit-euler", 0.001)).model
+    rng, x, v = _deformed(model, 3)
+    parallel.use_threads(threads)
+    try:
+        for count in (1, 2, 3, 7):
+            plan = parallel.SpringBlocks(model.spring_ends, model.num_particles, count)
+            assert plan.count == count
+            assert len(plan.incoming) > 0 or count == 1  # springs do cross the cuts
+            result = _serial_and_blocked(model, x, v, rng, plan)
+            for name, serial in result["serial"].items():
+                assert result["blocked"][name] == serial, (count, name)
+    finally:
+        parallel.use_threads(1)
+
+
+@needs_two
+def test_blocked_forces_are_the_scatters_for_springs_in_any_direction(two_threads):
+    """Springs whose second end comes first (incoming from a later block), several springs on
+    one pair, particles with no spring; unsorted springs fall back to one block."""
+    from softbody_app.core.spring_forces import add_spring_forces, spring_forces_blocked
+
+    rng = np.random.default_rng(11)
+    n, springs = 300, 2000
+    ends = rng.integers(0, n - 40, size=(springs, 2))  # the last 40 particles have none
+    ends = ends[np.argsort(ends[:, 0], kind="stable")]
+    assert (ends[:, 1] < ends[:, 0]).any()
+    x, v = rng.standard_normal((n, 3)), rng.standard_normal((n, 3))
+    rest, k, d = rng.uniform(0.1, 1.0, springs), rng.uniform(1.0, 100.0, springs), rng.uniform(0, 1, springs)
+    serial = np.zeros_like(x)
+    add_spring_forces(x, v, ends, rest, k, d, serial)
+    for count in (1, 2, 5, 16):
+        plan = parallel.SpringBlocks(ends, n, count)
+        later = plan.incoming[plan.later[0]:plan.inbound[1]]
+        assert count == 1 or len(later) > 0  # block 0 takes springs owned by later blocks
+        blocked = np.full_like(x, np.nan)
+        spring_forces_blocked(x, v, ends, rest, k, d, *plan.arrays(), blocked)
+        assert blocked.tobytes() == serial.tobytes(), count
+    shuffled = rng.permutation(springs)
+    assert parallel.SpringBlocks(ends[shuffled], n, 4).count == 1
+
+
+def test_each_block_takes_every_spring_touching_it_in_spring_order():
+    model = Simulation.from_scene(load_preset("plane").with_values({"body.n": 5})).model
+    ends = model.spring_ends
+    plan = parallel.SpringBlocks(ends, model.num_particles, 3)
+    assert plan.particles[0] == 0 and plan.particles[-1] == model.num_particles
+    for k in range(plan.count):
+        lo, hi = plan.particles[k], plan.particles[k + 1]
+        own = np.arange(plan.springs[k], plan.springs[k + 1])
+        assert ((ends[own, 0] >= lo) & (ends[own, 0] < hi)).all()
+        before = plan.incoming[plan.inbound[k]:plan.later[k]].astype(np.int64)
+        after = plan.incoming[plan.later[k]:plan.inbound[k + 1]].astype(np.int64)
+        touching = np.flatnonzero(((ends[:, 0] >= lo) & (ends[:, 0] < hi)) | ((ends[:, 1] >= lo) & (ends[:, 1] < hi)))
+        # the block's pass visits exactly the springs touching it, in spring order
+        assert np.concatenate([before, own, after]).tolist() == touching.tolist()
+        assert ((ends[before, 1] >= lo) & (ends[before, 1] < hi)).all()
+
+
+def test_spring_forces_are_minus_the_energy_gradient(two_threads):
+    """The blocked kernel on two threads against central differences of the spring energy
+    (dampers off: v = 0), on a state with stretched and compressed springs."""
+    from softbody_app.core.spring_forces import internal_forces, spring_energy
+
+    model = Simulation.from_scene(_one_cube("explicit-euler", 0.001)).model
+    assert parallel.threaded()
+    rng, x, _v = _deformed(model, 7)
+    force = internal_forces(model, x, np.zeros_like(x))
+    coefficients = (model.spring_ends, model.rest_length, model.spring_stiffness)
+    step = 1e-6 * model.size / model.n
+    scale = np.abs(force).max()
+    for i in rng.choice(model.num_particles, 6, replace=False):
+        for c in range(3):
+            plus, minus = x.copy(), x.copy()
+            plus[i, c] += step
+            minus[i, c] -= step
+            slope = (spring_energy(plus, *coefficients) - spring_energy(minus, *coefficients)) / (2 * step)
+            assert abs(force[i, c] + slope) <= 1e-5 * scale, (i, c)
+
+
+def test_blocked_gradient_and_hessian_product_are_the_potentials_derivatives(two_threads):
+    """Implicit Euler's E on two threads: its gradient against central differences of E, and
+    H p from the exact blocks against the change of the gradient along p."""
+    from softbody_app.core import implicit_terms as terms
+    from softbody_app.core.pcg import hessian_product_blocked
+
+    model = Simulation.from_scene(_one_cube("implicit-euler", 1 / 60)).model
+    rng, x, v = _deformed(model, 9)
+    ends, rest, k, d = model.spring_ends, model.rest_length, model.spring_stiffness, model.spring_damping
+    h = 1 / 60
+    u0 = np.empty((model.num_springs, 3))
+    terms.spring_directions(model.rest_positions, ends, u0)
+    x0, xhat = model.rest_positions, model.rest_positions + h * v
+    args = (x0, xhat, model.mass, ends, rest, k, d, u0, h)
+
+    def gradient(at):
+        out = np.empty_like(at)
+        terms.potential_and_gradient(at, *args, out)
+        return out
+
+    grad = gradient(x)
+    step = 1e-6 * model.size / model.n
+    for i in rng.choice(model.num_particles, 4, replace=False):
+        for c in range(3):
+            plus, minus = x.copy(), x.copy()
+            plus[i, c] += step
+            minus[i, c] -= step
+            slope = (terms.potential(plus, *args) - terms.potential(minus, *args)) / (2 * step)
+            assert abs(grad[i, c] - slope) <= 1e-6 * np.abs(grad).max(), (i, c)
+
+    blocks, diagonal = np.empty((model.num_springs, 6)), np.empty((len(x), 6))
+    terms.spring_hessian_blocks(x, model.mass, ends, rest, k, d, u0, h, False, blocks, diagonal)
     p = rng.standard_normal(x.shape)
-    serial = np.empty_like(x)
-    hessian_product(model.spring_ends, blocks, model.mass, p, serial)
-    threaded = np.empty_like(x)
-    hessian_product_threaded(model.spring_ends, blocks, model.mass, p, threaded,
-                             adj.offsets, adj.spring, adj.sign, adj.force)
-    assert threaded.tobytes() == serial.tobytes()
+    product = np.empty_like(x)
+    plan = parallel.spring_blocks(ends, model.num_particles)
+    assert plan.count == 2
+    hessian_product_blocked(ends, blocks, model.mass, p, product, *plan.arrays())
+    eps = 1e-6 * model.size / model.n
+    change = (gradient(x + eps * p) - gradient(x - eps * p)) / (2 * eps)
+    assert np.abs(product - change).max() <= 1e-6 * np.abs(product).max()
+    # the preconditioner's diagonal is H's own-particle blocks: with the clamped blocks (which
+    # the diagonal always takes), H e_(i,c) at particle i is column c of diagonal block i
+    terms.spring_hessian_blocks(x, model.mass, ends, rest, k, d, u0, h, True, blocks, diagonal)
+    full = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
+    for i in rng.choice(model.num_particles, 4, replace=False):
+        for c in range(3):
+            unit = np.zeros_like(x)
+            unit[i, c] = 1.0
+            hessian_product_blocked(ends, blocks, model.mass, unit, product, *plan.arrays())
+            assert np.allclose(product[i], diagonal[i, full[c]], rtol=1e-12, atol=0.0), (i, c)
 
 
 @needs_two
@@ -143,18 +295,6 @@ def test_threaded_dot_is_the_serial_chunked_sum_and_accurate(two_threads):
         assert threaded == parallel.dot(a, b)
         exact = float(np.sum(a.astype(np.longdouble) * b))
         assert abs(threaded - exact) <= 1e-12 * max(1.0, np.abs(a * b).sum())
-
-
-def test_incidence_lists_each_particles_springs_in_spring_order():
-    model = Simulation.from_scene(load_preset("plane").with_values({"body.n": 3})).model
-    adj = parallel.incidence(model.spring_ends, model.num_particles)
-    ends = model.spring_ends
-    for i in range(model.num_particles):
-        springs = adj.spring[adj.offsets[i]:adj.offsets[i + 1]]
-        expected = np.flatnonzero((ends[:, 0] == i) | (ends[:, 1] == i))
-        assert springs.tolist() == expected.tolist()
-        signs = adj.sign[adj.offsets[i]:adj.offsets[i + 1]]
-        assert (signs == np.where(ends[springs, 0] == i, 1.0, -1.0)).all()
 
 
 # --- the controls -------------------------------------------------------------------------

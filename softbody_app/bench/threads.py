@@ -83,7 +83,7 @@ def run_threads(quick: bool = False, threads: int | None = None) -> dict:
     finally:
         parallel.SMALL_SCENE_PARTICLES = threshold
     return {"rows": rows, "small": small, "threads": every, "threshold": threshold,
-            "cores": parallel.available_threads(), "kernel": force_kernel_rows(20 if quick else 30, every),
+            "cores": parallel.available_threads(), "kernel": kernel_rows(20 if quick else 30, every),
             "host": host_check(every)}
 
 
@@ -119,44 +119,74 @@ def host_check(every: int, repeats: int = 5) -> dict:
             "all_cpu": best[every][1], "speedup": best[1][0] / best[every][0]}
 
 
-def force_kernel_rows(n: int, every: int, repeats: int = 15) -> list:
-    """Median ms of one force evaluation at ``n``: the serial scatter, and the threaded
-    kernel (per spring, then gather) on one thread and on ``every``, interleaved."""
+def kernel_rows(n: int, every: int, repeats: int = 15) -> list:
+    """Median and fastest ms of one spring-force evaluation and one Hessian product at ``n``
+    (a slightly deformed state): the serial scatter, the blocked kernel (``SpringBlocks``) and
+    the per-spring buffer then gather (``gather_kernels``) on one thread and on ``every``, and
+    the blocked kernel's ``every``-block plan run by one thread (its total work), interleaved."""
     import numba
-    import numpy as np
 
     from ..core.model import build_model
-    from ..core.spring_forces import add_spring_forces, spring_forces_threaded
+    from ..core.pcg import hessian_product, hessian_product_blocked
+    from ..core.spring_forces import add_spring_forces, spring_forces_blocked
+    from .gather_kernels import Incidence, hessian_product_gathered, spring_forces_gathered
 
     model = build_model(_scene(n, "explicit-euler", 0.001))
     rng = np.random.default_rng(0)
     x = model.rest_positions + 0.01 * model.size / n * rng.standard_normal(model.rest_positions.shape)
     v = rng.standard_normal(x.shape)
-    adj = parallel.incidence(model.spring_ends, model.num_particles)
-    coefficients = (model.spring_ends, model.rest_length, model.spring_stiffness, model.spring_damping)
+    blocks = rng.standard_normal((model.num_springs, 6))
+    ends = model.spring_ends
+    adj = Incidence(ends, model.num_particles)
+    one = parallel.SpringBlocks(ends, model.num_particles, 1)
+    cut = parallel.SpringBlocks(ends, model.num_particles, every)
+    coefficients = (ends, model.rest_length, model.spring_stiffness, model.spring_damping)
     out = np.zeros_like(x)
 
-    def serial():
+    def forces_serial():
         out[:] = 0.0
         add_spring_forces(x, v, *coefficients, out)
 
-    def threaded():
-        spring_forces_threaded(x, v, *coefficients, adj.offsets, adj.spring, adj.sign, adj.force, out)
-
-    runs = {"serial scatter": (serial, 1), "threaded, 1 thread": (threaded, 1),
-            f"threaded, {every} threads": (threaded, every)}
-    samples = {name: [] for name in runs}
+    kernels = {
+        ("spring forces", "serial scatter"): (forces_serial, 1),
+        ("spring forces", "blocked, 1 thread"): (lambda: spring_forces_blocked(x, v, *coefficients, *one.arrays(), out), 1),
+        ("spring forces", f"blocked, {cut.count} blocks on 1 thread"):
+            (lambda: spring_forces_blocked(x, v, *coefficients, *cut.arrays(), out), 1),
+        ("spring forces", f"blocked, {every} threads"):
+            (lambda: spring_forces_blocked(x, v, *coefficients, *cut.arrays(), out), every),
+        ("spring forces", "buffer + gather, 1 thread"):
+            (lambda: spring_forces_gathered(x, v, *coefficients, *adj.arrays(), out), 1),
+        ("spring forces", f"buffer + gather, {every} threads"):
+            (lambda: spring_forces_gathered(x, v, *coefficients, *adj.arrays(), out), every),
+        ("Hessian product", "serial scatter"): (lambda: hessian_product(ends, blocks, model.mass, v, out), 1),
+        ("Hessian product", "blocked, 1 thread"):
+            (lambda: hessian_product_blocked(ends, blocks, model.mass, v, out, *one.arrays()), 1),
+        ("Hessian product", f"blocked, {cut.count} blocks on 1 thread"):
+            (lambda: hessian_product_blocked(ends, blocks, model.mass, v, out, *cut.arrays()), 1),
+        ("Hessian product", f"blocked, {every} threads"):
+            (lambda: hessian_product_blocked(ends, blocks, model.mass, v, out, *cut.arrays()), every),
+        ("Hessian product", "buffer + gather, 1 thread"):
+            (lambda: hessian_product_gathered(ends, blocks, model.mass, v, out, *adj.arrays()), 1),
+        ("Hessian product", f"buffer + gather, {every} threads"):
+            (lambda: hessian_product_gathered(ends, blocks, model.mass, v, out, *adj.arrays()), every),
+    }
+    samples = {key: [] for key in kernels}
     for round_ in range(repeats + 1):
-        for name, (kernel, count) in runs.items():
+        for key, (kernel, count) in kernels.items():
             numba.set_num_threads(count)
             start = time.perf_counter()
             kernel()
             if round_:
-                samples[name].append(1e3 * (time.perf_counter() - start))
+                samples[key].append(1e3 * (time.perf_counter() - start))
     numba.set_num_threads(parallel.available_threads())
     parallel.use_threads(1)
-    return [{"n": n, "springs": model.num_springs, "kernel": name, "ms": statistics.median(v)}
-            for name, v in samples.items()]
+    rows = []
+    for (pass_, kernel), values in samples.items():
+        serial = statistics.median(samples[(pass_, "serial scatter")])
+        rows.append({"n": n, "springs": model.num_springs, "pass": pass_, "kernel": kernel,
+                     "ms": statistics.median(values), "fastest": min(values),
+                     "of_serial": statistics.median(values) / serial})
+    return rows
 
 
 def format_threads(result: dict) -> str:
@@ -180,10 +210,14 @@ def format_threads(result: dict) -> str:
               f"({h['one_cpu']:.2f} s CPU), {every} threads {h['all_wall']:.2f} s wall ({h['all_cpu']:.2f} s CPU): "
               f"{h['speedup']:.2f}x. Below about {0.8 * every:.1f}x the host is not giving this process "
               f"{every} free cores, and the tables above cannot show what threads save."]
-    lines += ["", "One spring-force evaluation (a slightly deformed state), the kernels alone:", "",
-              "| n | springs | kernel | ms |", "|---|---|---|---|"]
+    lines += ["", "One spring-force evaluation and one Hessian product (a slightly deformed state), the "
+              "kernels alone, interleaved:", "",
+              "| n | springs | pass | kernel | median ms | fastest ms | median / serial |", "|---|---|---|---|---|---|---|"]
     for r in result["kernel"]:
-        lines.append(f"| {r['n']} | {r['springs']} | {r['kernel']} | {r['ms']:.3f} |")
+        lines.append(f"| {r['n']} | {r['springs']} | {r['pass']} | {r['kernel']} | {r['ms']:.3f} | "
+                     f"{r['fastest']:.3f} | {r['of_serial']:.2f} |")
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+    lines += ["", f"Load average at the end: {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} (1 / 5 / 15 min)."]
     return "\n".join(lines) + "\n"
 
 

@@ -19,8 +19,8 @@ negative curvature, and the clamped one only where CG meets it at once (see
 ``implicit_euler`` and docs/implicit-solver.md).
 
 Each term has a serial kernel and a threaded one (``parallel``): sums are taken over fixed
-chunks of particles and springs and per-particle sums gather the incident springs in spring
-order, so both give the same bits.
+chunks of particles and springs, and per-particle sums run one block of particles per thread,
+each particle taking its springs' terms in spring order, so both give the same bits.
 """
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ import numpy as np
 from numba import njit, prange
 
 from . import parallel
-from .parallel import CHUNK, gather_rows
+from .parallel import CHUNK
 from .spring_forces import add_to_ends, spring_vector
 
 
@@ -89,6 +89,9 @@ def _spring_term(x, x0, ends, rest_length, stiffness, damping, u0, h, s):
     return energy, ks * dx + kd * u0[s, 0], ks * dy + kd * u0[s, 1], ks * dz + kd * u0[s, 2]
 
 
+_NO_GRADIENT = np.zeros((0, 3))
+
+
 @njit(cache=True, nogil=True)
 def _potential_and_gradient(x, x0, xhat, mass, ends, rest_length, stiffness, damping, u0, h, grad,
                             with_gradient):
@@ -109,8 +112,8 @@ def _potential_and_gradient(x, x0, xhat, mass, ends, rest_length, stiffness, dam
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _potential_and_gradient_threaded(x, x0, xhat, mass, ends, rest_length, stiffness, damping, u0, h,
-                                     grad, with_gradient, offsets, spring, sign, per_spring):
+def _potential_threaded(x, x0, xhat, mass, ends, rest_length, stiffness, damping, u0, h):
+    """E alone, the serial kernel's chunk sums spread over the threads."""
     n = x.shape[0]
     springs = ends.shape[0]
     particle_chunks = (n + CHUNK - 1) // CHUNK
@@ -118,20 +121,70 @@ def _potential_and_gradient_threaded(x, x0, xhat, mass, ends, rest_length, stiff
     inertia = np.empty(particle_chunks)
     elastic = np.empty(spring_chunks)
     for c in prange(particle_chunks):
-        inertia[c] = _inertia_rows(c * CHUNK, min(n, c * CHUNK + CHUNK), x, xhat, mass, grad, with_gradient)
+        inertia[c] = _inertia_rows(c * CHUNK, min(n, c * CHUNK + CHUNK), x, xhat, mass, _NO_GRADIENT, False)
     for c in prange(spring_chunks):
         chunk = 0.0
         for s in range(c * CHUNK, min(springs, c * CHUNK + CHUNK)):
-            e, gx, gy, gz = _spring_term(x, x0, ends, rest_length, stiffness, damping, u0, h, s)
-            chunk += e
-            if with_gradient:
-                per_spring[s, 0] = gx
-                per_spring[s, 1] = gy
-                per_spring[s, 2] = gz
+            chunk += _spring_term(x, x0, ends, rest_length, stiffness, damping, u0, h, s)[0]
         elastic[c] = chunk
-    if with_gradient:
-        for c in prange(particle_chunks):
-            gather_rows(c * CHUNK, min(n, c * CHUNK + CHUNK), offsets, spring, sign, per_spring, grad, grad)
+    energy = 0.0
+    for c in range(particle_chunks):
+        energy += inertia[c]
+    for c in range(spring_chunks):
+        energy += elastic[c]
+    return energy
+
+
+@njit(inline="always")
+def _gradient_from_second_end(x, x0, ends, rest_length, stiffness, damping, u0, h, incoming, first, last, grad):
+    """grad[b] -= the gradient term of each incoming spring ``incoming[first:last]``."""
+    for e in range(first, last):
+        s = incoming[e]
+        _e, g0, g1, g2 = _spring_term(x, x0, ends, rest_length, stiffness, damping, u0, h, s)
+        b = ends[s, 1]
+        grad[b, 0] -= g0
+        grad[b, 1] -= g1
+        grad[b, 2] -= g2
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _potential_and_gradient_blocked(x, x0, xhat, mass, ends, rest_length, stiffness, damping, u0, h, grad,
+                                    particles, springs, incoming, inbound, later, spring_energy):
+    """E and its gradient: the inertia rows per chunk, the springs' gradient one block of
+    particles per thread (``parallel.SpringBlocks``, spring order: the serial bits) with each
+    spring's energy into ``spring_energy`` (S,), then its chunk sums in the serial order."""
+    n = x.shape[0]
+    total = ends.shape[0]
+    particle_chunks = (n + CHUNK - 1) // CHUNK
+    spring_chunks = (total + CHUNK - 1) // CHUNK
+    inertia = np.empty(particle_chunks)
+    elastic = np.empty(spring_chunks)
+    for c in prange(particle_chunks):
+        inertia[c] = _inertia_rows(c * CHUNK, min(n, c * CHUNK + CHUNK), x, xhat, mass, grad, True)
+    for k in prange(particles.shape[0] - 1):
+        lo = particles[k]
+        hi = particles[k + 1]
+        _gradient_from_second_end(x, x0, ends, rest_length, stiffness, damping, u0, h, incoming,
+                                  np.uint64(inbound[k]), np.uint64(later[k]), grad)
+        for s in range(np.uint64(springs[k]), np.uint64(springs[k + 1])):
+            e, g0, g1, g2 = _spring_term(x, x0, ends, rest_length, stiffness, damping, u0, h, s)
+            spring_energy[s] = e
+            a = ends[s, 0]
+            b = ends[s, 1]
+            grad[a, 0] += g0
+            grad[a, 1] += g1
+            grad[a, 2] += g2
+            if lo <= b < hi:
+                grad[b, 0] -= g0
+                grad[b, 1] -= g1
+                grad[b, 2] -= g2
+        _gradient_from_second_end(x, x0, ends, rest_length, stiffness, damping, u0, h, incoming,
+                                  np.uint64(later[k]), np.uint64(inbound[k + 1]), grad)
+    for c in prange(spring_chunks):
+        chunk = 0.0
+        for s in range(c * CHUNK, min(total, c * CHUNK + CHUNK)):
+            chunk += spring_energy[s]
+        elastic[c] = chunk
     energy = 0.0
     for c in range(particle_chunks):
         energy += inertia[c]
@@ -144,10 +197,11 @@ def _potential(x, x0, xhat, mass, ends, rest_length, stiffness, damping, u0, h, 
     if not parallel.threaded():
         return _potential_and_gradient(x, x0, xhat, mass, ends, rest_length, stiffness, damping, u0, h,
                                        grad, with_gradient)
-    adj = parallel.incidence(ends, x.shape[0])
-    return _potential_and_gradient_threaded(x, x0, xhat, mass, ends, rest_length, stiffness, damping, u0,
-                                            h, grad, with_gradient, adj.offsets, adj.spring, adj.sign,
-                                            adj.force)
+    if not with_gradient:
+        return _potential_threaded(x, x0, xhat, mass, ends, rest_length, stiffness, damping, u0, h)
+    plan = parallel.spring_blocks(ends, x.shape[0])
+    return _potential_and_gradient_blocked(x, x0, xhat, mass, ends, rest_length, stiffness, damping, u0,
+                                           h, grad, *plan.arrays(), plan.energy)
 
 
 def potential_and_gradient(x, x0, xhat, mass, ends, rest_length, stiffness, damping, u0, h, grad):
@@ -160,13 +214,9 @@ def potential(x, x0, xhat, mass, ends, rest_length, stiffness, damping, u0, h):
     return _potential(x, x0, xhat, mass, ends, rest_length, stiffness, damping, u0, h, _NO_GRADIENT, False)
 
 
-_NO_GRADIENT = np.zeros((0, 3))
-
-
 @njit(inline="always")
-def _spring_block(x, rest_length, stiffness, damping, u0, h, clamp, a, b, s, blocks, share):
-    """Write spring s's H_s into ``blocks[s]`` and its share of the diagonal (the clamped
-    block) into ``share[s]`` (6 entries each)."""
+def _spring_block_entries(x, rest_length, stiffness, damping, u0, h, clamp, a, b, s):
+    """Spring s's H_s and its share of the diagonal (the clamped block), 6 entries each."""
     d0, d1, d2, length, inv = spring_vector(x, a, b)
     ux, uy, uz = d0 * inv, d1 * inv, d2 * inv
     transverse = 1.0 - rest_length[s] * inv if length > 0.0 else 0.0
@@ -185,26 +235,22 @@ def _spring_block(x, rest_length, stiffness, damping, u0, h, clamp, a, b, s, blo
     h11 = along * uy * uy + kd * wy * wy + across
     h12 = along * uy * uz + kd * wy * wz
     h22 = along * uz * uz + kd * wz * wz + across
-    blocks[s, 0] = h00
-    blocks[s, 1] = h01
-    blocks[s, 2] = h02
-    blocks[s, 3] = h11
-    blocks[s, 4] = h12
-    blocks[s, 5] = h22
+    block = (h00, h01, h02, h11, h12, h22)
     if compressed and not clamp:
         # the preconditioner's share: the same block with the transverse term at zero
-        h00 = ks * ux * ux + kd * wx * wx
-        h01 = ks * ux * uy + kd * wx * wy
-        h02 = ks * ux * uz + kd * wx * wz
-        h11 = ks * uy * uy + kd * wy * wy
-        h12 = ks * uy * uz + kd * wy * wz
-        h22 = ks * uz * uz + kd * wz * wz
-    share[0] = h00
-    share[1] = h01
-    share[2] = h02
-    share[3] = h11
-    share[4] = h12
-    share[5] = h22
+        return block, (ks * ux * ux + kd * wx * wx, ks * ux * uy + kd * wx * wy, ks * ux * uz + kd * wx * wz,
+                       ks * uy * uy + kd * wy * wy, ks * uy * uz + kd * wy * wz, ks * uz * uz + kd * wz * wz)
+    return block, block
+
+
+@njit(inline="always")
+def _spring_block(x, rest_length, stiffness, damping, u0, h, clamp, a, b, s, blocks, share):
+    """Write spring s's H_s into ``blocks[s]`` and its share of the diagonal (the clamped
+    block) into ``share[s]`` (6 entries each)."""
+    block, part = _spring_block_entries(x, rest_length, stiffness, damping, u0, h, clamp, a, b, s)
+    for k in range(6):
+        blocks[s, k] = block[k]
+        share[k] = part[k]
 
 
 @njit(inline="always")
@@ -231,22 +277,41 @@ def _spring_hessian_blocks(x, mass, ends, rest_length, stiffness, damping, u0, h
                 diagonal[i, k] += share[k]
 
 
+@njit(inline="always")
+def _diagonal_from_second_end(x, ends, rest_length, stiffness, damping, u0, h, clamp, incoming, first, last,
+                              diagonal):
+    """diagonal[b] += the diagonal share of each incoming spring ``incoming[first:last]``."""
+    for e in range(first, last):
+        s = incoming[e]
+        b = ends[s, 1]
+        part = _spring_block_entries(x, rest_length, stiffness, damping, u0, h, clamp, ends[s, 0], b, s)[1]
+        for k in range(6):
+            diagonal[b, k] += part[k]
+
+
 @njit(cache=True, nogil=True, parallel=True)
-def _spring_hessian_blocks_threaded(x, mass, ends, rest_length, stiffness, damping, u0, h, clamp, blocks,
-                                    diagonal, offsets, spring, share):
-    springs = ends.shape[0]
-    for c in prange((springs + CHUNK - 1) // CHUNK):
-        for s in range(c * CHUNK, min(springs, c * CHUNK + CHUNK)):
-            _spring_block(x, rest_length, stiffness, damping, u0, h, clamp, ends[s, 0], ends[s, 1], s,
-                          blocks, share[s])
-    n = mass.shape[0]
-    for c in prange((n + CHUNK - 1) // CHUNK):
-        for i in range(c * CHUNK, min(n, c * CHUNK + CHUNK)):
+def _spring_hessian_blocks_blocked(x, mass, ends, rest_length, stiffness, damping, u0, h, clamp, blocks,
+                                   diagonal, particles, springs, incoming, inbound, later):
+    for k in prange(particles.shape[0] - 1):
+        lo = particles[k]
+        hi = particles[k + 1]
+        for i in range(np.uint64(lo), np.uint64(hi)):
             _mass_diagonal(i, mass, diagonal)
-            for e in range(offsets[i], offsets[i + 1]):
-                s = spring[e]
-                for k in range(6):
-                    diagonal[i, k] += share[s, k]
+        _diagonal_from_second_end(x, ends, rest_length, stiffness, damping, u0, h, clamp, incoming,
+                                  np.uint64(inbound[k]), np.uint64(later[k]), diagonal)
+        for s in range(np.uint64(springs[k]), np.uint64(springs[k + 1])):
+            a = ends[s, 0]
+            b = ends[s, 1]
+            block, part = _spring_block_entries(x, rest_length, stiffness, damping, u0, h, clamp, a, b, s)
+            for j in range(6):
+                blocks[s, j] = block[j]
+            for j in range(6):
+                diagonal[a, j] += part[j]
+            if lo <= b < hi:
+                for j in range(6):
+                    diagonal[b, j] += part[j]
+        _diagonal_from_second_end(x, ends, rest_length, stiffness, damping, u0, h, clamp, incoming,
+                                  np.uint64(later[k]), np.uint64(inbound[k + 1]), diagonal)
 
 
 def spring_hessian_blocks(x, mass, ends, rest_length, stiffness, damping, u0, h, clamp, blocks, diagonal):
@@ -269,6 +334,6 @@ def spring_hessian_blocks(x, mass, ends, rest_length, stiffness, damping, u0, h,
     if not parallel.threaded():
         _spring_hessian_blocks(x, mass, ends, rest_length, stiffness, damping, u0, h, clamp, blocks, diagonal)
         return
-    adj = parallel.incidence(ends, x.shape[0])
-    _spring_hessian_blocks_threaded(x, mass, ends, rest_length, stiffness, damping, u0, h, clamp, blocks,
-                                    diagonal, adj.offsets, adj.spring, adj.share)
+    plan = parallel.spring_blocks(ends, x.shape[0])
+    _spring_hessian_blocks_blocked(x, mass, ends, rest_length, stiffness, damping, u0, h, clamp, blocks,
+                                   diagonal, *plan.arrays())

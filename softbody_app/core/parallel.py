@@ -3,11 +3,13 @@
 Every threaded kernel here and in the physics modules follows two rules, so a step gives the
 same bits on 1, 2 or 64 threads:
 
-* **gather, not scatter**: a particle sums the terms of its own incident springs, in spring
-  order, through an adjacency built once per model (``incidence``); no two threads add into
-  the same particle.  Summed in spring order from the same start, the gather gives exactly
-  the bits of the serial scatter loop (``out[a] += f; out[b] -= f``), so a serial kernel can
-  stand for the threaded one on a single thread;
+* **each particle in one thread, its terms in spring order**: the particles are cut into
+  contiguous blocks, one per thread (``SpringBlocks``, built once per model and thread
+  count); a block's thread scatters the springs it owns and takes the terms of the springs
+  crossing into it, so no two threads add into the same particle, and every particle adds
+  its springs' terms in spring order from the same start: exactly the serial scatter loop's
+  additions (``out[a] += f; out[b] -= f``) for any cut, so a serial kernel can stand for
+  the threaded one on a single thread;
 * **reductions over fixed chunks**: a sum is the in-order sum of partial sums over chunks of
   ``CHUNK`` rows, a size that does not depend on the thread count, and the serial kernels
   sum the same way.
@@ -94,61 +96,71 @@ def chunks(rows: int) -> int:
     return (rows + CHUNK - 1) // CHUNK
 
 
-# --- the adjacency -------------------------------------------------------------------------
-class Incidence:
-    """Each particle's incident springs in spring order, built once per model.
+# --- the blocks of particles -----------------------------------------------------------
+class SpringBlocks:
+    """The particles cut into contiguous blocks, one per thread, and each block's springs.
 
-    Particle i's springs are ``spring[offsets[i]:offsets[i + 1]]`` with ``sign`` +1 where i
-    is the spring's first end (a) and -1 where it is the second (b); ``force``, ``blocks``
-    and ``share`` are per-spring buffers the threaded kernels write before they gather (shared
-    by every simulation of one model: two of them must not step at once in two threads)."""
+    Block k holds particles ``particles[k]:particles[k + 1]`` and owns the springs whose first
+    end is among them, ``springs[k]:springs[k + 1]`` (the model sorts springs by first end).
+    Its other springs, those whose second end is in the block and first end is not, are
+    ``incoming[inbound[k]:inbound[k + 1]]`` in spring order, the ones owned by earlier blocks
+    before ``later[k]`` and those of later blocks from it.  A block's pass adds the earlier
+    incoming springs' terms, then its own springs' in order, then the later incoming ones: each
+    particle thus takes its springs' terms in spring order, the serial scatter's additions
+    exactly, for any cut.  A spring crossing a cut is evaluated by both blocks (same bits)."""
 
-    def __init__(self, ends: np.ndarray, num_particles: int):
-        flat = np.ascontiguousarray(ends).reshape(-1)
-        order = np.argsort(flat, kind="stable")  # by particle, then spring order within it
-        self.spring = (order // 2).astype(np.int64)
-        self.sign = np.where(order % 2 == 0, 1.0, -1.0)
-        self.offsets = np.zeros(num_particles + 1, dtype=np.int64)
-        np.cumsum(np.bincount(flat, minlength=num_particles), out=self.offsets[1:])
-        self.force = np.zeros((ends.shape[0], 3))
-        self.share = np.zeros((ends.shape[0], 6))
+    def __init__(self, ends: np.ndarray, num_particles: int, count: int):
+        first = np.ascontiguousarray(ends[:, 0])
+        owned = np.bincount(first, minlength=num_particles)
+        if len(first) == 0 or (np.diff(first) < 0).any():
+            count = 1  # unsorted springs: one block is the serial scatter itself
+        # cuts at equal shares of the owned springs, the bulk of a block's work
+        share = np.cumsum(owned)
+        cuts = np.searchsorted(share, np.arange(1, count) * (len(first) / count), side="left") + 1
+        self.particles = np.unique(np.concatenate(([0], np.minimum(cuts, num_particles), [num_particles])))
+        self.particles = self.particles.astype(np.int64)
+        self.count = len(self.particles) - 1
+        self.springs = np.searchsorted(first, self.particles, side="left").astype(np.int64)
+        block = np.searchsorted(self.particles, np.arange(num_particles), side="right") - 1
+        block_a = block[first]
+        block_b = block[ends[:, 1]]
+        crossing = np.flatnonzero(block_a != block_b)
+        later = block_a[crossing] > block_b[crossing]
+        order = np.lexsort((crossing, later, block_b[crossing]))
+        self.incoming = crossing[order].astype(np.uint64)
+        received = block_b[crossing][order]
+        self.inbound = np.searchsorted(received, np.arange(self.count + 1), side="left").astype(np.int64)
+        earlier = np.bincount(received[~later[order]], minlength=self.count)
+        self.later = (self.inbound[:-1] + earlier).astype(np.int64)
+        self.energy = np.zeros(len(first))  # per-spring energies (a buffer of the energy pass)
+
+    def arrays(self):
+        """The arrays the blocked kernels take, in their order."""
+        return self.particles, self.springs, self.incoming, self.inbound, self.later
 
 
-_incidences: dict = {}  # id(ends) -> (ends, Incidence); holding ends keeps its id unique
-_KEPT = 4  # models whose adjacency is kept (a sweep or a test builds many, one at a time)
+_blocks: dict = {}  # (id(ends), count) -> (ends, SpringBlocks); holding ends keeps its id unique
+_KEPT = 8  # plans kept (a sweep or a test builds many models, one at a time)
 
 
-def incidence(ends: np.ndarray, num_particles: int) -> Incidence:
-    """The ``Incidence`` of springs ``ends`` (S, 2) over ``num_particles``, built on first use.
+def spring_blocks(ends: np.ndarray, num_particles: int, count: int | None = None) -> SpringBlocks:
+    """The ``SpringBlocks`` of springs ``ends`` (S, 2) over ``num_particles`` for ``count``
+    threads (default: those in use), built on first use.
 
     Keyed by the array itself (a model's ``spring_ends`` is read-only and outlives its
-    steps; ``set_material`` keeps it), so every kernel of one model shares one adjacency."""
-    entry = _incidences.get(id(ends))
-    if entry is not None and entry[0] is ends and entry[1].offsets.shape[0] == num_particles + 1:
+    steps; ``set_material`` keeps it), so every kernel of one model shares one plan; its
+    ``energy`` buffer is shared too (two simulations of one model must not step at once in
+    two threads)."""
+    count = _in_use if count is None else count
+    key = (id(ends), count)
+    entry = _blocks.get(key)
+    if entry is not None and entry[0] is ends and entry[1].particles[-1] == num_particles:
         return entry[1]
-    adjacency = Incidence(ends, num_particles)
-    while len(_incidences) >= _KEPT:
-        _incidences.pop(next(iter(_incidences)))
-    _incidences[id(ends)] = (ends, adjacency)
-    return adjacency
-
-
-@njit(inline="always")
-def gather_rows(lo, hi, offsets, spring, sign, per_spring, start, out):
-    """out[i] = start[i] + sum of sign * per_spring[s] over i's springs s (3 columns), i in [lo, hi)."""
-    for i in range(lo, hi):
-        f0 = start[i, 0]
-        f1 = start[i, 1]
-        f2 = start[i, 2]
-        for e in range(offsets[i], offsets[i + 1]):
-            s = spring[e]
-            g = sign[e]
-            f0 += g * per_spring[s, 0]
-            f1 += g * per_spring[s, 1]
-            f2 += g * per_spring[s, 2]
-        out[i, 0] = f0
-        out[i, 1] = f1
-        out[i, 2] = f2
+    plan = SpringBlocks(ends, num_particles, count)
+    while len(_blocks) >= _KEPT:
+        _blocks.pop(next(iter(_blocks)))
+    _blocks[key] = (ends, plan)
+    return plan
 
 
 # --- vector operations ---------------------------------------------------------------------

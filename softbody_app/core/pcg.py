@@ -16,9 +16,10 @@ a coarse correction over aggregates of the lattice is added to it (``coarse_leve
 The solver around it, and why: docs/implicit-solver.md, sections 2 and 3.
 
 Each CG iteration's passes (the product, the dot products, the vector updates) have a
-threaded twin (``parallel``): the product gathers each particle's springs in spring order
-and the sums run over fixed chunks, so the iterates have the same bits on any thread count.
-Those passes are compiled without fast-math for the same reason.
+threaded twin (``parallel``): the product runs one block of particles per thread, each adding
+its springs' terms in spring order, and the sums run over fixed chunks, so the iterates
+have the same bits on any thread count.  Those passes are compiled without fast-math for
+the same reason.
 """
 from __future__ import annotations
 
@@ -98,33 +99,44 @@ def hessian_product(ends, blocks, mass, p, out):
         add_to_ends(out, ends[s, 0], ends[s, 1], f0, f1, f2)
 
 
+@njit(inline="always")
+def _take_from_second_end(blocks, ends, p, incoming, first, last, out):
+    """out[b] -= H_s (p_a - p_b) for the incoming springs ``incoming[first:last]``."""
+    for e in range(first, last):
+        s = incoming[e]
+        f0, f1, f2 = _block_times(blocks, ends, p, s)
+        b = ends[s, 1]
+        out[b, 0] -= f0
+        out[b, 1] -= f1
+        out[b, 2] -= f2
+
+
 @njit(cache=True, nogil=True, fastmath=_STRICT, parallel=True)
-def hessian_product_threaded(ends, blocks, mass, p, out, offsets, spring, sign, per_spring):
-    """``hessian_product`` on the threads: H_s (p_a - p_b) per spring into ``per_spring``
-    (S, 3), then each particle gathers its springs' in spring order (the same bits)."""
-    springs = ends.shape[0]
-    for c in prange((springs + CHUNK - 1) // CHUNK):
-        for s in range(c * CHUNK, min(springs, c * CHUNK + CHUNK)):
-            f0, f1, f2 = _block_times(blocks, ends, p, s)
-            per_spring[s, 0] = f0
-            per_spring[s, 1] = f1
-            per_spring[s, 2] = f2
-    n = out.shape[0]
-    for c in prange((n + CHUNK - 1) // CHUNK):
-        for i in range(c * CHUNK, min(n, c * CHUNK + CHUNK)):
+def hessian_product_blocked(ends, blocks, mass, p, out, particles, springs, incoming, inbound, later):
+    """``hessian_product`` with one block of particles per thread (``parallel.SpringBlocks``):
+    each block starts its rows at M p and adds its springs' terms in spring order (the same
+    bits).  Unsigned indices: no negative-index wrap-around per spring."""
+    for k in prange(particles.shape[0] - 1):
+        lo = particles[k]
+        hi = particles[k + 1]
+        for i in range(np.uint64(lo), np.uint64(hi)):
             m = mass[i]
-            f0 = m * p[i, 0]
-            f1 = m * p[i, 1]
-            f2 = m * p[i, 2]
-            for e in range(offsets[i], offsets[i + 1]):
-                s = spring[e]
-                g = sign[e]
-                f0 += g * per_spring[s, 0]
-                f1 += g * per_spring[s, 1]
-                f2 += g * per_spring[s, 2]
-            out[i, 0] = f0
-            out[i, 1] = f1
-            out[i, 2] = f2
+            out[i, 0] = m * p[i, 0]
+            out[i, 1] = m * p[i, 1]
+            out[i, 2] = m * p[i, 2]
+        _take_from_second_end(blocks, ends, p, incoming, np.uint64(inbound[k]), np.uint64(later[k]), out)
+        for s in range(np.uint64(springs[k]), np.uint64(springs[k + 1])):
+            f0, f1, f2 = _block_times(blocks, ends, p, s)
+            a = ends[s, 0]
+            b = ends[s, 1]
+            out[a, 0] += f0
+            out[a, 1] += f1
+            out[a, 2] += f2
+            if lo <= b < hi:
+                out[b, 0] -= f0
+                out[b, 1] -= f1
+                out[b, 2] -= f2
+        _take_from_second_end(blocks, ends, p, incoming, np.uint64(later[k]), np.uint64(inbound[k + 1]), out)
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -339,7 +351,7 @@ def _update_precondition_threaded(alpha, c, q, y, r, s, inv_diag, inv_mass, cons
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constrained, normal, rtol, atol,
                  max_iterations, aggregate, factor, rhs, solution, work, pair_ends, pair_weights, pair_blocks,
-                 offsets, spring, sign, per_spring, threaded):
+                 particles, springs, incoming, inbound, later, threaded):
     """Solve S H S y = S b for y in the filtered subspace, starting from ``y`` (in place).
 
     H is the spring-block Hessian (``ends``, ``blocks``, ``mass``) and ``diagonal`` its
@@ -350,9 +362,9 @@ def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constra
     ``inv_diag`` (N, 6) and ``work`` (4, N, 3) are buffers (``FilteredPCG`` owns them).
     ``pair_*`` are extra terms of H over four particles each (``pair_product``; body
     contact), whose share of the diagonal is already in ``diagonal``.  With ``threaded``
-    the iterations' passes run on numba's threads, the product gathering through the
-    incidence ``offsets``, ``spring``, ``sign`` into the buffer ``per_spring`` (S, 3)
-    (``parallel.Incidence``); the iterates have the same bits either way.
+    the iterations' passes run on numba's threads, the product over the blocks
+    ``particles``, ``springs``, ``incoming``, ``inbound``, ``later`` (``parallel.SpringBlocks``);
+    the iterates have the same bits either way.
 
     Stops when the preconditioned residual norm falls below ``rtol`` times that of
     the right-hand side, or when no particle's residual exceeds ``atol`` times its
@@ -383,7 +395,7 @@ def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constra
         y[:] = 0.0
         return 0
     if threaded:
-        hessian_product_threaded(ends, blocks, mass, y, q, offsets, spring, sign, per_spring)
+        hessian_product_blocked(ends, blocks, mass, y, q, particles, springs, incoming, inbound, later)
     else:
         hessian_product(ends, blocks, mass, y, q)
     pair_product(pair_ends, pair_weights, pair_blocks, y, q)
@@ -401,7 +413,7 @@ def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constra
     it = 0
     while delta > target and largest > atol and it < max_iterations:
         if threaded:
-            hessian_product_threaded(ends, blocks, mass, c, q, offsets, spring, sign, per_spring)
+            hessian_product_blocked(ends, blocks, mass, c, q, particles, springs, incoming, inbound, later)
         else:
             hessian_product(ends, blocks, mass, c, q)
         pair_product(pair_ends, pair_weights, pair_blocks, c, q)
@@ -449,7 +461,7 @@ class FilteredPCG:
         Returns what ``filtered_pcg`` returns.  Runs on ``parallel``'s threads."""
         m = self.model
         mass = m.mass if mass is None else mass
-        adj = parallel.incidence(m.spring_ends, m.num_particles)
+        plan = parallel.spring_blocks(m.spring_ends, m.num_particles)
         return filtered_pcg(m.spring_ends, blocks, mass, self.inv_mass, diagonal, self.inv_diag, b, y,
                             constrained, normal, rtol, atol, max_iterations, *coarse, self.work, *pairs,
-                            adj.offsets, adj.spring, adj.sign, adj.force, parallel.threaded())
+                            *plan.arrays(), parallel.threaded())

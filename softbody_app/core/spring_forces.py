@@ -8,8 +8,9 @@ no direction; they get u = 0 and hence no force rather than a NaN.
 
 The loops are compiled with numba (approved for hot kernels, issue 6): a numpy version
 with gathers and ``np.add.at`` costs well over 1 ms per evaluation on the default cube.
-On several threads the forces are computed per spring and then gathered per particle in
-spring order (``parallel``), which gives the serial scatter loop's bits exactly.
+On several threads each thread scatters the springs of its own block of particles, each
+particle taking its springs' terms in spring order (``parallel.SpringBlocks``), which gives
+the serial scatter loop's bits exactly.
 """
 from __future__ import annotations
 
@@ -19,7 +20,6 @@ import numpy as np
 from numba import njit, prange
 
 from . import parallel
-from .parallel import CHUNK, gather_rows
 
 
 @njit(inline="always")
@@ -58,22 +58,48 @@ def _spring_force(x, v, ends, rest_length, stiffness, damping, s):
     return magnitude * ux, magnitude * uy, magnitude * uz
 
 
+@njit(inline="always")
+def _take_from_second_end(x, v, ends, rest_length, stiffness, damping, incoming, first, last, force):
+    """force[b] -= f for the incoming springs ``incoming[first:last]`` (only their second end
+    is in this block)."""
+    for e in range(first, last):
+        s = incoming[e]
+        f0, f1, f2 = _spring_force(x, v, ends, rest_length, stiffness, damping, s)
+        b = ends[s, 1]
+        force[b, 0] -= f0
+        force[b, 1] -= f1
+        force[b, 2] -= f2
+
+
 @njit(cache=True, nogil=True, parallel=True)
-def spring_forces_threaded(x, v, ends, rest_length, stiffness, damping, offsets, spring, sign,
-                           per_spring, force):
-    """``force`` (N, 3) = every spring's and damper's force (N), overwritten: per spring into
-    ``per_spring`` (S, 3), then each particle gathers its own (``parallel.Incidence``)."""
-    springs = ends.shape[0]
-    for c in prange((springs + CHUNK - 1) // CHUNK):
-        for s in range(c * CHUNK, min(springs, c * CHUNK + CHUNK)):
+def spring_forces_blocked(x, v, ends, rest_length, stiffness, damping, particles, springs, incoming, inbound,
+                          later, force):
+    """``force`` (N, 3) = every spring's and damper's force (N), overwritten, one block of
+    particles per thread (``parallel.SpringBlocks``): the serial scatter's bits.
+
+    Indices are unsigned so that no negative-index wrap-around is computed per spring."""
+    for k in prange(particles.shape[0] - 1):
+        lo = particles[k]
+        hi = particles[k + 1]
+        for i in range(np.uint64(lo), np.uint64(hi)):
+            force[i, 0] = 0.0
+            force[i, 1] = 0.0
+            force[i, 2] = 0.0
+        _take_from_second_end(x, v, ends, rest_length, stiffness, damping, incoming, np.uint64(inbound[k]),
+                              np.uint64(later[k]), force)
+        for s in range(np.uint64(springs[k]), np.uint64(springs[k + 1])):
             f0, f1, f2 = _spring_force(x, v, ends, rest_length, stiffness, damping, s)
-            per_spring[s, 0] = f0
-            per_spring[s, 1] = f1
-            per_spring[s, 2] = f2
-    n = force.shape[0]
-    for c in prange((n + CHUNK - 1) // CHUNK):
-        force[c * CHUNK:min(n, c * CHUNK + CHUNK)] = 0.0
-        gather_rows(c * CHUNK, min(n, c * CHUNK + CHUNK), offsets, spring, sign, per_spring, force, force)
+            a = ends[s, 0]
+            b = ends[s, 1]
+            force[a, 0] += f0
+            force[a, 1] += f1
+            force[a, 2] += f2
+            if lo <= b < hi:
+                force[b, 0] -= f0
+                force[b, 1] -= f1
+                force[b, 2] -= f2
+        _take_from_second_end(x, v, ends, rest_length, stiffness, damping, incoming, np.uint64(later[k]),
+                              np.uint64(inbound[k + 1]), force)
 
 
 @njit(cache=True, nogil=True)
@@ -100,9 +126,9 @@ def internal_forces(model, x, v, out=None):
     if out is None:
         out = np.zeros_like(x)
     if parallel.threaded():
-        adj = parallel.incidence(model.spring_ends, model.num_particles)
-        spring_forces_threaded(x, v, model.spring_ends, model.rest_length, model.spring_stiffness,
-                               model.spring_damping, adj.offsets, adj.spring, adj.sign, adj.force, out)
+        plan = parallel.spring_blocks(model.spring_ends, model.num_particles)
+        spring_forces_blocked(x, v, model.spring_ends, model.rest_length, model.spring_stiffness,
+                              model.spring_damping, *plan.arrays(), out)
         return out
     out[:] = 0.0
     add_spring_forces(x, v, model.spring_ends, model.rest_length,
