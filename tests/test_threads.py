@@ -114,7 +114,8 @@ def _serial_and_blocked(model, x, v, rng, plan):
     """Each spring pass by the serial kernel and by the blocked one over ``plan``, as bytes."""
     from softbody_app.core import implicit_terms as terms
     from softbody_app.core.pcg import hessian_product, hessian_product_blocked
-    from softbody_app.core.spring_forces import add_spring_forces, spring_forces_blocked
+    from softbody_app.core.spring_forces import (add_spring_forces, spring_accelerations_blocked,
+                                                 spring_forces_blocked)
 
     ends, rest, k, d = model.spring_ends, model.rest_length, model.spring_stiffness, model.spring_damping
     out = {"serial": {}, "blocked": {}}
@@ -123,6 +124,12 @@ def _serial_and_blocked(model, x, v, rng, plan):
     blocked = np.full_like(x, np.nan)
     spring_forces_blocked(x, v, ends, rest, k, d, *plan.arrays(), blocked)
     out["serial"]["forces"], out["blocked"]["forces"] = serial, blocked
+    inv_mass = (1.0 / model.mass)[:, None]
+    force, accel = np.full_like(x, np.nan), np.full_like(x, np.nan)
+    spring_accelerations_blocked(x, v, ends, rest, k, d, *plan.arrays(), inv_mass, model.gravity, force, accel)
+    out["serial"]["fused forces"], out["blocked"]["fused forces"] = serial, force
+    out["serial"]["accelerations"] = serial * inv_mass + model.gravity
+    out["blocked"]["accelerations"] = accel
 
     blocks = rng.standard_normal((model.num_springs, 6))
     serial, blocked = np.empty_like(x), np.full_like(x, np.nan)
@@ -204,6 +211,12 @@ def test_each_block_takes_every_spring_touching_it_in_spring_order():
         lo, hi = plan.particles[k], plan.particles[k + 1]
         own = np.arange(plan.springs[k], plan.springs[k + 1])
         assert ((ends[own, 0] >= lo) & (ends[own, 0] < hi)).all()
+        # the own springs up to ``inside`` (and only those) have both ends in the block
+        both = (ends[own, 1] >= lo) & (ends[own, 1] < hi)
+        unchecked = plan.inside[k] - plan.springs[k]
+        assert both[:unchecked].all() and (unchecked == len(own) or not both[unchecked])
+        if k < plan.count - 1:  # lattice springs point forward: all but the last block have leavers
+            assert 0 < unchecked < len(own)
         before = plan.incoming[plan.inbound[k]:plan.later[k]].astype(np.int64)
         after = plan.incoming[plan.later[k]:plan.inbound[k + 1]].astype(np.int64)
         touching = np.flatnonzero(((ends[:, 0] >= lo) & (ends[:, 0] < hi)) | ((ends[:, 1] >= lo) & (ends[:, 1] < hi)))

@@ -16,7 +16,7 @@ from .body_contact import BodyContact, has_several_bodies
 from .contact import constrain_accelerations, resolve_contacts
 from .model import State
 from .pins import Pins
-from .spring_forces import internal_forces
+from .spring_forces import internal_accelerations, internal_forces
 
 
 class Accelerations:
@@ -35,11 +35,13 @@ class Accelerations:
         self.grab = None
 
     def __call__(self, x, v):
-        internal_forces(self.model, x, v, out=self.force)
-        if self.grab is not None:
-            self.grab.add_force(x, v, self.force)
         self.evaluations += 1
-        a = parallel.accelerations(self.force, self.inv_mass, self.model.gravity)
+        if self.grab is None:  # forces and accelerations in one pass over the threads
+            a = internal_accelerations(self.model, x, v, self.inv_mass, self.force, np.empty_like(self.force))
+        else:
+            internal_forces(self.model, x, v, out=self.force)
+            self.grab.add_force(x, v, self.force)
+            a = parallel.accelerations(self.force, self.inv_mass, self.model.gravity)
         self.pins.zero_rows(a)
         return a
 

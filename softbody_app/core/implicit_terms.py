@@ -147,9 +147,28 @@ def _gradient_from_second_end(x, x0, ends, rest_length, stiffness, damping, u0, 
         grad[b, 2] -= g2
 
 
+@njit(inline="always")
+def _own_gradient(x, x0, ends, rest_length, stiffness, damping, u0, h, first, last, lo, hi, check, grad,
+                  spring_energy):
+    """Springs [first, last) of a block [lo, hi): energies into ``spring_energy``, gradient
+    terms scattered (with ``check`` only to the second ends in the block)."""
+    for s in range(first, last):
+        e, g0, g1, g2 = _spring_term(x, x0, ends, rest_length, stiffness, damping, u0, h, s)
+        spring_energy[s] = e
+        a = ends[s, 0]
+        b = ends[s, 1]
+        grad[a, 0] += g0
+        grad[a, 1] += g1
+        grad[a, 2] += g2
+        if not check or lo <= b < hi:
+            grad[b, 0] -= g0
+            grad[b, 1] -= g1
+            grad[b, 2] -= g2
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def _potential_and_gradient_blocked(x, x0, xhat, mass, ends, rest_length, stiffness, damping, u0, h, grad,
-                                    particles, springs, incoming, inbound, later, spring_energy):
+                                    particles, springs, inside, incoming, inbound, later, spring_energy):
     """E and its gradient: the inertia rows per chunk, the springs' gradient one block of
     particles per thread (``parallel.SpringBlocks``, spring order: the serial bits) with each
     spring's energy into ``spring_energy`` (S,), then its chunk sums in the serial order."""
@@ -166,18 +185,10 @@ def _potential_and_gradient_blocked(x, x0, xhat, mass, ends, rest_length, stiffn
         hi = particles[k + 1]
         _gradient_from_second_end(x, x0, ends, rest_length, stiffness, damping, u0, h, incoming,
                                   np.uint64(inbound[k]), np.uint64(later[k]), grad)
-        for s in range(np.uint64(springs[k]), np.uint64(springs[k + 1])):
-            e, g0, g1, g2 = _spring_term(x, x0, ends, rest_length, stiffness, damping, u0, h, s)
-            spring_energy[s] = e
-            a = ends[s, 0]
-            b = ends[s, 1]
-            grad[a, 0] += g0
-            grad[a, 1] += g1
-            grad[a, 2] += g2
-            if lo <= b < hi:
-                grad[b, 0] -= g0
-                grad[b, 1] -= g1
-                grad[b, 2] -= g2
+        _own_gradient(x, x0, ends, rest_length, stiffness, damping, u0, h, np.uint64(springs[k]),
+                      np.uint64(inside[k]), lo, hi, False, grad, spring_energy)
+        _own_gradient(x, x0, ends, rest_length, stiffness, damping, u0, h, np.uint64(inside[k]),
+                      np.uint64(springs[k + 1]), lo, hi, True, grad, spring_energy)
         _gradient_from_second_end(x, x0, ends, rest_length, stiffness, damping, u0, h, incoming,
                                   np.uint64(later[k]), np.uint64(inbound[k + 1]), grad)
     for c in prange(spring_chunks):
@@ -289,9 +300,27 @@ def _diagonal_from_second_end(x, ends, rest_length, stiffness, damping, u0, h, c
             diagonal[b, k] += part[k]
 
 
+@njit(inline="always")
+def _own_blocks(x, ends, rest_length, stiffness, damping, u0, h, clamp, first, last, lo, hi, check, blocks,
+                diagonal):
+    """Springs [first, last) of a block [lo, hi): H_s into ``blocks``, diagonal shares added
+    (with ``check`` only to the second ends in the block)."""
+    for s in range(first, last):
+        a = ends[s, 0]
+        b = ends[s, 1]
+        block, part = _spring_block_entries(x, rest_length, stiffness, damping, u0, h, clamp, a, b, s)
+        for j in range(6):
+            blocks[s, j] = block[j]
+        for j in range(6):
+            diagonal[a, j] += part[j]
+        if not check or lo <= b < hi:
+            for j in range(6):
+                diagonal[b, j] += part[j]
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def _spring_hessian_blocks_blocked(x, mass, ends, rest_length, stiffness, damping, u0, h, clamp, blocks,
-                                   diagonal, particles, springs, incoming, inbound, later):
+                                   diagonal, particles, springs, inside, incoming, inbound, later):
     for k in prange(particles.shape[0] - 1):
         lo = particles[k]
         hi = particles[k + 1]
@@ -299,17 +328,10 @@ def _spring_hessian_blocks_blocked(x, mass, ends, rest_length, stiffness, dampin
             _mass_diagonal(i, mass, diagonal)
         _diagonal_from_second_end(x, ends, rest_length, stiffness, damping, u0, h, clamp, incoming,
                                   np.uint64(inbound[k]), np.uint64(later[k]), diagonal)
-        for s in range(np.uint64(springs[k]), np.uint64(springs[k + 1])):
-            a = ends[s, 0]
-            b = ends[s, 1]
-            block, part = _spring_block_entries(x, rest_length, stiffness, damping, u0, h, clamp, a, b, s)
-            for j in range(6):
-                blocks[s, j] = block[j]
-            for j in range(6):
-                diagonal[a, j] += part[j]
-            if lo <= b < hi:
-                for j in range(6):
-                    diagonal[b, j] += part[j]
+        _own_blocks(x, ends, rest_length, stiffness, damping, u0, h, clamp, np.uint64(springs[k]),
+                    np.uint64(inside[k]), lo, hi, False, blocks, diagonal)
+        _own_blocks(x, ends, rest_length, stiffness, damping, u0, h, clamp, np.uint64(inside[k]),
+                    np.uint64(springs[k + 1]), lo, hi, True, blocks, diagonal)
         _diagonal_from_second_end(x, ends, rest_length, stiffness, damping, u0, h, clamp, incoming,
                                   np.uint64(later[k]), np.uint64(inbound[k + 1]), diagonal)
 

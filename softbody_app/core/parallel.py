@@ -101,7 +101,8 @@ class SpringBlocks:
     """The particles cut into contiguous blocks, one per thread, and each block's springs.
 
     Block k holds particles ``particles[k]:particles[k + 1]`` and owns the springs whose first
-    end is among them, ``springs[k]:springs[k + 1]`` (the model sorts springs by first end).
+    end is among them, ``springs[k]:springs[k + 1]`` (the model sorts springs by first end);
+    of those, the ones before ``inside[k]`` have their second end in the block too.
     Its other springs, those whose second end is in the block and first end is not, are
     ``incoming[inbound[k]:inbound[k + 1]]`` in spring order, the ones owned by earlier blocks
     before ``later[k]`` and those of later blocks from it.  A block's pass adds the earlier
@@ -124,7 +125,11 @@ class SpringBlocks:
         block = np.searchsorted(self.particles, np.arange(num_particles), side="right") - 1
         block_a = block[first]
         block_b = block[ends[:, 1]]
+        # own springs before ``inside[k]`` all have their second end in the block too, so
+        # their pass need not check it
         crossing = np.flatnonzero(block_a != block_b)
+        leaving = np.append(crossing, len(first))[np.searchsorted(crossing, self.springs[:-1])]
+        self.inside = np.minimum(leaving, self.springs[1:]).astype(np.int64)
         later = block_a[crossing] > block_b[crossing]
         order = np.lexsort((crossing, later, block_b[crossing]))
         self.incoming = crossing[order].astype(np.uint64)
@@ -136,7 +141,7 @@ class SpringBlocks:
 
     def arrays(self):
         """The arrays the blocked kernels take, in their order."""
-        return self.particles, self.springs, self.incoming, self.inbound, self.later
+        return self.particles, self.springs, self.inside, self.incoming, self.inbound, self.later
 
 
 _blocks: dict = {}  # (id(ends), count) -> (ends, SpringBlocks); holding ends keeps its id unique

@@ -111,8 +111,25 @@ def _take_from_second_end(blocks, ends, p, incoming, first, last, out):
         out[b, 2] -= f2
 
 
+@njit(inline="always")
+def _own_springs(blocks, ends, p, first, last, lo, hi, check, out):
+    """Scatter springs [first, last) of a block of particles [lo, hi); with ``check``, only
+    to the second ends in the block (without, all of them are)."""
+    for s in range(first, last):
+        f0, f1, f2 = _block_times(blocks, ends, p, s)
+        a = ends[s, 0]
+        b = ends[s, 1]
+        out[a, 0] += f0
+        out[a, 1] += f1
+        out[a, 2] += f2
+        if not check or lo <= b < hi:
+            out[b, 0] -= f0
+            out[b, 1] -= f1
+            out[b, 2] -= f2
+
+
 @njit(cache=True, nogil=True, fastmath=_STRICT, parallel=True)
-def hessian_product_blocked(ends, blocks, mass, p, out, particles, springs, incoming, inbound, later):
+def hessian_product_blocked(ends, blocks, mass, p, out, particles, springs, inside, incoming, inbound, later):
     """``hessian_product`` with one block of particles per thread (``parallel.SpringBlocks``):
     each block starts its rows at M p and adds its springs' terms in spring order (the same
     bits).  Unsigned indices: no negative-index wrap-around per spring."""
@@ -125,17 +142,8 @@ def hessian_product_blocked(ends, blocks, mass, p, out, particles, springs, inco
             out[i, 1] = m * p[i, 1]
             out[i, 2] = m * p[i, 2]
         _take_from_second_end(blocks, ends, p, incoming, np.uint64(inbound[k]), np.uint64(later[k]), out)
-        for s in range(np.uint64(springs[k]), np.uint64(springs[k + 1])):
-            f0, f1, f2 = _block_times(blocks, ends, p, s)
-            a = ends[s, 0]
-            b = ends[s, 1]
-            out[a, 0] += f0
-            out[a, 1] += f1
-            out[a, 2] += f2
-            if lo <= b < hi:
-                out[b, 0] -= f0
-                out[b, 1] -= f1
-                out[b, 2] -= f2
+        _own_springs(blocks, ends, p, np.uint64(springs[k]), np.uint64(inside[k]), lo, hi, False, out)
+        _own_springs(blocks, ends, p, np.uint64(inside[k]), np.uint64(springs[k + 1]), lo, hi, True, out)
         _take_from_second_end(blocks, ends, p, incoming, np.uint64(later[k]), np.uint64(inbound[k + 1]), out)
 
 
@@ -351,7 +359,7 @@ def _update_precondition_threaded(alpha, c, q, y, r, s, inv_diag, inv_mass, cons
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constrained, normal, rtol, atol,
                  max_iterations, aggregate, factor, rhs, solution, work, pair_ends, pair_weights, pair_blocks,
-                 particles, springs, incoming, inbound, later, threaded):
+                 particles, springs, inside, incoming, inbound, later, threaded):
     """Solve S H S y = S b for y in the filtered subspace, starting from ``y`` (in place).
 
     H is the spring-block Hessian (``ends``, ``blocks``, ``mass``) and ``diagonal`` its
@@ -363,7 +371,7 @@ def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constra
     ``pair_*`` are extra terms of H over four particles each (``pair_product``; body
     contact), whose share of the diagonal is already in ``diagonal``.  With ``threaded``
     the iterations' passes run on numba's threads, the product over the blocks
-    ``particles``, ``springs``, ``incoming``, ``inbound``, ``later`` (``parallel.SpringBlocks``);
+    ``particles``, ``springs``, ``inside``, ``incoming``, ``inbound``, ``later`` (``parallel.SpringBlocks``);
     the iterates have the same bits either way.
 
     Stops when the preconditioned residual norm falls below ``rtol`` times that of
@@ -395,7 +403,7 @@ def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constra
         y[:] = 0.0
         return 0
     if threaded:
-        hessian_product_blocked(ends, blocks, mass, y, q, particles, springs, incoming, inbound, later)
+        hessian_product_blocked(ends, blocks, mass, y, q, particles, springs, inside, incoming, inbound, later)
     else:
         hessian_product(ends, blocks, mass, y, q)
     pair_product(pair_ends, pair_weights, pair_blocks, y, q)
@@ -413,7 +421,7 @@ def filtered_pcg(ends, blocks, mass, inv_mass, diagonal, inv_diag, b, y, constra
     it = 0
     while delta > target and largest > atol and it < max_iterations:
         if threaded:
-            hessian_product_blocked(ends, blocks, mass, c, q, particles, springs, incoming, inbound, later)
+            hessian_product_blocked(ends, blocks, mass, c, q, particles, springs, inside, incoming, inbound, later)
         else:
             hessian_product(ends, blocks, mass, c, q)
         pair_product(pair_ends, pair_weights, pair_blocks, c, q)

@@ -71,35 +71,67 @@ def _take_from_second_end(x, v, ends, rest_length, stiffness, damping, incoming,
         force[b, 2] -= f2
 
 
+@njit(inline="always")
+def _own_springs(x, v, ends, rest_length, stiffness, damping, first, last, lo, hi, check, force):
+    """Scatter springs [first, last) of a block of particles [lo, hi); with ``check``, only
+    to the second ends in the block (without, all of them are)."""
+    for s in range(first, last):
+        f0, f1, f2 = _spring_force(x, v, ends, rest_length, stiffness, damping, s)
+        a = ends[s, 0]
+        b = ends[s, 1]
+        force[a, 0] += f0
+        force[a, 1] += f1
+        force[a, 2] += f2
+        if not check or lo <= b < hi:
+            force[b, 0] -= f0
+            force[b, 1] -= f1
+            force[b, 2] -= f2
+
+
+@njit(inline="always")
+def _block_forces(k, x, v, ends, rest_length, stiffness, damping, particles, springs, inside, incoming, inbound,
+                  later, force):
+    """Block k's rows of ``force``: zeroed, then its springs' terms in spring order."""
+    lo = particles[k]
+    hi = particles[k + 1]
+    for i in range(np.uint64(lo), np.uint64(hi)):
+        force[i, 0] = 0.0
+        force[i, 1] = 0.0
+        force[i, 2] = 0.0
+    _take_from_second_end(x, v, ends, rest_length, stiffness, damping, incoming, np.uint64(inbound[k]),
+                          np.uint64(later[k]), force)
+    _own_springs(x, v, ends, rest_length, stiffness, damping, np.uint64(springs[k]), np.uint64(inside[k]),
+                 lo, hi, False, force)
+    _own_springs(x, v, ends, rest_length, stiffness, damping, np.uint64(inside[k]),
+                 np.uint64(springs[k + 1]), lo, hi, True, force)
+    _take_from_second_end(x, v, ends, rest_length, stiffness, damping, incoming, np.uint64(later[k]),
+                          np.uint64(inbound[k + 1]), force)
+
+
 @njit(cache=True, nogil=True, parallel=True)
-def spring_forces_blocked(x, v, ends, rest_length, stiffness, damping, particles, springs, incoming, inbound,
-                          later, force):
+def spring_forces_blocked(x, v, ends, rest_length, stiffness, damping, particles, springs, inside, incoming,
+                          inbound, later, force):
     """``force`` (N, 3) = every spring's and damper's force (N), overwritten, one block of
     particles per thread (``parallel.SpringBlocks``): the serial scatter's bits.
 
     Indices are unsigned so that no negative-index wrap-around is computed per spring."""
     for k in prange(particles.shape[0] - 1):
-        lo = particles[k]
-        hi = particles[k + 1]
-        for i in range(np.uint64(lo), np.uint64(hi)):
-            force[i, 0] = 0.0
-            force[i, 1] = 0.0
-            force[i, 2] = 0.0
-        _take_from_second_end(x, v, ends, rest_length, stiffness, damping, incoming, np.uint64(inbound[k]),
-                              np.uint64(later[k]), force)
-        for s in range(np.uint64(springs[k]), np.uint64(springs[k + 1])):
-            f0, f1, f2 = _spring_force(x, v, ends, rest_length, stiffness, damping, s)
-            a = ends[s, 0]
-            b = ends[s, 1]
-            force[a, 0] += f0
-            force[a, 1] += f1
-            force[a, 2] += f2
-            if lo <= b < hi:
-                force[b, 0] -= f0
-                force[b, 1] -= f1
-                force[b, 2] -= f2
-        _take_from_second_end(x, v, ends, rest_length, stiffness, damping, incoming, np.uint64(later[k]),
-                              np.uint64(inbound[k + 1]), force)
+        _block_forces(k, x, v, ends, rest_length, stiffness, damping, particles, springs, inside, incoming,
+                      inbound, later, force)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def spring_accelerations_blocked(x, v, ends, rest_length, stiffness, damping, particles, springs, inside,
+                                 incoming, inbound, later, inv_mass, gravity, force, accel):
+    """``spring_forces_blocked`` and then, in the same pass, ``accel`` = force / m + g (m/s^2;
+    ``inv_mass`` (N, 1), ``gravity`` (3,)): a block's rows are final when its springs are
+    done, so the accelerations need no second pass over the threads."""
+    for k in prange(particles.shape[0] - 1):
+        _block_forces(k, x, v, ends, rest_length, stiffness, damping, particles, springs, inside, incoming,
+                      inbound, later, force)
+        for i in range(np.uint64(particles[k]), np.uint64(particles[k + 1])):
+            for c in range(3):
+                accel[i, c] = force[i, c] * inv_mass[i, 0] + gravity[c]
 
 
 @njit(cache=True, nogil=True)
@@ -134,3 +166,17 @@ def internal_forces(model, x, v, out=None):
     add_spring_forces(x, v, model.spring_ends, model.rest_length,
                       model.spring_stiffness, model.spring_damping, out)
     return out
+
+
+def internal_accelerations(model, x, v, inv_mass, force, accel):
+    """``accel`` = internal forces / m + g (m/s^2), with the forces (N) in ``force``, both
+    (N, 3) and overwritten; on one thread, numpy's f / m + g after the serial scatter."""
+    if parallel.threaded():
+        plan = parallel.spring_blocks(model.spring_ends, model.num_particles)
+        spring_accelerations_blocked(x, v, model.spring_ends, model.rest_length, model.spring_stiffness,
+                                     model.spring_damping, *plan.arrays(), inv_mass, model.gravity, force, accel)
+        return accel
+    internal_forces(model, x, v, out=force)
+    np.multiply(force, inv_mass, out=accel)
+    accel += model.gravity
+    return accel
