@@ -6,7 +6,9 @@ thread and with all (explicit Euler at 1 ms, RK4 at 2 ms, implicit Euler at 1/60
 speedup, and a small-scene table (explicit Euler, threads forced on below the threshold) from
 which ``parallel.SMALL_SCENE_PARTICLES`` was chosen.  The two settings step the same run in
 turn, a few steps each, and the medians are compared, so a load that comes and goes on a shared
-host falls on both alike.  Wall time, not CPU time: threads spend more CPU to take less wall.
+host falls on both alike.  The speedup is of wall time (threads spend more CPU to take less
+wall); the process CPU time per step is printed beside it, since on a loaded host it still
+shows the extra work the threaded kernels do, which the wall time buries under waits.
 """
 from __future__ import annotations
 
@@ -36,18 +38,21 @@ def _scene(n: int, integrator: str, dt: float):
         "solver.integrator": integrator, "solver.dt": dt})
 
 
-def time_in_turn(sim, settings, steps: int, rounds: int) -> dict:
-    """Median wall ms per step of ``sim`` under each thread count in ``settings``, taking
-    ``steps`` steps with each in turn for ``rounds`` rounds (after one warm-up round)."""
-    samples = {k: [] for k in settings}
+def time_in_turn(sim, settings, steps: int, rounds: int) -> tuple:
+    """Median wall ms and median process CPU ms (every thread's) per step of ``sim`` under
+    each thread count in ``settings``, two dicts, taking ``steps`` steps with each in turn for
+    ``rounds`` rounds (after one warm-up round)."""
+    wall = {k: [] for k in settings}
+    cpu = {k: [] for k in settings}
     for round_ in range(rounds + 1):
         for k in settings:
             sim.threads = k
-            start = time.perf_counter()
+            start, used = time.perf_counter(), time.process_time()
             sim.step(steps)
             if round_:
-                samples[k].append(1e3 * (time.perf_counter() - start) / steps)
-    return {k: statistics.median(v) for k, v in samples.items()}
+                wall[k].append(1e3 * (time.perf_counter() - start) / steps)
+                cpu[k].append(1e3 * (time.process_time() - used) / steps)
+    return ({k: statistics.median(v) for k, v in wall.items()}, {k: statistics.median(v) for k, v in cpu.items()})
 
 
 def _on_every_core() -> None:
@@ -67,9 +72,10 @@ def run_threads(quick: bool = False, threads: int | None = None) -> dict:
         for integrator, dt in INTEGRATORS:
             sim = Simulation.from_scene(_scene(n, integrator, dt))
             per_step = 2 if integrator == "implicit-euler" else (20 if n <= 20 else 5)
-            ms = time_in_turn(sim, (1, every), per_step, 3 if quick else 7)
+            ms, cpu = time_in_turn(sim, (1, every), per_step, 3 if quick else 7)
             rows.append({"n": n, "particles": sim.model.num_particles, "integrator": integrator,
                          "dt": dt, "one": ms[1], "all": ms[every], "speedup": ms[1] / ms[every],
+                         "cpu_one": cpu[1], "cpu_all": cpu[every],
                          "threads": parallel.threads_for(sim.model.num_particles, every)})
     small = []
     threshold = parallel.SMALL_SCENE_PARTICLES
@@ -77,7 +83,7 @@ def run_threads(quick: bool = False, threads: int | None = None) -> dict:
         parallel.SMALL_SCENE_PARTICLES = 0  # threads forced on, to see where they start to pay
         for n in SMALL_SIZES[::2] if quick else SMALL_SIZES:
             sim = Simulation.from_scene(_scene(n, "explicit-euler", 0.001))
-            ms = time_in_turn(sim, (1, every), 50, 3 if quick else 9)
+            ms = time_in_turn(sim, (1, every), 50, 3 if quick else 9)[0]
             small.append({"n": n, "particles": sim.model.num_particles, "one": ms[1], "all": ms[every],
                           "speedup": ms[1] / ms[every]})
     finally:
@@ -120,10 +126,12 @@ def host_check(every: int, repeats: int = 5) -> dict:
 
 
 def kernel_rows(n: int, every: int, repeats: int = 15) -> list:
-    """Median and fastest ms of one spring-force evaluation and one Hessian product at ``n``
-    (a slightly deformed state): the serial scatter, the blocked kernel (``SpringBlocks``) and
-    the per-spring buffer then gather (``gather_kernels``) on one thread and on ``every``, and
-    the blocked kernel's ``every``-block plan run by one thread (its total work), interleaved."""
+    """Median and fastest wall ms and median CPU ms (the process's, every thread's) of one
+    spring-force evaluation and one Hessian product at ``n`` (a slightly deformed state): the
+    serial scatter, the blocked kernel (``SpringBlocks``) and the per-spring buffer then gather
+    (``gather_kernels``) on one thread and on ``every``, and the blocked kernel's ``every``-block
+    plan run by one thread (its total work), interleaved.  On a loaded host the CPU time of a
+    one-thread kernel is its cost without the time it waited for a core."""
     import numba
 
     from ..core.model import build_model
@@ -171,35 +179,39 @@ def kernel_rows(n: int, every: int, repeats: int = 15) -> list:
             (lambda: hessian_product_gathered(ends, blocks, model.mass, v, out, *adj.arrays()), every),
     }
     samples = {key: [] for key in kernels}
+    cpu = {key: [] for key in kernels}
     for round_ in range(repeats + 1):
         for key, (kernel, count) in kernels.items():
             numba.set_num_threads(count)
-            start = time.perf_counter()
+            start, used = time.perf_counter(), time.process_time()
             kernel()
             if round_:
                 samples[key].append(1e3 * (time.perf_counter() - start))
+                cpu[key].append(1e3 * (time.process_time() - used))
     numba.set_num_threads(parallel.available_threads())
     parallel.use_threads(1)
     rows = []
     for (pass_, kernel), values in samples.items():
-        serial = statistics.median(samples[(pass_, "serial scatter")])
+        serial = statistics.median(cpu[(pass_, "serial scatter")])
         rows.append({"n": n, "springs": model.num_springs, "pass": pass_, "kernel": kernel,
                      "ms": statistics.median(values), "fastest": min(values),
-                     "of_serial": statistics.median(values) / serial})
+                     "cpu": statistics.median(cpu[(pass_, kernel)]),
+                     "cpu_of_serial": statistics.median(cpu[(pass_, kernel)]) / serial})
     return rows
 
 
 def format_threads(result: dict) -> str:
     every = result["threads"]
     lines = [f"## Threads: ms per step on 1 thread and on {every} (numba's pool: {result['cores']})", "",
-             f"| n | particles | integrator, dt | 1 thread ms | {every} threads ms | speedup | target (n = 30) |",
-             "|---|---|---|---|---|---|---|"]
+             f"| n | particles | integrator, dt | 1 thread ms | {every} threads ms | speedup | target (n = 30) "
+             f"| CPU ms, 1 / {every} threads |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         target = TARGETS[r["integrator"]] if r["n"] == 30 else None
         note = "" if r["threads"] == every else f" (ran on {r['threads']}: below the threshold)"
         mark = "" if target is None else f">= {target:g}x {'met' if r['speedup'] >= target else 'NOT met'}"
         lines.append(f"| {r['n']} | {r['particles']} | {r['integrator']}, {r['dt']:.4g} s | {r['one']:.3f} | "
-                     f"{r['all']:.3f}{note} | {r['speedup']:.2f}x | {mark} |")
+                     f"{r['all']:.3f}{note} | {r['speedup']:.2f}x | {mark} | {r['cpu_one']:.3f} / {r['cpu_all']:.3f} |")
     lines += ["", f"Small scenes, explicit Euler at 1 ms with threads forced on (below "
               f"{result['threshold']} particles a step stays on one thread):", "",
               f"| n | particles | 1 thread ms | {every} threads ms | speedup |", "|---|---|---|---|---|"]
@@ -212,10 +224,11 @@ def format_threads(result: dict) -> str:
               f"{every} free cores, and the tables above cannot show what threads save."]
     lines += ["", "One spring-force evaluation and one Hessian product (a slightly deformed state), the "
               "kernels alone, interleaved:", "",
-              "| n | springs | pass | kernel | median ms | fastest ms | median / serial |", "|---|---|---|---|---|---|---|"]
+              "| n | springs | pass | kernel | wall ms, median | wall ms, fastest | CPU ms, median | CPU / serial's |",
+              "|---|---|---|---|---|---|---|---|"]
     for r in result["kernel"]:
         lines.append(f"| {r['n']} | {r['springs']} | {r['pass']} | {r['kernel']} | {r['ms']:.3f} | "
-                     f"{r['fastest']:.3f} | {r['of_serial']:.2f} |")
+                     f"{r['fastest']:.3f} | {r['cpu']:.3f} | {r['cpu_of_serial']:.2f} |")
     load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
     lines += ["", f"Load average at the end: {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} (1 / 5 / 15 min)."]
     return "\n".join(lines) + "\n"
