@@ -310,6 +310,26 @@ def test_threaded_dot_is_the_serial_chunked_sum_and_accurate(two_threads):
         assert abs(threaded - exact) <= 1e-12 * max(1.0, np.abs(a * b).sum())
 
 
+@needs_two
+@pytest.mark.parametrize("threads", [1, 2])
+def test_the_divergence_check_finds_the_fastest_particle_and_any_non_finite_value(threads):
+    rng = np.random.default_rng(13)
+    rows = 10 * parallel.CHUNK + 5
+    x, v = rng.standard_normal((rows, 3)), rng.standard_normal((rows, 3))
+    v[3 * parallel.CHUNK + 1] = [30.0, -40.0, 0.0]  # the fastest: 50 m/s
+    parallel.use_threads(threads)
+    try:
+        assert parallel.speed_check(x, v) == (True, 2500.0)
+        for array, row, value in ((x, parallel.CHUNK - 1, np.nan), (v, rows - 1, -np.inf), (x, 0, np.inf)):
+            bad = array.copy()
+            bad[row, 2] = value
+            pair = (bad, v) if array is x else (x, bad)
+            assert parallel.speed_check(*pair)[0] is False, (row, value)
+        assert parallel.speed_check(np.zeros((0, 3)), np.zeros((0, 3))) == (True, 0.0)
+    finally:
+        parallel.use_threads(1)
+
+
 # --- the controls -------------------------------------------------------------------------
 def test_small_models_stay_on_one_thread_and_larger_use_what_is_asked():
     small = Simulation.from_scene(load_preset("plane"))  # 1000 particles

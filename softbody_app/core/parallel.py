@@ -22,6 +22,7 @@ and numba's thread pool is never started (a forked sweep worker must not inherit
 """
 from __future__ import annotations
 
+import math
 import os
 
 # numba's OpenMP threads sleep at a barrier instead of spinning: on a host shared with other
@@ -258,3 +259,47 @@ def accelerations(force, inv_mass, gravity):
     out = np.empty_like(force)
     _accelerations_threaded(force, inv_mass, gravity, out)
     return out
+
+
+@njit(inline="always")
+def _speed_rows(lo, hi, x, v):
+    """Whether rows [lo, hi) of x and v are all finite, and the largest |v_i|^2 among them."""
+    finite = True
+    largest = 0.0
+    for i in range(lo, hi):
+        for k in range(3):
+            if not (math.isfinite(x[i, k]) and math.isfinite(v[i, k])):
+                finite = False
+        speed2 = v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2]
+        if speed2 > largest:
+            largest = speed2
+    return finite, largest
+
+
+@njit(cache=True, nogil=True)
+def _speed_check(x, v):
+    return _speed_rows(0, x.shape[0], x, v)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _speed_check_threaded(x, v):
+    n = x.shape[0]
+    count = (n + CHUNK - 1) // CHUNK
+    finite = np.empty(count, dtype=np.bool_)
+    largest = np.empty(count)
+    for c in prange(count):
+        finite[c], largest[c] = _speed_rows(c * CHUNK, min(n, c * CHUNK + CHUNK), x, v)
+    every = True
+    top = 0.0
+    for c in range(count):
+        every = every and finite[c]
+        if largest[c] > top:
+            top = largest[c]
+    return every, top
+
+
+def speed_check(x, v) -> tuple:
+    """(whether every position and velocity (N, 3) is finite, the largest squared speed
+    (m^2/s^2)) in one pass, on the threads in use (a maximum has no order to keep)."""
+    finite, largest = (_speed_check_threaded if _in_use > 1 else _speed_check)(x, v)
+    return bool(finite), float(largest)

@@ -386,9 +386,9 @@ class Simulation:
         return self.state
 
     def _divergence(self, state: State) -> str:
-        if not (np.isfinite(state.x).all() and np.isfinite(state.v).all()):
+        finite, speed2 = parallel.speed_check(state.x, state.v)
+        if not finite:
             return "a position or velocity is not finite"
-        speed2 = float(np.max(np.einsum("ij,ij->i", state.v, state.v), initial=0.0))
         if speed2 > self.speed_limit ** 2:
             return f"a particle speed of {np.sqrt(speed2):.3g} m/s exceeds {self.speed_limit:g} m/s"
         return ""
