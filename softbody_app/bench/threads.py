@@ -200,6 +200,49 @@ def kernel_rows(n: int, every: int, repeats: int = 15) -> list:
     return rows
 
 
+def explicit_step_parts(n: int = 30, threads: int = 1, steps: int = 200) -> dict:
+    """Process CPU ms per explicit Euler step of each of its parts at ``n`` on ``threads``:
+    the force and acceleration pass, the stage sums, collider contact and the rest (what no
+    thread shares), timed by wrapping those functions around ``steps`` steps in contact."""
+    from ..core import explicit
+
+    parts = {"forces and accelerations": (explicit, "internal_accelerations"), "axpy": (parallel, "axpy"),
+             "collider contact": [(explicit, "constrain_accelerations"), (explicit, "resolve_contacts")]}
+    used = {name: 0.0 for name in parts}
+    originals = []
+
+    def timed(owner, attribute, name):
+        original = getattr(owner, attribute)
+        originals.append((owner, attribute, original))
+
+        def wrapper(*args, **kwargs):
+            start = time.process_time()
+            try:
+                return original(*args, **kwargs)
+            finally:
+                used[name] += time.process_time() - start
+        setattr(owner, attribute, wrapper)
+
+    sim = Simulation.from_scene(_scene(n, "explicit-euler", 0.001))
+    sim.threads = threads
+    sim.step(20)  # lands on the plane: the timed steps are in contact
+    try:
+        for name, where in parts.items():
+            for owner, attribute in where if isinstance(where, list) else [where]:
+                timed(owner, attribute, name)
+        start = time.process_time()
+        sim.step(steps)
+        total = time.process_time() - start
+    finally:
+        for owner, attribute, original in originals:
+            setattr(owner, attribute, original)
+        parallel.use_threads(1)
+    out = {name: 1e3 * value / steps for name, value in used.items()}
+    out["rest"] = 1e3 * (total - sum(used.values())) / steps
+    out["step"] = 1e3 * total / steps
+    return out
+
+
 def format_threads(result: dict) -> str:
     every = result["threads"]
     lines = [f"## Threads: ms per step on 1 thread and on {every} (numba's pool: {result['cores']})", "",
