@@ -8,7 +8,9 @@ which ``parallel.SMALL_SCENE_PARTICLES`` was chosen.  The two settings step the 
 turn, a few steps each, and the medians are compared, so a load that comes and goes on a shared
 host falls on both alike.  The speedup is of wall time (threads spend more CPU to take less
 wall); the process CPU time per step is printed beside it, since on a loaded host it still
-shows the extra work the threaded kernels do, which the wall time buries under waits.
+shows the extra work the threaded kernels do, which the wall time buries under waits, and so is
+the calling thread's CPU time, the step's critical path (``time_in_turn``): one thread's CPU
+time over it estimates the speedup on free cores.
 """
 from __future__ import annotations
 
@@ -39,20 +41,28 @@ def _scene(n: int, integrator: str, dt: float):
 
 
 def time_in_turn(sim, settings, steps: int, rounds: int) -> tuple:
-    """Median wall ms and median process CPU ms (every thread's) per step of ``sim`` under
-    each thread count in ``settings``, two dicts, taking ``steps`` steps with each in turn for
-    ``rounds`` rounds (after one warm-up round)."""
+    """Median wall ms, process CPU ms (every thread's) and calling-thread CPU ms per step of
+    ``sim`` under each thread count in ``settings``, three dicts, taking ``steps`` steps with
+    each in turn for ``rounds`` rounds (after one warm-up round).
+
+    The calling thread runs the serial parts and its share of every threaded pass, and a
+    thread waiting at a barrier sleeps (``OMP_WAIT_POLICY=PASSIVE``), so its CPU time is the
+    step's critical path without the waits for a core: one thread's CPU time over it
+    estimates the speedup on free cores even where the host is loaded (barrier wake-ups and
+    shared memory bandwidth left out)."""
     wall = {k: [] for k in settings}
     cpu = {k: [] for k in settings}
+    path = {k: [] for k in settings}
     for round_ in range(rounds + 1):
         for k in settings:
             sim.threads = k
-            start, used = time.perf_counter(), time.process_time()
+            start, used, own = time.perf_counter(), time.process_time(), time.thread_time()
             sim.step(steps)
             if round_:
                 wall[k].append(1e3 * (time.perf_counter() - start) / steps)
                 cpu[k].append(1e3 * (time.process_time() - used) / steps)
-    return ({k: statistics.median(v) for k, v in wall.items()}, {k: statistics.median(v) for k, v in cpu.items()})
+                path[k].append(1e3 * (time.thread_time() - own) / steps)
+    return tuple({k: statistics.median(v) for k, v in samples.items()} for samples in (wall, cpu, path))
 
 
 def _on_every_core() -> None:
@@ -72,10 +82,11 @@ def run_threads(quick: bool = False, threads: int | None = None) -> dict:
         for integrator, dt in INTEGRATORS:
             sim = Simulation.from_scene(_scene(n, integrator, dt))
             per_step = 2 if integrator == "implicit-euler" else (20 if n <= 20 else 5)
-            ms, cpu = time_in_turn(sim, (1, every), per_step, 3 if quick else 7)
+            ms, cpu, path = time_in_turn(sim, (1, every), per_step, 3 if quick else 7)
             rows.append({"n": n, "particles": sim.model.num_particles, "integrator": integrator,
                          "dt": dt, "one": ms[1], "all": ms[every], "speedup": ms[1] / ms[every],
-                         "cpu_one": cpu[1], "cpu_all": cpu[every],
+                         "cpu_one": cpu[1], "cpu_all": cpu[every], "path_all": path[every],
+                         "path_speedup": cpu[1] / path[every],
                          "threads": parallel.threads_for(sim.model.num_particles, every)})
     small = []
     threshold = parallel.SMALL_SCENE_PARTICLES
@@ -247,14 +258,15 @@ def format_threads(result: dict) -> str:
     every = result["threads"]
     lines = [f"## Threads: ms per step on 1 thread and on {every} (numba's pool: {result['cores']})", "",
              f"| n | particles | integrator, dt | 1 thread ms | {every} threads ms | speedup | target (n = 30) "
-             f"| CPU ms, 1 / {every} threads |",
-             "|---|---|---|---|---|---|---|---|"]
+             f"| CPU ms, 1 / {every} threads | calling thread's CPU ms, {every} threads | estimate on free cores |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         target = TARGETS[r["integrator"]] if r["n"] == 30 else None
         note = "" if r["threads"] == every else f" (ran on {r['threads']}: below the threshold)"
         mark = "" if target is None else f">= {target:g}x {'met' if r['speedup'] >= target else 'NOT met'}"
         lines.append(f"| {r['n']} | {r['particles']} | {r['integrator']}, {r['dt']:.4g} s | {r['one']:.3f} | "
-                     f"{r['all']:.3f}{note} | {r['speedup']:.2f}x | {mark} | {r['cpu_one']:.3f} / {r['cpu_all']:.3f} |")
+                     f"{r['all']:.3f}{note} | {r['speedup']:.2f}x | {mark} | {r['cpu_one']:.3f} / {r['cpu_all']:.3f} | "
+                     f"{r['path_all']:.3f} | {r['path_speedup']:.2f}x |")
     lines += ["", f"Small scenes, explicit Euler at 1 ms with threads forced on (below "
               f"{result['threshold']} particles a step stays on one thread):", "",
               f"| n | particles | 1 thread ms | {every} threads ms | speedup |", "|---|---|---|---|---|"]
