@@ -118,7 +118,9 @@ def _busy_sum(values):
 
 def host_check(every: int, repeats: int = 5) -> dict:
     """Wall and process CPU seconds of an embarrassingly parallel kernel (no memory traffic
-    to speak of) on one thread and on ``every``: whether this host lets threads pay at all."""
+    to speak of) on one thread and on ``every``: whether this host lets threads pay at all;
+    and the calling thread's CPU estimate of its speedup (``time_in_turn``), which should be
+    about ``every`` whatever the load."""
     import numba
 
     values = np.linspace(0.0, 1.0, 4_000_000)
@@ -126,14 +128,16 @@ def host_check(every: int, repeats: int = 5) -> dict:
     out = {}
     for count in (1, every, 1, every):
         numba.set_num_threads(count)
-        wall, cpu = time.perf_counter(), time.process_time()
+        wall, cpu, own = time.perf_counter(), time.process_time(), time.thread_time()
         for _ in range(repeats):
             _busy_sum(values)
-        out.setdefault(count, []).append((time.perf_counter() - wall, time.process_time() - cpu))
+        out.setdefault(count, []).append((time.perf_counter() - wall, time.process_time() - cpu,
+                                          time.thread_time() - own))
     numba.set_num_threads(parallel.available_threads())
     best = {k: min(v) for k, v in out.items()}
     return {"one_wall": best[1][0], "one_cpu": best[1][1], "all_wall": best[every][0],
-            "all_cpu": best[every][1], "speedup": best[1][0] / best[every][0]}
+            "all_cpu": best[every][1], "speedup": best[1][0] / best[every][0],
+            "estimate": best[1][1] / best[every][2]}
 
 
 def kernel_rows(n: int, every: int, repeats: int = 15) -> list:
@@ -276,7 +280,9 @@ def format_threads(result: dict) -> str:
     lines += ["", f"Host check, an embarrassingly parallel kernel: 1 thread {h['one_wall']:.2f} s wall "
               f"({h['one_cpu']:.2f} s CPU), {every} threads {h['all_wall']:.2f} s wall ({h['all_cpu']:.2f} s CPU): "
               f"{h['speedup']:.2f}x. Below about {0.8 * every:.1f}x the host is not giving this process "
-              f"{every} free cores, and the tables above cannot show what threads save."]
+              f"{every} free cores, and the tables' wall times cannot show what threads save. The "
+              f"calling thread's CPU time gives this kernel {h['estimate']:.2f}x on free cores (it should "
+              f"read about {every}x: the check of the tables' estimate column)."]
     lines += ["", "One spring-force evaluation and one Hessian product (a slightly deformed state), the "
               "kernels alone, interleaved:", "",
               "| n | springs | pass | kernel | wall ms, median | wall ms, fastest | CPU ms, median | CPU / serial's |",
