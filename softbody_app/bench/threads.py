@@ -172,7 +172,8 @@ def kernel_rows(n: int, every: int, repeats: int = 15) -> list:
 
     kernels = {
         ("spring forces", "serial scatter"): (forces_serial, 1),
-        ("spring forces", "blocked, 1 thread"): (lambda: spring_forces_blocked(x, v, *coefficients, *one.arrays(), out), 1),
+        ("spring forces", "blocked, 1 thread"):
+            (lambda: spring_forces_blocked(x, v, *coefficients, *one.arrays(), out), 1),
         ("spring forces", f"blocked, {cut.count} blocks on 1 thread"):
             (lambda: spring_forces_blocked(x, v, *coefficients, *cut.arrays(), out), 1),
         ("spring forces", f"blocked, {every} threads"):
