@@ -216,14 +216,9 @@ def kernel_rows(n: int, every: int, repeats: int = 15) -> list:
     return rows
 
 
-def explicit_step_parts(n: int = 30, threads: int = 1, steps: int = 200) -> dict:
-    """Process CPU ms per explicit Euler step of each of its parts at ``n`` on ``threads``:
-    the force and acceleration pass, the stage sums, collider contact and the rest (what no
-    thread shares), timed by wrapping those functions around ``steps`` steps in contact."""
-    from ..core import explicit
-
-    parts = {"forces and accelerations": (explicit, "internal_accelerations"), "axpy": (parallel, "axpy"),
-             "collider contact": [(explicit, "constrain_accelerations"), (explicit, "resolve_contacts")]}
+def _step_parts(sim, parts: dict, threads: int, warm: int, steps: int, clock) -> dict:
+    """``clock`` ms per step of each part (``{name: (module, function) or a list of them}``,
+    timed by wrapping those functions) and of the rest, over ``steps`` steps after ``warm``."""
     used = {name: 0.0 for name in parts}
     originals = []
 
@@ -232,23 +227,22 @@ def explicit_step_parts(n: int = 30, threads: int = 1, steps: int = 200) -> dict
         originals.append((owner, attribute, original))
 
         def wrapper(*args, **kwargs):
-            start = time.process_time()
+            start = clock()
             try:
                 return original(*args, **kwargs)
             finally:
-                used[name] += time.process_time() - start
+                used[name] += clock() - start
         setattr(owner, attribute, wrapper)
 
-    sim = Simulation.from_scene(_scene(n, "explicit-euler", 0.001))
     sim.threads = threads
-    sim.step(20)  # lands on the plane: the timed steps are in contact
+    sim.step(warm)  # lands on the plane: the timed steps are in contact
     try:
         for name, where in parts.items():
             for owner, attribute in where if isinstance(where, list) else [where]:
                 timed(owner, attribute, name)
-        start = time.process_time()
+        start = clock()
         sim.step(steps)
-        total = time.process_time() - start
+        total = clock() - start
     finally:
         for owner, attribute, original in originals:
             setattr(owner, attribute, original)
@@ -257,6 +251,31 @@ def explicit_step_parts(n: int = 30, threads: int = 1, steps: int = 200) -> dict
     out["rest"] = 1e3 * (total - sum(used.values())) / steps
     out["step"] = 1e3 * total / steps
     return out
+
+
+def explicit_step_parts(n: int = 30, threads: int = 1, steps: int = 200) -> dict:
+    """Process CPU ms per explicit Euler step of each of its parts at ``n`` on ``threads``:
+    the force and acceleration pass, the stage sums, collider contact and the rest (what no
+    thread shares), timed by wrapping those functions around ``steps`` steps in contact."""
+    from ..core import explicit
+
+    parts = {"forces and accelerations": (explicit, "internal_accelerations"), "axpy": (parallel, "axpy"),
+             "collider contact": [(explicit, "constrain_accelerations"), (explicit, "resolve_contacts")]}
+    sim = Simulation.from_scene(_scene(n, "explicit-euler", 0.001))
+    return _step_parts(sim, parts, threads, 20, steps, time.process_time)
+
+
+def implicit_step_parts(n: int = 30, threads: int = 1, steps: int = 6) -> dict:
+    """The calling thread's CPU ms per implicit Euler step (1/60 s) of each of its parts at
+    ``n`` on ``threads``: the CG solves, the Hessian blocks, E with its gradient, E alone (the
+    line search) and the rest.  On two threads that thread's time is the critical path
+    (``time_in_turn``), so a part's ratio to its one-thread time is its estimated speedup."""
+    from ..core import implicit_euler, pcg
+
+    parts = {"CG solves": (pcg.FilteredPCG, "solve"), "Hessian blocks": (implicit_euler, "spring_hessian_blocks"),
+             "E and gradient": (implicit_euler, "potential_and_gradient"), "E": (implicit_euler, "potential")}
+    sim = Simulation.from_scene(_scene(n, "implicit-euler", 1 / 60))
+    return _step_parts(sim, parts, threads, 2, steps, time.thread_time)
 
 
 def format_threads(result: dict) -> str:
