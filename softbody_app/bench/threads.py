@@ -278,6 +278,44 @@ def implicit_step_parts(n: int = 30, threads: int = 1, steps: int = 6) -> dict:
     return _step_parts(sim, parts, threads, 2, steps, time.thread_time)
 
 
+def cg_costs(n: int = 30, threads: int = 1, repeats: int = 9) -> dict:
+    """The calling thread's CPU ms of one CG iteration and of a solve's set-up at ``n`` on
+    ``threads``: ``filtered_pcg`` from zero with 1 and with 21 iterations (its tolerance out of
+    reach) on the clamped Hessian of a slightly deformed state, medians of ``repeats``."""
+    from ..core import implicit_terms
+    from ..core.model import build_model
+    from ..core.pcg import FilteredPCG
+
+    model = build_model(_scene(n, "implicit-euler", 1 / 60))
+    rng = np.random.default_rng(0)
+    count = model.num_particles
+    x = model.rest_positions + 0.01 * model.size / n * rng.standard_normal((count, 3))
+    ends = model.spring_ends
+    u0 = np.empty((model.num_springs, 3))
+    implicit_terms.spring_directions(model.rest_positions, ends, u0)
+    blocks, diagonal = np.empty((model.num_springs, 6)), np.empty((count, 6))
+    implicit_terms.spring_hessian_blocks(x, model.mass, ends, model.rest_length, model.spring_stiffness,
+                                         model.spring_damping, u0, 1 / 60, True, blocks, diagonal)
+    b = rng.standard_normal((count, 3)) * model.mass[:, None]
+    free, normal = np.zeros(count, dtype=np.int8), np.zeros((count, 3))
+    solver = FilteredPCG(model)
+    ms = {}
+    parallel.use_threads(threads)
+    try:
+        for iterations in (1, 21):
+            samples = []
+            for round_ in range(repeats + 1):
+                start = time.thread_time()
+                solver.solve(blocks, diagonal, b, np.zeros((count, 3)), free, normal, 1e-30, 0.0, iterations)
+                if round_:
+                    samples.append(1e3 * (time.thread_time() - start))
+            ms[iterations] = statistics.median(samples)
+    finally:
+        parallel.use_threads(1)
+    iteration = (ms[21] - ms[1]) / 20
+    return {"iteration": iteration, "set_up": ms[1] - iteration}
+
+
 def format_threads(result: dict) -> str:
     every = result["threads"]
     lines = [f"## Threads: ms per step on 1 thread and on {every} (numba's pool: {result['cores']})", "",
