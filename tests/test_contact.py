@@ -33,11 +33,17 @@ def explicit_params(xfail=None):
 
 # --- the response of one particle, by hand -----------------------------------------------
 class _Contacts:
-    """The two things the contact functions read from a model."""
+    """What the contact functions read from a model: colliders, contact parameters and, for
+    the work of the move back onto a surface, masses (1 kg each), gravity and springs (none)."""
 
     def __init__(self, colliders, **contact):
         self.colliders = colliders
         self.contact = ContactParameters(**contact)
+        self.mass = np.ones(64)
+        self.gravity = np.array([0.0, -9.81, 0.0])
+        self.spring_ends = np.zeros((0, 2), dtype=np.int64)
+        self.rest_length = np.zeros(0)
+        self.spring_stiffness = np.zeros(0)
 
 
 FLOOR = _Contacts((Plane(point=(0.0, 0.0, 0.0), normal=(0.0, 1.0, 0.0)),), restitution=0.8, friction=0.3)
@@ -98,7 +104,8 @@ def test_penetrating_particle_moving_out_gets_no_friction():
     x, v = respond(FLOOR, [0.0, -0.0025, 0.0], [1.0, 0.5, 0.0], [0.001, -0.002, 0.0], [1.0, 0.5, 0.0])
     assert x[1] == pytest.approx(0.0, abs=1e-15)
     assert v[0] == pytest.approx(1.0)
-    assert v[1] == pytest.approx(0.5)
+    # lifted 2 mm, it climbed that far against gravity: its outward speed pays m g h
+    assert v[1] == pytest.approx(np.sqrt(0.5 ** 2 - 2 * 9.81 * 0.002))
 
 
 def test_resting_particle_has_its_inward_acceleration_removed_and_sticks_inside_the_cone():

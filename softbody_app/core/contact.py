@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import contact_kernels, parallel
+from . import contact_kernels, parallel, projection_work
 
 #: m: a particle this close to a collider is touching it.  Only round-off: the step-end
 #: projection puts a particle on the surface to ~1e-15 m, and a miss would leave a resting
@@ -66,11 +66,17 @@ def resolve_contacts(model, x0, v0, x, v, dt) -> int:
     """
     c = model.contact
     count = 0
+    if not model.colliders:
+        return 0
+    work = projection_work.for_model(model)
+    work.keep(x, v)
     kernels = contact_kernels.IMPACTS_THREADED if parallel.threaded() else contact_kernels.IMPACTS
     for collider in model.colliders:
         kind, parameters = collider.kernel
         count += kernels[kind](parameters, x0, v0, x, v, dt, c.restitution,
-                                               c.friction, c.restitution_threshold)
+                               c.friction, c.restitution_threshold)
+    if count:
+        work.remove(x, v)
     return count
 
 
