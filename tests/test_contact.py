@@ -157,6 +157,27 @@ def test_collider_signed_distances_normals_and_closest_points():
     assert phi[3] == np.inf                                    # open on top: no contact above the rim
     assert phi[4] == np.inf                                    # far outside the shell: not dragged in
     assert np.allclose(bowl.normals(inside[:1]), [[0.0, 1.0, 0.0]])  # points back into the bowl
+    # ... unless it started the step inside: then it is caught however far it went (no tunnelling)
+    assert bowl.signed_distance(inside[4:], np.array([[2.0, 1.0, 1.0]]))[0] == pytest.approx(-5.0)
+    assert np.allclose(bowl.closest_point(inside[:3]), [[2.0, 0.0, 1.0]] * 3)  # the bottom of the shell
+    assert np.allclose(ball.normals(q[2:]), [[0.0, 1.0, 0.0]])  # the centre itself: pushed up
+
+
+def test_the_compiled_contact_sees_the_colliders_own_distances():
+    """One geometry source: a particle the numpy distance puts inside is resolved onto the
+    surface the numpy closest point gives, for every kind."""
+    rng = np.random.default_rng(3)
+    for collider in (Plane(point=(0.0, -1.0, 0.0), normal=(1.0, 2.0, 0.5)),
+                     Sphere(center=(0.0, -1.0, 0.0), radius=3.0), Bowl(center=(2.0, 7.0, 1.0), radius=7.0)):
+        model = _Contacts((collider,), restitution=0.0, friction=0.0)
+        x = collider.closest_point(rng.normal(0.0, 4.0, (32, 3)) + [0.0, -1.0, 0.0])
+        x -= 1e-3 * collider.normals(x)                          # 1 mm inside
+        x = x[np.isfinite(collider.signed_distance(x))]
+        assert np.allclose(collider.signed_distance(x), -1e-3)
+        expected = collider.closest_point(x)
+        moved = x.copy()
+        resolve_contacts(model, x, np.zeros_like(x), moved, np.zeros_like(x), 1e-3)
+        assert np.allclose(moved, expected, atol=1e-12), type(collider).__name__
 
 
 # --- restitution -------------------------------------------------------------------------

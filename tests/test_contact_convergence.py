@@ -12,9 +12,11 @@ itself at dt / 8 and against the same reference (until its rebounds carried Coul
 its converged solution sat about 0.15 % of the edge from the explicit methods': see
 docs/implicit-contact.md, section 7).
 
-The issue's own protocol (each method against itself at dt / 8) is asserted too, for midpoint
-and RK4 from 1 ms down: at 2-0.5 ms it reads 0.81 and 0.78, from the 2 ms runs, whose error
-belongs to the landing's slow bounces (docs/contact.md, "The issue's protocol at 2 ms").
+The issue's own protocol (each method against itself at dt / 8) is asserted too, for explicit
+Euler, midpoint and RK4 from 1 ms down, with the restitution continuous in the approach speed
+(``contact_law``; the old step at the threshold held explicit Euler at 0.61 and midpoint at
+0.84); at 2-0.5 ms midpoint and RK4 read lower, from the 2 ms runs, whose error belongs to the
+landing's slow bounces (docs/contact.md, "The issue's protocol at 2 ms").
 """
 from __future__ import annotations
 
@@ -80,16 +82,30 @@ def test_explicit_methods_converge_to_the_reference_at_first_order(drop, final_p
     assert errors[-1] < AGREEMENT / 4, errors    # measured 5.5e-5, 1.4e-4, 1.4e-4
 
 
-@pytest.mark.parametrize("name", ["midpoint", "rk4"])
+PROTOCOL_DTS = (1e-3, 5e-4, 2.5e-4)
+
+
+@pytest.mark.parametrize("name", ["explicit-euler", "midpoint", "rk4"])
 def test_the_issues_protocol_each_method_against_itself_at_dt_over_8(drop, final_positions, name):
     model, _ = drop
-    dts = (1e-3, 5e-4, 2.5e-4)
     errors = [position_error(final_positions(name, dt), final_positions(name, dt / 8), model.size)
-              for dt in dts]
+              for dt in PROTOCOL_DTS]
     assert min(errors) > 1e-6, errors
-    # measured 0.84 (midpoint, errors 4.45e-4, 2.54e-4, 1.40e-4) and 0.94 (RK4, 5.08e-4,
-    # 2.45e-4, 1.38e-4); with the 1 cm contact band they were 0.40 and 0.02
-    assert order(dts, errors) >= 0.8, errors
+    # measured 2.47 (explicit Euler: 1.47e-2, 6.15e-3, 4.8e-4), 0.93 (midpoint: 4.49e-4, 2.35e-4,
+    # 1.25e-4), 0.97 (RK4: 4.69e-4, 2.28e-4, 1.22e-4); with the restitution's step at the
+    # threshold 0.61 and 0.84 for the first two, and with the 1 cm contact band 0.40 and 0.02
+    assert order(PROTOCOL_DTS, errors) >= 0.8, errors
+
+
+def test_the_protocols_finest_runs_agree(drop, final_positions):
+    """The explicit methods' finest runs of the protocol (dt = 1/32 ms) lie within 0.2 % of the
+    edge of each other: they converge to one solution (measured 5.2e-5 at most)."""
+    model, _ = drop
+    finest = {name: final_positions(name, PROTOCOL_DTS[-1] / 8) for name in ("explicit-euler", "midpoint", "rk4")}
+    names = list(finest)
+    for i, first in enumerate(names):
+        for second in names[i + 1:]:
+            assert position_error(finest[first], finest[second], model.size) < AGREEMENT, (first, second)
 
 
 def test_implicit_euler_converges_and_agrees_with_the_explicit_methods(drop, final_positions):

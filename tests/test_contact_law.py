@@ -59,3 +59,39 @@ def test_coulomb_cap_cuts_a_change_to_the_cone():
     rng = np.random.default_rng(0)
     vt, jn = rng.uniform(0, 5, 1000), rng.uniform(0, 5, 1000)
     assert np.all(coulomb_fractions(vt, jn, 0.4) * vt <= 0.4 * jn + 1e-12)
+
+
+def _free_particles(count):
+    """``count`` free 1 kg particles (a lattice without springs) over the plane preset's plane."""
+    from softbody_app.core import build_model, load_preset
+    n = round(count ** (1 / 3))
+    off = {f"springs.{t}.{c}": 0.0 for t in ("structural", "shear", "bending") for c in ("stiffness", "damping")}
+    return build_model(load_preset("plane").with_values(
+        {"body.n": n, "body.size": 1.0, "body.rotation": 0.0, "body.center": [0.0, 0.0, 0.0], **off}))
+
+
+@pytest.mark.parametrize("name, dt", [("explicit-euler", 1e-3), ("midpoint", 1e-3), ("rk4", 2e-3),
+                                      ("implicit-euler", 1 / 60)])
+def test_a_particle_dropped_on_the_plane_rebounds_continuously_with_its_approach(name, dt):
+    """A dense sweep of approach speeds through the threshold, each particle its own drop: the
+    rebound after the impact step has no jump (the old rule jumped by e v_th = 0.4 m/s)."""
+    from softbody_app.core.model import State
+    from softbody_app.core.simulation import Simulation
+    model = _free_particles(1000)
+    count = model.num_particles
+    approach = np.linspace(0.1, 1.5, count)          # m/s, through v_th = 0.5 and 2 v_th
+    x = model.rest_positions.copy()
+    x[:, 1] = -1.0 + 1e-5 * dt / 1e-3                # all reach the plane within the first step
+    v = np.zeros((count, 3))
+    v[:, 1] = -approach
+    sim = Simulation(model, name, dt)
+    sim.reset(State(x, v, 0.0))
+    rebound = sim.step(1).v[:, 1]
+    c = model.contact
+    slope = np.max(np.abs(np.diff(rebound)) / np.diff(approach))
+    assert slope < 3.0 * c.restitution, slope       # Lipschitz: the law's 2.97 e, no step
+    slow = approach <= c.restitution_threshold
+    assert np.all(np.abs(rebound[slow]) <= 1e-12)    # resting contact: no bounce
+    fast = approach >= 2 * c.restitution_threshold
+    assert np.allclose(rebound[fast], c.restitution * approach[fast], rtol=1e-12, atol=1e-12)
+    assert np.all(rebound <= c.restitution * approach + 1e-12)

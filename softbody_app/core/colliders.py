@@ -2,7 +2,8 @@
 
 Each collider gives a signed distance ``phi`` (m, positive in free space), the unit
 normal pointing into free space and the closest surface point, all vectorized over
-particles.  Where a collider does not apply (above the bowl's rim), ``phi`` is +inf.
+particles and all from ``collider_geometry``, the functions the compiled contact loops
+use.  Where a collider does not apply (above the bowl's rim), ``phi`` is +inf.
 ``signed_distance(x, x0)`` may be given the positions at the start of the step, so
 that a thin collider (the bowl's shell) still catches a particle that crossed it
 within one step, however far it went.
@@ -14,9 +15,8 @@ from functools import cached_property
 
 import numpy as np
 
-from .contact_kernels import BOWL, PLANE, SPHERE
-
-_UP = np.array([0.0, 1.0, 0.0])
+from . import collider_geometry as geometry
+from .collider_geometry import BOWL, PLANE, SPHERE
 
 
 def _unit(vector) -> np.ndarray:
@@ -24,8 +24,24 @@ def _unit(vector) -> np.ndarray:
     return vector / np.linalg.norm(vector)
 
 
+class _Geometry:
+    """Distance, normal and closest point from ``collider_geometry``, by the collider's kernel."""
+
+    def signed_distance(self, x: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
+        """(N,) m, positive in free space, +inf where the collider does not apply."""
+        return geometry.signed_distances(*self.kernel, x, x0)
+
+    def normals(self, x: np.ndarray) -> np.ndarray:
+        """(N, 3) unit normals into free space (+y for a point exactly at a centre)."""
+        return geometry.normals(*self.kernel, x)
+
+    def closest_point(self, x: np.ndarray) -> np.ndarray:
+        """(N, 3) m, the closest points of the surface."""
+        return geometry.closest_points(*self.kernel, x)
+
+
 @dataclass(frozen=True)
-class Plane:
+class Plane(_Geometry):
     """Half-space ``(x - point) . normal >= 0``; ``size`` (m) is only how large it is drawn."""
 
     point: tuple
@@ -36,15 +52,6 @@ class Plane:
     def __post_init__(self):
         object.__setattr__(self, "normal", tuple(_unit(self.normal)))
 
-    def signed_distance(self, x: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
-        return (x - np.asarray(self.point)) @ np.asarray(self.normal)
-
-    def normals(self, x: np.ndarray) -> np.ndarray:
-        return np.broadcast_to(np.asarray(self.normal), x.shape)
-
-    def closest_point(self, x: np.ndarray) -> np.ndarray:
-        return x - self.signed_distance(x)[:, None] * np.asarray(self.normal)
-
     @cached_property
     def kernel(self):
         """(kind, parameters) for the compiled contact loops (``contact_kernels``)."""
@@ -52,28 +59,12 @@ class Plane:
 
 
 @dataclass(frozen=True)
-class Sphere:
+class Sphere(_Geometry):
     """A solid static ball of ``radius`` (m) around ``center``; particles stay outside."""
 
     center: tuple
     radius: float
     kind: str = "sphere"
-
-    def _offset(self, x):
-        d = x - np.asarray(self.center)
-        r = np.linalg.norm(d, axis=1)
-        return d, r
-
-    def signed_distance(self, x: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
-        return self._offset(x)[1] - self.radius
-
-    def normals(self, x: np.ndarray) -> np.ndarray:
-        d, r = self._offset(x)
-        # a particle exactly at the centre is pushed up rather than given a NaN normal
-        return np.where(r[:, None] > 0.0, d / np.maximum(r, 1e-300)[:, None], _UP)
-
-    def closest_point(self, x: np.ndarray) -> np.ndarray:
-        return np.asarray(self.center) + self.radius * self.normals(x)
 
     @cached_property
     def kernel(self):
@@ -82,7 +73,7 @@ class Sphere:
 
 
 @dataclass(frozen=True)
-class Bowl:
+class Bowl(_Geometry):
     """The lower half of a spherical shell of ``radius`` (m), open on top; particles stay inside.
 
     Contact applies below the rim (y below the centre) and within ``thickness`` (m)
@@ -95,28 +86,6 @@ class Bowl:
     radius: float
     thickness: float = 0.5
     kind: str = "bowl"
-
-    def _offset(self, x):
-        d = np.asarray(self.center) - x
-        r = np.linalg.norm(d, axis=1)
-        return d, r
-
-    def signed_distance(self, x: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
-        d, r = self._offset(x)
-        phi = self.radius - r
-        reach = r <= self.radius + self.thickness
-        if x0 is not None:
-            started_inside = ((np.linalg.norm(np.asarray(self.center) - x0, axis=1) <= self.radius)
-                              & (x0[:, 1] <= self.center[1]))
-            reach |= started_inside
-        return np.where((x[:, 1] > self.center[1]) | ~reach, np.inf, phi)
-
-    def normals(self, x: np.ndarray) -> np.ndarray:
-        d, r = self._offset(x)
-        return np.where(r[:, None] > 0.0, d / np.maximum(r, 1e-300)[:, None], _UP)
-
-    def closest_point(self, x: np.ndarray) -> np.ndarray:
-        return np.asarray(self.center) - self.radius * self.normals(x)
 
     @cached_property
     def kernel(self):

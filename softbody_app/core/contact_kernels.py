@@ -1,8 +1,8 @@
 """Compiled per-particle loops of the explicit methods' contact (``contact``), one per collider kind.
 
 A collider is a ``kind`` (``PLANE``, ``SPHERE``, ``BOWL``) and a flat parameter array
-(``colliders.*.kernel``); ``CONSTRAIN[kind]`` and ``IMPACTS[kind]`` are the loops compiled for
-that kind.  Every stage of every explicit step calls one, so each is compiled for its kind
+(``colliders.*.kernel``) whose geometry ``collider_geometry`` gives; ``CONSTRAIN[kind]`` and
+``IMPACTS[kind]`` are the loops compiled for that kind.  Every stage of every explicit step calls one, so each is compiled for its kind
 rather than branching per particle (the costs: docs/benchmarks.md, "Other measured facts").
 ``CONSTRAIN_THREADED`` and ``IMPACTS_THREADED`` spread the particles over the threads in
 chunks; each particle's update reads and writes only its own rows, so the bits are the same.
@@ -14,40 +14,11 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .collider_geometry import BOWL, PLANE, SPHERE, geometry as _geometry
 from .contact_law import coulomb_tangential, normal_velocity_after
 from .parallel import CHUNK
 
-PLANE, SPHERE, BOWL = 0, 1, 2
-
-
-@njit(inline="always")
-def _geometry(kind, p, x, x0, i):
-    """Signed distance (m, +inf where the collider does not apply) and unit normal into free space."""
-    if kind == PLANE:
-        phi = (x[i, 0] - p[0]) * p[3] + (x[i, 1] - p[1]) * p[4] + (x[i, 2] - p[2]) * p[5]
-        return phi, p[3], p[4], p[5]
-    dx = x[i, 0] - p[0]
-    dy = x[i, 1] - p[1]
-    dz = x[i, 2] - p[2]
-    r = math.sqrt(dx * dx + dy * dy + dz * dz)
-    if kind == SPHERE:
-        if r > 0.0:
-            return r - p[3], dx / r, dy / r, dz / r
-        return r - p[3], 0.0, 1.0, 0.0
-    # bowl: inside a shell, below its rim; within its thickness outside, or anywhere
-    # outside for a particle that started the step inside (no tunnelling)
-    phi = p[3] - r
-    reach = r <= p[3] + p[4]
-    if not reach:
-        ex = x0[i, 0] - p[0]
-        ey = x0[i, 1] - p[1]
-        ez = x0[i, 2] - p[2]
-        reach = math.sqrt(ex * ex + ey * ey + ez * ez) <= p[3] and x0[i, 1] <= p[1]
-    if x[i, 1] > p[1] or not reach:
-        phi = math.inf
-    if r > 0.0:
-        return phi, -dx / r, -dy / r, -dz / r
-    return phi, 0.0, 1.0, 0.0
+__all__ = ["BOWL", "PLANE", "SPHERE", "CONSTRAIN", "IMPACTS", "CONSTRAIN_THREADED", "IMPACTS_THREADED"]
 
 
 @njit(inline="always")

@@ -428,7 +428,7 @@ class ActiveSet:
             vn = np.einsum("ij,ij->i", v[contacts], normal)
             c = self.model.contact
             rebound = rebound_speeds(-approach, c.restitution, c.restitution_threshold)
-            vn_new = np.where(rebound > 0.0, np.maximum(vn, rebound), vn)
+            vn_new = np.maximum(vn, rebound)  # 0 for a slow approach: a contact stops approaching
             tangential = v[contacts] - vn[:, None] * normal
             speed = np.linalg.norm(tangential, axis=1)
             keep = 1.0 - coulomb_fractions(speed, vn_new - vn, c.friction)
