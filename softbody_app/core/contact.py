@@ -69,12 +69,12 @@ def resolve_contacts(model, x0, v0, x, v, dt) -> int:
     if not model.colliders:
         return 0
     work = projection_work.for_model(model)
-    work.keep(x, v)
+    before, velocity_before, moved = work.buffers(x)
     kernels = contact_kernels.IMPACTS_THREADED if parallel.threaded() else contact_kernels.IMPACTS
-    for collider in model.colliders:
+    for k, collider in enumerate(model.colliders):
         kind, parameters = collider.kernel
-        count += kernels[kind](parameters, x0, v0, x, v, dt, c.restitution,
-                               c.friction, c.restitution_threshold)
+        count += kernels[kind](parameters, x0, v0, x, v, dt, c.restitution, c.friction,
+                               c.restitution_threshold, before, velocity_before, moved, k == 0)
     if count:
         work.remove(x, v)
     return count

@@ -48,15 +48,26 @@ def _constrain(kind, p, x, v, a, x0, dt, mu, touch, lo, hi):
 
 
 @njit(inline="always")
-def _impacts(kind, p, x0, v0, x, v, dt, restitution, mu, threshold, lo, hi):
+def _impacts(kind, p, x0, v0, x, v, dt, restitution, mu, threshold, before, velocity_before,
+             moved, first, lo, hi):
     """Resolve the particles in [lo, hi) that end the step inside the collider, in place;
-    returns how many."""
+    returns how many.  Each resolved particle's position and velocity before its first
+    resolution this step go to ``before`` and ``velocity_before`` and it is marked in
+    ``moved`` (``projection_work``); ``first``: the step's first collider, which clears
+    the marks of the others."""
     count = 0
     for i in range(lo, hi):
         phi, n0, n1, n2 = _geometry(kind, p, x, x0, i)
         if not phi < 0.0:
+            if first:
+                moved[i] = False
             continue
         count += 1
+        if first or not moved[i]:
+            moved[i] = True
+            for k in range(3):
+                before[i, k] = x[i, k]
+                velocity_before[i, k] = v[i, k]
         approach = v0[i, 0] * n0 + v0[i, 1] * n1 + v0[i, 2] * n2
         vn = v[i, 0] * n0 + v[i, 1] * n1 + v[i, 2] * n2
         vn_new = normal_velocity_after(vn, max(-approach, 0.0), restitution, threshold)
@@ -88,8 +99,9 @@ def _specialise(kind):
         _constrain(kind, p, x, v, a, x0, dt, mu, touch, 0, x.shape[0])
 
     @njit(cache=True, nogil=True)
-    def impacts(p, x0, v0, x, v, dt, restitution, mu, threshold):
-        return _impacts(kind, p, x0, v0, x, v, dt, restitution, mu, threshold, 0, x.shape[0])
+    def impacts(p, x0, v0, x, v, dt, restitution, mu, threshold, before, velocity_before, moved, first):
+        return _impacts(kind, p, x0, v0, x, v, dt, restitution, mu, threshold, before,
+                        velocity_before, moved, first, 0, x.shape[0])
 
     @njit(cache=True, nogil=True, parallel=True)
     def constrain_threaded(p, x, v, a, x0, dt, mu, touch):
@@ -98,13 +110,14 @@ def _specialise(kind):
             _constrain(kind, p, x, v, a, x0, dt, mu, touch, c * CHUNK, min(n, c * CHUNK + CHUNK))
 
     @njit(cache=True, nogil=True, parallel=True)
-    def impacts_threaded(p, x0, v0, x, v, dt, restitution, mu, threshold):
+    def impacts_threaded(p, x0, v0, x, v, dt, restitution, mu, threshold, before, velocity_before,
+                         moved, first):
         n = x.shape[0]
         chunks = (n + CHUNK - 1) // CHUNK
         counts = np.empty(chunks, dtype=np.int64)
         for c in prange(chunks):
-            counts[c] = _impacts(kind, p, x0, v0, x, v, dt, restitution, mu, threshold,
-                                 c * CHUNK, min(n, c * CHUNK + CHUNK))
+            counts[c] = _impacts(kind, p, x0, v0, x, v, dt, restitution, mu, threshold, before,
+                                 velocity_before, moved, first, c * CHUNK, min(n, c * CHUNK + CHUNK))
         return counts.sum()
 
     return constrain, impacts, constrain_threaded, impacts_threaded

@@ -15,7 +15,8 @@ the opposite of the force change on the moved particles, an impulse from the sur
 work is O(K depth^2) with a depth of O(|v| h), so the correction vanishes with the step.
 Where the neighbours' motion does not hold that much energy (they are not moving into the
 compressed springs), the rest comes out of the moved particles' speed along their move,
-and only then, rarely, from scaling all velocities down.
+and only then from scaling all velocities down.  Where even the whole kinetic energy is
+less than the work (the deepest compression of a stiff impact), the rest stays in.
 """
 from __future__ import annotations
 
@@ -25,47 +26,51 @@ import weakref
 import numpy as np
 from numba import njit
 
+from . import parallel
+
 
 @njit(cache=True, nogil=True)
-def _work_and_impulse(before, after, v, ends, rest_length, stiffness, mass, gravity, moved, change):
-    """The move's work dU (J), and along the force change dF of the unmoved particles
-    (written into ``change``, N) the rates b = sum v.dF (W) and a = sum |dF|^2 / m (N^2/kg)."""
-    n = before.shape[0]
+def _work_and_impulse(before, after, velocity_before, v, moved, offsets, incident, ends,
+                      rest_length, stiffness, mass, gravity, change):
+    """The contact's added energy dU (J): the moves' spring and gravitational work plus the
+    impulses' kinetic energy change, over the ``moved`` particles (their state before the
+    contact in ``before``, ``velocity_before``); and along the force change dF on the unmoved
+    particles (written into ``change``, N) the rates b = sum v.dF (W) and a = sum |dF|^2 / m."""
+    n = after.shape[0]
     work = 0.0
     for i in range(n):
-        moved[i] = (after[i, 0] != before[i, 0] or after[i, 1] != before[i, 1]
-                    or after[i, 2] != before[i, 2])
-        if moved[i]:
-            work -= mass[i] * ((after[i, 0] - before[i, 0]) * gravity[0]
-                               + (after[i, 1] - before[i, 1]) * gravity[1]
-                               + (after[i, 2] - before[i, 2]) * gravity[2])
         change[i, 0] = 0.0
         change[i, 1] = 0.0
         change[i, 2] = 0.0
-    for s in range(ends.shape[0]):
-        p = ends[s, 0]
-        q = ends[s, 1]
-        if not (moved[p] or moved[q]):
+    for i in range(n):
+        if not moved[i]:
             continue
-        k = stiffness[s]
-        r = rest_length[s]
-        for sign, x in ((-1.0, before), (1.0, after)):
-            d0 = x[p, 0] - x[q, 0]
-            d1 = x[p, 1] - x[q, 1]
-            d2 = x[p, 2] - x[q, 2]
-            length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            stretch = length - r
-            work += sign * 0.5 * k * stretch * stretch
-            if length > 0.0:
-                f = -sign * k * stretch / length  # force on p (on q: minus it)
-                if not moved[p]:
-                    change[p, 0] += f * d0
-                    change[p, 1] += f * d1
-                    change[p, 2] += f * d2
-                if not moved[q]:
-                    change[q, 0] -= f * d0
-                    change[q, 1] -= f * d1
-                    change[q, 2] -= f * d2
+        work += 0.5 * mass[i] * (v[i, 0] ** 2 + v[i, 1] ** 2 + v[i, 2] ** 2 - velocity_before[i, 0] ** 2
+                                 - velocity_before[i, 1] ** 2 - velocity_before[i, 2] ** 2)
+        work -= mass[i] * ((after[i, 0] - before[i, 0]) * gravity[0]
+                           + (after[i, 1] - before[i, 1]) * gravity[1]
+                           + (after[i, 2] - before[i, 2]) * gravity[2])
+        for e in range(offsets[i], offsets[i + 1]):
+            s = incident[e]
+            q = ends[s, 1] if ends[s, 0] == i else ends[s, 0]
+            if moved[q] and q < i:
+                continue  # both ends moved: counted once, from the lower index
+            k = stiffness[s]
+            r = rest_length[s]
+            for sign in (-1.0, 1.0):
+                x = before if sign < 0.0 else after
+                xq = before if (moved[q] and sign < 0.0) else after
+                d0 = x[i, 0] - xq[q, 0]
+                d1 = x[i, 1] - xq[q, 1]
+                d2 = x[i, 2] - xq[q, 2]
+                length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+                stretch = length - r
+                work += sign * 0.5 * k * stretch * stretch
+                if length > 0.0 and not moved[q]:
+                    f = sign * k * stretch / length  # the force on q (toward i when stretched)
+                    change[q, 0] += f * d0
+                    change[q, 1] += f * d1
+                    change[q, 2] += f * d2
     rate = 0.0
     size = 0.0
     for i in range(n):
@@ -150,20 +155,10 @@ def _along(v, before, after, i):
             + v[i, 2] * (after[i, 2] - before[i, 2])) / d
 
 
-@njit(cache=True, nogil=True)
-def _kinetic_change(mass, before, after):
-    """KE(after) - KE(before) (J) for velocities (m/s) before and after the impulses."""
-    total = 0.0
-    for i in range(before.shape[0]):
-        total += 0.5 * mass[i] * (after[i, 0] ** 2 + after[i, 1] ** 2 + after[i, 2] ** 2
-                                  - before[i, 0] ** 2 - before[i, 1] ** 2 - before[i, 2] ** 2)
-    return total
-
-
 class ProjectionWork:
-    """Buffers for one model (allocated once); ``remove(before, after, v)`` takes the work of
-    the move ``before -> after`` (m) out of the velocities ``v`` (m/s), in place.  ``before``
-    is a positions buffer a caller may copy the positions into ahead of its move."""
+    """Buffers for one model, allocated once: the impact loops record each particle they move
+    (``buffers``), and ``remove`` then takes the energy those moves and impulses added out
+    of the velocities."""
 
     def __init__(self, model):
         self.model = model
@@ -175,26 +170,25 @@ class ProjectionWork:
         self.velocity_before = np.zeros((n, 3))
         self.moved = np.zeros(n, dtype=np.bool_)
         self.change = np.zeros((n, 3))
+        self.incidence = parallel.incidence(np.ascontiguousarray(self.model.spring_ends), n)
 
-    def keep(self, x, v) -> None:
-        """Copy the positions (m) and velocities (m/s) ahead of the contact's moves and impulses."""
+    def buffers(self, x):
+        """(before, velocity_before, moved) for the impact loops, sized for positions ``x``."""
         if self.before.shape != x.shape:
             self._allocate(x.shape[0])  # once per model: its particle count is fixed
-        np.copyto(self.before, x)
-        np.copyto(self.velocity_before, v)
+        return self.before, self.velocity_before, self.moved
 
     def remove(self, x, v) -> float:
-        """Make the contact's moves and impulses since ``keep`` add no energy, in place on ``v``.
+        """Make the recorded moves and impulses add no energy, in place on ``v`` (m/s).
 
-        The impulses' change of kinetic energy plus the moves' spring and gravitational work
-        is the energy the contact added; where it is positive it is taken out of ``v``.
-        Returns the J taken out.
+        Their kinetic energy change plus the moves' spring and gravitational work is the energy
+        the contact added; where it is positive it is taken out of ``v``.  Returns the J taken.
         """
         m = self.model
-        work, rate, size = _work_and_impulse(self.before, x, v, m.spring_ends, m.rest_length,
-                                             m.spring_stiffness, m.mass, self.gravity,
-                                             self.moved, self.change)
-        work += _kinetic_change(m.mass, self.velocity_before, v)
+        adj = self.incidence
+        work, rate, size = _work_and_impulse(self.before, x, self.velocity_before, v, self.moved,
+                                             adj.offsets, adj.spring, m.spring_ends, m.rest_length,
+                                             m.spring_stiffness, m.mass, self.gravity, self.change)
         return float(_remove(v, m.mass, self.change, self.moved, self.before, x, work, rate, size))
 
 
