@@ -76,7 +76,7 @@ def resolve_contacts(model, x0, v0, x, v, dt) -> int:
         count += kernels[kind](parameters, x0, v0, x, v, dt, c.restitution, c.friction,
                                c.restitution_threshold, before, velocity_before, moved, k == 0)
     if count:
-        work.remove(x, v)
+        work.remove(x0, v0, x, v)
     return count
 
 

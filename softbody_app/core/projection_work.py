@@ -137,6 +137,24 @@ def _remove(v, mass, change, moved, before, after, work, rate, size):
     return removed
 
 
+@njit(cache=True, nogil=True)
+def _total(x, v, mass, gravity, ends, rest_length, stiffness):
+    """Kinetic + gravitational + spring energy (J) of a state (``energy.energies``' total)."""
+    total = 0.0
+    for i in range(x.shape[0]):
+        total += mass[i] * (0.5 * (v[i, 0] ** 2 + v[i, 1] ** 2 + v[i, 2] ** 2)
+                            - x[i, 0] * gravity[0] - x[i, 1] * gravity[1] - x[i, 2] * gravity[2])
+    for s in range(ends.shape[0]):
+        a = ends[s, 0]
+        b = ends[s, 1]
+        d0 = x[a, 0] - x[b, 0]
+        d1 = x[a, 1] - x[b, 1]
+        d2 = x[a, 2] - x[b, 2]
+        stretch = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - rest_length[s]
+        total += 0.5 * stiffness[s] * stretch * stretch
+    return total
+
+
 @njit(inline="always")
 def _distance(before, after, i):
     d0 = after[i, 0] - before[i, 0]
@@ -178,18 +196,26 @@ class ProjectionWork:
             self._allocate(x.shape[0])  # once per model: its particle count is fixed
         return self.before, self.velocity_before, self.moved
 
-    def remove(self, x, v) -> float:
-        """Make the recorded moves and impulses add no energy, in place on ``v`` (m/s).
+    def remove(self, x0, v0, x, v) -> float:
+        """Make the recorded moves and impulses add no energy to the step, in place on ``v`` (m/s).
 
         Their kinetic energy change plus the moves' spring and gravitational work is the energy
-        the contact added; where it is positive it is taken out of ``v``.  Returns the J taken.
+        the contact added; the part of it by which the step's total energy (from ``x0``, ``v0``
+        at its start) rose is taken out of ``v``.  A step whose dampers and impulses already
+        lost more keeps its velocities: the integrator's own step is not corrected.  Returns
+        the J taken.
         """
         m = self.model
         adj = self.incidence
         work, rate, size = _work_and_impulse(self.before, x, self.velocity_before, v, self.moved,
                                              adj.offsets, adj.spring, m.spring_ends, m.rest_length,
                                              m.spring_stiffness, m.mass, self.gravity, self.change)
-        return float(_remove(v, m.mass, self.change, self.moved, self.before, x, work, rate, size))
+        if not work > 0.0:
+            return 0.0
+        rise = (_total(x, v, m.mass, self.gravity, m.spring_ends, m.rest_length, m.spring_stiffness)
+                - _total(x0, v0, m.mass, self.gravity, m.spring_ends, m.rest_length, m.spring_stiffness))
+        return float(_remove(v, m.mass, self.change, self.moved, self.before, x, min(work, rise),
+                             rate, size))
 
 
 _BUFFERS = weakref.WeakKeyDictionary()
