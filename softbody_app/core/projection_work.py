@@ -7,16 +7,18 @@ the neighbours: kinetic energy became spring energy.  The discrete step let the 
 keep their speed, so the move compresses the springs on top of it: with stiff springs the
 impact ended with more energy than it arrived with.
 
-``remove_projection_work`` gives the neighbours the impulse that compression would have:
-along the change of the spring forces the move made, ``dv_i = lambda dF_i / m_i`` on every
-particle the move did not touch, with ``lambda >= 0`` the smallest that takes the move's work
-``dU`` (spring and gravitational energy) out of the kinetic energy.  The impulses sum to
-the opposite of the force change on the moved particles, an impulse from the surface.  The
-work is O(K depth^2) with a depth of O(|v| h), so the correction vanishes with the step.
-Where the neighbours' motion does not hold that much energy (they are not moving into the
-compressed springs), the rest comes out of the moved particles' speed along their move,
-and only then from scaling all velocities down.  Where even the whole kinetic energy is
-less than the work (the deepest compression of a stiff impact), the rest stays in.
+``ProjectionWork.remove`` takes out of the velocities the energy the contact added (the
+moves' spring and gravitational work plus the impulses' kinetic energy change), as far as the
+step's total energy rose: a step whose dampers and impulses lost more is left alone.  It
+gives the neighbours the impulse that compression would have: along the change of the spring
+forces the move made, ``dv_i = lambda dF_i / m_i`` on every particle the move did not touch,
+with ``lambda >= 0`` the smallest that takes that energy out of the kinetic energy.  The
+impulses sum to the opposite of the force change on the moved particles, an impulse from the
+surface.  The work is O(K depth^2) with a depth of O(|v| h), so the correction vanishes
+with the step.  Where the neighbours' motion does not hold that much energy (they are not
+moving into the compressed springs), the rest comes out of the moved particles' speed along
+their move, and only then from scaling all velocities down; where even the whole kinetic
+energy is less, the rest stays in.
 """
 from __future__ import annotations
 
