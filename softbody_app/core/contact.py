@@ -13,9 +13,11 @@ Two parts, neither with a dt-independent band, so that the contact error vanishe
   inside a collider is put back on its surface and gets an impulse: its normal velocity is
   made non-approaching and raised to the rebound of its approach (``contact_law``: 0 for a
   slow approach, ``e`` times a fast one, continuous between), and its tangential velocity
-  loses at most ``mu`` times the normal impulse.  The approach is the normal velocity at the START of the step,
-  ``v0.n``, the same rule in every integrator: one step of gravity, ``g dt``, never turns
-  into a bounce, and the difference from the velocity at the impact vanishes with dt.
+  loses at most ``mu`` times the normal impulse.  The approach is the normal velocity at the
+  START of the step, ``v0.n``, the same rule in every integrator: one step of gravity,
+  ``g dt``, never turns into a bounce, and the difference from the velocity at the impact
+  vanishes with dt.  Where the move back onto the surface would make the step's total
+  energy rise, ``projection_work`` takes that energy out of the velocities.
 
 Implicit Euler resolves non-penetration and Coulomb friction inside its Newton solve
 (``implicit_contacts``) and shares the rebound law (``contact_law``).
@@ -56,18 +58,18 @@ def resolve_contacts(model, x0, v0, x, v, dt) -> int:
 
     x0, v0: the step's start.  A particle that ends the step inside a collider gets an
     impulse: its normal velocity becomes ``max(v.n, 0)``, raised to the rebound of the
-    approach ``-v0.n`` (``contact_law.rebound_speed``), and its
-    tangential velocity loses at most mu times that normal impulse (a particle sticks
-    when that is enough).  Its tangential position moves by dt times that tangential
-    velocity change (a particle stopped by friction does not creep); normally it is only
-    lifted onto the surface (lifting it by dt times the rebound as well put it above its
-    neighbours and compressed their springs: energy injection).  Returns the number of
-    impacts.
+    approach ``-v0.n`` (``contact_law.rebound_speed``), and its tangential velocity loses
+    at most mu times that normal impulse (a particle sticks when that is enough).  Its
+    tangential position moves by dt times that tangential velocity change (a particle
+    stopped by friction does not creep); normally it is only lifted onto the surface
+    (lifting it by dt times the rebound as well put it above its neighbours and compressed
+    their springs: energy injection), and what energy that lift still adds to the step is
+    taken out of the velocities (``projection_work``).  Returns the number of impacts.
     """
-    c = model.contact
-    count = 0
     if not model.colliders:
         return 0
+    c = model.contact
+    count = 0
     work = projection_work.for_model(model)
     before, velocity_before, moved = work.buffers(x)
     kernels = contact_kernels.IMPACTS_THREADED if parallel.threaded() else contact_kernels.IMPACTS
