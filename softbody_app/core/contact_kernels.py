@@ -4,8 +4,9 @@ A collider is a ``kind`` (``PLANE``, ``SPHERE``, ``BOWL``) and a flat parameter 
 (``colliders.*.kernel``) whose geometry ``collider_geometry`` gives; ``CONSTRAIN[kind]`` and
 ``IMPACTS[kind]`` are the loops compiled for that kind.  Every stage of every explicit step
 calls one, so each is compiled for its kind rather than branching per particle (the costs:
-docs/benchmarks.md, "Other measured facts").  ``CONSTRAIN_THREADED`` and ``IMPACTS_THREADED`` spread the particles over the threads in
-chunks; each particle's update reads and writes only its own rows, so the bits are the same.
+docs/benchmarks.md, "Other measured facts").  ``CONSTRAIN_THREADED`` and
+``IMPACTS_THREADED`` spread the particles over the threads in chunks; each particle's update
+reads and writes only its own rows, so the bits are the same.
 """
 from __future__ import annotations
 
