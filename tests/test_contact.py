@@ -33,11 +33,17 @@ def explicit_params(xfail=None):
 
 # --- the response of one particle, by hand -----------------------------------------------
 class _Contacts:
-    """The two things the contact functions read from a model."""
+    """What the contact functions read from a model: colliders, contact parameters and, for
+    the work of the move back onto a surface, masses (1 kg each), gravity and springs (none)."""
 
     def __init__(self, colliders, **contact):
         self.colliders = colliders
         self.contact = ContactParameters(**contact)
+        self.mass = np.ones(64)
+        self.gravity = np.array([0.0, -9.81, 0.0])
+        self.spring_ends = np.zeros((0, 2), dtype=np.int64)
+        self.rest_length = np.zeros(0)
+        self.spring_stiffness = np.zeros(0)
 
 
 FLOOR = _Contacts((Plane(point=(0.0, 0.0, 0.0), normal=(0.0, 1.0, 0.0)),), restitution=0.8, friction=0.3)
@@ -98,7 +104,8 @@ def test_penetrating_particle_moving_out_gets_no_friction():
     x, v = respond(FLOOR, [0.0, -0.0025, 0.0], [1.0, 0.5, 0.0], [0.001, -0.002, 0.0], [1.0, 0.5, 0.0])
     assert x[1] == pytest.approx(0.0, abs=1e-15)
     assert v[0] == pytest.approx(1.0)
-    assert v[1] == pytest.approx(0.5)
+    # lifted 2 mm, it climbed that far against gravity: its outward speed pays m g h
+    assert v[1] == pytest.approx(np.sqrt(0.5 ** 2 - 2 * 9.81 * 0.002))
 
 
 def test_resting_particle_has_its_inward_acceleration_removed_and_sticks_inside_the_cone():
@@ -150,6 +157,27 @@ def test_collider_signed_distances_normals_and_closest_points():
     assert phi[3] == np.inf                                    # open on top: no contact above the rim
     assert phi[4] == np.inf                                    # far outside the shell: not dragged in
     assert np.allclose(bowl.normals(inside[:1]), [[0.0, 1.0, 0.0]])  # points back into the bowl
+    # ... unless it started the step inside: then it is caught however far it went (no tunnelling)
+    assert bowl.signed_distance(inside[4:], np.array([[2.0, 1.0, 1.0]]))[0] == pytest.approx(-5.0)
+    assert np.allclose(bowl.closest_point(inside[:3]), [[2.0, 0.0, 1.0]] * 3)  # the bottom of the shell
+    assert np.allclose(ball.normals(q[2:]), [[0.0, 1.0, 0.0]])  # the centre itself: pushed up
+
+
+def test_the_compiled_contact_sees_the_colliders_own_distances():
+    """One geometry source: a particle the numpy distance puts inside is resolved onto the
+    surface the numpy closest point gives, for every kind."""
+    rng = np.random.default_rng(3)
+    for collider in (Plane(point=(0.0, -1.0, 0.0), normal=(1.0, 2.0, 0.5)),
+                     Sphere(center=(0.0, -1.0, 0.0), radius=3.0), Bowl(center=(2.0, 7.0, 1.0), radius=7.0)):
+        model = _Contacts((collider,), restitution=0.0, friction=0.0)
+        x = collider.closest_point(rng.normal(0.0, 4.0, (32, 3)) + [0.0, -1.0, 0.0])
+        x -= 1e-3 * collider.normals(x)                          # 1 mm inside
+        x = x[np.isfinite(collider.signed_distance(x))]
+        assert np.allclose(collider.signed_distance(x), -1e-3)
+        expected = collider.closest_point(x)
+        moved = x.copy()
+        resolve_contacts(model, x, np.zeros_like(x), moved, np.zeros_like(x), 1e-3)
+        assert np.allclose(moved, expected, atol=1e-12), type(collider).__name__
 
 
 # --- restitution -------------------------------------------------------------------------
@@ -295,16 +323,21 @@ def test_fast_particles_do_not_tunnel_through_the_bowl_at_a_large_step():
 
 
 def test_explicit_impacts_follow_the_shared_restitution_rule():
-    """The compiled impact loop and ``restitution_velocity`` (implicit Euler's) give one rule."""
-    from softbody_app.core.contact import restitution_velocity
-    approach = np.array([-3.0, -0.6, -0.5, -0.49, -0.1, 0.0, 0.2])   # v0 . n, m/s
-    vn_end = np.array([-3.1, -0.7, -0.6, -0.59, -0.2, -0.1, 0.3])    # v . n at the step end
+    """The compiled impact loop applies the one contact law (``contact_law``, implicit Euler's too)."""
+    from softbody_app.core.contact_law import rebound_speeds
+    approach = np.array([-3.0, -1.0, -0.6, -0.5, -0.49, -0.1, 0.0, 0.2])   # v0 . n, m/s
+    vn_end = np.array([-3.1, -1.1, -0.7, -0.6, -0.59, -0.2, -0.1, 0.3])    # v . n at the step end
     k = len(approach)
     x0 = np.zeros((k, 3)) + [0.0, 0.001, 0.0]
     v0 = np.zeros((k, 3)); v0[:, 1] = approach
     x = np.zeros((k, 3)) - [0.0, 0.001, 0.0]                           # all end inside the floor
     v = np.zeros((k, 3)); v[:, 1] = vn_end
     resolve_contacts(FLOOR, x0, v0, x, v, 0.001)
-    expected = restitution_velocity(np.maximum(vn_end, 0.0), approach, FLOOR.contact)
+    c = FLOOR.contact
+    expected = np.maximum(np.maximum(vn_end, 0.0),
+                          rebound_speeds(np.maximum(-approach, 0.0), c.restitution, c.restitution_threshold))
     assert np.array_equal(v[:, 1], expected)
-    assert np.allclose(v[:2, 1], [2.4, 0.48]) and np.all(v[2:6, 1] == 0.0) and v[6, 1] == pytest.approx(0.3)
+    # e v from twice the threshold up; between, the smoothstep 3u^2 - 2u^3 of u = v / v_th - 1
+    assert np.allclose(v[:2, 1], [2.4, 0.8])
+    assert v[2, 1] == pytest.approx(0.8 * 0.6 * (3 * 0.2 ** 2 - 2 * 0.2 ** 3))
+    assert np.all(v[3:7, 1] == 0.0) and v[7, 1] == pytest.approx(0.3)
