@@ -76,19 +76,24 @@ def test_adaptive_runs_reach_their_requested_tolerance(tiny):
 
 
 def test_report_prints_the_ratio_to_scipy_at_every_error_level(tiny):
-    """One row per decade 1e-2 to 1e-8; each ratio is our cheapest interpolated cost over
-    SciPy's, as the CSV's curves give it."""
+    """One row per decade 1e-2 to 1e-8 in each table: first the load-free ratio of rhs
+    evaluations, then our cheapest interpolated CPU cost over SciPy's and the same in wall
+    time, as the CSV's curves give them."""
     from softbody_app.bench.cost_curves import ratio_rows
 
     out, results = tiny
     text = (out / "report.md").read_text()
     rows = results["work_precision"]["rows"]
+    assert all(r["cpu_s"] is None or r["cpu_s"] > 0 for r in rows)
     levels = [10.0 ** -k for k in range(2, 9)]
-    for r, count in zip(ratio_rows(rows, levels), ratio_rows(rows, levels, "rhs_evaluations")):
-        line = next(x for x in text.splitlines() if x.startswith(f"| {r['level']:.0e} |"))
-        cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        for cell, ratio in ((cells[4], r["ratio"]), (cells[5], count["ratio"])):
-            assert cell.split(" ")[0] == (f"{ratio:.3g}" if np.isfinite(ratio) else "—"), line
+    evaluations_first = text.index("Right-hand-side evaluations to reach") < text.index("CPU time to reach")
+    assert evaluations_first
+    for r, count, wall in zip(ratio_rows(rows, levels), ratio_rows(rows, levels, "rhs_evaluations"),
+                              ratio_rows(rows, levels, "wall_cost_s_per_s")):
+        lines = [x for x in text.splitlines() if x.startswith(f"| {r['level']:.0e} |")]
+        counts, costs = ([c.strip() for c in x.strip().strip("|").split("|")] for x in lines[:2])
+        for cell, ratio in ((counts[3], count["ratio"]), (costs[4], r["ratio"]), (costs[5], wall["ratio"])):
+            assert cell.split(" ")[0] == (f"{ratio:.3g}" if np.isfinite(ratio) else "—"), lines
     if ADAPTIVE:
         assert "achieved error against the requested tolerance" in text
 

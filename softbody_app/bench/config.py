@@ -26,7 +26,7 @@ class BenchConfig:
     adaptive_dt: float = 0.05           #: contact case: the adaptive runs' first trial step and upper bound, s
     max_steps: int = 200_000            #: no run of ours takes more steps than this
     run_budget: float = 45.0            #: wall s; a solve_ivp run over it is abandoned
-    repeats: int = 3                    #: timing repeats (median) for runs shorter than 1 s
+    repeats: int = 5                    #: most timing repeats (minimum taken) until 1 s of CPU in all
     # contact work-precision: the tilted drop (impact, bounce, sliding), bench/contact_precision.py
     contact_n: int = 10
     contact_duration: float = 1.0

@@ -6,7 +6,8 @@ about 0.42 s (4.1 m/s, so it bounces), rocks down onto its bottom face and slide
 friction, 1 s in all.  The reference is RK4 at a dt far below every sweep's (1/32 ms by
 default), checked against midpoint at twice that dt: the distance between the two is the
 reference's own error, printed with the table.  Error: RMS particle position error at the
-final time over the edge length.  Cost: wall seconds per simulated second (one core).
+final time over the edge length.  Cost: CPU seconds per simulated second (one thread; wall
+seconds kept beside it).
 
 ``python -m softbody_app.bench.contact_precision [n]`` prints the sweep and, for the
 issue's protocol, each method against itself at dt / 8 (docs/contact.md).
@@ -74,7 +75,8 @@ def run_contact(config, integrators, progress, adaptive=()) -> dict:
             st = r["stats"]
             rows.append({"method": name, "dt": duration / steps, "steps": steps, "error": error,
                          "status": "diverged" if r["diverged"] else "ok",
-                         "cost_s_per_s": r["wall"] / duration, "wall_s": r["wall"],
+                         "cost_s_per_s": r["cpu"] / duration, "wall_cost_s_per_s": r["wall"] / duration,
+                         "cpu_s": r["cpu"], "wall_s": r["wall"],
                          "rhs_evaluations": st.get("force_evaluations", ""),
                          "newton_iterations": st.get("newton_iterations", ""),
                          "cg_iterations": st.get("cg_iterations", ""), "repeats": r["repeats"]})
@@ -99,7 +101,8 @@ def sweep_adaptive(model, config, names, progress, ref) -> list[dict]:
             rows.append({"method": name, "dt": duration / steps if steps else float("nan"),
                          "steps": steps, "error": error,
                          "status": "diverged" if r["diverged"] else "ok",
-                         "cost_s_per_s": r["wall"] / duration, "wall_s": r["wall"],
+                         "cost_s_per_s": r["cpu"] / duration, "wall_cost_s_per_s": r["wall"] / duration,
+                         "cpu_s": r["cpu"], "wall_s": r["wall"],
                          "rhs_evaluations": st.get("force_evaluations", ""),
                          "newton_iterations": "", "cg_iterations": "", "repeats": r["repeats"],
                          "adaptive": True, "rtol": rtol, "atol": r["atol"],

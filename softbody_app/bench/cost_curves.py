@@ -37,7 +37,7 @@ def method_points(rows, method, cost_key="cost_s_per_s") -> list[tuple[float, fl
     column that is the cost (wall s per s, or rhs_evaluations, which repeat exactly)."""
     return [(float(r[cost_key]), r["error"]) for r in rows
             if r["method"] == method and r["status"] == "ok"
-            and isinstance(r[cost_key], (int, float)) and not isinstance(r[cost_key], bool)]
+            and isinstance(r.get(cost_key), (int, float)) and not isinstance(r.get(cost_key), bool)]
 
 
 def cheapest_at(rows, level: float, family: str, cost_key="cost_s_per_s") -> dict | None:
@@ -80,7 +80,7 @@ def read_rows(path) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    """Print the ratio table (wall cost and rhs evaluations) of a work_precision.csv."""
+    """Print the ratio table (CPU cost, wall cost and rhs evaluations) of a work_precision.csv."""
     import sys
 
     argv = sys.argv[1:] if argv is None else argv
@@ -89,12 +89,17 @@ def main(argv=None) -> int:
         return 2
     rows = read_rows(argv[0])
     levels = [10.0 ** -k for k in range(2, 9)]
-    print("| error level | ours (cost) | SciPy (cost) | ours / SciPy cost | ours / SciPy rhs evaluations |")
-    print("|---|---|---|---|---|")
-    for r, e in zip(ratio_rows(rows, levels), ratio_rows(rows, levels, "rhs_evaluations")):
+    print("| error level | ours (CPU cost) | SciPy (CPU cost) | ours / SciPy evaluations | "
+          "ours / SciPy CPU | ours / SciPy wall |")
+    print("|---|---|---|---|---|---|")
+    # a CSV of before CPU time was timed has no wall_cost_s_per_s: its cost column was wall
+    wall_key = "wall_cost_s_per_s" if rows and "wall_cost_s_per_s" in rows[0] else "cost_s_per_s"
+    for r, e, w in zip(ratio_rows(rows, levels), ratio_rows(rows, levels, "rhs_evaluations"),
+                       ratio_rows(rows, levels, wall_key)):
         def cell(b):
             return "none" if b is None else f"{b['method']} {'≤ ' if b['how'] == UPPER_BOUND else ''}{b['cost']:.3g}"
-        print(f"| {r['level']:.0e} | {cell(r['ours'])} | {cell(r['scipy'])} | {r['ratio']:.3g} | {e['ratio']:.3g} |")
+        print(f"| {r['level']:.0e} | {cell(r['ours'])} | {cell(r['scipy'])} | {e['ratio']:.3g} | "
+              f"{r['ratio']:.3g} | {w['ratio']:.3g} |")
     return 0
 
 

@@ -50,7 +50,7 @@ def work_precision_plot(rows, path, title):
         label = (f"{m} (adaptive, rtol)" if adaptive else m) if family == "ours" else f"solve_ivp {m}"
         ax.loglog([p[0] for p in pts], [p[1] for p in pts], STYLE.get(m, "o-"), label=label,
                   ms=7 if adaptive else 4, lw=2.2 if adaptive else 1.4 if family == "ours" else 1.0)
-    ax.set_xlabel("cost: wall seconds per simulated second (one core)")
+    ax.set_xlabel("cost: CPU seconds per simulated second (one thread)")
     ax.set_ylabel("RMS position error at final time / edge length")
     ax.set_title(title, fontsize=10)
     _grid_and_legend(ax)
@@ -70,7 +70,7 @@ def contact_precision_plot(rows, orders, path, title):
                  else f"{m} (adaptive, rtol; x = mean step)")
         axes[0].loglog([p[1] for p in pts], [p[2] for p in pts], STYLE.get(m, "o-"), ms=4, label=label)
         axes[1].loglog([p[0] for p in pts], [p[2] for p in pts], STYLE.get(m, "o-"), ms=4, label=label)
-    axes[0].set_xlabel("cost: wall seconds per simulated second (one core)")
+    axes[0].set_xlabel("cost: CPU seconds per simulated second (one thread)")
     axes[1].set_xlabel("dt, s")
     from matplotlib.ticker import NullFormatter
 

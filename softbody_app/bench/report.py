@@ -63,17 +63,29 @@ def _curve_cell(best, prefix="") -> str:
 
 def level_table(rows) -> list[str]:
     """Per error level: the cheapest measured run, and each family's cheapest cost read off
-    its methods' cost-against-error curves (``cost_curves``), with ours / SciPy's."""
-    out = ["| error level | cheapest measured run (cost, s per s) | our cheapest (interpolated cost) | "
-           "SciPy's cheapest (interpolated cost) | ours / SciPy | ours / SciPy rhs evaluations |",
+    its methods' cost-against-error curves (``cost_curves``), with ours / SciPy's in CPU
+    time (the cost) and in wall time."""
+    out = ["| error level | cheapest measured run (CPU s per s) | our cheapest (interpolated CPU cost) | "
+           "SciPy's cheapest (interpolated CPU cost) | ours / SciPy, CPU | ours / SciPy, wall |",
            "|---|---|---|---|---|---|"]
-    evaluations = ratio_rows(rows, ERROR_LEVELS, "rhs_evaluations")
-    for row, count in zip(ratio_rows(rows, ERROR_LEVELS), evaluations):
+    walls = ratio_rows(rows, ERROR_LEVELS, "wall_cost_s_per_s")
+    for row, wall in zip(ratio_rows(rows, ERROR_LEVELS), walls):
         best = cheapest(rows, row["level"])
         measured = f"{run_name(best)}, {fmt(best['cost_s_per_s'])}" if best else "none reached it"
         out.append(f"| {row['level']:.0e} | {measured} | {_curve_cell(row['ours'])} | "
                    f"{_curve_cell(row['scipy'], 'solve_ivp ')} | {_ratio_cell(row)} | "
-                   f"{_ratio_cell(count)} |")
+                   f"{_ratio_cell(wall)} |")
+    return out
+
+
+def evaluations_table(rows) -> list[str]:
+    """Per error level: the right-hand-side evaluations our cheapest and SciPy's cheapest need
+    (counts, which no load on the host changes), and ours / SciPy's."""
+    out = ["| error level | our fewest (interpolated evaluations) | SciPy's fewest (interpolated evaluations) | "
+           "ours / SciPy evaluations |", "|---|---|---|---|"]
+    for row in ratio_rows(rows, ERROR_LEVELS, "rhs_evaluations"):
+        out.append(f"| {row['level']:.0e} | {_curve_cell(row['ours'])} | "
+                   f"{_curve_cell(row['scipy'], 'solve_ivp ')} | {_ratio_cell(row)} |")
     return out
 
 
@@ -177,8 +189,8 @@ def contact_section(ct, config) -> list[str]:
              f"bounces, rocks onto its face and slides, {config.contact_duration:g} s in all. Error: RMS "
              "particle position error at the final time over the edge length, against a converged "
              f"reference ({ref['method']} at dt = {ref['dt']:.3g} s; {ref['check']} is "
-             f"{fmt(ref['check_error'], 2)} of the edge from it). Cost: wall seconds per simulated "
-             "second on one core. Observed order: slope over each sweep's three smallest dts "
+             f"{fmt(ref['check_error'], 2)} of the edge from it). Cost: CPU seconds per simulated "
+             "second on one thread, the minimum over repeats. Observed order: slope over each sweep's three smallest dts "
              "(impacts and stick-slip changes that land a step earlier or later make the coarse "
              "end irregular). Contact is part of every stage's right-hand side and impacts are "
              "resolved at the end of the step with no contact band (docs/contact.md), so every "
@@ -279,8 +291,10 @@ def write_report(out_dir: Path, results: dict, config, machine: dict, command: s
                   f"({ref['nfev']} evaluations, {ref['wall_seconds']:.1f} s; "
                   f"{'read from the cache' if ref['cached'] else 'computed and cached'} at `{ref['file']}`). "
                   "Error: RMS particle position error at the final time divided by the edge length. "
-                  "Cost: wall seconds per simulated second on one core, the median of up to "
-                  f"{config.repeats} repeats for runs under 1 s. Our dt sweeps start at each method's "
+                  "Cost: CPU seconds of this process per simulated second on one thread "
+                  "(`time.process_time`), the minimum over repeats until they add up to 1 s of CPU "
+                  f"or {config.repeats} runs; wall seconds, timed the same way, are in the CSV and "
+                  "the wall ratio column. Our dt sweeps start at each method's "
                   f"predicted stability limit and halve; {_shift_text(wp['rows'], config)} Implicit "
                   f"Euler has no limit and starts at {config.wp_implicit_start_dt:g} s; it runs with a "
                   f"Newton tolerance of {scene.solver.newton_tolerance:g} m/s, so that Newton's error "
@@ -296,7 +310,12 @@ def write_report(out_dir: Path, results: dict, config, machine: dict, command: s
                   "the level and the cheaper run before it (never extrapolated; '≤' is a level the "
                   "method's cheapest run already meets, so its cost there is an upper bound); ours "
                   "is the cheapest of our methods (fixed-step and adaptive), SciPy's the cheapest of "
-                  "the solve_ivp methods, both from this run.", ""]
+                  "the solve_ivp methods, both from this run.", "",
+                  "Right-hand-side evaluations to reach each error level (counts repeat exactly and "
+                  "no load on the host changes them; each family's fewest, read off the curves of "
+                  "evaluations against error the same way):", ""]
+        lines += evaluations_table(wp["rows"])
+        lines += ["", "CPU time to reach each error level:", ""]
         lines += level_table(wp["rows"])
         if any(r.get("adaptive") for r in wp["rows"]):
             lines += ["", "The adaptive runs: achieved error against the requested tolerance.", ""]

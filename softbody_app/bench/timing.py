@@ -1,14 +1,46 @@
-"""Timed runs of our integrators: wall time as the median of repeats, work counters kept."""
+"""Timed runs of our integrators: CPU and wall time, each the minimum over repeats.
+
+Another process on a shared host can only add time to a run, never remove it, so the
+minimum over repeats is the estimate least affected by load; CPU time of this process
+(``time.process_time``; the bench runs its kernels on one thread) does not count the time
+the process waits for a core at all.  A run is repeated until its repeats add up to
+``MIN_TOTAL_SECONDS`` of CPU time or ``max_repeats`` runs, whichever comes first.
+"""
 from __future__ import annotations
 
-import statistics
 import time
 
 from ..core import Simulation, SimulationDiverged
 from ..core.simulation import is_adaptive
 
-#: runs shorter than this (s) are repeated to take a median; longer ones are timed once
-REPEAT_BELOW_SECONDS = 1.0
+#: s of CPU time: repeats of a run stop once they add up to this
+MIN_TOTAL_SECONDS = 1.0
+#: the most repeats of one run (the config's ``repeats`` may ask for fewer)
+MAX_REPEATS = 5
+
+
+def measure(run_once, prepare=None, max_repeats: int = MAX_REPEATS, min_total: float = MIN_TOTAL_SECONDS,
+            cpu_clock=time.process_time, wall_clock=time.perf_counter) -> dict:
+    """Time ``run_once(prepare())`` repeatedly: {"cpu", "wall" (s, each the minimum over the
+    repeats), "repeats", "first" (the first call's value)}.
+
+    ``prepare`` (untimed; None: no argument) builds what one call consumes, a fresh
+    simulation.  ``run_once`` returns ``(value, stop)``; a truthy stop (a divergence, which a
+    repeat would only reproduce) ends the repeats, as do CPU times adding up to
+    ``min_total`` s and ``max_repeats`` calls."""
+    cpus, walls, first = [], [], None
+    while True:
+        argument = prepare() if prepare is not None else None
+        wall0, cpu0 = wall_clock(), cpu_clock()
+        value, stop = run_once(argument) if prepare is not None else run_once()
+        cpu, wall = cpu_clock() - cpu0, wall_clock() - wall0
+        if not cpus:
+            first = value
+        cpus.append(cpu)
+        walls.append(wall)
+        if stop or sum(cpus) >= min_total or len(cpus) >= max(1, max_repeats):
+            break
+    return {"cpu": min(cpus), "wall": min(walls), "repeats": len(cpus), "first": first}
 
 
 def available_integrators(names) -> tuple:
@@ -25,34 +57,26 @@ def available_integrators(names) -> tuple:
 
 
 def _timed(make_simulation, run, repeats: int, **extra) -> dict:
-    """Run ``run(sim)`` on fresh simulations from ``make_simulation()``: the median wall time
-    (s) of up to ``repeats`` runs, and the final state and counters of the first."""
-    walls = []
-    result = {}
-    for attempt in range(max(1, repeats)):
-        sim = make_simulation()
-        start = time.perf_counter()
-        diverged = ""
+    """Run ``run(sim)`` on fresh simulations from ``make_simulation()`` (built untimed): CPU
+    and wall time (s) by ``measure``, and the final state and counters of the first run."""
+    def once(sim):
         try:
             run(sim)
         except SimulationDiverged as exc:
-            diverged = str(exc)
-        wall = time.perf_counter() - start
-        walls.append(wall)
-        if attempt == 0:
-            result = {"x": sim.state.x.copy(), "v": sim.state.v.copy(), "stats": dict(sim.stats),
-                      "diverged": diverged, "steps_done": sim.steps, "t": sim.state.t, **extra}
-        if diverged or wall >= REPEAT_BELOW_SECONDS:
-            break
-    result["wall"] = statistics.median(walls)
-    result["repeats"] = len(walls)
-    return result
+            return (sim, str(exc)), True
+        return (sim, ""), False
+
+    timing = measure(once, make_simulation, repeats)
+    sim, diverged = timing["first"]
+    return {"x": sim.state.x.copy(), "v": sim.state.v.copy(), "stats": dict(sim.stats),
+            "diverged": diverged, "steps_done": sim.steps, "t": sim.state.t, **extra,
+            "cpu": timing["cpu"], "wall": timing["wall"], "repeats": timing["repeats"]}
 
 
 def run_steps(model, integrator: str, dt: float, steps: int, options: dict, repeats: int = 1) -> dict:
-    """Run ``steps`` steps from the initial state; median wall time (s) of up to ``repeats``.
+    """Run ``steps`` steps from the initial state, timed by ``measure`` (at most ``repeats`` runs).
 
-    Returns wall, the final state x, v, the counters of one run (``sim.stats``) and
+    Returns cpu and wall (s), the final state x, v, the counters of one run (``sim.stats``) and
     ``diverged`` (the SimulationDiverged message, or "").
     """
     return _timed(lambda: Simulation(model, integrator, dt, **options), lambda sim: sim.step(steps),

@@ -2,13 +2,12 @@
 
 Smooth case: the ``free`` preset (no contact, no gravity, undamped spinning cube) against
 a DOP853 reference at rtol 1e-11.  The contact case is ``contact_precision``.
-Cost is wall seconds per simulated second on one core.
+Cost is CPU seconds per simulated second on one thread (``timing.measure``: the minimum
+over repeats); wall seconds are kept beside it.
 """
 from __future__ import annotations
 
 import math
-import statistics
-import time
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -18,7 +17,7 @@ from ..core.simulation import implicit_options
 from ..core.stability import fastest_mode, stable_dt_limit
 from .ode_system import BudgetExceeded, FlatSystem
 from .reference import position_error, reference_final_state
-from .timing import REPEAT_BELOW_SECONDS, run_adaptive, run_steps
+from .timing import measure, run_adaptive, run_steps
 
 #: errors below this are at the reference's own accuracy and are left out of order fits
 ERROR_FLOOR = 1e-10
@@ -41,10 +40,14 @@ def observed_order(dts, errors, points: int = 3) -> float:
     return float(np.polyfit(d, e, 1)[0])
 
 
-def _row(method, family, parameter, steps, wall, duration, error, status, **counts):
+def _row(method, family, parameter, steps, timing, duration, error, status, **counts):
+    """timing: {"cpu", "wall"} in s, or None (not run): cost is CPU s per simulated s."""
+    cpu = timing["cpu"] if timing else None
+    wall = timing["wall"] if timing else None
     row = {"method": method, "family": family, "parameter": parameter, "steps": steps,
-           "cost_s_per_s": wall / duration if wall is not None else float("nan"),
-           "wall_s": wall, "error": error, "status": status}
+           "cost_s_per_s": cpu / duration if cpu is not None else float("nan"),
+           "wall_cost_s_per_s": wall / duration if wall is not None else float("nan"),
+           "cpu_s": cpu, "wall_s": wall, "error": error, "status": status}
     for key in ("rhs_evaluations", "newton_iterations", "cg_iterations", "jacobian_evaluations",
                 "lu_decompositions", "repeats"):
         row[key] = counts.get(key, "")
@@ -78,7 +81,7 @@ def sweep_ours(scene, config, integrators, progress, x_ref):
             r = run_steps(model, name, dt, steps, options, config.repeats)
             error = float("nan") if r["diverged"] else position_error(r["x"], x_ref, model.size)
             st = r["stats"]
-            rows.append(_row(name, "ours", dt, steps, r["wall"], duration, error,
+            rows.append(_row(name, "ours", dt, steps, r, duration, error,
                              "diverged" if r["diverged"] else "ok",
                              rhs_evaluations=st.get("force_evaluations", ""),
                              newton_iterations=st.get("newton_iterations", ""),
@@ -91,7 +94,7 @@ def sweep_ours(scene, config, integrators, progress, x_ref):
 def adaptive_row(name, rtol, r, duration, error) -> dict:
     """A row of an adaptive run: parameter = rtol; its accepted and rejected steps."""
     st = r["stats"]
-    row = _row(name, "ours", rtol, st.get("steps", ""), r["wall"], duration, error,
+    row = _row(name, "ours", rtol, st.get("steps", ""), r, duration, error,
                "diverged" if r["diverged"] else "ok",
                rhs_evaluations=st.get("force_evaluations", ""), repeats=r["repeats"])
     row.update(adaptive=True, rtol=rtol, atol=r["atol"], rejected_steps=st.get("rejected_steps", ""),
@@ -118,31 +121,30 @@ def _solve(system, method, rtol, duration):
 
 
 def scipy_run(model, method, rtol, config, x_ref) -> dict:
-    """One solve_ivp run's row (atol = rtol / 100); status "over budget ..." when abandoned."""
+    """One solve_ivp run's row (atol = rtol / 100), timed as ours (``measure``); status
+    "over budget ..." when abandoned."""
     duration = config.wp_duration
     n = model.num_particles
-    walls, sol, error, status = [], None, float("nan"), "ok"
-    for attempt in range(max(1, config.repeats)):
-        system = FlatSystem(model, budget_seconds=config.run_budget)
-        start = time.perf_counter()
+
+    def once(system):
         try:
-            sol = _solve(system, method, rtol, duration)
+            return _solve(system, method, rtol, duration), False
         except BudgetExceeded:
-            status = f"over budget ({config.run_budget:g} s)"
-            break
-        walls.append(time.perf_counter() - start)
-        if walls[-1] >= REPEAT_BELOW_SECONDS:
-            break
-    if status == "ok" and not sol.success:
+            return None, True
+
+    timing = measure(once, lambda: FlatSystem(model, budget_seconds=config.run_budget), config.repeats)
+    sol, error, status = timing["first"], float("nan"), "ok"
+    if sol is None:
+        status = f"over budget ({config.run_budget:g} s)"
+    elif not sol.success:
         status = f"failed: {sol.message}"
     if status == "ok":
         error = position_error(sol.y[:3 * n, -1].reshape(n, 3), x_ref, model.size)
-    wall = statistics.median(walls) if walls and status == "ok" else None
-    return _row(method, "scipy", rtol, "", wall, duration, error, status,
+    return _row(method, "scipy", rtol, "", timing if status == "ok" else None, duration, error, status,
                 rhs_evaluations=getattr(sol, "nfev", "") if sol is not None else "",
                 jacobian_evaluations=getattr(sol, "njev", "") if sol is not None else "",
                 lu_decompositions=getattr(sol, "nlu", "") if sol is not None else "",
-                repeats=len(walls))
+                repeats=timing["repeats"])
 
 
 def sweep_tolerances(scene, config, adaptive, progress, x_ref):
