@@ -49,8 +49,7 @@ class Accelerations:
         if self.grab is not None:
             self.grab.add_force(x, v, self.force)
         self.evaluations += 1
-        np.multiply(self.force, self.inv_mass, out=out)
-        out += self.model.gravity
+        parallel.accelerations_into(self.force, self.inv_mass, self.model.gravity, out)
         self.pins.zero_rows(out)
 
 

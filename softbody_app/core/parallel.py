@@ -234,6 +234,22 @@ def _accelerations_threaded(force, inv_mass, gravity, out):
                 out[i, k] = force[i, k] * inv_mass[i, 0] + gravity[k]
 
 
+@njit(cache=True, nogil=True)
+def _accelerations_serial(force, inv_mass, gravity, out):
+    for i in range(force.shape[0]):
+        for k in range(3):
+            out[i, k] = force[i, k] * inv_mass[i, 0] + gravity[k]
+
+
+def accelerations_into(force, inv_mass, gravity, out) -> None:
+    """out = f / m + g (m/s^2) in place, ``out`` (N, 3) C-contiguous: one compiled pass (numpy's
+    broadcast add of a (3,) row cost several times the multiply on 1000 particles)."""
+    if _in_use == 1:
+        _accelerations_serial(force, inv_mass, gravity, out)
+    else:
+        _accelerations_threaded(force, inv_mass, gravity, out)
+
+
 def accelerations(force, inv_mass, gravity):
     """f / m + g (m/s^2) for forces (N, 3), inverse masses (N, 1) and gravity (3,), a new array."""
     if _in_use == 1:
