@@ -68,6 +68,13 @@ MAX_EVENT_RETRIES = 8
 #: a located step is at least this fraction of the step it replaces
 MIN_EVENT_FRACTION = 1e-3
 
+#: s per unit rtol: the contact friction's relaxation time is this times rtol.  The
+#: fixed-step rule stops a touching particle's sliding within the step, which makes the
+#: right-hand side depend on h where the embedded estimate cannot see it; a time set by the
+#: tolerance instead keeps it one ODE for every step, whose first-order friction error in
+#: that time then follows the request (docs/adaptive.md)
+FRICTION_TIME_PER_RTOL = 10.0
+
 DEFAULT_RTOL = 1e-6
 
 
@@ -111,6 +118,9 @@ class EmbeddedRungeKutta(_ExplicitMethod):
     def __init__(self, model, rtol: float = DEFAULT_RTOL, atol=None, min_step: float | None = None):
         super().__init__(model)
         self.rtol, self.atol_x, self.atol_v = tolerances(rtol, atol)
+        #: s: the time in which the contact friction stops a touching particle's sliding, for
+        #: every stage and every step alike (``FRICTION_TIME_PER_RTOL``)
+        self.friction_time = FRICTION_TIME_PER_RTOL * self.rtol
         self.min_step = MIN_STEP if min_step is None else float(min_step)
         n = 3 * model.num_particles
         self._half = n
@@ -137,20 +147,21 @@ class EmbeddedRungeKutta(_ExplicitMethod):
 
     # --- one Runge-Kutta attempt ---------------------------------------------------------
     def _evaluate(self, s: int, y, x0, h: float) -> None:
-        """k[s] = (v, a(x, v)) at the stage argument y, with the contact forces of every stage."""
+        """k[s] = (v, a(x, v)) at the stage argument y, with the contact forces of every stage;
+        their friction stops sliding within ``friction_time``, whatever the step h."""
         n = self._half
         x = y[:n].reshape(-1, 3)
         v = y[n:].reshape(-1, 3)
         self.accel.into(x, v, self._accel_views[s])
         if self.model.colliders:
-            constrain_accelerations(self.model, x, v, self._accel_views[s], x0, h)
+            constrain_accelerations(self.model, x, v, self._accel_views[s], x0, self.friction_time)
 
     def _attempt(self, h: float, x0) -> float:
         """The stages of one step of h from self.y0 (k[0] already set); y1 gets the
         fifth-order solution; returns the error norm."""
         k = self.k
         last = self.stages - 1
-        if self.model.colliders:  # the contact forces depend on the step: no first same as last
+        if self.model.colliders:  # impacts change the state between steps: no first same as last
             k[0, :self._half] = self.y0[self._half:]
             self._evaluate(0, self.y0, x0, h)
         for s in range(1, self.stages):
