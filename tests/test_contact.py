@@ -295,16 +295,21 @@ def test_fast_particles_do_not_tunnel_through_the_bowl_at_a_large_step():
 
 
 def test_explicit_impacts_follow_the_shared_restitution_rule():
-    """The compiled impact loop and ``restitution_velocity`` (implicit Euler's) give one rule."""
-    from softbody_app.core.contact import restitution_velocity
-    approach = np.array([-3.0, -0.6, -0.5, -0.49, -0.1, 0.0, 0.2])   # v0 . n, m/s
-    vn_end = np.array([-3.1, -0.7, -0.6, -0.59, -0.2, -0.1, 0.3])    # v . n at the step end
+    """The compiled impact loop applies the one contact law (``contact_law``, implicit Euler's too)."""
+    from softbody_app.core.contact_law import rebound_speeds
+    approach = np.array([-3.0, -1.0, -0.6, -0.5, -0.49, -0.1, 0.0, 0.2])   # v0 . n, m/s
+    vn_end = np.array([-3.1, -1.1, -0.7, -0.6, -0.59, -0.2, -0.1, 0.3])    # v . n at the step end
     k = len(approach)
     x0 = np.zeros((k, 3)) + [0.0, 0.001, 0.0]
     v0 = np.zeros((k, 3)); v0[:, 1] = approach
     x = np.zeros((k, 3)) - [0.0, 0.001, 0.0]                           # all end inside the floor
     v = np.zeros((k, 3)); v[:, 1] = vn_end
     resolve_contacts(FLOOR, x0, v0, x, v, 0.001)
-    expected = restitution_velocity(np.maximum(vn_end, 0.0), approach, FLOOR.contact)
+    c = FLOOR.contact
+    expected = np.maximum(np.maximum(vn_end, 0.0),
+                          rebound_speeds(np.maximum(-approach, 0.0), c.restitution, c.restitution_threshold))
     assert np.array_equal(v[:, 1], expected)
-    assert np.allclose(v[:2, 1], [2.4, 0.48]) and np.all(v[2:6, 1] == 0.0) and v[6, 1] == pytest.approx(0.3)
+    # e v from twice the threshold up; between, the smoothstep 3u^2 - 2u^3 of u = v / v_th - 1
+    assert np.allclose(v[:2, 1], [2.4, 0.8])
+    assert v[2, 1] == pytest.approx(0.8 * 0.6 * (3 * 0.2 ** 2 - 2 * 0.2 ** 3))
+    assert np.all(v[3:7, 1] == 0.0) and v[7, 1] == pytest.approx(0.3)

@@ -12,6 +12,7 @@ import math
 from numba import njit
 
 from .body_contact_terms import pair_vector
+from .contact_law import coulomb_tangential, rebound_speed
 
 
 @njit(inline="always")
@@ -297,11 +298,9 @@ def _apply(y, ids, coef, inv_mass, g0, g1, g2):
 
 @njit(inline="always")
 def _target(v0, ids, coef, n, restitution, threshold):
-    """The least relative normal velocity after the impact: -e v0.n for a fast approach, else 0."""
-    approach = _dot_row(v0, ids, coef, n)
-    if -approach > threshold:
-        return -restitution * approach
-    return 0.0
+    """The least relative normal velocity after the impact: the rebound of the approach -v0.n
+    (``contact_law.rebound_speed``), 0 for a slow one."""
+    return rebound_speed(max(-_dot_row(v0, ids, coef, n), 0.0), restitution, threshold)
 
 
 @njit(inline="always")
@@ -322,7 +321,8 @@ def _friction(v, x, ids, coef, n, w, normal, mu, dt, inv_mass):
     slip = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
     if not (slip > 0.0 and normal > 0.0):
         return 0.0
-    friction = min(1.0 / w, mu * normal / slip)  # per unit slip: the impulse is -friction * s
+    # per unit slip: the impulse is -friction * s, its velocity change cut to the Coulomb cone
+    friction = coulomb_tangential(slip, normal * w, mu) / w
     moved = _apply(v, ids, coef, inv_mass, -friction * s0, -friction * s1, -friction * s2) * dt
     # dt times the tangential velocity change: a particle stopped by friction does not creep
     return moved + _apply(x, ids, coef, inv_mass, -dt * friction * s0, -dt * friction * s1,

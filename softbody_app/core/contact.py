@@ -10,15 +10,15 @@ Two parts, neither with a dt-independent band, so that the contact error vanishe
   ``mu lambda_n``: the force that would stop its sliding within the step, cut to the cone.
   A resting body's steps then keep it exactly at rest, and every stage sees the contact;
 * **impacts at the end of the step** (``resolve_contacts``): a particle that ends the step
-  inside a collider is put back on its surface and gets an impulse: its normal velocity
-  becomes ``-e v0.n`` for a fast approach (``restitution_velocity``) and is made
-  non-approaching otherwise, and its tangential velocity loses at most ``mu`` times the
-  normal impulse.  The approach is the normal velocity at the START of the step,
+  inside a collider is put back on its surface and gets an impulse: its normal velocity is
+  made non-approaching and raised to the rebound of its approach (``contact_law``: 0 for a
+  slow approach, ``e`` times a fast one, continuous between), and its tangential velocity
+  loses at most ``mu`` times the normal impulse.  The approach is the normal velocity at the START of the step,
   ``v0.n``, the same rule in every integrator: one step of gravity, ``g dt``, never turns
   into a bounce, and the difference from the velocity at the impact vanishes with dt.
 
 Implicit Euler resolves non-penetration and Coulomb friction inside its Newton solve
-(``implicit_contacts``) and shares ``restitution_velocity``.
+(``implicit_contacts``) and shares the rebound law (``contact_law``).
 """
 from __future__ import annotations
 
@@ -30,17 +30,6 @@ from . import contact_kernels, parallel
 #: projection puts a particle on the surface to ~1e-15 m, and a miss would leave a resting
 #: particle's first stage unconstrained (a sag error of first order in dt)
 TOUCH_DISTANCE = 1e-9
-
-
-def restitution_velocity(vn, approach, contact):
-    """Normal velocity (m/s) after restitution: at least ``-e * approach`` for a fast approach.
-
-    vn: normal velocity after an inelastic contact (>= 0 or whatever the springs give).
-    approach: the approaching normal velocity, ``v0 . n`` at the start of the step
-    (negative when approaching); slower than ``restitution_threshold`` is inelastic.
-    """
-    bouncing = -approach > contact.restitution_threshold
-    return np.where(bouncing, np.maximum(vn, -contact.restitution * approach), vn)
 
 
 def constrain_accelerations(model, x, v, a, x0, dt):
@@ -66,8 +55,8 @@ def resolve_contacts(model, x0, v0, x, v, dt) -> int:
     """Impacts at the end of a step, in place on the end-of-step positions ``x`` and velocities ``v``.
 
     x0, v0: the step's start.  A particle that ends the step inside a collider gets an
-    impulse: its normal velocity becomes ``max(v.n, 0)``, or ``-e v0.n`` for an approach
-    ``v0.n`` faster than the restitution threshold (``restitution_velocity``), and its
+    impulse: its normal velocity becomes ``max(v.n, 0)``, raised to the rebound of the
+    approach ``-v0.n`` (``contact_law.rebound_speed``), and its
     tangential velocity loses at most mu times that normal impulse (a particle sticks
     when that is enough).  Its tangential position moves by dt times that tangential
     velocity change (a particle stopped by friction does not creep); normally it is only

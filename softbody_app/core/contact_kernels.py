@@ -14,6 +14,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .contact_law import coulomb_tangential, normal_velocity_after
 from .parallel import CHUNK
 
 PLANE, SPHERE, BOWL = 0, 1, 2
@@ -69,10 +70,7 @@ def _constrain(kind, p, x, v, a, x0, dt, mu, touch, lo, hi):
         s0 = -(v[i, 0] - vn * n0) * inv_dt - (a[i, 0] - an * n0)
         s1 = -(v[i, 1] - vn * n1) * inv_dt - (a[i, 1] - an * n1)
         s2 = -(v[i, 2] - vn * n2) * inv_dt - (a[i, 2] - an * n2)
-        need = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
-        scale = 1.0
-        if need > mu * push:
-            scale = mu * push / need
+        scale = coulomb_tangential(math.sqrt(s0 * s0 + s1 * s1 + s2 * s2), push, mu)
         a[i, 0] += push * n0 + scale * s0
         a[i, 1] += push * n1 + scale * s1
         a[i, 2] += push * n2 + scale * s2
@@ -90,17 +88,11 @@ def _impacts(kind, p, x0, v0, x, v, dt, restitution, mu, threshold, lo, hi):
         count += 1
         approach = v0[i, 0] * n0 + v0[i, 1] * n1 + v0[i, 2] * n2
         vn = v[i, 0] * n0 + v[i, 1] * n1 + v[i, 2] * n2
-        vn_new = max(vn, 0.0)
-        if -approach > threshold:
-            vn_new = max(vn_new, -restitution * approach)
-        impulse = vn_new - vn
+        vn_new = normal_velocity_after(vn, max(-approach, 0.0), restitution, threshold)
         t0 = v[i, 0] - vn * n0
         t1 = v[i, 1] - vn * n1
         t2 = v[i, 2] - vn * n2
-        speed = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-        keep = 0.0
-        if speed > 0.0:
-            keep = max(0.0, 1.0 - mu * impulse / speed)
+        keep = 1.0 - coulomb_tangential(math.sqrt(t0 * t0 + t1 * t1 + t2 * t2), vn_new - vn, mu)
         # the tangential velocity change moves the position over the step; the normal
         # position is only lifted onto the surface
         x[i, 0] += dt * (keep - 1.0) * t0

@@ -35,6 +35,7 @@ from numba import njit
 from . import body_contact_terms as terms
 from .body_broadphase import BodyBroadPhase
 from .body_ccd import accd_step
+from .contact_law import coulomb_tangential, rebound_speed
 
 #: m/s: friction's smoothing speed eps_v (IPC): relative sliding slower than this is
 #: static friction (a stiff spring of reach eps_v h), faster is kinetic.  At 1e-3 m/s
@@ -82,20 +83,20 @@ def _restitution(x, v0, v, inv_mass, points, triangles, tri, active, n_active, d
         approach = ((v0[p, 0] - wa * v0[a, 0] - wb * v0[b, 0] - wc * v0[c, 0]) * n0
                     + (v0[p, 1] - wa * v0[a, 1] - wb * v0[b, 1] - wc * v0[c, 1]) * n1
                     + (v0[p, 2] - wa * v0[a, 2] - wb * v0[b, 2] - wc * v0[c, 2]) * n2)
-        if -approach <= threshold:
+        target = rebound_speed(max(-approach, 0.0), restitution, threshold)
+        if not target > 0.0:
             continue
         rv0 = v[p, 0] - wa * v[a, 0] - wb * v[b, 0] - wc * v[c, 0]
         rv1 = v[p, 1] - wa * v[a, 1] - wb * v[b, 1] - wc * v[c, 1]
         rv2 = v[p, 2] - wa * v[a, 2] - wb * v[b, 2] - wc * v[c, 2]
         vn = rv0 * n0 + rv1 * n1 + rv2 * n2
-        target = -restitution * approach
         if vn >= target:
             continue
         k = inv_mass[p] + wa * wa * inv_mass[a] + wb * wb * inv_mass[b] + wc * wc * inv_mass[c]
         jn = (target - vn) / k  # N s
         t0, t1, t2 = rv0 - vn * n0, rv1 - vn * n1, rv2 - vn * n2
         vt = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-        jt = min(friction * jn, vt / k)  # Coulomb: at most mu times the normal impulse
+        jt = coulomb_tangential(vt, jn * k, friction) * vt / k  # at most mu times the normal impulse
         i0 = jn * n0
         i1 = jn * n1
         i2 = jn * n2

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .contact import restitution_velocity
+from .contact_law import coulomb_fractions, rebound_speeds
 
 FREE, SLIDE, STICK = 0, 1, 2
 _STICK_SPEED = 1e-3        # m/s: a new contact slower than this tangentially starts sticking
@@ -426,10 +426,11 @@ class ActiveSet:
             normal = self.normal[contacts]
             approach = np.minimum(np.einsum("ij,ij->i", v0[contacts], normal), 0.0)
             vn = np.einsum("ij,ij->i", v[contacts], normal)
-            vn_new = restitution_velocity(vn, approach, self.model.contact)
+            c = self.model.contact
+            rebound = rebound_speeds(-approach, c.restitution, c.restitution_threshold)
+            vn_new = np.where(rebound > 0.0, np.maximum(vn, rebound), vn)
             tangential = v[contacts] - vn[:, None] * normal
             speed = np.linalg.norm(tangential, axis=1)
-            keep = np.maximum(0.0, 1.0 - self.model.contact.friction * (vn_new - vn)
-                              / np.maximum(speed, 1e-300))
+            keep = 1.0 - coulomb_fractions(speed, vn_new - vn, c.friction)
             v[contacts] = keep[:, None] * tangential + vn_new[:, None] * normal
         return int(contacts.size)
