@@ -88,3 +88,32 @@ def test_plane_preset_comes_to_rest_under_dopri5():
     assert 0.35 * 4.0 < com[1] + 1.0 < 0.75 * 4.0  # on a face or an edge, not flying
     stats = sim.stats
     assert stats["event_retries"] > 0 and stats["rejected_steps"] > 0  # impacts located, counted
+
+
+MU, SLIDE_SPEED = 0.3, 1.0  # friction coefficient, m/s
+
+
+def slide_error(integrator, dt, **tolerances):
+    """Two particles resting on the plane y = 0, sliding along z at SLIDE_SPEED under Coulomb
+    friction: |z - z_stop| (m) after they have stopped, z_stop = v^2 / (2 mu g), and the stats."""
+    model = two_particle_model(100.0, 0.0, 1.0, 1.0, gravity=(0.0, -G, 0.0),
+                               colliders=(Plane((0.0, 0.0, 0.0), (0.0, 1.0, 0.0)),),
+                               contact=ContactParameters(restitution=RESTITUTION, friction=MU))
+    sim = Simulation(model, integrator, dt, **tolerances)
+    velocity = np.array([[0.0, 0.0, SLIDE_SPEED]] * 2)
+    sim.reset(State(np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]), velocity, 0.0))
+    stop = SLIDE_SPEED / (MU * G)  # s
+    sim.advance(2 * stop)
+    return abs(sim.state.x[0, 2] - SLIDE_SPEED ** 2 / (2 * MU * G)), sim.stats
+
+
+@pytest.mark.parametrize("integrator", ["dopri5", "dop853"])
+@pytest.mark.parametrize("tolerance", [1e-3, 1e-5])
+def test_sliding_friction_stops_where_coulomb_stops_it(integrator, tolerance):
+    # dt = 1 s: the controller alone picks the steps.  The friction stops a sliding particle
+    # in a time set by the tolerance, not by the step: were it the step (the fixed-step
+    # rule), a long step of the smooth slide would stop the particles up to mu g h^2 / 2
+    # early, an error the embedded estimate cannot see
+    error, stats = slide_error(integrator, 1.0, rtol=tolerance, atol=tolerance)
+    assert error < 10 * tolerance
+    assert stats["steps"] < 2000

@@ -22,8 +22,6 @@ class BenchConfig:
     #: solve_ivp rtol: down to where RK45, DOP853 and LSODA reach 1e-8 error
     wp_tolerances: tuple = (1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
     wp_adaptive_tolerances: tuple = ADAPTIVE_TOLERANCES  #: our adaptive methods' rtol
-    #: s: the adaptive methods' first trial step and upper bound (``solver.dt``)
-    adaptive_dt: float = 0.05           #: contact case: the adaptive runs' first trial step and upper bound, s
     max_steps: int = 200_000            #: no run of ours takes more steps than this
     run_budget: float = 45.0            #: wall s; a solve_ivp run over it is abandoned
     repeats: int = 5                    #: most timing repeats (minimum taken) until 1 s of CPU in all

@@ -88,13 +88,15 @@ def run_contact(config, integrators, progress, adaptive=()) -> dict:
 
 def sweep_adaptive(model, config, names, progress, ref) -> list[dict]:
     """The adaptive runs of the drop over ``contact_adaptive_tolerances``; ``dt`` is their
-    mean accepted step (duration / steps), for the error-against-dt panel."""
+    mean accepted step (duration / steps), for the error-against-dt panel.  Their first trial
+    step and upper bound is the whole run, one frame, as in the smooth case: a frame of dt
+    clips a step at every frame's end and bounds nothing the controller needs."""
     duration = config.contact_duration
     rows = []
     for name in names:
         for rtol in config.contact_adaptive_tolerances:
             progress.advance(f"contact: {name} rtol={rtol:.0e}")
-            r = run_adaptive(model, name, rtol, duration, config.adaptive_dt, config.repeats)
+            r = run_adaptive(model, name, rtol, duration, duration, config.repeats)
             error = float("nan") if r["diverged"] else position_error(r["x"], ref["x"], model.size)
             st = r["stats"]
             steps = st.get("steps", 0)
