@@ -117,3 +117,22 @@ def test_sliding_friction_stops_where_coulomb_stops_it(integrator, tolerance):
     error, stats = slide_error(integrator, 1.0, rtol=tolerance, atol=tolerance)
     assert error < 10 * tolerance
     assert stats["steps"] < 2000
+
+
+def test_a_step_without_an_impact_hands_its_last_slope_to_the_next():
+    # with the friction time fixed, a stage's contact forces depend on the stage alone: the
+    # last stage of a step that no impact changed is the next step's first, exactly
+    scene = small("plane").with_values({"solver.rtol": 1e-5})
+    runs = []
+    for reuse in (True, False):
+        sim = Simulation.from_scene(scene)
+        sim.dt = 1.0
+        sim.integrator._fsal_contact = reuse
+        sim.advance(1.5)  # the fall, the impacts and the first rocking
+        runs.append(sim)
+    fsal, fresh = runs
+    np.testing.assert_array_equal(fsal.state.x, fresh.state.x)
+    np.testing.assert_array_equal(fsal.state.v, fresh.state.v)
+    assert fsal.stats["steps"] == fresh.stats["steps"]
+    saved = fresh.stats["force_evaluations"] - fsal.stats["force_evaluations"]
+    assert saved >= 0.5 * fsal.stats["steps"]

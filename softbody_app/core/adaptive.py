@@ -18,6 +18,7 @@ import numpy as np
 from . import dop853_tableau
 from .adaptive_kernels import combine, dense_value, error_norm, stage_argument, stiffness_ratio, sum_of_squares
 from .contact import constrain_accelerations, resolve_contacts
+from .contact_kernels import PLANE, SPHERE
 from .errors import StepSizeUnderflow
 from .explicit import _ExplicitMethod
 from .model import State
@@ -136,6 +137,13 @@ class EmbeddedRungeKutta(_ExplicitMethod):
         self.h = None  # the controller's proposal (s); None: the caller's dt
         self.err_old = ERR_OLD_FLOOR
         self._fsal_state = None  # the State whose k[0] is k[-1] of the step that made it
+        #: k[0] holds the slope at y0 (with contact: it depends on y0 alone, not on the step,
+        #: so a rejected or located attempt and a step that ended without an impact keep it)
+        self._k0_ready = False
+        self._impacts = 0  # impacts the last accepted step's check resolved
+        #: the colliders whose contact forces depend on the stage alone (the bowl's reach also
+        #: reads the step's start), so that the last stage's slope is the next step's first
+        self._fsal_contact = all(c.kernel[0] in (PLANE, SPHERE) for c in model.colliders)
         self._stiff = 0
         self._nonstiff = 0
         #: keep the last accepted step's stages for ``dense_output`` (a copy per step: off by default)
@@ -161,9 +169,10 @@ class EmbeddedRungeKutta(_ExplicitMethod):
         fifth-order solution; returns the error norm."""
         k = self.k
         last = self.stages - 1
-        if self.model.colliders:  # impacts change the state between steps: no first same as last
+        if self.model.colliders and not self._k0_ready:
             k[0, :self._half] = self.y0[self._half:]
             self._evaluate(0, self.y0, x0, h)
+            self._k0_ready = True
         for s in range(1, self.stages):
             out = self.y1 if s == last else (self.y_prev if s == last - 1 else self.y_stage)
             stage_argument(self.y0, k, self.rows[s], h, out, k[s])
@@ -191,6 +200,7 @@ class EmbeddedRungeKutta(_ExplicitMethod):
         # (the fixed-step rule's v0 is up to a whole step of gravity off), and the tangential
         # "no creep" shift is over the time in contact, which a located impact makes ~0
         impacts = resolve_contacts(self.model, state.x, v1, x, v, 0.0)
+        self._impacts = impacts
         if not impacts:
             return x, v, None, None
         moved = np.abs(x - x1)
@@ -232,9 +242,11 @@ class EmbeddedRungeKutta(_ExplicitMethod):
         self.y0[n:] = state.v.ravel()
         # first same as last: the last stage of the previous step is this one's first,
         # unless contact (stage forces depend on the step), the hand or an impact changed it
-        if not self.model.colliders and not (self._fsal_state is state and self.accel.grab is None):
+        fsal = self._fsal_state is state and self.accel.grab is None
+        if not self.model.colliders and not fsal:
             self.k[0, :n] = self.y0[n:]
             self._evaluate(0, self.y0, state.x, h)
+        self._k0_ready = fsal or not self.model.colliders
         smooth = not self.model.colliders and self.body_contact is None
         rejected_last = False
         retries = 0
@@ -295,12 +307,18 @@ class EmbeddedRungeKutta(_ExplicitMethod):
                         resolve_contacts(self.model, state.x, state.v, x, v, h_try)
                 self.accel.pins.hold(x, v, state.x)
                 state = State(x, v, t)
+                # no impact changed y1: its last stage's slope is the next step's first
+                reuse = (self._impacts == 0 and self._fsal_contact and self.body_contact is None)
+                if reuse:
+                    self.k[0] = self.k[-1]
+                self._k0_ready = reuse
                 if done < dt:
                     self.y0[:n] = state.x.ravel()
                     self.y0[n:] = state.v.ravel()
                     if not self.model.colliders:  # body impacts changed the state: no FSAL
                         self.k[0, :n] = self.y0[n:]
                         self._evaluate(0, self.y0, state.x, h)
+                        self._k0_ready = True
             else:
                 factor_11 = err ** self.alpha if np.isfinite(err) else np.inf
                 # before the first accepted step the trial is the caller's guess (dt): shrink
@@ -315,7 +333,7 @@ class EmbeddedRungeKutta(_ExplicitMethod):
         self.h = h
         if smooth:
             state = State(self.y0[:n].reshape(-1, 3).copy(), self.y0[n:].reshape(-1, 3).copy(), start + dt)
-        self._fsal_state = state if smooth else None
+        self._fsal_state = state if smooth or self._k0_ready else None
         return state
 
     def _stiffness_test(self, h: float) -> None:
