@@ -17,7 +17,7 @@ import numpy as np
 
 from . import dop853_tableau
 from .adaptive_kernels import combine, dense_value, error_norm, stage_argument, stiffness_ratio, sum_of_squares
-from .contact import constrain_accelerations, resolve_contacts
+from .contact import TOUCH_DISTANCE, constrain_accelerations, resolve_contacts
 from .contact_kernels import PLANE, SPHERE
 from .errors import StepSizeUnderflow
 from .explicit import _ExplicitMethod
@@ -228,6 +228,31 @@ class EmbeddedRungeKutta(_ExplicitMethod):
             return x, v, h * min(before, 0.9), cross
         return x, v, h * min(max(past, MIN_EVENT_FRACTION), 0.9), None
 
+    def _touch_event(self, state: State, h: float):
+        """(h_before, h_cross) for the first particle that starts the attempted step of h clear
+        of a collider and ends it touching (its contact force switches on inside the step, a
+        jump the embedded estimate sees as a large error), located by a secant on the signed
+        distance as an impact is; None when no particle does."""
+        n = self._half
+        x1 = self.y1[:n].reshape(-1, 3)
+        if not np.isfinite(x1).all():
+            return None
+        margin = 0.5 * self.atol_x
+        best = None
+        for collider in self.model.colliders:
+            phi0 = collider.signed_distance(state.x, state.x)
+            phi1 = collider.signed_distance(x1, state.x)
+            crossing = (phi0 > margin) & (phi1 <= TOUCH_DISTANCE) & np.isfinite(phi0) & np.isfinite(phi1)
+            if crossing.any():
+                closing = phi0[crossing] - phi1[crossing]  # m over the step
+                fraction = (phi0[crossing] - margin) / closing
+                first = int(np.argmin(fraction))
+                if best is None or fraction[first] < best[0]:
+                    best = (float(fraction[first]), 1.8 * margin * h / float(closing[first]))
+        if best is None or best[0] <= MIN_EVENT_FRACTION:
+            return None
+        return h * min(best[0], 0.9), best[1]
+
     # --- the caller's step -----------------------------------------------------------------
     def step(self, state: State, dt: float, max_step: float | None = None) -> State:
         """Advance exactly ``dt`` s in error-controlled steps of at most ``max_step`` s
@@ -328,6 +353,14 @@ class EmbeddedRungeKutta(_ExplicitMethod):
                 counters["rejected_steps"] += 1
                 rejected_last = True
                 pending_cross = None
+                # a particle that touched inside the rejected step: retry up to just before the
+                # touch (or the controller's proposal, if longer) and take a short step across it
+                # next (measured: fewer evaluations than crossing it in the controller's step)
+                event = self._touch_event(state, h_try) if self.model.colliders else None
+                if event is not None and retries < MAX_EVENT_RETRIES:
+                    retries += 1
+                    counters["event_retries"] += 1
+                    h, pending_cross = max(h, event[0]), event[1]
                 if h < self.min_step:
                     raise StepSizeUnderflow(self.name, h, t, self.min_step)
         self.h = h
