@@ -266,7 +266,7 @@ class EmbeddedRungeKutta(_ExplicitMethod):
         self.y0[:n] = state.x.ravel()
         self.y0[n:] = state.v.ravel()
         # first same as last: the last stage of the previous step is this one's first,
-        # unless contact (stage forces depend on the step), the hand or an impact changed it
+        # unless the hand, an impact or a bowl (its reach reads the step's start) changed it
         fsal = self._fsal_state is state and self.accel.grab is None
         if not self.model.colliders and not fsal:
             self.k[0, :n] = self.y0[n:]
