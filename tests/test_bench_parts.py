@@ -177,3 +177,20 @@ def test_same_jelly_scaling_case_keeps_the_cubes_mass_and_material():
     # spacing, 5 / 9 (0.66 with the same discretisation error)
     default = _lowest_elastic_frequency(model("landing", 10)) / _lowest_elastic_frequency(model("landing", 6))
     assert default < 0.75
+
+
+def test_an_adaptive_contact_run_below_every_fixed_error_is_set_against_the_finest():
+    from softbody_app.bench.report import contact_adaptive_table
+
+    # midpoint at first order: error = 0.5 dt, cost = 1e-3 / dt (s per s)
+    rows = [{"method": "midpoint", "dt": dt, "error": 0.5 * dt, "cost_s_per_s": 1e-3 / dt,
+             "status": "ok"} for dt in (2e-3, 1e-3, 5e-4)]
+    base = {"method": "dopri5", "status": "ok", "adaptive": True, "steps": 10, "rejected_steps": 1,
+            "dt": 1e-3}
+    rows += [dict(base, rtol=1e-4, error=4e-4, cost_s_per_s=0.5),    # on the curve: 1.25 there
+             dict(base, rtol=1e-5, error=1e-4, cost_s_per_s=1.0),    # below it, cheaper than the finest (2)
+             dict(base, rtol=1e-6, error=5e-5, cost_s_per_s=3.0)]    # below it, dearer
+    lines = {line.split("|")[2].strip(): line for line in contact_adaptive_table(rows)[2:]}
+    assert "| 0.4 | yes |" in lines["1e-04"]
+    assert "finest: midpoint dt 0.0005 s" in lines["1e-05"] and "| 0.5 | yes, and more accurate" in lines["1e-05"]
+    assert lines["1e-06"].rstrip().endswith("| 1.5 | — |")

@@ -221,13 +221,27 @@ def best_fixed_explicit(rows, level):
     return best
 
 
+def finest_fixed_explicit(rows):
+    """The fixed-step explicit run of least error (a row), or None."""
+    ok = [r for r in rows if r["method"] in EXPLICIT_FIXED and r["status"] == "ok"
+          and not r.get("adaptive") and np.isfinite(r["error"])]
+    return min(ok, key=lambda r: r["error"]) if ok else None
+
+
 def contact_adaptive_table(rows) -> list[str]:
     out = ["| integrator | rtol | error / edge | accepted steps | rejected | mean step (s) | "
            "cost (s per s) | best fixed-step explicit at that error | adaptive / fixed cost | "
            "adaptive cheaper |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in sorted((r for r in rows if r.get("adaptive")), key=lambda r: (r["method"], -r["rtol"])):
         best = best_fixed_explicit(rows, r["error"]) if r["status"] == "ok" else None
-        if best is None:
+        finest = finest_fixed_explicit(rows) if r["status"] == "ok" else None
+        if best is None and finest is not None:
+            # below every fixed-step run's error: cheaper than the finest one is better on both
+            fixed = (f"none reached it (finest: {finest['method']} dt {fmt(finest['dt'], 3)} s, "
+                     f"{fmt(finest['error'], 2)} for {fmt(finest['cost_s_per_s'])})")
+            ratio = r["cost_s_per_s"] / finest["cost_s_per_s"]
+            verdict = "yes, and more accurate than the finest" if ratio < 1 else "—"
+        elif best is None:
             fixed, ratio, verdict = "none reached it", float("nan"), "—"
         else:
             bound = "≤ " if best[2] == UPPER_BOUND else ""
