@@ -221,11 +221,19 @@ def best_fixed_explicit(rows, level):
     return best
 
 
+#: fixed-step runs within this factor of the least error count as equally fine
+FINEST_TIE = 1.1
+
+
 def finest_fixed_explicit(rows):
-    """The fixed-step explicit run of least error (a row), or None."""
+    """The fixed-step explicit run of least error (a row; of those within FINEST_TIE of it,
+    the cheapest: midpoint and rk4 end their sweeps at the same error), or None."""
     ok = [r for r in rows if r["method"] in EXPLICIT_FIXED and r["status"] == "ok"
           and not r.get("adaptive") and np.isfinite(r["error"])]
-    return min(ok, key=lambda r: r["error"]) if ok else None
+    if not ok:
+        return None
+    least = min(r["error"] for r in ok)
+    return min((r for r in ok if r["error"] <= FINEST_TIE * least), key=lambda r: r["cost_s_per_s"])
 
 
 def contact_adaptive_table(rows) -> list[str]:
