@@ -108,3 +108,26 @@ def test_preparation_is_not_timed():
     t = measure(once, prepare, cpu_clock=host.cpu_clock, wall_clock=host.wall_clock)
     assert t["cpu"] == pytest.approx(0.1) and t["wall"] == pytest.approx(0.1)
     assert seen == built == [0, 1, 2, 3, 4]  # each run gets a fresh prepared argument
+
+
+def test_a_solve_ivp_run_is_abandoned_on_cpu_time_not_wall_time(monkeypatch):
+    # the budget reads the CPU clock, every BUDGET_CHECK_EVERY evaluations: a host whose load
+    # stretches wall time does not abandon a run, one that spends the CPU does
+    import numpy as np
+
+    from softbody_app.bench import ode_system
+    from softbody_app.core import build_model, load_preset
+
+    model = build_model(load_preset("free").with_values({"body.n": 2}))
+    clock = {"cpu": 0.0}
+    monkeypatch.setattr(ode_system.time, "process_time", lambda: clock["cpu"])
+    monkeypatch.setattr(ode_system.time, "perf_counter", lambda: 1e9)  # wall: far over any budget
+    system = ode_system.FlatSystem(model, budget_seconds=1.0)
+    system.start_clock()
+    y = system.initial_y()
+    for _ in range(3 * ode_system.BUDGET_CHECK_EVERY):
+        assert np.isfinite(system.rhs(0.0, y)).all()
+    clock["cpu"] = 1.5  # the run has now spent 1.5 s of CPU
+    with pytest.raises(ode_system.BudgetExceeded):
+        for _ in range(ode_system.BUDGET_CHECK_EVERY):
+            system.rhs(0.0, y)

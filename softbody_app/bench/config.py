@@ -23,7 +23,7 @@ class BenchConfig:
     wp_tolerances: tuple = (1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
     wp_adaptive_tolerances: tuple = ADAPTIVE_TOLERANCES  #: our adaptive methods' rtol
     max_steps: int = 200_000            #: no run of ours takes more steps than this
-    run_budget: float = 45.0            #: wall s; a solve_ivp run over it is abandoned
+    run_budget: float = 45.0            #: CPU s; a solve_ivp run over it is abandoned
     repeats: int = 5                    #: most timing repeats (minimum taken) until 1 s of CPU in all
     # contact work-precision: the tilted drop (impact, bounce, sliding), bench/contact_precision.py
     contact_n: int = 10

@@ -23,7 +23,11 @@ from ..core.explicit import Accelerations
 
 
 class BudgetExceeded(RuntimeError):
-    """A run went over its wall-time budget (s) and was abandoned."""
+    """A run went over its CPU-time budget (s) and was abandoned."""
+
+
+#: the budget is checked every this many evaluations: the CPU clock costs a few us a read
+BUDGET_CHECK_EVERY = 64
 
 
 class FlatSystem:
@@ -36,19 +40,22 @@ class FlatSystem:
         self.inv_mass3 = np.repeat(1.0 / model.mass, 3)
         self.budget_seconds = budget_seconds
         self.jacobian_evaluations = 0
-        self._start = time.perf_counter()
+        self._start = time.process_time()
+        self._calls = 0
         self._pattern = None
 
     def start_clock(self):
-        self._start = time.perf_counter()
+        self._start = time.process_time()
 
     def initial_y(self) -> np.ndarray:
         state = self.model.initial_state()
         return np.concatenate([state.x.ravel(), state.v.ravel()])
 
     def rhs(self, t, y):
-        if time.perf_counter() - self._start > self.budget_seconds:
-            raise BudgetExceeded(f"over the {self.budget_seconds:g} s budget")
+        # CPU time, as the bench's timing: a loaded host must not abandon a run it would finish
+        self._calls += 1
+        if self._calls % BUDGET_CHECK_EVERY == 0 and time.process_time() - self._start > self.budget_seconds:
+            raise BudgetExceeded(f"over the {self.budget_seconds:g} s CPU budget")
         n = self.model.num_particles
         x = y[:self.size].reshape(n, 3)
         v = y[self.size:].reshape(n, 3)

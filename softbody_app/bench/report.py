@@ -324,7 +324,7 @@ def write_report(out_dir: Path, results: dict, config, machine: dict, command: s
                   "dts below about 0.3 ms). "
                   "solve_ivp: rtol as listed, atol = rtol/100; Radau and BDF get the analytic sparse "
                   "Jacobian; LSODA takes no sparse Jacobian (it runs non-stiff Adams here). "
-                  f"A solve_ivp run over {config.run_budget:g} s is abandoned. "
+                  f"A solve_ivp run over {config.run_budget:g} CPU s is abandoned. "
                   + _adaptive_text(wp["rows"], config), "",
                   "![work-precision](work_precision.png)", "",
                   "Cost at each error level: each method's cost read off its cost-against-error "
