@@ -243,7 +243,7 @@ def _accelerations_serial(force, inv_mass, gravity, out):
 
 def accelerations_into(force, inv_mass, gravity, out) -> None:
     """out = f / m + g (m/s^2) in place, ``out`` (N, 3) C-contiguous: one compiled pass (numpy's
-    broadcast add of a (3,) row cost several times the multiply on 1000 particles)."""
+    broadcast add of the (3,) gravity row cost several times the multiply before it)."""
     if _in_use == 1:
         _accelerations_serial(force, inv_mass, gravity, out)
     else:
