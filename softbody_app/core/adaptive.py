@@ -17,7 +17,8 @@ import numpy as np
 
 from . import dop853_tableau
 from .adaptive_kernels import combine, dense_value, error_norm, stage_argument, stiffness_ratio, sum_of_squares
-from .contact import constrain_accelerations, resolve_contacts
+from .contact import TOUCH_DISTANCE, constrain_accelerations, resolve_contacts
+from .contact_kernels import PLANE, SPHERE
 from .errors import StepSizeUnderflow
 from .explicit import _ExplicitMethod
 from .model import State
@@ -68,6 +69,13 @@ MAX_EVENT_RETRIES = 8
 #: a located step is at least this fraction of the step it replaces
 MIN_EVENT_FRACTION = 1e-3
 
+#: s per unit rtol: the contact friction's relaxation time is this times rtol.  The
+#: fixed-step rule stops a touching particle's sliding within the step, which makes the
+#: right-hand side depend on h where the embedded estimate cannot see it; a time set by the
+#: tolerance instead keeps it one ODE for every step, whose first-order friction error in
+#: that time then follows the request (docs/adaptive.md)
+FRICTION_TIME_PER_RTOL = 10.0
+
 DEFAULT_RTOL = 1e-6
 
 
@@ -111,6 +119,9 @@ class EmbeddedRungeKutta(_ExplicitMethod):
     def __init__(self, model, rtol: float = DEFAULT_RTOL, atol=None, min_step: float | None = None):
         super().__init__(model)
         self.rtol, self.atol_x, self.atol_v = tolerances(rtol, atol)
+        #: s: the time in which the contact friction stops a touching particle's sliding, for
+        #: every stage and every step alike (``FRICTION_TIME_PER_RTOL``)
+        self.friction_time = FRICTION_TIME_PER_RTOL * self.rtol
         self.min_step = MIN_STEP if min_step is None else float(min_step)
         n = 3 * model.num_particles
         self._half = n
@@ -126,6 +137,13 @@ class EmbeddedRungeKutta(_ExplicitMethod):
         self.h = None  # the controller's proposal (s); None: the caller's dt
         self.err_old = ERR_OLD_FLOOR
         self._fsal_state = None  # the State whose k[0] is k[-1] of the step that made it
+        #: k[0] holds the slope at y0 (with contact: it depends on y0 alone, not on the step,
+        #: so a rejected or located attempt and a step that ended without an impact keep it)
+        self._k0_ready = False
+        self._impacts = 0  # impacts the last accepted step's check resolved
+        #: the colliders whose contact forces depend on the stage alone (the bowl's reach also
+        #: reads the step's start), so that the last stage's slope is the next step's first
+        self._fsal_contact = all(c.kernel[0] in (PLANE, SPHERE) for c in model.colliders)
         self._stiff = 0
         self._nonstiff = 0
         #: keep the last accepted step's stages for ``dense_output`` (a copy per step: off by default)
@@ -137,22 +155,24 @@ class EmbeddedRungeKutta(_ExplicitMethod):
 
     # --- one Runge-Kutta attempt ---------------------------------------------------------
     def _evaluate(self, s: int, y, x0, h: float) -> None:
-        """k[s] = (v, a(x, v)) at the stage argument y, with the contact forces of every stage."""
+        """k[s] = (v, a(x, v)) at the stage argument y, with the contact forces of every stage;
+        their friction stops sliding within ``friction_time``, whatever the step h."""
         n = self._half
         x = y[:n].reshape(-1, 3)
         v = y[n:].reshape(-1, 3)
         self.accel.into(x, v, self._accel_views[s])
         if self.model.colliders:
-            constrain_accelerations(self.model, x, v, self._accel_views[s], x0, h)
+            constrain_accelerations(self.model, x, v, self._accel_views[s], x0, self.friction_time)
 
     def _attempt(self, h: float, x0) -> float:
         """The stages of one step of h from self.y0 (k[0] already set); y1 gets the
         fifth-order solution; returns the error norm."""
         k = self.k
         last = self.stages - 1
-        if self.model.colliders:  # the contact forces depend on the step: no first same as last
+        if self.model.colliders and not self._k0_ready:
             k[0, :self._half] = self.y0[self._half:]
             self._evaluate(0, self.y0, x0, h)
+            self._k0_ready = True
         for s in range(1, self.stages):
             out = self.y1 if s == last else (self.y_prev if s == last - 1 else self.y_stage)
             stage_argument(self.y0, k, self.rows[s], h, out, k[s])
@@ -180,6 +200,7 @@ class EmbeddedRungeKutta(_ExplicitMethod):
         # (the fixed-step rule's v0 is up to a whole step of gravity off), and the tangential
         # "no creep" shift is over the time in contact, which a located impact makes ~0
         impacts = resolve_contacts(self.model, state.x, v1, x, v, 0.0)
+        self._impacts = impacts
         if not impacts:
             return x, v, None, None
         moved = np.abs(x - x1)
@@ -207,6 +228,31 @@ class EmbeddedRungeKutta(_ExplicitMethod):
             return x, v, h * min(before, 0.9), cross
         return x, v, h * min(max(past, MIN_EVENT_FRACTION), 0.9), None
 
+    def _touch_event(self, state: State, h: float):
+        """(h_before, h_cross) for the first particle that starts the attempted step of h clear
+        of a collider and ends it touching (its contact force switches on inside the step, a
+        jump the embedded estimate sees as a large error), located by a secant on the signed
+        distance as an impact is; None when no particle does."""
+        n = self._half
+        x1 = self.y1[:n].reshape(-1, 3)
+        if not np.isfinite(x1).all():
+            return None
+        margin = 0.5 * self.atol_x
+        best = None
+        for collider in self.model.colliders:
+            phi0 = collider.signed_distance(state.x, state.x)
+            phi1 = collider.signed_distance(x1, state.x)
+            crossing = (phi0 > margin) & (phi1 <= TOUCH_DISTANCE) & np.isfinite(phi0) & np.isfinite(phi1)
+            if crossing.any():
+                closing = phi0[crossing] - phi1[crossing]  # m over the step
+                fraction = (phi0[crossing] - margin) / closing
+                first = int(np.argmin(fraction))
+                if best is None or fraction[first] < best[0]:
+                    best = (float(fraction[first]), 1.8 * margin * h / float(closing[first]))
+        if best is None or best[0] <= MIN_EVENT_FRACTION:
+            return None
+        return h * min(best[0], 0.9), best[1]
+
     # --- the caller's step -----------------------------------------------------------------
     def step(self, state: State, dt: float, max_step: float | None = None) -> State:
         """Advance exactly ``dt`` s in error-controlled steps of at most ``max_step`` s
@@ -220,10 +266,12 @@ class EmbeddedRungeKutta(_ExplicitMethod):
         self.y0[:n] = state.x.ravel()
         self.y0[n:] = state.v.ravel()
         # first same as last: the last stage of the previous step is this one's first,
-        # unless contact (stage forces depend on the step), the hand or an impact changed it
-        if not self.model.colliders and not (self._fsal_state is state and self.accel.grab is None):
+        # unless the hand, an impact or a bowl (its reach reads the step's start) changed it
+        fsal = self._fsal_state is state and self.accel.grab is None
+        if not self.model.colliders and not fsal:
             self.k[0, :n] = self.y0[n:]
             self._evaluate(0, self.y0, state.x, h)
+        self._k0_ready = fsal or not self.model.colliders
         smooth = not self.model.colliders and self.body_contact is None
         rejected_last = False
         retries = 0
@@ -284,12 +332,18 @@ class EmbeddedRungeKutta(_ExplicitMethod):
                         resolve_contacts(self.model, state.x, state.v, x, v, h_try)
                 self.accel.pins.hold(x, v, state.x)
                 state = State(x, v, t)
+                # no impact changed y1: its last stage's slope is the next step's first
+                reuse = (self._impacts == 0 and self._fsal_contact and self.body_contact is None)
+                if reuse:
+                    self.k[0] = self.k[-1]
+                self._k0_ready = reuse
                 if done < dt:
                     self.y0[:n] = state.x.ravel()
                     self.y0[n:] = state.v.ravel()
                     if not self.model.colliders:  # body impacts changed the state: no FSAL
                         self.k[0, :n] = self.y0[n:]
                         self._evaluate(0, self.y0, state.x, h)
+                        self._k0_ready = True
             else:
                 factor_11 = err ** self.alpha if np.isfinite(err) else np.inf
                 # before the first accepted step the trial is the caller's guess (dt): shrink
@@ -299,12 +353,20 @@ class EmbeddedRungeKutta(_ExplicitMethod):
                 counters["rejected_steps"] += 1
                 rejected_last = True
                 pending_cross = None
+                # a particle that touched inside the rejected step: retry up to just before the
+                # touch (or the controller's proposal, if longer) and take a short step across it
+                # next (measured: fewer evaluations than crossing it in the controller's step)
+                event = self._touch_event(state, h_try) if self.model.colliders else None
+                if event is not None and retries < MAX_EVENT_RETRIES:
+                    retries += 1
+                    counters["event_retries"] += 1
+                    h, pending_cross = max(h, event[0]), event[1]
                 if h < self.min_step:
                     raise StepSizeUnderflow(self.name, h, t, self.min_step)
         self.h = h
         if smooth:
             state = State(self.y0[:n].reshape(-1, 3).copy(), self.y0[n:].reshape(-1, 3).copy(), start + dt)
-        self._fsal_state = state if smooth else None
+        self._fsal_state = state if smooth or self._k0_ready else None
         return state
 
     def _stiffness_test(self, h: float) -> None:
