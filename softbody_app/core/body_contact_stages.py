@@ -37,9 +37,9 @@ from numba import njit
 
 from .body_broadphase import BodyBroadPhase
 
-#: the sweeps stop when no row's residual (m/s^2, how far it is from its own solution given
-#: the others) exceeds this fraction of the largest row's contact acceleration
-RELATIVE_CHANGE = 1e-6
+#: the sweeps stop when no row's residual (how far its acceleration is from its own solution
+#: given the others) would move it by more than this fraction of the skin within the step
+SLOP_FRACTION = 1e-2
 #: a bound on the sweeps of each of the two phases (normal, friction); reaching it is
 #: reported by ``BodyStageContact.converged``
 MAX_SWEEPS = 100
@@ -199,13 +199,15 @@ def _apply(a, ids, coef, inv_mass, row, f0, f1, f2):
 
 @njit(cache=True, nogil=True)
 def constrain_rows(x, v, a, inv_mass, row_points, row_triangles, count, triangles, mu, dt,
-                   skin, relative_change, max_sweeps, ids, coef, normal, slip, weight, lowest,
+                   skin, warm, slop, max_sweeps, ids, coef, normal, slip, weight, lowest,
                    force_n, force_t):
     """Add the rows' contact forces per mass to the stage accelerations ``a`` (m/s^2), in place.
 
-    x, v: the stage's positions (m) and velocities (m/s); dt: the step (s).  ``ids`` ..
-    ``force_t``: per-row scratch of at least ``count`` rows.  Returns (sweeps, the largest
-    relative change of the last sweep)."""
+    x, v: the stage's positions (m) and velocities (m/s); dt: the step (s); warm: start from
+    the forces in ``force_n``, ``force_t`` (N, the same rows' last solution).  ``ids`` ..
+    ``force_t``: per-row buffers of at least ``count`` rows.  The sweeps of each phase stop
+    when no row is further than ``slop`` (m/s^2) from its own solution given the others.
+    Returns (sweeps, the largest such residual of the last sweeps times dt^2, in m)."""
     inv_dt = 1.0 / dt
     for k in range(count):
         p = row_points[k]
@@ -240,16 +242,28 @@ def constrain_rows(x, v, a, inv_mass, row_points, row_triangles, count, triangle
             lowest[k] = min(skin, skin - max(d, 0.0) - 2.0 * dt * vn) * inv_dt * inv_dt
         else:
             lowest[k] = 0.0
-        force_n[k] = 0.0
-        force_t[k, 0] = 0.0
-        force_t[k, 1] = 0.0
-        force_t[k, 2] = 0.0
+        if not warm or w == 0.0:
+            force_n[k] = 0.0
+            force_t[k, 0] = 0.0
+            force_t[k, 1] = 0.0
+            force_t[k, 2] = 0.0
+            continue
+        # warm start: the last stage's forces, the friction turned into this tangent plane
+        ft = force_t[k, 0] * n0 + force_t[k, 1] * n1 + force_t[k, 2] * n2
+        force_t[k, 0] -= ft * n0
+        force_t[k, 1] -= ft * n1
+        force_t[k, 2] -= ft * n2
+        fn = force_n[k]
+        _apply(a, ids, coef, inv_mass, k, fn * n0 + force_t[k, 0], fn * n1 + force_t[k, 1],
+               fn * n2 + force_t[k, 2])
     # normal forces first (a complementarity problem: converges in the accelerations even
     # where rows are nearly redundant, both bodies' points on one interface), then friction
-    # in the cones they give (a convex problem)
+    # in the cones they give (a convex problem), then the normal forces again: friction on a
+    # triangle's vertices changes the normal acceleration of the rows that share them
     sweeps = 0
     change = 0.0
-    for phase in range(2):
+    for stage in range(3):
+        phase = stage % 2
         for sweep in range(max_sweeps):
             for k in range(count):
                 w = weight[k]
@@ -289,7 +303,6 @@ def constrain_rows(x, v, a, inv_mass, row_points, row_triangles, count, triangle
             # the residual in the accelerations (m/s^2): how far each row is from its own
             # solution given the others (zero for the exact solution)
             largest = 0.0
-            strongest = 0.0
             for k in range(count):
                 w = weight[k]
                 if w == 0.0:
@@ -299,7 +312,6 @@ def constrain_rows(x, v, a, inv_mass, row_points, row_triangles, count, triangle
                 n2 = normal[k, 2]
                 r0, r1, r2 = _relative(a, ids, coef, k)
                 an = r0 * n0 + r1 * n1 + r2 * n2
-                strongest = max(strongest, w * force_n[k])
                 if phase == 0:
                     largest = max(largest, abs(min(an - lowest[k], w * force_n[k])))
                     continue
@@ -314,10 +326,19 @@ def constrain_rows(x, v, a, inv_mass, row_points, row_triangles, count, triangle
                 e2 = scale * s2 - force_t[k, 2]
                 largest = max(largest, w * math.sqrt(e0 * e0 + e1 * e1 + e2 * e2))
             sweeps += 1
-            if largest <= relative_change * strongest:
+            if largest <= slop:
                 break
-        if strongest > 0.0:
-            change = max(change, largest / strongest)
+        change = max(change, largest * dt * dt)
+    for k in range(count):  # the last normal sweeps may have narrowed a cone
+        size = math.sqrt(force_t[k, 0] ** 2 + force_t[k, 1] ** 2 + force_t[k, 2] ** 2)
+        cone = mu * force_n[k]
+        if weight[k] > 0.0 and size > cone:
+            scale = cone / size - 1.0
+            _apply(a, ids, coef, inv_mass, k, scale * force_t[k, 0], scale * force_t[k, 1],
+                   scale * force_t[k, 2])
+            force_t[k, 0] *= cone / size
+            force_t[k, 1] *= cone / size
+            force_t[k, 2] *= cone / size
     return sweeps, change
 
 
@@ -337,10 +358,12 @@ class BodyStageContact:
         self._ahead = np.zeros((model.num_particles, 3))
         self._normals = np.zeros((model.num_particles, 3))
         self._allocate(max(self.broad_phase.points.size, 16))
-        #: rows of the current step; the last stage's sweeps and relative change
+        #: rows of the current step; the last stage's sweeps and residual (m: how far the
+        #: worst row's acceleration error would move it within the step)
         self.rows = 0
+        self._warm = False
         self.sweeps = 0
-        self.change = 0.0
+        self.residual = 0.0
 
     def _allocate(self, rows: int) -> None:
         self._row_points = np.zeros(rows, dtype=np.int64)
@@ -362,7 +385,7 @@ class BodyStageContact:
     @property
     def converged(self) -> bool:
         """Whether the last stage's sweeps met their criterion."""
-        return self.change <= RELATIVE_CHANGE
+        return self.residual <= SLOP_FRACTION * SKIN_FRACTION * self.parameters.tolerance
 
     @property
     def normal_forces(self) -> np.ndarray:
@@ -390,14 +413,20 @@ class BodyStageContact:
         self.rows = select_rows(x0, points, triangles, self.triangles,
                                 self.broad_phase.triangle_body, self._normals, c.tolerance,
                                 self._row_points, self._row_triangles)
+        # each step's first stage starts from zero forces: starting from the last step's
+        # (redundant rows keep their split of the load) left a settled stack creeping
+        self._warm = False
         return self.rows
 
     def constrain(self, x, v, a, dt: float) -> None:
         """Add the rows' contact forces per mass to a stage's accelerations ``a`` (m/s^2)."""
         if self.rows == 0:
             return
-        self.sweeps, self.change = constrain_rows(
+        skin = SKIN_FRACTION * self.parameters.tolerance
+        self.sweeps, self.residual = constrain_rows(
             x, v, a, self._stage_inv_mass, self._row_points, self._row_triangles, self.rows,
-            self.triangles, self.parameters.friction, dt, SKIN_FRACTION * self.parameters.tolerance, RELATIVE_CHANGE, MAX_SWEEPS,
+            self.triangles, self.parameters.friction, dt, skin,
+            self._warm, SLOP_FRACTION * skin / (dt * dt), MAX_SWEEPS,
             self._ids, self._coef, self._normal, self._slip, self._weight, self._lowest,
             self._force_n, self._force_t)
+        self._warm = True  # the next stage of this step: the same rows, nearly the same forces
