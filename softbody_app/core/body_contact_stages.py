@@ -16,17 +16,19 @@ positions.  A force lambda along a row changes the accelerations by inv_mass_i c
 so the total force is (1 - sum w) lambda = 0: momentum is kept exactly.
 
 Per row, with a_n the relative normal acceleration, the normal force lambda_n >= 0 is the
-complementarity solution of a_n >= lo, lambda_n (a_n - lo) = 0, where
-lo = -2 max(0, d + dt v_n) / dt^2 (d: distance above the plane, v_n: relative normal
-velocity) is the approach that closes the gap exactly within the step: a pair touching
-(d = 0, v_n = 0) has its approaching acceleration removed as against a collider, a pair a few
-mm apart falls freely until the step that would close it, and the bound tends to "a_n >= 0 at
-contact" as dt -> 0.  Tangential: Coulomb friction up to mu lambda_n against the force that
-would stop the relative sliding within the step, -(v_t / dt + a_t), as against colliders.
-Rows share particles, so they are solved together by projected Gauss-Seidel sweeps (each row
-its exact 1-row solution given the others) until a sweep changes no row's force by more than
-``RELATIVE_CHANGE`` of the largest row force; the derivation and the measurements are in
-docs/contact.md ("Body contact in every stage").
+complementarity solution of a_n >= lo, lambda_n (a_n - lo) = 0, with
+lo = min(s, s - max(d, 0) - 2 dt v_n) / dt^2 (d: distance above the plane, v_n: relative
+normal velocity, s: the skin, ``SKIN_FRACTION`` of the tolerance).  A touching pair (d = s,
+v_n = 0) has its approaching acceleration removed, as against a collider; a pair a few mm apart
+falls freely until the step that would close the gap, whose approach is cut to what lands it on
+the skin over two steps (explicit Euler's position lags its velocity by one); at most one skin
+is pushed back.  Tangential: Coulomb friction up to mu lambda_n against the force that would
+stop the relative sliding within the step, -(v_t / dt + a_t), as against colliders.  Rows share
+particles, and where both bodies' points sample one interface they are nearly redundant, so
+they are solved together in projected Gauss-Seidel sweeps: the normal forces, then friction in
+the cones they give, then the normal forces again, each phase until no row is further from its
+own solution than ``SLOP_FRACTION`` of the skin over the step; the derivation and the
+measurements are in docs/contact.md ("Body contact in every stage").
 """
 from __future__ import annotations
 
