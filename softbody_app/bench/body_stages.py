@@ -1,6 +1,6 @@
 """Cost of the explicit methods' body contact in every stage (``core.body_contact_stages``).
 
-    python -m softbody_app.bench.body_stages [--scene stack-3|two-cubes] [--settle 3] [--seconds 0.5]
+    python -m softbody_app.bench.body_stages [--scene stack-3|two-cubes] [--settle s] [--seconds s]
 
 Each explicit method at its default dt runs the scene ``--settle`` s (untimed), then times
 ``--seconds`` s from that state twice: with the stage rows, and with them switched off (the

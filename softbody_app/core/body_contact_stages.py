@@ -45,6 +45,10 @@ SLOP_FRACTION = 1e-2
 #: a bound on the sweeps of each of the two phases (normal, friction); reaching it is
 #: reported by ``BodyStageContact.converged``
 MAX_SWEEPS = 100
+#: the bound on the last normal sweeps, which only take up what friction on shared vertices
+#: changed: with nearly redundant rows they converge slowly, and a stack comes to rest alike
+#: after 10 or 100 of them (docs/contact.md)
+RESTORE_SWEEPS = 10
 #: a touching pair is held this fraction of the contact tolerance apart (1 um at the default
 #: 1 cm): the end-of-step impacts have no band, and a pair left exactly on the surface is
 #: inside by round-off, where the impacts' inside test near an edge can pick a side face
@@ -201,8 +205,8 @@ def _apply(a, ids, coef, inv_mass, row, f0, f1, f2):
 
 @njit(cache=True, nogil=True)
 def constrain_rows(x, v, a, inv_mass, row_points, row_triangles, count, triangles, mu, dt,
-                   skin, warm, slop, max_sweeps, ids, coef, normal, slip, weight, lowest,
-                   force_n, force_t):
+                   skin, warm, slop, max_sweeps, restore_sweeps, ids, coef, normal, slip, weight,
+                   lowest, force_n, force_t):
     """Add the rows' contact forces per mass to the stage accelerations ``a`` (m/s^2), in place.
 
     x, v: the stage's positions (m) and velocities (m/s); dt: the step (s); warm: start from
@@ -266,7 +270,7 @@ def constrain_rows(x, v, a, inv_mass, row_points, row_triangles, count, triangle
     change = 0.0
     for stage in range(3):
         phase = stage % 2
-        for sweep in range(max_sweeps):
+        for sweep in range(max_sweeps if stage < 2 else restore_sweeps):
             for k in range(count):
                 w = weight[k]
                 if w == 0.0:
@@ -428,7 +432,7 @@ class BodyStageContact:
         self.sweeps, self.residual = constrain_rows(
             x, v, a, self._stage_inv_mass, self._row_points, self._row_triangles, self.rows,
             self.triangles, self.parameters.friction, dt, skin,
-            self._warm, SLOP_FRACTION * skin / (dt * dt), MAX_SWEEPS,
+            self._warm, SLOP_FRACTION * skin / (dt * dt), MAX_SWEEPS, RESTORE_SWEEPS,
             self._ids, self._coef, self._normal, self._slip, self._weight, self._lowest,
             self._force_n, self._force_t)
         self._warm = True  # the next stage of this step: the same rows, nearly the same forces
