@@ -14,8 +14,9 @@ from __future__ import annotations
 import numpy as np
 
 from .coarse_level import CoarseLevel
+from .collider_barrier import ColliderBarrier
 from .errors import StepNotConverged
-from .implicit_body_contacts import BodyContacts, has_body_contact, pair_matrix
+from .implicit_body_contacts import MAX_FRICTION_LAGS, BodyContacts, has_body_contact, pair_matrix
 from .implicit_contacts import STICK, ActiveSet
 from .implicit_terms import potential, potential_and_gradient, spring_directions, spring_hessian_blocks
 from .model import State
@@ -53,6 +54,9 @@ MAX_HALVINGS = 10
 #: the residual (m/s) cannot be resolved below the rounding of x - xhat over h: this many
 #: machine epsilons of the largest coordinate, per step
 _ROUNDING_FLOOR = 64.0
+#: how collider contact enters the solve: the active set (``implicit_contacts``), or barrier
+#: and lagged friction terms of E (``collider_barrier``, docs/implicit-contact.md, section 8)
+COLLIDER_CONTACTS = ("active-set", "barrier")
 # "auto" adds the coarse level to block Jacobi where a step's h^2 k / m exceeds
 # COARSE_STIFFNESS_RATIO on a body of at least COARSE_MIN_PARTICLES (both in ``scene``;
 # why those values: docs/implicit-solver.md, section 3)
@@ -76,15 +80,25 @@ class ImplicitEuler:
     docs/implicit-solver.md); "auto" adds the two-level one where it pays: a
     step's stiffness ratio h^2 k / m above COARSE_STIFFNESS_RATIO on a body of at least
     COARSE_MIN_PARTICLES.
+    collider_contact: "active-set" (the default) keeps each contacting particle on the
+    collider as a constraint of the solve; "barrier" makes collider contact a log barrier
+    and lagged friction in E, as body contact is (``collider_barrier``), with one Newton
+    loop and no active set; opt-in until it meets the guard tests and the speed budget
+    (docs/implicit-contact.md, section 8).
     """
 
     name = "implicit-euler"
     order = 1
 
     def __init__(self, model, newton_tolerance: float = 1e-4, max_newton_iterations: int = 50,
-                 cg_tolerance: float = 1e-3, linearized: bool = False, coarse_level: str = "auto"):
+                 cg_tolerance: float = 1e-3, linearized: bool = False, coarse_level: str = "auto", *,
+                 collider_contact: str = "active-set"):
         if coarse_level not in COARSE_LEVELS:
             raise ValueError(f"coarse_level: must be one of {', '.join(COARSE_LEVELS)} (got {coarse_level!r})")
+        if collider_contact not in COLLIDER_CONTACTS:
+            raise ValueError(f"collider_contact: must be one of {', '.join(COLLIDER_CONTACTS)} "
+                             f"(got {collider_contact!r})")
+        self.collider_contact = collider_contact
         self.model = model
         self.coarse_level = coarse_level
         self.newton_tolerance = newton_tolerance
@@ -106,6 +120,10 @@ class ImplicitEuler:
         self._pcg = FilteredPCG(model)
         # contact between bodies: barrier and lagged friction terms of E (implicit_body_contacts)
         self._bodies = BodyContacts(model) if has_body_contact(model) else None
+        # contact with the colliders as barrier and lagged friction terms of E (collider_barrier)
+        barrier = collider_contact == "barrier"
+        self._barrier = barrier
+        self._colliders = ColliderBarrier(model) if (model.colliders and barrier) else None
         self._pairs = NO_PAIRS  # their Hessian terms at the last _assemble
         self._x0 = None
         # the user's hand (``Simulation.grab``/``pin``): the grab spring is a term of E, pins
@@ -170,6 +188,8 @@ class ImplicitEuler:
             energy += self.grab.add_incremental(x, x0, h, grad)
         if self._bodies is not None:
             energy += self._bodies.add_energy(x, x0, grad)
+        if self._colliders is not None:
+            energy += self._colliders.add_energy(x, x0, grad)
         self._pins.zero_rows(grad)  # pinned: no degree of freedom, no residual
         return energy + dot(self.contacts.friction, x)
 
@@ -177,6 +197,10 @@ class ImplicitEuler:
         mass, ends, rest, k, d = self._args()
         grab = 0.0 if self.grab is None else self.grab.incremental_value(x, x0, h)
         bodies = 0.0 if self._bodies is None else self._bodies.energy(x, x0)
+        if self._colliders is not None:
+            bodies += self._colliders.energy(x, x0)
+            if not np.isfinite(bodies):
+                return bodies
         return (potential(x, x0, xhat, mass, ends, rest, k, d, self._u0, h)
                 + dot(self.contacts.friction, x) + grab + bodies)
 
@@ -187,6 +211,11 @@ class ImplicitEuler:
             self._diagonal[self.grab.particle, [0, 3, 5]] += self.grab.incremental_hessian(h)
         if self._bodies is not None:
             self._pairs = self._bodies.assemble(x, self._x0, self._diagonal)
+        if self._colliders is not None:
+            pairs = self._colliders.assemble(x, self._x0, self._diagonal)
+            if self._bodies is not None:
+                pairs = tuple(np.concatenate((a, b)) for a, b in zip(self._pairs, pairs))
+            self._pairs = pairs
 
     def hessian(self, x, h, clamp=True):
         """The Hessian of E at x as a (3N, 3N) SciPy BSR matrix (the solver itself keeps it
@@ -194,7 +223,7 @@ class ImplicitEuler:
         filters their rows and columns)."""
         self._assemble(x, h, clamp)
         matrix = hessian_matrix(self.model.spring_ends, self._blocks, self._mass_diagonal(h))
-        if self._bodies is not None and len(self._pairs[0]):
+        if (self._bodies is not None or self._colliders is not None) and len(self._pairs[0]):
             # body contact's pairs, as evaluated at the last E(x) (``_objective``)
             matrix = matrix + pair_matrix(*self._pairs, self.model.num_particles)
         return matrix
@@ -246,6 +275,158 @@ class ImplicitEuler:
         return state, taken
 
     def _solve(self, state: State, dt: float, tolerance: float) -> State:
+        if not self._barrier:
+            return self._solve_active_set(state, dt, tolerance)
+        m = self.model
+        h = dt
+        # the residual cannot be resolved below the rounding of x - xhat over h
+        scale = float(np.max(np.abs(state.x), initial=1.0))
+        floor = _ROUNDING_FLOOR * np.finfo(float).eps * scale / h
+        tolerance = self._tolerance = max(tolerance, floor)
+        x0, v0 = state.x, state.v
+        spring_directions(x0, m.spring_ends, self._u0)
+        xhat = x0 + h * v0 + (h * h) * m.gravity
+        # Newton starts at the inertial prediction xhat (exactly the answer for a relaxed
+        # body in free flight), cut back where it would reach a collider or cross a body;
+        # the linearised step starts at x0, where its first iteration is Baraff & Witkin's
+        x = x0.copy() if self.linearized else xhat.copy()
+        if self._colliders is not None and not self.linearized and (
+                self._correction is not None and state is self._last_output):
+            # plus the last step's correction: what held a resting body up last step holds
+            # it now (from xhat alone each resting particle started inside the plane and was
+            # cut back to a tenth of its gap: 7.0 -> 0.70 Newton iterations a step at rest)
+            x += self._correction
+        self._pins.place(x, x0)  # a pinned particle starts (and stays) at x0
+        self._x0 = x0
+        if self._colliders is not None:
+            x = self._colliders.begin_step(x0, x, h, self._pins.index)
+        if self._bodies is not None:
+            x = self._bodies.begin_step(x0, x, h)
+        grad = self._grad
+        direction = self._direction
+        if self.linearized:
+            direction[:] = h * v0
+        elif self._correction is not None and state is self._last_output:
+            direction[:] = self._correction  # last step's correction to the prediction
+        else:
+            direction[:] = 0.0
+        newton = cg = backtracks = expansions = lags = 0
+        self._coarse_step = False
+        energy = self._objective(x, x0, xhat, h, grad)
+        residual = self.contacts.residual_speed(grad, h)
+        while True:
+            converged = residual < tolerance and not self.linearized
+            while not converged and newton < self.max_newton_iterations:
+                direction, iterations, clamped = self._newton_direction(x, h, grad, direction, tolerance)
+                cg += iterations
+                newton += 1
+                slope = dot(grad, direction)
+                alpha = min(1.0, self._step_limit(x, direction, clamped))
+                if self._colliders is not None:
+                    self._colliders.aim(x, direction)
+                accepted = with_gradient = False
+                if slope < 0.0:
+                    # the first trial is almost always taken: evaluate it with its gradient
+                    trial = self._trial(x, direction, alpha)
+                    trial_energy = self._objective(trial, x0, xhat, h, self._trial_grad)
+                    with_gradient = True
+                    # near the solution E's decrease falls below its own rounding and the
+                    # Armijo test can no longer tell: the step is then taken, and the
+                    # residual decides whether the solve has converged
+                    unresolved = -slope <= _ROUNDING_FLOOR * np.finfo(float).eps * abs(energy)
+                    for _ in range(_MAX_BACKTRACKS):
+                        if np.isfinite(trial_energy) and (
+                                trial_energy <= energy + _ARMIJO * alpha * slope or unresolved):
+                            accepted = True
+                            break
+                        alpha *= 0.5
+                        backtracks += 1
+                        with_gradient = False
+                        trial = self._trial(x, direction, alpha)
+                        trial_energy = self._objective_value(trial, x0, xhat, h)
+                    if accepted and alpha == 1.0 and clamped:
+                        # the clamped Hessian overstates the curvature where springs buckle,
+                        # so its step falls short there: go on while E keeps falling
+                        limit = self._step_limit(x, direction, True)
+                        while alpha < _MAX_EXPANSION and 2.0 * alpha <= limit:
+                            longer = self._trial(x, direction, 2.0 * alpha)
+                            longer_energy = self._objective_value(longer, x0, xhat, h)
+                            if not longer_energy < trial_energy:
+                                break
+                            alpha *= 2.0
+                            trial, trial_energy = longer, longer_energy
+                            expansions += 1
+                            with_gradient = False
+                if accepted:
+                    x = trial
+                    if with_gradient:
+                        energy = trial_energy
+                        # swap the buffers (the step keeps using the local name ``grad``)
+                        self._grad, self._trial_grad = self._trial_grad, self._grad
+                        grad = self._grad
+                    else:
+                        energy = self._objective(x, x0, xhat, h, grad)
+                    residual = self.contacts.residual_speed(grad, h)
+                # the residual alone: a short update (a line search cut back) is no proof
+                # of convergence, and stopping on it left residuals 1700x the tolerance
+                converged = residual < tolerance
+                if not accepted or self.linearized:
+                    break
+                # Newton's corrections shrink fast, so the last one is a poor start for the
+                # next solve (its residual can exceed the right-hand side): start from zero
+                direction[:] = 0.0
+            # Coulomb's law with a normal force that is itself solved for: lag the friction
+            # from the converged solve and solve again while that changes the loads
+            if converged and not self.linearized and lags < MAX_FRICTION_LAGS and self._relag(x):
+                lags += 1
+                energy = self._objective(x, x0, xhat, h, grad)
+                residual = self.contacts.residual_speed(grad, h)
+                continue
+            break
+
+        if self._bodies is not None and not (m.colliders or self._pins or self.grab is not None):
+            # E is exactly quadratic along a rigid translation (every other term depends on
+            # relative positions): its exact minimiser there removes the solve's residual
+            # momentum, which CG leaves at the tolerance, so the bodies conserve momentum
+            x = x - (m.mass @ (x - xhat)) / m.mass.sum()
+        self._correction = x - xhat
+        v = (x - x0) / h
+        contacts = 0
+        if self._colliders is not None:
+            contacts += self._colliders.apply_restitution(x, v0, v)
+        if self._bodies is not None:
+            contacts += self._bodies.apply_restitution(x, v0, v)
+
+        self.counters["newton_iterations"] += newton
+        self.counters["cg_iterations"] += cg
+        self.counters["line_search_backtracks"] += backtracks
+        self.counters["line_search_expansions"] += expansions
+        self.counters["contact_rounds"] += 1
+        self.counters["contact_changes"] += lags
+        self.counters["coarse_level_steps"] += int(self._coarse_step)
+        self.last_step = {"newton_iterations": newton, "cg_iterations": cg,
+                          "converged": bool(converged and residual < tolerance),
+                          "residual": residual, "contacts": contacts, "rounds": 1,
+                          "contact_changes": lags}
+        self._last_output = State(x, v, state.t + dt)
+        return self._last_output
+
+    def _trial(self, x, direction, alpha):
+        """The line search's point alpha along direction (``ColliderBarrier.trial``)."""
+        if self._colliders is None:
+            return x + alpha * direction
+        return self._colliders.trial(x, direction, alpha)
+
+    def _relag(self, x) -> bool:
+        """Friction (with the colliders and between bodies) lagged from the solve x; True
+        where that changed it enough to solve again."""
+        changed = self._colliders is not None and self._colliders.relag(x)
+        if self._bodies is not None:
+            self._bodies.lags = 0  # the step's cap is counted here
+            changed = self._bodies.relag(x) or changed
+        return changed
+
+    def _solve_active_set(self, state: State, dt: float, tolerance: float) -> State:
         m = self.model
         h = dt
         # the residual cannot be resolved below the rounding of x - xhat over h
@@ -430,10 +611,13 @@ class ImplicitEuler:
 
     def _step_limit(self, x, direction, clamped):
         """The longest step along direction the line search may take: CCD's bound where
-        bodies may touch (so no iterate crosses a triangle), else _MAX_EXPANSION."""
-        if self._bodies is None:
-            return _MAX_EXPANSION
-        return self._bodies.sweep(x, direction, _MAX_EXPANSION if clamped else 1.0)
+        bodies may touch (so no iterate crosses a triangle), else _MAX_EXPANSION (the
+        colliders stop each particle on its own: ``_trial``)."""
+        length = _MAX_EXPANSION if clamped else 1.0
+        limit = _MAX_EXPANSION
+        if self._bodies is not None:
+            limit = length = self._bodies.sweep(x, direction, length)
+        return limit
 
     def _relag_bodies(self, x, converged) -> bool:
         """After a converged solve: lag the friction between bodies from it; True where it
