@@ -42,8 +42,8 @@ from .contact_kernels import BOWL, PLANE, SPHERE, _geometry
 #: (one carrying k particles' weight rests at REST_GAP / k); sets kappa
 REST_GAP = 1e-5
 #: m/s: friction's smoothing speed eps_v.  Below it friction is a stiff spring, so a body
-#: held by static friction creeps at a fraction of eps_v (0.58 of it at 0.82 of the cone:
-#: 0.5 mm in 2 s at 4e-4 m/s, against the 1 mm the sticking test allows)
+#: held by static friction creeps at a fraction of eps_v; small enough that a body just
+#: inside the cone creeps less than the sticking test allows (docs/implicit-contact.md, 8)
 FRICTION_SMOOTHING_SPEED = 4e-4
 #: a line-search step closes at most this fraction of any particle's gap to a collider
 #: (IPC's conservative CCD), so the barrier stays finite at every iterate
@@ -93,7 +93,7 @@ def barrier_blocks(kinds, params, x, x0, dhat, kappa, active, active_collider, c
         s = kappa[i] * terms.barrier_curvature(d, dhat) if d > 0.0 else 0.0
         # inside the bowl the surface curves towards the particle: kappa b' grad^2 d =
         # -kappa b' (I - n n^T) / r is positive there, and without it the tangential steps
-        # of a particle pressed into the shell overshoot (a 30 m/s drop did not converge)
+        # of a particle pressed into the shell overshoot
         t = 0.0
         if kinds[active_collider[j]] == BOWL and d > 0.0:
             t = -kappa[i] * terms.barrier_derivative(d, dhat) / (params[active_collider[j]][3] - d)

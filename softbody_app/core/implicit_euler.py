@@ -7,7 +7,9 @@ search that makes every iteration decrease E, and the contact active set
 solve converges.  Contact is resolved inside the solve because projecting particles out
 after a large step loads the springs above them.  A step whose solve does not converge
 is retried in halved substeps.  The maths, and the measurements behind every constant
-below: docs/implicit-solver.md.
+below: docs/implicit-solver.md.  With ``collider_contact="barrier"`` collider contact is
+instead a barrier term of E (``collider_barrier``) and the step is one Newton loop
+(``_solve``); opt-in, measured in docs/implicit-contact.md, section 8.
 """
 from __future__ import annotations
 
@@ -294,7 +296,7 @@ class ImplicitEuler:
                 self._correction is not None and state is self._last_output):
             # plus the last step's correction: what held a resting body up last step holds
             # it now (from xhat alone each resting particle started inside the plane and was
-            # cut back to a tenth of its gap: 7.0 -> 0.70 Newton iterations a step at rest)
+            # cut back to a tenth of its gap, and climbed back in iterations a step at rest)
             x += self._correction
         self._pins.place(x, x0)  # a pinned particle starts (and stays) at x0
         self._x0 = x0
