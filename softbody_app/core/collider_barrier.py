@@ -35,8 +35,8 @@ import numpy as np
 from numba import njit
 
 from . import body_contact_terms as terms
-from .contact import restitution_velocity
-from .contact_kernels import BOWL, PLANE, SPHERE, _geometry
+from .collider_geometry import BOWL, PLANE, SPHERE, geometry as _geometry
+from .contact_law import coulomb_fractions, rebound_speeds
 
 #: m: the height above the surface at which a particle carrying only its own weight rests
 #: (one carrying k particles' weight rests at REST_GAP / k); sets kappa
@@ -377,12 +377,12 @@ class ColliderBarrier:
         c = self.model.contact
         approach = np.maximum(-np.einsum("ij,ij->i", v0[idx], normal), 0.0)
         stopped = np.minimum(approach, push)
-        rebound = restitution_velocity(np.zeros_like(stopped), -stopped, c)
+        rebound = rebound_speeds(stopped, c.restitution, c.restitution_threshold)
         vi = v[idx]
         vn = np.einsum("ij,ij->i", vi, normal)
         tangential = vi - vn[:, None] * normal
         speed = np.linalg.norm(tangential, axis=1)
-        keep = np.maximum(0.0, 1.0 - c.friction * rebound / np.maximum(speed, 1e-300))
+        keep = 1.0 - coulomb_fractions(speed, rebound, c.friction)
         # a particle near two colliders (bowl and sphere) takes each in turn
         np.add.at(v, idx, (keep - 1.0)[:, None] * tangential + rebound[:, None] * normal)
         return int(idx.size)
