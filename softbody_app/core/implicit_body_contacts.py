@@ -1,17 +1,22 @@
-"""Body-on-body contact inside the implicit Euler solve: barrier, lagged friction, restitution.
+"""Body contact inside the implicit Euler solve: barrier, lagged friction, restitution.
 
 The terms are those of ``body_contact_terms`` (a point-triangle log barrier and lagged
-friction, added to E); this class holds their pairs and buffers and gives the solver five
-hooks (``ImplicitEuler`` calls them only for a model of several bodies):
+friction, added to E) and ``edge_edge_terms`` (the mollified edge-edge barrier, without
+friction: see ``_lag_from_active``); this class holds their pairs and buffers and gives the solver
+five hooks (``ImplicitEuler`` calls them for a model of several bodies, or of one body with
+self-contact on).  Pairs are of two bodies or, with ``model.self_contact``, of one body
+sharing no vertex; a same-body pair already within dhat at rest (a thin plate's neighbouring
+features) is left out, since its barrier would push the rest shape apart:
 
 * ``begin_step``: the lagged friction pairs from the start of the step (pairs inside
   dhat at x0), and Newton's starting point, the inertial prediction cut back by CCD to
   the last point on x0 -> xhat where no particle has met a triangle;
-* ``sweep(x, d, length)`` before a line search: the candidate (particle, triangle) pairs of
-  x -> x + length d (every particle a contact point, ``make_broad_phase``)
-  (broad phase, padded by dhat, so every pair that comes inside dhat on the segment is
-  among them) and the longest step along d that CCD allows: no iterate crosses a triangle,
-  so the barrier is finite at every iterate and no particle enters another body;
+* ``sweep(x, d, length)`` before a line search: the candidate (particle, triangle) and
+  (edge, edge) pairs of x -> x + length d (every particle a contact point,
+  ``make_broad_phase``) (broad phase, padded by dhat, so every pair that comes inside dhat
+  on the segment is among them) and the longest step along d that CCD allows: no iterate
+  crosses a triangle and no two edges cross, so the barrier is finite at every iterate and
+  no particle or edge enters another body;
 * ``add_energy`` / ``energy`` / ``assemble``: E's barrier and friction terms over those
   candidates, their gradient, and the Hessian as (vertices, weights, 3x3 block) per pair
   for the PCG product and its block-Jacobi diagonal;
@@ -33,8 +38,9 @@ import numpy as np
 from numba import njit
 
 from . import body_contact_terms as terms
+from . import edge_edge_terms as edge_terms
 from .body_broadphase import BodyBroadPhase
-from .body_ccd import accd_step
+from .body_ccd import accd_edge_step, accd_step
 
 #: m/s: friction's smoothing speed eps_v (IPC): relative sliding slower than this is
 #: static friction (a stiff spring of reach eps_v h), faster is kinetic.  At 1e-3 m/s
@@ -60,8 +66,46 @@ def _model_bodies(model) -> int:
 
 
 def has_body_contact(model) -> bool:
-    """Whether a model has several bodies (and so body-on-body contact)."""
-    return _model_bodies(model) > 1
+    """Whether a model has body contact: several bodies, or one with self-contact on."""
+    bodies = _model_bodies(model)
+    return bodies > 1 or (bodies == 1 and bool(getattr(model, "self_contact", False)))
+
+
+@njit(cache=True, nogil=True)
+def _drop_rest_neighbours(rest, body, points, triangles, tri, count, dhat):
+    """Keep (in place, in order) the point-triangle pairs of two bodies, and those of one
+    body at least dhat apart at rest; returns how many are kept."""
+    kept = 0
+    for i in range(count):
+        p = points[i]
+        t = triangles[i]
+        a, b, c = tri[t, 0], tri[t, 1], tri[t, 2]
+        if body[p] == body[a]:
+            r0, r1, r2, _wa, _wb, _wc = terms.pair_vector(rest, p, a, b, c)
+            if r0 * r0 + r1 * r1 + r2 * r2 < dhat * dhat:
+                continue
+        points[kept] = p
+        triangles[kept] = t
+        kept += 1
+    return kept
+
+
+@njit(cache=True, nogil=True)
+def _drop_rest_neighbour_edges(rest, body, first, second, edges, count, dhat):
+    """As ``_drop_rest_neighbours`` for edge-edge pairs."""
+    kept = 0
+    for i in range(count):
+        e = first[i]
+        f = second[i]
+        if body[edges[e, 0]] == body[edges[f, 0]]:
+            r0, r1, r2, _s, _t = edge_terms.edge_pair_vector(rest, edges[e, 0], edges[e, 1],
+                                                             edges[f, 0], edges[f, 1])
+            if r0 * r0 + r1 * r1 + r2 * r2 < dhat * dhat:
+                continue
+        first[kept] = e
+        second[kept] = f
+        kept += 1
+    return kept
 
 
 @njit(cache=True, nogil=True)
@@ -129,6 +173,58 @@ def _lag_pairs(x, points, triangles, tri, active, n_active, dhat, kappa, mu, end
         load[j] = -mu * kappa[p] * terms.barrier_derivative(d, dhat)
 
 
+@njit(cache=True, nogil=True)
+def _edge_restitution(x, v0, v, inv_mass, first, second, edges, active, n_active, dhat,
+                      restitution, friction, threshold):
+    """``_restitution`` for the active edge pairs (weights c of the closest points)."""
+    count = 0
+    c = np.empty(4)
+    verts = np.empty(4, dtype=np.int64)
+    for j in range(n_active):
+        i = active[j]
+        ea, eb = first[i], second[i]
+        verts[0], verts[1], verts[2], verts[3] = edges[ea, 0], edges[ea, 1], edges[eb, 0], edges[eb, 1]
+        r0, r1, r2, s, t = edge_terms.edge_pair_vector(x, verts[0], verts[1], verts[2], verts[3])
+        d = np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+        if d >= dhat or d <= 0.0:
+            continue
+        c[0], c[1], c[2], c[3] = 1.0 - s, s, t - 1.0, -t
+        n0, n1, n2 = r0 / d, r1 / d, r2 / d
+        approach = 0.0
+        rv0 = rv1 = rv2 = 0.0
+        k = 0.0
+        for q in range(4):
+            w = verts[q]
+            approach += c[q] * (v0[w, 0] * n0 + v0[w, 1] * n1 + v0[w, 2] * n2)
+            rv0 += c[q] * v[w, 0]
+            rv1 += c[q] * v[w, 1]
+            rv2 += c[q] * v[w, 2]
+            k += c[q] * c[q] * inv_mass[w]
+        if -approach <= threshold:
+            continue
+        vn = rv0 * n0 + rv1 * n1 + rv2 * n2
+        target = -restitution * approach
+        if vn >= target or k <= 0.0:
+            continue
+        jn = (target - vn) / k
+        t0, t1, t2 = rv0 - vn * n0, rv1 - vn * n1, rv2 - vn * n2
+        vt = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+        jt = min(friction * jn, vt / k)
+        i0, i1, i2 = jn * n0, jn * n1, jn * n2
+        if vt > 0.0:
+            i0 -= jt * t0 / vt
+            i1 -= jt * t1 / vt
+            i2 -= jt * t2 / vt
+        for q in range(4):
+            w = verts[q]
+            sc = c[q] * inv_mass[w]
+            v[w, 0] += sc * i0
+            v[w, 1] += sc * i1
+            v[w, 2] += sc * i2
+        count += 1
+    return count
+
+
 def pair_matrix(ends, weights, blocks, num_particles):
     """sum_P G_P^T A_P G_P as a (3N, 3N) SciPy CSR matrix (for checks; the solver applies it
     matrix-free, ``pcg.pair_product``)."""
@@ -170,18 +266,28 @@ class BodyContacts:
         self.inv_mass = 1.0 / self.kappa
         self.triangles = np.ascontiguousarray(model.surface_triangles, dtype=np.int64)
         self.broad_phase = make_broad_phase(model) if broad_phase is None else broad_phase
+        self.edges = self.broad_phase.edges
+        self._rest = np.ascontiguousarray(model.rest_positions, dtype=float)
+        self._body = np.ascontiguousarray(model.body, dtype=np.int64)
+        self.eps_root = np.zeros(self.edges.shape[0])   # sqrt of eps_x's share of each edge
+        edge_terms.rest_mollifier_thresholds(self._rest, self.edges, self.eps_root)
         size = max(64, 4 * len(model.boundary_particles))
         self._alloc_pairs(size)
+        self.edge_active = np.zeros(size, dtype=np.int64)
         self._alloc_friction(size)
         self._alloc_hessian(2 * size)
         self._active_count = np.zeros(1, dtype=np.int64)
         self.points = np.zeros(0, dtype=np.int64)
         self.cand_triangles = np.zeros(0, dtype=np.int64)
+        self.first = np.zeros(0, dtype=np.int64)
+        self.second = np.zeros(0, dtype=np.int64)
         self.n_active = 0
+        self.n_edge_active = 0
         self.n_friction = 0
         self.lags = 0
         self.eps = 0.0
-        self.counters = {"candidates": 0, "ccd_cuts": 0, "friction_lags": 0, "rebounds": 0}
+        self.counters = {"candidates": 0, "edge_candidates": 0, "ccd_cuts": 0, "friction_lags": 0,
+                         "rebounds": 0}
 
     def _alloc_pairs(self, size):
         self.active = np.zeros(size, dtype=np.int64)
@@ -198,20 +304,35 @@ class BodyContacts:
         self.h_blocks = np.zeros((size, 6))
 
     # --- candidates and CCD -------------------------------------------------------------
+    def _candidates(self, x0, x1):
+        """Both kinds of candidate pairs of x0 -> x1, without same-body rest neighbours."""
+        points, triangles = self.broad_phase.candidates(x0, x1, self.dhat)
+        first, second = self.broad_phase.edge_candidates(x0, x1, self.dhat)
+        if self.broad_phase.self_contact:
+            kept = _drop_rest_neighbours(self._rest, self._body, points, triangles, self.triangles,
+                                         points.size, self.dhat)
+            points, triangles = points[:kept], triangles[:kept]
+            kept = _drop_rest_neighbour_edges(self._rest, self._body, first, second, self.edges,
+                                              first.size, self.dhat)
+            first, second = first[:kept], second[:kept]
+        self.points, self.cand_triangles = points, triangles
+        self.first, self.second = first, second
+        self.counters["candidates"] += points.size
+        self.counters["edge_candidates"] += first.size
+
     def cover(self, x):
         """Candidates around the point x (pairs within dhat of it)."""
-        self.points, self.cand_triangles = self.broad_phase.candidates(x, x, self.dhat)
-        self.counters["candidates"] += self.points.size
+        self._candidates(x, x)
 
     def sweep(self, x, d, length=1.0) -> float:
         """Candidates of x -> x + length d and the largest step t <= length along d on
         which no pair meets (CCD)."""
-        end = x + length * d
-        self.points, self.cand_triangles = self.broad_phase.candidates(x, end, self.dhat)
-        self.counters["candidates"] += self.points.size
-        if not self.points.size:
-            return length
-        t = accd_step(x, d, self.points, self.cand_triangles, self.triangles, self.points.size, length)
+        self._candidates(x, x + length * d)
+        t = length
+        if self.points.size:
+            t = accd_step(x, d, self.points, self.cand_triangles, self.triangles, self.points.size, t)
+        if self.first.size and t > 0.0:
+            t = accd_edge_step(x, d, self.first, self.second, self.edges, self.first.size, t)
         if t < length:
             self.counters["ccd_cuts"] += 1
         return t
@@ -234,6 +355,14 @@ class BodyContacts:
         scratch = np.zeros_like(x)
         return self.add_energy(x, None, scratch)
 
+    def _edge_energy(self, x, grad, want_grad):
+        if not self.first.size:
+            self._active_count[0] = 0
+            return 0.0
+        return edge_terms.edge_barrier_energy(x, self.first, self.second, self.edges, self.first.size,
+                                              self.dhat, self.kappa, self.eps_root, grad, want_grad,
+                                              self.edge_active, self._active_count)
+
     def add_energy(self, x, x0, grad) -> float:
         """Barrier and friction energy at x (kg m^2), their gradient added into grad;
         records the active barrier pairs for ``assemble``.  (x0 None: barrier only.)"""
@@ -245,6 +374,12 @@ class BodyContacts:
             self._alloc_pairs(2 * n)
             terms.barrier_energy(*args, np.zeros_like(grad), True, self.active, self._active_count)
         self.n_active = n
+        energy += self._edge_energy(x, grad, True)
+        n = int(self._active_count[0])
+        if n > self.edge_active.size:
+            self.edge_active = np.zeros(2 * n, dtype=np.int64)
+            self._edge_energy(x, np.zeros_like(grad), True)
+        self.n_edge_active = n
         if x0 is not None and self.n_friction:
             energy += terms.friction_energy(x, x0, self.f_ends, self.f_weights, self.f_normal, self.f_load,
                                             self.n_friction, self.eps, grad, True)
@@ -254,30 +389,40 @@ class BodyContacts:
         """Barrier and friction energy at x alone (the line search's trial points)."""
         energy = terms.barrier_energy(x, self.points, self.cand_triangles, self.triangles, self.points.size,
                                       self.dhat, self.kappa, x, False, self.active, self._active_count)
+        if np.isfinite(energy):
+            energy += self._edge_energy(x, x, False)
         if self.n_friction and np.isfinite(energy):
             energy += terms.friction_energy(x, x0, self.f_ends, self.f_weights, self.f_normal, self.f_load,
                                             self.n_friction, self.eps, x, False)
         return energy
 
     def assemble(self, x, x0, diagonal):
-        """The pair Hessian (barrier pairs active at the last ``add_energy``, then friction
-        pairs) as (ends, weights, blocks) views; their diagonal shares go into diagonal."""
-        total = self.n_active + self.n_friction
+        """The pair Hessian (barrier pairs active at the last ``add_energy``: point-triangle,
+        then edge-edge; then friction pairs) as (ends, weights, blocks) views; their diagonal
+        shares go into diagonal."""
+        n, e, f = self.n_active, self.n_edge_active, self.n_friction
+        total = n + e + f
         if total > self.h_ends.shape[0]:
             self._alloc_hessian(2 * total)
-        terms.barrier_blocks(x, self.points, self.cand_triangles, self.triangles, self.active, self.n_active,
+        terms.barrier_blocks(x, self.points, self.cand_triangles, self.triangles, self.active, n,
                              self.dhat, self.kappa, self.h_ends, self.h_weights, self.h_blocks, 0)
-        if self.n_friction:
-            n, f = self.n_active, self.n_friction
-            self.h_ends[n:n + f] = self.f_ends[:f]
-            self.h_weights[n:n + f] = self.f_weights[:f]
+        if e:
+            edge_terms.edge_barrier_blocks(x, self.first, self.second, self.edges, self.edge_active, e,
+                                           self.dhat, self.kappa, self.eps_root, self.h_ends,
+                                           self.h_weights, self.h_blocks, n)
+        if f:
+            self.h_ends[n + e:total] = self.f_ends[:f]
+            self.h_weights[n + e:total] = self.f_weights[:f]
             terms.friction_blocks(x, x0, self.f_ends, self.f_weights, self.f_normal, self.f_load, f,
-                                  self.eps, self.h_blocks, n)
+                                  self.eps, self.h_blocks, n + e)
         terms.add_pair_diagonal(self.h_ends, self.h_weights, self.h_blocks, total, diagonal)
         return self.h_ends[:total], self.h_weights[:total], self.h_blocks[:total]
 
     # --- friction's lag -----------------------------------------------------------------
     def _lag_from_active(self, x):
+        # friction on the point-triangle pairs only: lagged on the edge pairs as well, a
+        # 50 m/s impact (n = 4, 1/60 s) stalled Newton in every substep; the point-triangle
+        # pairs of the same faces carry the faces' friction
         n = self.n_active
         if n > self.f_load.size:
             self._alloc_friction(2 * n)
@@ -319,5 +464,9 @@ class BodyContacts:
         count = _restitution(x, v0, v, self.inv_mass, self.points, self.cand_triangles, self.triangles,
                              self.active, self.n_active, self.dhat, self.restitution, self.mu,
                              self.threshold)
+        if self.n_edge_active:
+            count += _edge_restitution(x, v0, v, self.inv_mass, self.first, self.second, self.edges,
+                                       self.edge_active, self.n_edge_active, self.dhat,
+                                       self.restitution, self.mu, self.threshold)
         self.counters["rebounds"] += count
-        return self.n_active
+        return self.n_active + self.n_edge_active
