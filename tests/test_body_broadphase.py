@@ -16,7 +16,7 @@ from softbody_app.core.body_broadphase import BodyBroadPhase
 
 def all_pairs(model, x0, x1, pad, self_contact=False):
     """Every (point, triangle) pair of different bodies whose swept boxes come within pad
-    (self_contact: also of one body, the point not a vertex of the triangle)."""
+    (self_contact: also of one body, the point a surface vertex but not the triangle's)."""
     points, triangles = model.boundary_particles, model.surface_triangles
     lo_p = np.minimum(x0[points], x1[points])
     hi_p = np.maximum(x0[points], x1[points])
@@ -26,7 +26,8 @@ def all_pairs(model, x0, x1, pad, self_contact=False):
     overlap = np.all((lo_t[None] <= hi_p[:, None]) & (hi_t[None] >= lo_p[:, None]), axis=2)
     other = model.body[points][:, None] != model.triangle_body[None]
     if self_contact:
-        other |= ~np.any(points[:, None, None] == triangles[None], axis=2)
+        on_surface = np.isin(points, triangles)[:, None]
+        other |= on_surface & ~np.any(points[:, None, None] == triangles[None], axis=2)
     i, t = np.nonzero(overlap & other)
     return set(zip(points[i].tolist(), t.tolist()))
 
@@ -135,6 +136,21 @@ def test_edge_and_self_candidates_are_exactly_the_overlapping_swept_boxes(placem
             assert np.any(same) and np.any(model.body[points] == model.triangle_body[triangles])
     if len(placements) == 1 and not self_contact:
         assert len(found) == 0 and len(pairs) == 0
+
+
+def test_self_pairs_are_of_surface_points_only():
+    """Every particle a contact point (as implicit Euler asks): an interior particle near its
+    own surface is the body deforming, never a self-contact pair; a surface one is."""
+    model = cubes(((0.0, 1.0, 0.0), 0.0), n=4, self_contact=True)
+    broad = BodyBroadPhase(model, points=np.arange(model.num_particles))
+    x0 = model.rest_positions
+    x1 = x0 + 0.5 * np.random.default_rng(3).standard_normal(x0.shape)  # crumpled within the step
+    points, triangles = broad.candidates(x0, x1, 0.01)
+    surface = np.unique(model.surface_triangles)
+    interior = np.setdiff1d(np.arange(model.num_particles), surface)
+    assert interior.size == 8 and points.size > 0
+    assert np.all(np.isin(points, surface))
+    assert not np.any(model.surface_triangles[triangles] == points[:, None])
 
 
 def test_two_edges_crossing_within_one_step_are_a_candidate():

@@ -24,8 +24,9 @@ with a grid of their own: pairs of edges of different bodies whose swept boxes c
 
 Self-contact (``model.self_contact``, the scene's ``[body_contact] self_contact``): a body's
 surface also meets its own non-adjacent parts, so every triangle and edge enters the grids,
-and same-body pairs are kept where the point is not a vertex of the triangle, or the two
-edges share no vertex (a pair that shares one is at distance zero at rest, always).
+and same-body pairs are kept where the point (a vertex of the surface) is not a vertex of
+the triangle, or the two edges share no vertex (a pair that shares one is at distance zero
+at rest, always).
 """
 from __future__ import annotations
 
@@ -165,10 +166,11 @@ def _build_grid(boxes, near, count, inv_cell, starts, items):
 
 
 @njit(cache=True, nogil=True)
-def _query(x0, x1, points, point_body, triangles, triangle_body, body_boxes, pad, boxes, inv_cell,
-           mask, starts, items, self_contact, seen, out_points, out_triangles):
+def _query(x0, x1, points, point_body, on_surface, triangles, triangle_body, body_boxes, pad, boxes,
+           inv_cell, mask, starts, items, self_contact, seen, out_points, out_triangles):
     """The pairs of a point and a triangle of another body whose boxes overlap (with
-    self_contact also of the point's own body, where it is not one of the triangle's vertices).
+    self_contact also of the point's own body, where the point is on the surface,
+    on_surface[q], and not one of the triangle's vertices).
 
     Returns their number, or minus it if the output buffers are too small (then only the
     count is right and the caller grows them and calls again).
@@ -185,7 +187,8 @@ def _query(x0, x1, points, point_body, triangles, triangle_body, body_boxes, pad
         hx = max(x0[p, 0], x1[p, 0])
         hy = max(x0[p, 1], x1[p, 1])
         hz = max(x0[p, 2], x1[p, 2])
-        own = -1 if self_contact else body
+        own_surface = self_contact and on_surface[q]
+        own = -1 if own_surface else body
         if not _near_other_body(lx, ly, lz, hx, hy, hz, own, body_boxes, pad):
             continue
         i0 = int(math.floor(lx * inv_cell))
@@ -201,7 +204,7 @@ def _query(x0, x1, points, point_body, triangles, triangle_body, body_boxes, pad
                     for e in range(starts[h], starts[h + 1]):
                         t = items[e]
                         if triangle_body[t] == body and (
-                                not self_contact or triangles[t, 0] == p or triangles[t, 1] == p
+                                not own_surface or triangles[t, 0] == p or triangles[t, 1] == p
                                 or triangles[t, 2] == p):
                             continue
                         if (boxes[t, 0] > hx or boxes[t, 3] < lx or boxes[t, 1] > hy
@@ -351,6 +354,9 @@ class BodyBroadPhase:
         self.triangles = np.ascontiguousarray(model.surface_triangles, dtype=np.int64).reshape(-1, 3)
         body = np.asarray(model.body)
         self.point_body = np.ascontiguousarray(body[self.points], dtype=np.int64)
+        # self-contact is the surface's: an interior point nearing its own surface is the
+        # body deforming, not touching itself
+        self._on_surface = np.isin(self.points, self.triangles)
         self.triangle_body = np.ascontiguousarray(model.triangle_body, dtype=np.int64)
         edges = getattr(model, "surface_edges", None)
         if edges is None:
@@ -409,8 +415,8 @@ class BodyBroadPhase:
         x0, x1: (N, 3) m, positions at the start and the end of the step; pad: m, how close
         two swept boxes must come to make a pair (the contact tolerance).  ``points[k]`` is a
         global particle index, ``triangles[k]`` a row of ``model.surface_triangles``; the
-        two belong to different bodies, or (self-contact) to one body of which the point is
-        not a vertex of the triangle.  Each pair appears once; the pairs of one point are
+        two belong to different bodies, or (self-contact) to one body, the point a vertex of
+        its surface but not of the triangle.  Each pair appears once; the pairs of one point are
         consecutive (the narrow phase picks among them).  The
         arrays are views of buffers that the next call overwrites: copy them to keep them.
         """
@@ -431,7 +437,7 @@ class BodyBroadPhase:
         self.cell_size = cell
         inv_cell = 1.0 / cell
         mask = self._grid.build(self._boxes, self._near, near, inv_cell)
-        args = (x0, x1, self.points, self.point_body, self.triangles, self.triangle_body,
+        args = (x0, x1, self.points, self.point_body, self._on_surface, self.triangles, self.triangle_body,
                 self._body_boxes, pad, self._boxes, inv_cell, mask, self._grid.starts,
                 self._grid.items, self.self_contact, self._seen)
         count = _query(*args, self._out_points, self._out_triangles)
