@@ -71,10 +71,31 @@ def has_body_contact(model) -> bool:
     return bodies > 1 or (bodies == 1 and bool(getattr(model, "self_contact", False)))
 
 
+@njit(inline="always")
+def _spread(x0, x1, v0, v1, v2, v3, split):
+    """A bound (m) on how much the distance of the features (v0 .. v[split-1]) and
+    (v[split] .. v3) changes over x0 -> x1: the largest motion on each side, relative to the
+    four points' mean motion (the distance does not change under a common translation)."""
+    m0 = 0.25 * (x1[v0, 0] - x0[v0, 0] + x1[v1, 0] - x0[v1, 0] + x1[v2, 0] - x0[v2, 0] + x1[v3, 0] - x0[v3, 0])
+    m1 = 0.25 * (x1[v0, 1] - x0[v0, 1] + x1[v1, 1] - x0[v1, 1] + x1[v2, 1] - x0[v2, 1] + x1[v3, 1] - x0[v3, 1])
+    m2 = 0.25 * (x1[v0, 2] - x0[v0, 2] + x1[v1, 2] - x0[v1, 2] + x1[v2, 2] - x0[v2, 2] + x1[v3, 2] - x0[v3, 2])
+    first = 0.0
+    second = 0.0
+    for k, v in enumerate((v0, v1, v2, v3)):
+        move = np.sqrt((x1[v, 0] - x0[v, 0] - m0) ** 2 + (x1[v, 1] - x0[v, 1] - m1) ** 2
+                       + (x1[v, 2] - x0[v, 2] - m2) ** 2)
+        if k < split:
+            first = max(first, move)
+        else:
+            second = max(second, move)
+    return first + second
+
+
 @njit(cache=True, nogil=True)
-def _drop_rest_neighbours(rest, body, points, triangles, tri, count, dhat):
-    """Keep (in place, in order) the point-triangle pairs of two bodies, and those of one
-    body at least dhat apart at rest; returns how many are kept."""
+def _near_pairs(x0, x1, rest, body, points, triangles, tri, count, dhat, reach):
+    """Keep (in place, in order) the point-triangle candidates that can come within
+    ``reach`` on x0 -> x1 (their distance at x0 minus a bound on its change), leaving out
+    same-body pairs within dhat at rest; returns how many are kept."""
     kept = 0
     for i in range(count):
         p = points[i]
@@ -84,6 +105,9 @@ def _drop_rest_neighbours(rest, body, points, triangles, tri, count, dhat):
             r0, r1, r2, _wa, _wb, _wc = terms.pair_vector(rest, p, a, b, c)
             if r0 * r0 + r1 * r1 + r2 * r2 < dhat * dhat:
                 continue
+        r0, r1, r2, _wa, _wb, _wc = terms.pair_vector(x0, p, a, b, c)
+        if np.sqrt(r0 * r0 + r1 * r1 + r2 * r2) - _spread(x0, x1, p, a, b, c, 1) > reach:
+            continue
         points[kept] = p
         triangles[kept] = t
         kept += 1
@@ -91,17 +115,20 @@ def _drop_rest_neighbours(rest, body, points, triangles, tri, count, dhat):
 
 
 @njit(cache=True, nogil=True)
-def _drop_rest_neighbour_edges(rest, body, first, second, edges, count, dhat):
-    """As ``_drop_rest_neighbours`` for edge-edge pairs."""
+def _near_edge_pairs(x0, x1, rest, body, first, second, edges, count, dhat, reach):
+    """As ``_near_pairs`` for edge-edge candidates."""
     kept = 0
     for i in range(count):
         e = first[i]
         f = second[i]
-        if body[edges[e, 0]] == body[edges[f, 0]]:
-            r0, r1, r2, _s, _t = edge_terms.edge_pair_vector(rest, edges[e, 0], edges[e, 1],
-                                                             edges[f, 0], edges[f, 1])
+        a0, a1, b0, b1 = edges[e, 0], edges[e, 1], edges[f, 0], edges[f, 1]
+        if body[a0] == body[b0]:
+            r0, r1, r2, _s, _t = edge_terms.edge_pair_vector(rest, a0, a1, b0, b1)
             if r0 * r0 + r1 * r1 + r2 * r2 < dhat * dhat:
                 continue
+        r0, r1, r2, _s, _t = edge_terms.edge_pair_vector(x0, a0, a1, b0, b1)
+        if np.sqrt(r0 * r0 + r1 * r1 + r2 * r2) - _spread(x0, x1, a0, a1, b0, b1, 2) > reach:
+            continue
         first[kept] = e
         second[kept] = f
         kept += 1
@@ -305,16 +332,19 @@ class BodyContacts:
 
     # --- candidates and CCD -------------------------------------------------------------
     def _candidates(self, x0, x1):
-        """Both kinds of candidate pairs of x0 -> x1, without same-body rest neighbours."""
+        """Both kinds of candidate pairs of x0 -> x1 that can come within dhat on it (with a
+        dhat to spare), without same-body rest neighbours."""
         points, triangles = self.broad_phase.candidates(x0, x1, self.dhat)
         first, second = self.broad_phase.edge_candidates(x0, x1, self.dhat)
-        if self.broad_phase.self_contact:
-            kept = _drop_rest_neighbours(self._rest, self._body, points, triangles, self.triangles,
-                                         points.size, self.dhat)
-            points, triangles = points[:kept], triangles[:kept]
-            kept = _drop_rest_neighbour_edges(self._rest, self._body, first, second, self.edges,
-                                              first.size, self.dhat)
-            first, second = first[:kept], second[:kept]
+        # the boxes hold every pair that may meet; most are a spacing apart and cannot within
+        # one sweep, so the CCD and the line search's energies need not visit them
+        reach = 2.0 * self.dhat
+        kept = _near_pairs(x0, x1, self._rest, self._body, points, triangles, self.triangles,
+                           points.size, self.dhat, reach)
+        points, triangles = points[:kept], triangles[:kept]
+        kept = _near_edge_pairs(x0, x1, self._rest, self._body, first, second, self.edges,
+                                first.size, self.dhat, reach)
+        first, second = first[:kept], second[:kept]
         self.points, self.cand_triangles = points, triangles
         self.first, self.second = first, second
         self.counters["candidates"] += points.size
