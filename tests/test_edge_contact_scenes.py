@@ -47,7 +47,8 @@ def test_crossing_boxes_come_to_rest_on_each_other_with_no_edge_through():
     assert worst <= TOLERANCE
     lower, upper = _centre(model, state.x, 0), _centre(model, state.x, 1)
     assert upper[1] - lower[1] > 0.15            # resting on it, not through it (0.4 m boxes)
-    assert _kinetic(model, state.v) < 1e-2       # J: at rest (the drop released ~60 J)
+    drop = model.bodies[1].mass * 9.8 * 0.7      # J: the upper box's ridge falls 0.73 m
+    assert _kinetic(model, state.v) < 1e-4 * drop  # at rest
 
 
 @pytest.mark.slow
@@ -55,9 +56,10 @@ def test_a_cube_edge_dropped_on_a_box_face_stays_out_and_rests():
     model = build_model(scene_of("edge-on-face", "implicit-euler", DT))
     state, worst = _run(model, 2.0)
     assert worst <= TOLERANCE
-    plate_top = state.x[model.body == 0, 1].max()
-    assert state.x[model.body == 1, 1].min() > plate_top - TOLERANCE
-    assert _kinetic(model, state.v) < 1e-2
+    plate_top = state.x[model.body == 0, 1].max()  # its rim: the cube sits in a dent
+    assert _centre(model, state.x, 1)[1] > plate_top + 0.4   # on the box (a 1 m cube), not in it
+    drop = model.bodies[1].mass * 9.8 * 1.29     # J: the cube's edge falls 1.29 m
+    assert _kinetic(model, state.v) < 1e-4 * drop
 
 
 @pytest.mark.slow

@@ -586,8 +586,11 @@ def test_kinetic_friction_does_not_push_particles_along_their_sliding(preset):
     friction along the sliding velocity instead gave 16 % on the plane and 10 % in the bowl;
     projecting out particles that the final solve left inside the collider, rather than
     making them contacts of the step, gave 2.4-4.2 % on the plane and 5-9 % on the sphere."""
+    # J holds every force but the springs' and gravity: the undamped cube folding against
+    # itself on the sphere would add its self-contact barrier to the collider's impulse
     sim = Simulation.from_scene(load_preset(preset).with_values({
-        **_springs(2000.0, 0.0), "solver.integrator": "implicit-euler", "solver.dt": 1 / 60}))
+        **_springs(2000.0, 0.0), "solver.integrator": "implicit-euler", "solver.dt": 1 / 60,
+        "body_contact.self_contact": False}))
     model = sim.model
     h = sim.dt
     sliding = pushing = 0

@@ -371,12 +371,12 @@ class BodyContacts:
         """Lag friction at x0 and return Newton's feasible start on x0 -> xhat."""
         self.eps = FRICTION_SMOOTHING_SPEED * h
         self.lags = 0
-        self.cover(x0)
+        # the sweep's candidates hold every pair within dhat at x0 as well: one broad phase
+        d = xhat - x0
+        t = self.sweep(x0, d, 1.0)
         self.n_friction = 0
         self._active_at(x0)
         self._lag_from_active(x0)
-        d = xhat - x0
-        t = self.sweep(x0, d, 1.0)
         return xhat.copy() if t >= 1.0 else x0 + t * d
 
     # --- E's terms ----------------------------------------------------------------------
