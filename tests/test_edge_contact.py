@@ -210,3 +210,46 @@ def test_edge_ccd_gives_the_whole_step_to_edges_moving_apart():
     d = np.zeros_like(x)
     d[2:, 1] = 3.0
     assert accd_edge_step(x, d, np.array([0]), np.array([1]), np.array([[0, 1], [2, 3]]), 1, 1.0) == 1.0
+
+
+# --- the self-contact search's skip ------------------------------------------------------------
+
+def test_self_contact_search_is_skipped_only_where_no_self_pair_can_come_near():
+    """A body moved rigidly (any rotation) with a small wobble cannot touch itself within the
+    sweep: the search is skipped, and then the full search (forced on) keeps no same-body
+    pair either; crumpled or fast-deforming, the search runs."""
+    from softbody_app.core import build_model, scene_from_dict
+    from softbody_app.core.implicit_body_contacts import BodyContacts
+    from softbody_app.core.lattice import rotation_matrix
+
+    model = build_model(scene_from_dict({"colliders": [], "bodies": [{"shape": "cube", "n": 5, "size": 2.0}]}))
+    contacts = BodyContacts(model)
+    assert 0.3 < contacts._self_reach < 0.5          # corner to diagonal: 0.5 m / sqrt(2)
+    rng = np.random.default_rng(11)
+    rest = model.rest_positions
+    skipped = searched = 0
+    for trial in range(60):
+        rotation = rotation_matrix(rng.standard_normal(3), rng.uniform(0, 360))
+        wobble = [0.0, 0.01, 0.05, 0.2][trial % 4]
+        x0 = (rest - rest.mean(axis=0)) @ rotation.T + rng.standard_normal(3)
+        x0 += wobble * rng.standard_normal(x0.shape)
+        x1 = x0 + rng.standard_normal(3) + wobble * rng.standard_normal(x0.shape)
+        possible = contacts._self_pairs_possible(x0, x1)
+        contacts.broad_phase.self_contact = True
+        points, triangles = contacts.broad_phase.candidates(x0, x1, DHAT)
+        first, second = contacts.broad_phase.edge_candidates(x0, x1, DHAT)
+        from softbody_app.core.implicit_body_contacts import _near_edge_pairs, _near_pairs
+        body = contacts._body
+        kept = _near_pairs(x0, x1, rest, body, points, triangles, contacts.triangles, points.size, DHAT, 2 * DHAT)
+        kept_edges = _near_edge_pairs(x0, x1, rest, body, first, second, contacts.edges, first.size, DHAT,
+                                      2 * DHAT)
+        if not possible:
+            skipped += 1
+            assert kept == 0 and kept_edges == 0
+        else:
+            searched += 1
+        if wobble == 0.0:
+            assert not possible                      # a rigid motion never needs the search
+        if wobble == 0.2:
+            assert possible
+    assert skipped >= 30 and searched >= 15

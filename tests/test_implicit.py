@@ -620,8 +620,11 @@ def test_contacts_push_and_never_hold_a_particle_down(preset):
     between active-set rounds left 11-21 of these 180 steps in the bowl, on the sphere
     and on the slope ending with contacts pulling by up to 7-9 m/s; anchoring a sticking
     contact on the tangent, not on the curved surface, left it 14 um inside the bowl."""
+    # J holds every force but the springs' and gravity: the undamped cube folding against
+    # itself would add its self-contact barrier to the collider's impulse
     sim = Simulation.from_scene(load_preset(preset).with_values({
-        **_springs(2000.0, 0.0), "solver.integrator": "implicit-euler", "solver.dt": 1 / 60}))
+        **_springs(2000.0, 0.0), "solver.integrator": "implicit-euler", "solver.dt": 1 / 60,
+        "body_contact.self_contact": False}))
     model = sim.model
     h = sim.dt
     pressed = 0

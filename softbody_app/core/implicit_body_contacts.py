@@ -136,6 +136,71 @@ def _near_edge_pairs(x0, x1, rest, body, first, second, edges, count, dhat, reac
 
 
 @njit(cache=True, nogil=True)
+def _nonrigid_motion(x0, x1, rest, start, stop):
+    """(deviation, spread) (m) of particles start..stop: the largest distance at x0 from a
+    rigid motion of the rest shape (Kabsch's best fit; any rotation would bound it), and the
+    largest motion over x0 -> x1 relative to their mean motion."""
+    n = stop - start
+    c = np.zeros(3)
+    c_rest = np.zeros(3)
+    m = np.zeros(3)
+    for i in range(start, stop):
+        for k in range(3):
+            c[k] += x0[i, k] / n
+            c_rest[k] += rest[i, k] / n
+            m[k] += (x1[i, k] - x0[i, k]) / n
+    h = np.zeros((3, 3))
+    for i in range(start, stop):
+        for j in range(3):
+            for k in range(3):
+                h[j, k] += (rest[i, j] - c_rest[j]) * (x0[i, k] - c[k])
+    u, _s, vt = np.linalg.svd(h)
+    r = u @ vt
+    if np.linalg.det(r) < 0.0:
+        for k in range(3):
+            vt[2, k] = -vt[2, k]
+        r = u @ vt
+    deviation = 0.0
+    spread = 0.0
+    for i in range(start, stop):
+        e = 0.0
+        f = 0.0
+        for k in range(3):
+            rotated = (rest[i, 0] - c_rest[0]) * r[0, k] + (rest[i, 1] - c_rest[1]) * r[1, k] \
+                + (rest[i, 2] - c_rest[2]) * r[2, k]
+            e += (x0[i, k] - c[k] - rotated) ** 2
+            f += (x1[i, k] - x0[i, k] - m[k]) ** 2
+        deviation = max(deviation, e)
+        spread = max(spread, f)
+    return np.sqrt(deviation), np.sqrt(spread)
+
+
+@njit(cache=True, nogil=True)
+def _rest_distances(rest, body, points, triangles, tri):
+    """Rest distance of each same-body point-triangle pair (inf for two bodies)."""
+    out = np.full(points.size, np.inf)
+    for i in range(points.size):
+        p, t = points[i], triangles[i]
+        if body[p] == body[tri[t, 0]]:
+            r0, r1, r2, _wa, _wb, _wc = terms.pair_vector(rest, p, tri[t, 0], tri[t, 1], tri[t, 2])
+            out[i] = np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _rest_edge_distances(rest, body, first, second, edges):
+    """Rest distance of each same-body edge pair (inf for two bodies)."""
+    out = np.full(first.size, np.inf)
+    for i in range(first.size):
+        e, f = first[i], second[i]
+        if body[edges[e, 0]] == body[edges[f, 0]]:
+            r0, r1, r2, _s, _t = edge_terms.edge_pair_vector(rest, edges[e, 0], edges[e, 1],
+                                                             edges[f, 0], edges[f, 1])
+            out[i] = np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+    return out
+
+
+@njit(cache=True, nogil=True)
 def _restitution(x, v0, v, inv_mass, points, triangles, tri, active, n_active, dhat,
                  restitution, friction, threshold):
     """Gauss-Seidel rebound impulses over the active pairs; returns how many rebounded."""
@@ -298,6 +363,10 @@ class BodyContacts:
         self._body = np.ascontiguousarray(model.body, dtype=np.int64)
         self.eps_root = np.zeros(self.edges.shape[0])   # sqrt of eps_x's share of each edge
         edge_terms.rest_mollifier_thresholds(self._rest, self.edges, self.eps_root)
+        self._self_contact = self.broad_phase.self_contact
+        self._self_reach = self._rest_self_distance() if self._self_contact else 0.0
+        self._body_ranges = ([(b.start, b.stop) for b in model.bodies] if model.bodies
+                             else [(0, model.num_particles)])
         size = max(64, 4 * len(model.boundary_particles))
         self._alloc_pairs(size)
         self.edge_active = np.zeros(size, dtype=np.int64)
@@ -331,9 +400,46 @@ class BodyContacts:
         self.h_blocks = np.zeros((size, 6))
 
     # --- candidates and CCD -------------------------------------------------------------
+    def _rest_self_distance(self) -> float:
+        """m: the closest that two same-body features kept as self pairs (sharing no vertex,
+        at least dhat apart) are at rest, at most the shortest spring (the search's reach)."""
+        rest = self._rest
+        lengths = np.asarray(self.model.rest_length)
+        reach = float(lengths.min()) if lengths.size else 0.0
+        if not reach > self.dhat:
+            return 0.0
+        points, triangles = self.broad_phase.candidates(rest, rest, reach)
+        first, second = self.broad_phase.edge_candidates(rest, rest, reach)
+        closest = reach
+        for size, distances in ((points.size, lambda: _rest_distances(rest, self._body, points, triangles, self.triangles)),
+                                (first.size, lambda: _rest_edge_distances(rest, self._body, first, second, self.edges))):
+            if size:
+                d = distances()
+                d = d[d >= self.dhat]
+                if d.size:
+                    closest = min(closest, float(d.min()))
+        return closest
+
+    def _self_pairs_possible(self, x0, x1) -> bool:
+        """Whether some same-body pair can come within 2 dhat on x0 -> x1: each body's
+        deviation from a rigid motion of its rest shape at x0 (twice: both sides of a pair)
+        plus its particles' largest motion relative to its mean motion (twice) must reach
+        the closest rest self distance less 2 dhat; otherwise no self pair passes the
+        narrow filter and the self-contact search is skipped."""
+        margin = self._self_reach - 2.0 * self.dhat
+        if margin <= 0.0:
+            return True
+        for start, stop in self._body_ranges:
+            deviation, spread = _nonrigid_motion(x0, x1, self._rest, start, stop)
+            if 2.0 * deviation + 2.0 * spread >= margin:
+                return True
+        return False
+
     def _candidates(self, x0, x1):
         """Both kinds of candidate pairs of x0 -> x1 that can come within dhat on it (with a
         dhat to spare), without same-body rest neighbours."""
+        if self._self_contact:
+            self.broad_phase.self_contact = self._self_pairs_possible(x0, x1)
         points, triangles = self.broad_phase.candidates(x0, x1, self.dhat)
         first, second = self.broad_phase.edge_candidates(x0, x1, self.dhat)
         # the boxes hold every pair that may meet; most are a spacing apart and cannot within
