@@ -219,7 +219,7 @@ def test_self_contact_search_is_skipped_only_where_no_self_pair_can_come_near():
     sweep: the search is skipped, and then the full search (forced on) keeps no same-body
     pair either; crumpled or fast-deforming, the search runs."""
     from softbody_app.core import build_model, scene_from_dict
-    from softbody_app.core.implicit_body_contacts import BodyContacts
+    from softbody_app.core.implicit_body_contacts import BodyContacts, _near_edge_pairs, _near_pairs
     from softbody_app.core.lattice import rotation_matrix
 
     model = build_model(scene_from_dict({"colliders": [], "bodies": [{"shape": "cube", "n": 5, "size": 2.0}]}))
@@ -238,7 +238,6 @@ def test_self_contact_search_is_skipped_only_where_no_self_pair_can_come_near():
         contacts.broad_phase.self_contact = True
         points, triangles = contacts.broad_phase.candidates(x0, x1, DHAT)
         first, second = contacts.broad_phase.edge_candidates(x0, x1, DHAT)
-        from softbody_app.core.implicit_body_contacts import _near_edge_pairs, _near_pairs
         body = contacts._body
         kept = _near_pairs(x0, x1, rest, body, points, triangles, contacts.triangles, points.size, DHAT, 2 * DHAT)
         kept_edges = _near_edge_pairs(x0, x1, rest, body, first, second, contacts.edges, first.size, DHAT,
