@@ -586,8 +586,11 @@ def test_kinetic_friction_does_not_push_particles_along_their_sliding(preset):
     friction along the sliding velocity instead gave 16 % on the plane and 10 % in the bowl;
     projecting out particles that the final solve left inside the collider, rather than
     making them contacts of the step, gave 2.4-4.2 % on the plane and 5-9 % on the sphere."""
+    # J holds every force but the springs' and gravity: the undamped cube folding against
+    # itself on the sphere would add its self-contact barrier to the collider's impulse
     sim = Simulation.from_scene(load_preset(preset).with_values({
-        **_springs(2000.0, 0.0), "solver.integrator": "implicit-euler", "solver.dt": 1 / 60}))
+        **_springs(2000.0, 0.0), "solver.integrator": "implicit-euler", "solver.dt": 1 / 60,
+        "body_contact.self_contact": False}))
     model = sim.model
     h = sim.dt
     sliding = pushing = 0
@@ -617,8 +620,11 @@ def test_contacts_push_and_never_hold_a_particle_down(preset):
     between active-set rounds left 11-21 of these 180 steps in the bowl, on the sphere
     and on the slope ending with contacts pulling by up to 7-9 m/s; anchoring a sticking
     contact on the tangent, not on the curved surface, left it 14 um inside the bowl."""
+    # J holds every force but the springs' and gravity: the undamped cube folding against
+    # itself would add its self-contact barrier to the collider's impulse
     sim = Simulation.from_scene(load_preset(preset).with_values({
-        **_springs(2000.0, 0.0), "solver.integrator": "implicit-euler", "solver.dt": 1 / 60}))
+        **_springs(2000.0, 0.0), "solver.integrator": "implicit-euler", "solver.dt": 1 / 60,
+        "body_contact.self_contact": False}))
     model = sim.model
     h = sim.dt
     pressed = 0

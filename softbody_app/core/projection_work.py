@@ -28,7 +28,6 @@ import weakref
 import numpy as np
 from numba import njit
 
-from . import parallel
 
 
 @njit(cache=True, nogil=True)
@@ -190,7 +189,11 @@ class ProjectionWork:
         self.velocity_before = np.zeros((n, 3))
         self.moved = np.zeros(n, dtype=np.bool_)
         self.change = np.zeros((n, 3))
-        self.incidence = parallel.incidence(np.ascontiguousarray(self.model.spring_ends), n)
+        # each particle's incident springs, in spring order: i's are spring[offsets[i]:offsets[i + 1]]
+        flat = np.ascontiguousarray(self.model.spring_ends).reshape(-1)
+        self.incident = (np.argsort(flat, kind="stable") // 2).astype(np.int64)
+        self.offsets = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(np.bincount(flat, minlength=n), out=self.offsets[1:])
 
     def buffers(self, x):
         """(before, velocity_before, moved) for the impact loops, sized for positions ``x``."""
@@ -208,9 +211,8 @@ class ProjectionWork:
         the J taken.
         """
         m = self.model
-        adj = self.incidence
         work, rate, size = _work_and_impulse(self.before, x, self.velocity_before, v, self.moved,
-                                             adj.offsets, adj.spring, m.spring_ends, m.rest_length,
+                                             self.offsets, self.incident, m.spring_ends, m.rest_length,
                                              m.spring_stiffness, m.mass, self.gravity, self.change)
         if not work > 0.0:
             return 0.0
