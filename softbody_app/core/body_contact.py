@@ -35,6 +35,9 @@ import numpy as np
 
 from .body_broadphase import BodyBroadPhase
 from .body_contact_kernels import resolve_pairs, vertex_normals
+from .body_edge_pairs import EdgePairs, surface_edges_of
+from .impact_zones import merge, rigidify
+from .swept_contact import edge_sides, sweep
 
 #: the passes stop when none moves a particle by more than this fraction of the tolerance,
 #: velocity changes counted as dt times them (1 um at the default 1 cm; at 1 ms a relative
@@ -50,6 +53,16 @@ MAX_PASSES = 100
 #: detection and response alternate until a round finds no new contact; as for the passes a
 #: bound, which the tests' 50 m/s impacts stay well inside
 MAX_ROUNDS = 10
+#: m, the gap the swept passes leave in front of a surface after an impact: far below the
+#: tolerance, and far above the rounding of the time of impact
+GAP = 1e-5
+#: swept passes (detect on the current end positions, answer every entry) before the
+#: impact zones take over
+MAX_SWEEPS = 8
+#: rounds of impact zones; after ``ROTATING_ZONE_ROUNDS`` the zones only translate, which
+#: keeps their start configuration exactly
+MAX_ZONE_ROUNDS = 40
+ROTATING_ZONE_ROUNDS = 10
 
 
 def has_several_bodies(model) -> bool:
@@ -75,6 +88,23 @@ class BodyContact:
         self._closest = np.zeros((self._active.size, 6))
         self._normals = np.zeros((model.num_particles, 3))
         self._slot = np.full(model.num_particles, -1, dtype=np.int64)
+        self.edges, self.edge_body = surface_edges_of(model)
+        self.edge_sides = edge_sides(self.triangles, self.edges, model.num_particles)
+        # the broad phase's own edge pairs where it has them, else the all-against-all of
+        # the edges near another body
+        self._edge_pairs = (self.broad_phase if hasattr(self.broad_phase, "edge_candidates")
+                            else EdgePairs(model))
+        self.mass = np.asarray(model.mass, dtype=float)
+        self._parent = np.arange(model.num_particles, dtype=np.int64)
+        self._in_zone = np.zeros(model.num_particles, dtype=bool)
+        self._members = np.zeros(model.num_particles, dtype=np.int64)
+        self._zone_sums = np.zeros((model.num_particles, 23))
+        self._hits = np.zeros((256, 4), dtype=np.int64)
+        self._no_pins = np.zeros(model.num_particles, dtype=bool)
+        #: the last step's swept passes, entries answered, and particles in impact zones
+        self.sweeps = 0
+        self.entries = 0
+        self.zone_particles = 0
         #: the last step's counts: candidate pairs, contacts, passes, largest move of the last pass (m)
         self.candidates = 0
         self.contacts = 0
@@ -110,12 +140,57 @@ class BodyContact:
             self._closest = np.zeros((self._active.size, 6))
         if points.size == 0:
             self.contacts, self.passes, self.residual = 0, 0, 0.0
-            return 0
-        vertex_normals(x, self.triangles, self.broad_phase.near_triangles, self._normals)
-        self.contacts, self.passes, self.residual = resolve_pairs(
-            x0, v0, x, v, inv_mass, points, triangles, self.triangles,
-            self.broad_phase.triangle_body, self._active, self._vertex, self._partner, self._slot,
-            self._closest, self._normals,
-            c.restitution, c.friction, c.restitution_threshold, c.tolerance, dt,
-            SLOP_FRACTION * c.tolerance, MAX_PASSES, MAX_ROUNDS)
-        return self.contacts
+        else:
+            vertex_normals(x, self.triangles, self.broad_phase.near_triangles, self._normals)
+            self.contacts, self.passes, self.residual = resolve_pairs(
+                x0, v0, x, v, inv_mass, points, triangles, self.triangles,
+                self.broad_phase.triangle_body, self._active, self._vertex, self._partner,
+                self._slot, self._closest, self._normals,
+                c.restitution, c.friction, c.restitution_threshold, c.tolerance, dt,
+                SLOP_FRACTION * c.tolerance, MAX_PASSES, MAX_ROUNDS)
+        self._sweep(x0, v0, x, v, dt, inv_mass, pinned)
+        return self.contacts + self.entries
+
+    def _detect(self, x0, v0, x, v, dt, inv_mass, record):
+        """One swept pass over x0 -> x (``swept_contact.sweep``); returns the entries found."""
+        c = self.parameters
+        points, triangles = self.broad_phase.candidates(x0, x, GAP)
+        first, second = self._edge_pairs.edge_candidates(x0, x, GAP)
+        return sweep(x0, v0, x, v, inv_mass, points, triangles, self.triangles, first, second,
+                     self.edges, self.edge_sides, c.restitution, c.friction,
+                     c.restitution_threshold, dt, GAP, record, self._hits)
+
+    def _sweep(self, x0, v0, x, v, dt, inv_mass, pinned):
+        """No particle or edge crosses another body's surface over the step x0 -> x.
+
+        Swept passes answer the entries (an impulse each, Gauss-Seidel), detecting again on
+        the new end positions, until a pass finds none; where ``MAX_SWEEPS`` do not get
+        there, the colliding particles move as rigid impact zones (``impact_zones``).
+        """
+        self.entries = 0
+        self.zone_particles = 0
+        for sweeps in range(1, MAX_SWEEPS + 1):
+            found = self._detect(x0, v0, x, v, dt, inv_mass, False)
+            self.entries += found
+            if found == 0:
+                self.sweeps = sweeps
+                return
+        self.sweeps = MAX_SWEEPS
+        pinned = self._no_pins if pinned is None else pinned
+        members = 0
+        for round_ in range(MAX_ZONE_ROUNDS):
+            found = self._detect(x0, v0, x, v, dt, inv_mass, True)
+            if found == 0:
+                break
+            if found > self._hits.shape[0]:
+                self._hits = np.zeros((2 * found, 4), dtype=np.int64)
+                found = self._detect(x0, v0, x, v, dt, inv_mass, True)
+            members = merge(self._parent, self._in_zone, self._members, members, self._hits,
+                            found)
+            rigidify(x0, x, v, self.mass, pinned, self._parent, self._members, members, dt,
+                     round_ < ROTATING_ZONE_ROUNDS, self._zone_sums)
+        self.zone_particles = members
+        # the forest back to singletons for the next step (only the members were touched)
+        touched = self._members[:members]
+        self._parent[touched] = touched
+        self._in_zone[touched] = False

@@ -1,0 +1,498 @@
+"""Swept (continuous) body contact of the explicit methods: time of impact and its impulse.
+
+Over a step every particle moves on the straight line x(t) = x0 + t (x1 - x0), t in [0, 1].
+A point p meets a triangle (a, b, c), or an edge (p1, p2) meets an edge (q1, q2), only
+where the four points are coplanar: the triple product of three difference vectors, a
+cubic in t (Provot 1997; Bridson, Fedkiw and Anderson 2002).  Its roots in [0, 1] are
+bracketed between the roots of its derivative and bisected, so none is lost to a Newton
+step; a root is a hit when the closest points of the two features are within the gap
+``gap`` there and the relative motion along the contact normal is INTO the other body.
+
+The normal comes from the surfaces' orientation: a triangle's outward normal, and for two
+edges the direction of their cross product that points out of the second edge's body (the
+sum of the normals of the triangles at each edge decides).  So a point or an edge that
+started a little inside (within the contact tolerance) may always leave, and only an
+entry is stopped.
+
+One hit is a row: four particles with coefficients (1, -wa, -wb, -wc) for a point and a
+triangle (w the barycentric weights of the closest point), (1 - s, s, -(1 - r), -r) for two
+edges (s, r the parameters of their closest points), and a unit normal n.  The
+coefficients sum to zero, so an impulse along a row keeps the total momentum.  The response
+(``respond``):
+
+* position: the end of the step is moved along n, shared by inverse mass, until the row's
+  relative position is ``gap`` in front (the trajectory stopped at the impact): this is
+  x1 = x0 + dt u with u the step's average velocity after the impulse;
+* velocity: the relative normal velocity becomes at least the rebound of the approach
+  at the start of the step (``rebound_speed``), and Coulomb friction stops the relative
+  sliding up to mu times that impulse (its dt-times displacement too: no creep).
+
+The passes (``sweep``) test every candidate on the current end positions and respond at
+once (Gauss-Seidel); ``record`` mode only lists the hits, for the impact zones.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .body_contact_terms import closest_weights
+
+
+@njit(cache=True, nogil=True)
+def rebound_speed(approach, restitution, threshold):
+    """The outgoing normal speed (m/s, >= 0) for an approach speed ``approach`` (m/s, >= 0).
+
+    Today's rule of the collider impacts: restitution times the approach above the
+    threshold, no bounce at or below it (one step of gravity on a resting body is quiet).
+    """
+    if approach > threshold:
+        return restitution * approach
+    return 0.0
+
+
+@njit(inline="always")
+def _cubic(c0, c1, c2, c3, t):
+    return ((c3 * t + c2) * t + c1) * t + c0
+
+
+@njit(cache=True, nogil=True)
+def unit_interval_roots(c0, c1, c2, c3, roots):
+    """The roots of c0 + c1 t + c2 t^2 + c3 t^3 in [0, 1], ascending, into ``roots`` (3,).
+
+    The interval is split at the roots of the derivative, so the cubic is monotone on each
+    piece and a sign change brackets exactly one root, found by bisection to machine
+    precision.  Returns the number of roots.
+    """
+    breaks = np.empty(4)
+    breaks[0] = 0.0
+    count = 1
+    # 3 c3 t^2 + 2 c2 t + c1 = 0
+    qa = 3.0 * c3
+    qb = 2.0 * c2
+    qc = c1
+    if qa != 0.0:
+        disc = qb * qb - 4.0 * qa * qc
+        if disc > 0.0:
+            sq = math.sqrt(disc)
+            # the stable form of the two roots
+            q = -0.5 * (qb + math.copysign(sq, qb))
+            r1 = q / qa
+            r2 = qc / q if q != 0.0 else r1
+            lo = min(r1, r2)
+            hi = max(r1, r2)
+            if 0.0 < lo < 1.0:
+                breaks[count] = lo
+                count += 1
+            if 0.0 < hi < 1.0 and hi != lo:
+                breaks[count] = hi
+                count += 1
+    elif qb != 0.0:
+        r = -qc / qb
+        if 0.0 < r < 1.0:
+            breaks[count] = r
+            count += 1
+    breaks[count] = 1.0
+    count += 1
+    found = 0
+    for k in range(count - 1):
+        lo = breaks[k]
+        hi = breaks[k + 1]
+        flo = _cubic(c0, c1, c2, c3, lo)
+        fhi = _cubic(c0, c1, c2, c3, hi)
+        if flo == 0.0:
+            if found == 0 or roots[found - 1] != lo:
+                roots[found] = lo
+                found += 1
+            continue
+        if fhi == 0.0:
+            if k == count - 2:
+                roots[found] = hi
+                found += 1
+            continue
+        if (flo < 0.0) == (fhi < 0.0):
+            continue
+        for _ in range(64):
+            mid = 0.5 * (lo + hi)
+            if mid <= lo or mid >= hi:
+                break
+            fm = _cubic(c0, c1, c2, c3, mid)
+            if (fm < 0.0) == (flo < 0.0):
+                lo = mid
+                flo = fm
+            else:
+                hi = mid
+        roots[found] = 0.5 * (lo + hi)
+        found += 1
+    return found
+
+
+@njit(inline="always")
+def _coplanarity(x0, x1, o, i, j, k):
+    """Coefficients of ((x_i - x_o) x (x_j - x_o)) . (x_k - x_o) along the step, a cubic in t."""
+    e0 = x0[i, 0] - x0[o, 0]
+    e1 = x0[i, 1] - x0[o, 1]
+    e2 = x0[i, 2] - x0[o, 2]
+    f0 = x0[j, 0] - x0[o, 0]
+    f1 = x0[j, 1] - x0[o, 1]
+    f2 = x0[j, 2] - x0[o, 2]
+    g0 = x0[k, 0] - x0[o, 0]
+    g1 = x0[k, 1] - x0[o, 1]
+    g2 = x0[k, 2] - x0[o, 2]
+    de0 = (x1[i, 0] - x1[o, 0]) - e0
+    de1 = (x1[i, 1] - x1[o, 1]) - e1
+    de2 = (x1[i, 2] - x1[o, 2]) - e2
+    df0 = (x1[j, 0] - x1[o, 0]) - f0
+    df1 = (x1[j, 1] - x1[o, 1]) - f1
+    df2 = (x1[j, 2] - x1[o, 2]) - f2
+    dg0 = (x1[k, 0] - x1[o, 0]) - g0
+    dg1 = (x1[k, 1] - x1[o, 1]) - g1
+    dg2 = (x1[k, 2] - x1[o, 2]) - g2
+    # e x f, and its parts linear and quadratic in t
+    a0 = e1 * f2 - e2 * f1
+    a1 = e2 * f0 - e0 * f2
+    a2 = e0 * f1 - e1 * f0
+    b0 = (de1 * f2 - de2 * f1) + (e1 * df2 - e2 * df1)
+    b1 = (de2 * f0 - de0 * f2) + (e2 * df0 - e0 * df2)
+    b2 = (de0 * f1 - de1 * f0) + (e0 * df1 - e1 * df0)
+    q0 = de1 * df2 - de2 * df1
+    q1 = de2 * df0 - de0 * df2
+    q2 = de0 * df1 - de1 * df0
+    c0 = a0 * g0 + a1 * g1 + a2 * g2
+    c1 = b0 * g0 + b1 * g1 + b2 * g2 + a0 * dg0 + a1 * dg1 + a2 * dg2
+    c2 = q0 * g0 + q1 * g1 + q2 * g2 + b0 * dg0 + b1 * dg1 + b2 * dg2
+    c3 = q0 * dg0 + q1 * dg1 + q2 * dg2
+    return c0, c1, c2, c3
+
+
+@njit(inline="always")
+def _at(x0, x1, t, q, out, row):
+    for d in range(3):
+        out[row, d] = x0[q, d] + t * (x1[q, d] - x0[q, d])
+
+
+@njit(inline="always")
+def _triangle_normal(y, a, b, c):
+    """The (unnormalised, area-weighted) normal of triangle abc of positions y."""
+    e0 = y[b, 0] - y[a, 0]
+    e1 = y[b, 1] - y[a, 1]
+    e2 = y[b, 2] - y[a, 2]
+    f0 = y[c, 0] - y[a, 0]
+    f1 = y[c, 1] - y[a, 1]
+    f2 = y[c, 2] - y[a, 2]
+    return e1 * f2 - e2 * f1, e2 * f0 - e0 * f2, e0 * f1 - e1 * f0
+
+
+@njit(cache=True, nogil=True)
+def point_triangle_impact(x0, x1, p, a, b, c, gap, roots, buf):
+    """The first entry of point p into triangle abc (outward normal) over x0 -> x1.
+
+    Returns (t, n0, n1, n2, wa, wb, wc) with t in [0, 1], n the triangle's unit outward
+    normal at t and w the weights of p's closest point on it; t = -1 if there is none.
+    ``roots`` (3,) and ``buf`` (4, 3) are scratch.
+    """
+    c0, c1, c2, c3 = _coplanarity(x0, x1, a, b, c, p)
+    found = unit_interval_roots(c0, c1, c2, c3, roots)
+    for k in range(found):
+        t = roots[k]
+        _at(x0, x1, t, p, buf, 0)
+        _at(x0, x1, t, a, buf, 1)
+        _at(x0, x1, t, b, buf, 2)
+        _at(x0, x1, t, c, buf, 3)
+        wa, wb, wc = closest_weights(buf[0, 0], buf[0, 1], buf[0, 2], buf[1, 0], buf[1, 1],
+                                     buf[1, 2], buf[2, 0], buf[2, 1], buf[2, 2], buf[3, 0],
+                                     buf[3, 1], buf[3, 2])
+        r0 = buf[0, 0] - wa * buf[1, 0] - wb * buf[2, 0] - wc * buf[3, 0]
+        r1 = buf[0, 1] - wa * buf[1, 1] - wb * buf[2, 1] - wc * buf[3, 1]
+        r2 = buf[0, 2] - wa * buf[1, 2] - wb * buf[2, 2] - wc * buf[3, 2]
+        if r0 * r0 + r1 * r1 + r2 * r2 > gap * gap:
+            continue  # coplanar, but beside the triangle
+        n0, n1, n2 = _triangle_normal(buf, 1, 2, 3)
+        size = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        if size == 0.0:
+            continue  # a degenerate triangle: its neighbours take the hit
+        n0 /= size
+        n1 /= size
+        n2 /= size
+        # the relative displacement over the step along n: < 0 enters the body
+        u = 0.0
+        for d in range(3):
+            nd = n0 if d == 0 else (n1 if d == 1 else n2)
+            u += nd * ((x1[p, d] - x0[p, d]) - wa * (x1[a, d] - x0[a, d])
+                       - wb * (x1[b, d] - x0[b, d]) - wc * (x1[c, d] - x0[c, d]))
+        if u < 0.0:
+            return t, n0, n1, n2, wa, wb, wc
+    return -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+
+
+@njit(inline="always")
+def segment_closest(buf):
+    """Parameters (s, r) of the closest points of segments buf[0]-buf[1] and buf[2]-buf[3]
+    (Ericson, Real-Time Collision Detection, 5.1.9), each clamped to [0, 1]."""
+    d10 = buf[1, 0] - buf[0, 0]
+    d11 = buf[1, 1] - buf[0, 1]
+    d12 = buf[1, 2] - buf[0, 2]
+    d20 = buf[3, 0] - buf[2, 0]
+    d21 = buf[3, 1] - buf[2, 1]
+    d22 = buf[3, 2] - buf[2, 2]
+    r0 = buf[0, 0] - buf[2, 0]
+    r1 = buf[0, 1] - buf[2, 1]
+    r2 = buf[0, 2] - buf[2, 2]
+    a = d10 * d10 + d11 * d11 + d12 * d12
+    e = d20 * d20 + d21 * d21 + d22 * d22
+    f = d20 * r0 + d21 * r1 + d22 * r2
+    if a <= 0.0 and e <= 0.0:
+        return 0.0, 0.0
+    if a <= 0.0:
+        return 0.0, min(max(f / e, 0.0), 1.0)
+    c = d10 * r0 + d11 * r1 + d12 * r2
+    if e <= 0.0:
+        return min(max(-c / a, 0.0), 1.0), 0.0
+    b = d10 * d20 + d11 * d21 + d12 * d22
+    denominator = a * e - b * b
+    s = min(max((b * f - c * e) / denominator, 0.0), 1.0) if denominator > 0.0 else 0.0
+    r = (b * s + f) / e
+    if r < 0.0:
+        r = 0.0
+        s = min(max(-c / a, 0.0), 1.0)
+    elif r > 1.0:
+        r = 1.0
+        s = min(max((b - c) / a, 0.0), 1.0)
+    return s, r
+
+
+@njit(cache=True, nogil=True)
+def edge_edge_impact(x0, x1, p1, p2, q1, q2, sides, gap, roots, buf):
+    """The first entry of edge p1p2 into the body of edge q1q2 over x0 -> x1.
+
+    ``sides`` (4, 3): the vertices of the triangles at each edge (p's two, then q's two; a
+    row of -1 for none), whose normals orient the contact normal.
+    Returns (t, n0, n1, n2, s, r), n pointing out of q's body towards p's, s and r the
+    closest points' parameters; t = -1 if there is none.  ``roots`` (3,), ``buf`` (4, 3).
+    """
+    c0, c1, c2, c3 = _coplanarity(x0, x1, p1, p2, q1, q2)
+    found = unit_interval_roots(c0, c1, c2, c3, roots)
+    for k in range(found):
+        t = roots[k]
+        _at(x0, x1, t, p1, buf, 0)
+        _at(x0, x1, t, p2, buf, 1)
+        _at(x0, x1, t, q1, buf, 2)
+        _at(x0, x1, t, q2, buf, 3)
+        s, r = segment_closest(buf)
+        g0 = (buf[0, 0] + s * (buf[1, 0] - buf[0, 0])) - (buf[2, 0] + r * (buf[3, 0] - buf[2, 0]))
+        g1 = (buf[0, 1] + s * (buf[1, 1] - buf[0, 1])) - (buf[2, 1] + r * (buf[3, 1] - buf[2, 1]))
+        g2 = (buf[0, 2] + s * (buf[1, 2] - buf[0, 2])) - (buf[2, 2] + r * (buf[3, 2] - buf[2, 2]))
+        if g0 * g0 + g1 * g1 + g2 * g2 > gap * gap:
+            continue
+        if s <= 0.0 or s >= 1.0 or r <= 0.0 or r >= 1.0:
+            continue  # an end of an edge: a point-triangle contact of a neighbour takes it
+        e0 = buf[1, 0] - buf[0, 0]
+        e1 = buf[1, 1] - buf[0, 1]
+        e2 = buf[1, 2] - buf[0, 2]
+        f0 = buf[3, 0] - buf[2, 0]
+        f1 = buf[3, 1] - buf[2, 1]
+        f2 = buf[3, 2] - buf[2, 2]
+        n0 = e1 * f2 - e2 * f1
+        n1 = e2 * f0 - e0 * f2
+        n2 = e0 * f1 - e1 * f0
+        size = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        if not size > 1e-9 * math.sqrt((e0 * e0 + e1 * e1 + e2 * e2) * (f0 * f0 + f1 * f1 + f2 * f2)):
+            continue  # (nearly) parallel: the end points' point-triangle tests cover it
+        n0 /= size
+        n1 /= size
+        n2 /= size
+        # orient n out of q's body and into p's side: along q's edge normal minus p's
+        m0 = 0.0
+        m1 = 0.0
+        m2 = 0.0
+        for side in range(4):
+            if sides[side, 0] < 0:
+                continue
+            sign = -1.0 if side < 2 else 1.0
+            for corner in range(3):
+                _at(x0, x1, t, sides[side, corner], buf, corner)
+            a0, a1, a2 = _triangle_normal(buf, 0, 1, 2)
+            size = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+            if size > 0.0:
+                m0 += sign * a0 / size
+                m1 += sign * a1 / size
+                m2 += sign * a2 / size
+        if n0 * m0 + n1 * m1 + n2 * m2 < 0.0:
+            n0 = -n0
+            n1 = -n1
+            n2 = -n2
+        u = 0.0
+        for d in range(3):
+            nd = n0 if d == 0 else (n1 if d == 1 else n2)
+            u += nd * ((1.0 - s) * (x1[p1, d] - x0[p1, d]) + s * (x1[p2, d] - x0[p2, d])
+                       - (1.0 - r) * (x1[q1, d] - x0[q1, d]) - r * (x1[q2, d] - x0[q2, d]))
+        if u < 0.0:
+            return t, n0, n1, n2, s, r
+    return -1.0, 0.0, 0.0, 0.0, 0.0, 0.0
+
+
+@njit(inline="always")
+def _row_dot(y, ids, coef, n0, n1, n2):
+    total = 0.0
+    for i in range(4):
+        q = ids[i]
+        total += coef[i] * (y[q, 0] * n0 + y[q, 1] * n1 + y[q, 2] * n2)
+    return total
+
+
+@njit(inline="always")
+def _row_apply(y, ids, coef, inv_mass, g0, g1, g2):
+    for i in range(4):
+        q = ids[i]
+        f = inv_mass[q] * coef[i]
+        y[q, 0] += f * g0
+        y[q, 1] += f * g1
+        y[q, 2] += f * g2
+
+
+@njit(cache=True, nogil=True)
+def respond(v0, x, v, inv_mass, ids, coef, n0, n1, n2, restitution, mu, threshold, dt, gap):
+    """The impulse of one hit row, in place on the end positions ``x`` and velocities ``v``.
+
+    Returns the normal velocity impulse per unit mass weight (m/s times kg).
+    """
+    w = 0.0
+    for i in range(4):
+        w += coef[i] * coef[i] * inv_mass[ids[i]]
+    if w == 0.0:
+        return 0.0  # every particle of it pinned
+    # the trajectory stops at the impact, ``gap`` in front
+    lift = max(gap - _row_dot(x, ids, coef, n0, n1, n2), 0.0) / w
+    _row_apply(x, ids, coef, inv_mass, lift * n0, lift * n1, lift * n2)
+    approach = max(-_row_dot(v0, ids, coef, n0, n1, n2), 0.0)
+    target = rebound_speed(approach, restitution, threshold)
+    normal = max(target - _row_dot(v, ids, coef, n0, n1, n2), 0.0) / w
+    _row_apply(v, ids, coef, inv_mass, normal * n0, normal * n1, normal * n2)
+    if normal > 0.0 and mu > 0.0:
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for i in range(4):
+            q = ids[i]
+            s0 += coef[i] * v[q, 0]
+            s1 += coef[i] * v[q, 1]
+            s2 += coef[i] * v[q, 2]
+        vn = s0 * n0 + s1 * n1 + s2 * n2
+        s0 -= vn * n0
+        s1 -= vn * n1
+        s2 -= vn * n2
+        slip = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+        if slip > 0.0:
+            scale = min(1.0 / w, mu * normal / slip)
+            _row_apply(v, ids, coef, inv_mass, -scale * s0, -scale * s1, -scale * s2)
+            # the same change of the step's average velocity: no creep
+            _row_apply(x, ids, coef, inv_mass, -dt * scale * s0, -dt * scale * s1,
+                       -dt * scale * s2)
+    return normal
+
+
+@njit(cache=True, nogil=True)
+def sweep(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles, edge_first,
+          edge_second, edges, edge_sides, restitution, mu, threshold, dt, gap, record, hits):
+    """One pass over the candidates on x0 -> x: each entry found is answered at once.
+
+    pair_points, pair_triangles: the (point, triangle) candidates; edge_first, edge_second:
+    the (edge, edge) candidates (rows of ``edges``, (E, 2)); edge_sides (E, 2): the
+    triangles at each edge (-1 for none).  With ``record`` the hits are only listed, their
+    four particles in ``hits`` (H, 4), up to its length.  Returns the number of hits.
+    """
+    roots = np.empty(3)
+    buf = np.empty((4, 3))
+    sides = np.empty((4, 3), dtype=np.int64)
+    ids = np.empty(4, dtype=np.int64)
+    coef = np.empty(4)
+    count = 0
+    for k in range(pair_points.shape[0]):
+        p = pair_points[k]
+        tr = pair_triangles[k]
+        a = triangles[tr, 0]
+        b = triangles[tr, 1]
+        c = triangles[tr, 2]
+        if p == a or p == b or p == c:
+            continue
+        t, n0, n1, n2, wa, wb, wc = point_triangle_impact(x0, x, p, a, b, c, gap, roots, buf)
+        if t < 0.0:
+            continue
+        ids[0] = p
+        ids[1] = a
+        ids[2] = b
+        ids[3] = c
+        if record:
+            if count < hits.shape[0]:
+                hits[count, :] = ids
+        else:
+            coef[0] = 1.0
+            coef[1] = -wa
+            coef[2] = -wb
+            coef[3] = -wc
+            respond(v0, x, v, inv_mass, ids, coef, n0, n1, n2, restitution, mu, threshold, dt,
+                    gap)
+        count += 1
+    for k in range(edge_first.shape[0]):
+        e = edge_first[k]
+        f = edge_second[k]
+        p1 = edges[e, 0]
+        p2 = edges[e, 1]
+        q1 = edges[f, 0]
+        q2 = edges[f, 1]
+        if p1 == q1 or p1 == q2 or p2 == q1 or p2 == q2:
+            continue
+        for side in range(4):
+            g = e if side < 2 else f
+            tr = edge_sides[g, side % 2]
+            for corner in range(3):
+                sides[side, corner] = triangles[tr, corner] if tr >= 0 else -1
+        t, n0, n1, n2, s, r = edge_edge_impact(x0, x, p1, p2, q1, q2, sides, gap, roots, buf)
+        if t < 0.0:
+            continue
+        ids[0] = p1
+        ids[1] = p2
+        ids[2] = q1
+        ids[3] = q2
+        if record:
+            if count < hits.shape[0]:
+                hits[count, :] = ids
+        else:
+            coef[0] = 1.0 - s
+            coef[1] = s
+            coef[2] = -(1.0 - r)
+            coef[3] = -r
+            respond(v0, x, v, inv_mass, ids, coef, n0, n1, n2, restitution, mu, threshold, dt,
+                    gap)
+        count += 1
+    return count
+
+
+def edge_sides(triangles: np.ndarray, edges: np.ndarray, num_particles: int) -> np.ndarray:
+    """(E, 2) int64: the (up to two) triangles at each edge of ``edges`` ((E, 2), each sorted
+    low, high), -1 where none."""
+    triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    sides = np.full((edges.shape[0], 2), -1, dtype=np.int64)
+    if edges.shape[0] == 0 or triangles.shape[0] == 0:
+        return sides
+    ends = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    ends.sort(axis=1)
+    owner = np.tile(np.arange(triangles.shape[0]), 3)
+    key = ends[:, 0] * num_particles + ends[:, 1]
+    edge_key = edges[:, 0] * num_particles + edges[:, 1]
+    order = np.argsort(edge_key)
+    found = np.searchsorted(edge_key[order], key)
+    found = np.minimum(found, len(order) - 1)
+    known = edge_key[order][found] == key
+    edge = order[found[known]]
+    owner = owner[known]
+    by_edge = np.argsort(edge, kind="stable")
+    edge, owner = edge[by_edge], owner[by_edge]
+    # rank of each triangle among its edge's
+    first = np.searchsorted(edge, edge)
+    rank = np.arange(len(edge)) - first
+    keep = rank < 2
+    sides[edge[keep], rank[keep]] = owner[keep]
+    return sides
