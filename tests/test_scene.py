@@ -80,6 +80,8 @@ BAD_VALUES = [
     ("contact.restitution_threshold", -0.5, [NUMBER_GE0, "m/s"]),
     ("body_contact.restitution", 1.5, ["a number in [0, 1]"]),
     ("body_contact.friction", -1.0, [NUMBER_GE0]),
+    ("body_contact.self_contact", "off", ["true or false"]),
+    ("body_contact.self_contact", 0, ["true or false"]),
     ("world.gravity", [0.0, -9.8], [VEC3]),
     ("camera.position", [1.0, 2.0], [VEC3]),
     ("camera.focal_point", "centre", [VEC3]),

@@ -78,8 +78,9 @@ class BodyContact:
         # every particle a contact point, not only the boundary ones: a 50 m/s impact crushes
         # the default cube (n = 10) and pushes interior particles through its own surface, one
         # 885 mm into the other cube with boundary points alone; interior particles lie a
-        # spacing inside their surface, so they are candidates only where a body is crushed
-        self.broad_phase = BodyBroadPhase(model, points=np.arange(model.num_particles))
+        # spacing inside their surface, so they are candidates only where a body is crushed;
+        # these impulses push a point out of ANOTHER body, so same-body pairs stay out
+        self.broad_phase = BodyBroadPhase(model, points=np.arange(model.num_particles), self_contact=False)
         self.triangles = self.broad_phase.triangles
         self.inv_mass = 1.0 / np.asarray(model.mass, dtype=float)
         self._active = np.zeros(self.broad_phase.points.size * 4, dtype=np.int8)

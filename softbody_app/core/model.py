@@ -52,6 +52,9 @@ class Model:
     surface_triangles: np.ndarray = None  #: (T, 3) the quads split, all bodies
     triangle_body: np.ndarray = None      #: (T,) int32 body of each triangle
     boundary_particles: np.ndarray = None  #: (B,) particles missing a structural neighbour, all bodies
+    surface_edges: np.ndarray = None      #: (E, 2) int64 unique edges of surface_triangles (low, high)
+    edge_body: np.ndarray = None          #: (E,) int64 body of each surface edge
+    self_contact: bool = True             #: a body's surface also repels its own non-adjacent parts
 
     @property
     def num_bodies(self) -> int:
@@ -89,6 +92,13 @@ def _readonly(array, dtype=float):
     array = np.ascontiguousarray(array, dtype=dtype)
     array.flags.writeable = False
     return array
+
+
+def surface_edges_of(triangles) -> np.ndarray:
+    """(E, 2) int64: the unique edges of (T, 3) triangles, each sorted (low, high), rows sorted."""
+    triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    edges = np.sort(triangles[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2), axis=1)
+    return np.unique(edges, axis=0).reshape(-1, 2)
 
 
 def build_collider(spec):
@@ -194,6 +204,9 @@ def build_model(scene: Scene, mesh_reader=None) -> Model:
     quads = np.concatenate([info.surface_quads for info in infos])
     triangles = [info.surface_triangles for info in infos]
     first = scene.bodies[0]
+    all_triangles = np.concatenate(triangles)
+    edges = surface_edges_of(all_triangles)
+    body_index = np.concatenate(body_of)
 
     c = scene.contact
     bc = scene.body_contact
@@ -217,10 +230,13 @@ def build_model(scene: Scene, mesh_reader=None) -> Model:
         contact=contact,
         surface_quads=_readonly(quads, np.int64),
         bodies=tuple(infos),
-        body=_readonly(np.concatenate(body_of), np.int32),
+        body=_readonly(body_index, np.int32),
         body_contact=body_contact,
-        surface_triangles=_readonly(np.concatenate(triangles), np.int64),
+        surface_triangles=_readonly(all_triangles, np.int64),
         triangle_body=_readonly(np.concatenate([np.full(len(t), b, dtype=np.int32)
                                                 for b, t in enumerate(triangles)]), np.int32),
         boundary_particles=_readonly(np.concatenate([info.boundary for info in infos]), np.int64),
+        surface_edges=_readonly(edges, np.int64),
+        edge_body=_readonly(body_index[edges[:, 0]], np.int64),
+        self_contact=bool(bc.self_contact),
     )

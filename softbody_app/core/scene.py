@@ -139,6 +139,7 @@ class BodyContact:
     """Contact between bodies; unset values are the scene's ``[contact]``."""
     restitution: float | None = _num(None, low=0.0, high=1.0, doc="normal coefficient of restitution e")
     friction: float | None = _num(None, low=0.0, doc="Coulomb friction coefficient mu")
+    self_contact: bool = _bool(True, doc="a body's surface also collides with itself (false: skip it)")
 
 
 @dataclass(frozen=True)
@@ -576,6 +577,8 @@ def scene_to_dict(scene) -> dict:
         if not plain.get("name"):
             plain.pop("name", None)
         body_out.append(plain)
+    if out["body_contact"].get("self_contact") is True:  # the default: files stay as before
+        out["body_contact"].pop("self_contact")
     if not out["body_contact"]:  # unset (None) values are left out; a 0 is a value
         out.pop("body_contact")
     items = list(out.items())
