@@ -8,11 +8,13 @@ bracketed between the roots of its derivative and bisected, so none is lost to a
 step; a root is a hit when the closest points of the two features are within the gap
 ``gap`` there and the relative motion along the contact normal is INTO the other body.
 
-The normal comes from the surfaces' orientation: a triangle's outward normal, and for two
-edges the direction of their cross product that points out of the second edge's body (the
-sum of the normals of the triangles at each edge decides).  So a point or an edge that
-started a little inside (within the contact tolerance) may always leave, and only an
-entry is stopped.
+The normal of a point and a triangle is the triangle's outward normal, so a point that
+started a little inside (within the contact tolerance) may always leave, and only an entry
+is stopped.  Two edges have no inside of their own: their normal (the cross product) is
+turned to the side the first edge started on, as in cloth (Bridson et al.); where they
+started touching, to the difference of the surfaces' normals at the edges (the sums of
+their triangles' normals); and where those two surfaces face each other (opposed
+normals) and say the first edge started inside the other body, it may leave.
 
 One hit is a row: four particles with coefficients (1, -wa, -wb, -wc) for a point and a
 triangle (w the barycentric weights of the closest point), (1 - s, s, -(1 - r), -r) for two
@@ -302,26 +304,47 @@ def edge_edge_impact(x0, x1, p1, p2, q1, q2, sides, gap, roots, buf):
         n0 /= size
         n1 /= size
         n2 /= size
-        # orient n out of q's body and into p's side: along q's edge normal minus p's
-        m0 = 0.0
-        m1 = 0.0
-        m2 = 0.0
+        # the surfaces' normals at each edge (the sums of their triangles' unit normals)
+        pa0 = pa1 = pa2 = 0.0
+        qa0 = qa1 = qa2 = 0.0
         for side in range(4):
             if sides[side, 0] < 0:
                 continue
-            sign = -1.0 if side < 2 else 1.0
             for corner in range(3):
                 _at(x0, x1, t, sides[side, corner], buf, corner)
             a0, a1, a2 = _triangle_normal(buf, 0, 1, 2)
             size = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-            if size > 0.0:
-                m0 += sign * a0 / size
-                m1 += sign * a1 / size
-                m2 += sign * a2 / size
-        if n0 * m0 + n1 * m1 + n2 * m2 < 0.0:
+            if not size > 0.0:
+                continue
+            if side < 2:
+                pa0 += a0 / size
+                pa1 += a1 / size
+                pa2 += a2 / size
+            else:
+                qa0 += a0 / size
+                qa1 += a1 / size
+                qa2 += a2 / size
+        # n out of q's side towards p's: the side p's edge started on, as in cloth
+        start = 0.0
+        for d in range(3):
+            nd = n0 if d == 0 else (n1 if d == 1 else n2)
+            start += nd * ((1.0 - s) * x0[p1, d] + s * x0[p2, d]
+                           - (1.0 - r) * x0[q1, d] - r * x0[q2, d])
+        along = n0 * (qa0 - pa0) + n1 * (qa1 - pa1) + n2 * (qa2 - pa2)
+        if abs(start) <= 2.0 * gap:
+            start = along  # touching at the start: the surfaces' orientation decides
+        if start < 0.0:
             n0 = -n0
             n1 = -n1
             n2 = -n2
+            along = -along
+        # two surfaces that face each other (opposed normals) tell inside from outside:
+        # an edge that started inside the other body may leave
+        pq = pa0 * qa0 + pa1 * qa1 + pa2 * qa2
+        pp = math.sqrt(pa0 * pa0 + pa1 * pa1 + pa2 * pa2)
+        qq = math.sqrt(qa0 * qa0 + qa1 * qa1 + qa2 * qa2)
+        if pq < -0.5 * pp * qq and along < 0.0:
+            continue
         u = 0.0
         for d in range(3):
             nd = n0 if d == 0 else (n1 if d == 1 else n2)
