@@ -11,8 +11,9 @@ step; a root is a hit when the closest points of the two features are within the
 The normal of a point and a triangle is the triangle's outward normal, so a point that
 started a little inside (within the contact tolerance) may always leave, and only an entry
 is stopped.  Two edges have no inside of their own: their normal (the cross product) is
-turned to the side the first edge started on, as in cloth (Bridson et al.); where they
-started touching, to the difference of the surfaces' normals at the edges (the sums of
+turned to the side the first edge started on, as in cloth (Bridson et al.; the responses
+leave ``gap`` between them, so that side is known); where they started touching, to the
+difference of the surfaces' normals at the edges (the sums of
 their triangles' normals); and where those two surfaces face each other (opposed
 normals) and say the first edge started inside the other body, it may leave.
 
@@ -331,7 +332,7 @@ def edge_edge_impact(x0, x1, p1, p2, q1, q2, sides, gap, roots, buf):
             start += nd * ((1.0 - s) * x0[p1, d] + s * x0[p2, d]
                            - (1.0 - r) * x0[q1, d] - r * x0[q2, d])
         along = n0 * (qa0 - pa0) + n1 * (qa1 - pa1) + n2 * (qa2 - pa2)
-        if abs(start) <= 2.0 * gap:
+        if abs(start) <= 1e-3 * gap:
             start = along  # touching at the start: the surfaces' orientation decides
         if start < 0.0:
             n0 = -n0
