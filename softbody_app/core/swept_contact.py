@@ -27,7 +27,7 @@ coefficients sum to zero, so an impulse along a row keeps the total momentum.  T
   relative position is ``gap`` in front (the trajectory stopped at the impact): this is
   x1 = x0 + dt u with u the step's average velocity after the impulse;
 * velocity: the relative normal velocity becomes at least the rebound of the approach
-  at the start of the step (``rebound_speed``), and Coulomb friction stops the relative
+  at the start of the step (``contact_law.rebound_speed``), and Coulomb friction stops the relative
   sliding up to mu times that impulse (its dt-times displacement too: no creep).
 
 The passes (``sweep``) test every candidate on the current end positions and respond at
@@ -41,18 +41,7 @@ import numpy as np
 from numba import njit
 
 from .body_contact_terms import closest_weights
-
-
-@njit(cache=True, nogil=True)
-def rebound_speed(approach, restitution, threshold):
-    """The outgoing normal speed (m/s, >= 0) for an approach speed ``approach`` (m/s, >= 0).
-
-    Today's rule of the collider impacts: restitution times the approach above the
-    threshold, no bounce at or below it (one step of gravity on a resting body is quiet).
-    """
-    if approach > threshold:
-        return restitution * approach
-    return 0.0
+from .contact_law import coulomb_tangential, rebound_speed
 
 
 @njit(inline="always")
@@ -408,7 +397,8 @@ def respond(v0, x, v, inv_mass, ids, coef, n0, n1, n2, restitution, mu, threshol
         s2 -= vn * n2
         slip = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
         if slip > 0.0:
-            scale = min(1.0 / w, mu * normal / slip)
+            # the impulse slip / w stops the sliding; the cone allows mu * normal of it
+            scale = coulomb_tangential(slip / w, normal, mu) / w
             _row_apply(v, ids, coef, inv_mass, -scale * s0, -scale * s1, -scale * s2)
             # the same change of the step's average velocity: no creep
             _row_apply(x, ids, coef, inv_mass, -dt * scale * s0, -dt * scale * s1,
