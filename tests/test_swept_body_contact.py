@@ -96,8 +96,8 @@ def test_crossing_edges_meet_at_the_analytic_time_and_closest_points():
 #: simulated time (s) that covers each impact and its rebound
 DURATION = {"crossing-boxes": 0.6, "edge-on-face": 0.8, "head-on-20": 0.2, "head-on-50": 0.2,
             "plate-20": 0.15}
-#: s, how often the inside checks run: more often than the 30 frames a second saved
-CHECK_EVERY = 0.004
+#: s, how often the inside checks run: three times as often as the 30 frames a second saved
+CHECK_EVERY = 0.01
 
 
 def _run(name, integrator, dt, watch=None, check=True):

@@ -35,9 +35,8 @@ import numpy as np
 
 from .body_broadphase import BodyBroadPhase
 from .body_contact_kernels import resolve_pairs, vertex_normals
-from .body_edge_pairs import EdgePairs, surface_edges_of
 from .impact_zones import merge, rigidify
-from .swept_contact import edge_sides, sweep
+from .swept_contact import edge_sides, largest_move, sweep
 
 #: the passes stop when none moves a particle by more than this fraction of the tolerance,
 #: velocity changes counted as dt times them (1 um at the default 1 cm; at 1 ms a relative
@@ -89,12 +88,9 @@ class BodyContact:
         self._closest = np.zeros((self._active.size, 6))
         self._normals = np.zeros((model.num_particles, 3))
         self._slot = np.full(model.num_particles, -1, dtype=np.int64)
-        self.edges, self.edge_body = surface_edges_of(model)
+        self.edges = np.ascontiguousarray(model.surface_edges, dtype=np.int64).reshape(-1, 2)
         self.edge_sides = edge_sides(self.triangles, self.edges, model.num_particles)
-        # the broad phase's own edge pairs where it has them, else the all-against-all of
-        # the edges near another body
-        self._edge_pairs = (self.broad_phase if hasattr(self.broad_phase, "edge_candidates")
-                            else EdgePairs(model))
+        self._edge_pairs = self.broad_phase  # its edge-edge candidates
         self.mass = np.asarray(model.mass, dtype=float)
         self._parent = np.arange(model.num_particles, dtype=np.int64)
         self._in_zone = np.zeros(model.num_particles, dtype=bool)
@@ -102,6 +98,8 @@ class BodyContact:
         self._zone_sums = np.zeros((model.num_particles, 23))
         self._hits = np.zeros((256, 4), dtype=np.int64)
         self._no_pins = np.zeros(model.num_particles, dtype=bool)
+        self._x_listed = np.zeros((model.num_particles, 3))
+        self._pairs = None
         #: the last step's swept passes, entries answered, and particles in impact zones
         self.sweeps = 0
         self.entries = 0
@@ -133,6 +131,9 @@ class BodyContact:
         if pinned is not None and pinned.any():
             inv_mass = np.where(pinned, 0.0, inv_mass)
         points, triangles = self.broad_phase.candidates(x0, x, c.tolerance)
+        # the swept passes reuse these candidates while the ends have moved little
+        self._pairs = (points, triangles, *self._edge_pairs.edge_candidates(x0, x, c.tolerance))
+        np.copyto(self._x_listed, x)
         self.candidates = points.size
         if points.size > self._active.size:
             self._active = np.zeros(2 * points.size, dtype=np.int8)
@@ -153,10 +154,19 @@ class BodyContact:
         return self.contacts + self.entries
 
     def _detect(self, x0, v0, x, v, dt, inv_mass, record):
-        """One swept pass over x0 -> x (``swept_contact.sweep``); returns the entries found."""
+        """One swept pass over x0 -> x (``swept_contact.sweep``); returns the entries found.
+
+        The candidates listed with the tolerance as pad hold every pair within ``GAP`` as
+        long as no end has moved by more than half the difference since: only then are they
+        listed again.
+        """
         c = self.parameters
-        points, triangles = self.broad_phase.candidates(x0, x, GAP)
-        first, second = self._edge_pairs.edge_candidates(x0, x, GAP)
+        if 2.0 * largest_move(x, self._x_listed) > c.tolerance - GAP:
+            points, triangles = self.broad_phase.candidates(x0, x, c.tolerance)
+            self._pairs = (points, triangles,
+                           *self._edge_pairs.edge_candidates(x0, x, c.tolerance))
+            np.copyto(self._x_listed, x)
+        points, triangles, first, second = self._pairs
         return sweep(x0, v0, x, v, inv_mass, points, triangles, self.triangles, first, second,
                      self.edges, self.edge_sides, c.restitution, c.friction,
                      c.restitution_threshold, dt, GAP, record, self._hits)

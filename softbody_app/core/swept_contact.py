@@ -483,6 +483,16 @@ def sweep(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles, edge_f
     return count
 
 
+@njit(cache=True, nogil=True)
+def largest_move(x, y):
+    """The largest |x - y| of any coordinate (m): how far any particle has moved."""
+    largest = 0.0
+    for i in range(x.shape[0]):
+        for d in range(3):
+            largest = max(largest, abs(x[i, d] - y[i, d]))
+    return largest
+
+
 def edge_sides(triangles: np.ndarray, edges: np.ndarray, num_particles: int) -> np.ndarray:
     """(E, 2) int64: the (up to two) triangles at each edge of ``edges`` ((E, 2), each sorted
     low, high), -1 where none."""
