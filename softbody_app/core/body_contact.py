@@ -36,7 +36,8 @@ import numpy as np
 from .body_broadphase import BodyBroadPhase
 from .body_contact_kernels import resolve_pairs, vertex_normals
 from .impact_zones import merge, rigidify
-from .swept_contact import edge_sides, largest_move, sweep
+from .spring_forces import spring_energy
+from .swept_contact import edge_sides, largest_move, sweep, take_out_kinetic_energy
 
 #: the passes stop when none moves a particle by more than this fraction of the tolerance,
 #: velocity changes counted as dt times them (1 um at the default 1 cm; at 1 ms a relative
@@ -99,6 +100,10 @@ class BodyContact:
         self._hits = np.zeros((256, 4), dtype=np.int64)
         self._no_pins = np.zeros(model.num_particles, dtype=bool)
         self._x_listed = np.zeros((model.num_particles, 3))
+        self._x_before = np.zeros((model.num_particles, 3))
+        self._v_before = np.zeros((model.num_particles, 3))
+        #: J, the kinetic energy the last step's contact gave back for the work of its moves
+        self.work_removed = 0.0
         self._pairs = None
         #: the last step's swept passes, entries answered, and particles in impact zones
         self.sweeps = 0
@@ -130,6 +135,8 @@ class BodyContact:
         inv_mass = self.inv_mass
         if pinned is not None and pinned.any():
             inv_mass = np.where(pinned, 0.0, inv_mass)
+        np.copyto(self._x_before, x)
+        np.copyto(self._v_before, v)
         points, triangles = self.broad_phase.candidates(x0, x, c.tolerance)
         # the swept passes reuse these candidates while the ends have moved little
         self._pairs = (points, triangles, *self._edge_pairs.edge_candidates(x0, x, c.tolerance))
@@ -151,7 +158,27 @@ class BodyContact:
                 c.restitution, c.friction, c.restitution_threshold, c.tolerance, dt,
                 SLOP_FRACTION * c.tolerance, MAX_PASSES, MAX_ROUNDS)
         self._sweep(x0, v0, x, v, dt, inv_mass, pinned)
+        if self.contacts + self.entries > 0:
+            self._keep_energy(x, v, pinned)
         return self.contacts + self.entries
+
+    def _energy(self, x, v) -> float:
+        """Kinetic, spring and gravitational energy (J) of (x, v)."""
+        m = self.model
+        return (0.5 * float(np.einsum("i,ij,ij->", self.mass, v, v))
+                + float(spring_energy(x, m.spring_ends, m.rest_length, m.spring_stiffness))
+                - float(np.einsum("i,ij,j->", self.mass, x, m.gravity)))
+
+    def _keep_energy(self, x, v, pinned) -> None:
+        """Contact never adds energy: what moving the ends (stopping a trajectory at an impact
+        compresses the springs behind it) added is taken from the kinetic energy of the
+        particles the contact changed, keeping their momentum."""
+        excess = self._energy(x, v) - self._energy(self._x_before, self._v_before)
+        self.work_removed = 0.0
+        if excess > 0.0:
+            self.work_removed = take_out_kinetic_energy(
+                self._x_before, self._v_before, x, v, self.mass,
+                self._no_pins if pinned is None else pinned, excess)
 
     def _detect(self, x0, v0, x, v, dt, inv_mass, record):
         """One swept pass over x0 -> x (``swept_contact.sweep``); returns the entries found.

@@ -27,7 +27,8 @@ coefficients sum to zero, so an impulse along a row keeps the total momentum.  T
   relative position is ``gap`` in front (the trajectory stopped at the impact): this is
   x1 = x0 + dt u with u the step's average velocity after the impulse;
 * velocity: the relative normal velocity becomes at least the rebound of the approach
-  at the start of the step (``contact_law.rebound_speed``), and Coulomb friction stops the relative
+  at the start of the step (``contact_law.rebound_speed``; of the end velocity's approach
+  where that is slower, so that no impulse adds kinetic energy), and Coulomb friction stops the relative
   sliding up to mu times that impulse (its dt-times displacement too: no creep).
 
 The passes (``sweep``) test every candidate on the current end positions and respond at
@@ -378,9 +379,12 @@ def respond(v0, x, v, inv_mass, ids, coef, n0, n1, n2, restitution, mu, threshol
     # the trajectory stops at the impact, ``gap`` in front
     lift = max(gap - _row_dot(x, ids, coef, n0, n1, n2), 0.0) / w
     _row_apply(x, ids, coef, inv_mass, lift * n0, lift * n1, lift * n2)
-    approach = max(-_row_dot(v0, ids, coef, n0, n1, n2), 0.0)
+    # the approach at the start of the step, but never faster than the row's own now: an
+    # impulse from vn to a rebound above |vn| would add kinetic energy
+    vn = _row_dot(v, ids, coef, n0, n1, n2)
+    approach = min(max(-_row_dot(v0, ids, coef, n0, n1, n2), 0.0), max(-vn, 0.0))
     target = rebound_speed(approach, restitution, threshold)
-    normal = max(target - _row_dot(v, ids, coef, n0, n1, n2), 0.0) / w
+    normal = max(target - vn, 0.0) / w
     _row_apply(v, ids, coef, inv_mass, normal * n0, normal * n1, normal * n2)
     if normal > 0.0 and mu > 0.0:
         s0 = 0.0
@@ -481,6 +485,55 @@ def sweep(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles, edge_f
                     gap)
         count += 1
     return count
+
+
+@njit(cache=True, nogil=True)
+def take_out_kinetic_energy(x_before, v_before, x, v, mass, pinned, excess):
+    """Removes ``excess`` J of kinetic energy from the particles the contact changed.
+
+    Their velocities about their mass-weighted mean are scaled down, so their momentum is
+    kept; where they have less relative kinetic energy than that, all of it goes.  Returns
+    the energy removed (J).
+    """
+    total = 0.0
+    p0 = p1 = p2 = 0.0
+    for i in range(x.shape[0]):
+        if pinned[i]:
+            continue
+        if (x[i, 0] != x_before[i, 0] or x[i, 1] != x_before[i, 1] or x[i, 2] != x_before[i, 2]
+                or v[i, 0] != v_before[i, 0] or v[i, 1] != v_before[i, 1]
+                or v[i, 2] != v_before[i, 2]):
+            total += mass[i]
+            p0 += mass[i] * v[i, 0]
+            p1 += mass[i] * v[i, 1]
+            p2 += mass[i] * v[i, 2]
+    if total == 0.0:
+        return 0.0
+    p0 /= total
+    p1 /= total
+    p2 /= total
+    relative = 0.0
+    for i in range(x.shape[0]):
+        if pinned[i]:
+            continue
+        if (x[i, 0] != x_before[i, 0] or x[i, 1] != x_before[i, 1] or x[i, 2] != x_before[i, 2]
+                or v[i, 0] != v_before[i, 0] or v[i, 1] != v_before[i, 1]
+                or v[i, 2] != v_before[i, 2]):
+            relative += 0.5 * mass[i] * ((v[i, 0] - p0) ** 2 + (v[i, 1] - p1) ** 2
+                                         + (v[i, 2] - p2) ** 2)
+    if not relative > 0.0:
+        return 0.0
+    scale = math.sqrt(max(1.0 - excess / relative, 0.0))
+    for i in range(x.shape[0]):
+        if pinned[i]:
+            continue
+        if (x[i, 0] != x_before[i, 0] or x[i, 1] != x_before[i, 1] or x[i, 2] != x_before[i, 2]
+                or v[i, 0] != v_before[i, 0] or v[i, 1] != v_before[i, 1]
+                or v[i, 2] != v_before[i, 2]):
+            v[i, 0] = p0 + scale * (v[i, 0] - p0)
+            v[i, 1] = p1 + scale * (v[i, 1] - p1)
+            v[i, 2] = p2 + scale * (v[i, 2] - p2)
+    return (1.0 - scale * scale) * relative
 
 
 @njit(cache=True, nogil=True)
