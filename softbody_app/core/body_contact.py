@@ -36,8 +36,8 @@ import numpy as np
 from .body_broadphase import BodyBroadPhase
 from .body_contact_kernels import resolve_pairs, vertex_normals
 from .impact_zones import merge, rigidify
-from .spring_forces import spring_energy
-from .swept_contact import edge_sides, largest_move, sweep, take_out_kinetic_energy
+from .swept_contact import (edge_sides, energy_change, largest_move, sweep,
+                            take_out_kinetic_energy)
 
 #: the passes stop when none moves a particle by more than this fraction of the tolerance,
 #: velocity changes counted as dt times them (1 um at the default 1 cm; at 1 ms a relative
@@ -102,6 +102,7 @@ class BodyContact:
         self._x_listed = np.zeros((model.num_particles, 3))
         self._x_before = np.zeros((model.num_particles, 3))
         self._v_before = np.zeros((model.num_particles, 3))
+        self._changed = np.zeros(model.num_particles, dtype=bool)
         #: J, the kinetic energy the last step's contact gave back for the work of its moves
         self.work_removed = 0.0
         self._pairs = None
@@ -162,23 +163,27 @@ class BodyContact:
             self._keep_energy(x, v, pinned)
         return self.contacts + self.entries
 
-    def _energy(self, x, v) -> float:
-        """Kinetic, spring and gravitational energy (J) of (x, v)."""
-        m = self.model
-        return (0.5 * float(np.einsum("i,ij,ij->", self.mass, v, v))
-                + float(spring_energy(x, m.spring_ends, m.rest_length, m.spring_stiffness))
-                - float(np.einsum("i,ij,j->", self.mass, x, m.gravity)))
-
     def _keep_energy(self, x, v, pinned) -> None:
-        """Contact never adds energy: what moving the ends (stopping a trajectory at an impact
-        compresses the springs behind it) added is taken from the kinetic energy of the
-        particles the contact changed, keeping their momentum."""
-        excess = self._energy(x, v) - self._energy(self._x_before, self._v_before)
+        """Contact never adds energy: what moving the ends added (stopping a trajectory at an
+        impact compresses the springs behind the stopped particle) is taken from the kinetic
+        energy of the particles the contact changed, about their mean velocity (momentum
+        kept), and where theirs is not enough, of the whole bodies they belong to."""
+        m = self.model
+        excess = energy_change(self._x_before, self._v_before, x, v, self.mass,
+                               np.asarray(m.gravity, dtype=float), m.spring_ends, m.rest_length,
+                               m.spring_stiffness, self._changed)
         self.work_removed = 0.0
-        if excess > 0.0:
-            self.work_removed = take_out_kinetic_energy(
-                self._x_before, self._v_before, x, v, self.mass,
-                self._no_pins if pinned is None else pinned, excess)
+        if not excess > 0.0:
+            return
+        chosen = self._changed if pinned is None else self._changed & ~pinned
+        self.work_removed = take_out_kinetic_energy(v, self.mass, chosen, excess)
+        if self.work_removed < excess:
+            body = np.asarray(m.body)
+            chosen = np.isin(body, np.unique(body[self._changed]))
+            if pinned is not None:
+                chosen &= ~pinned
+            self.work_removed += take_out_kinetic_energy(v, self.mass, chosen,
+                                                         excess - self.work_removed)
 
     def _detect(self, x0, v0, x, v, dt, inv_mass, record):
         """One swept pass over x0 -> x (``swept_contact.sweep``); returns the entries found.

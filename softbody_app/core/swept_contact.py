@@ -58,6 +58,8 @@ def unit_interval_roots(c0, c1, c2, c3, roots):
     piece and a sign change brackets exactly one root, found by bisection to machine
     precision.  Returns the number of roots.
     """
+    if abs(c0) > abs(c1) + abs(c2) + abs(c3):
+        return 0  # |f(t) - c0| <= |c1| + |c2| + |c3| on [0, 1]: no root (the common case)
     breaks = np.empty(4)
     breaks[0] = 0.0
     count = 1
@@ -488,8 +490,40 @@ def sweep(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles, edge_f
 
 
 @njit(cache=True, nogil=True)
-def take_out_kinetic_energy(x_before, v_before, x, v, mass, pinned, excess):
-    """Removes ``excess`` J of kinetic energy from the particles the contact changed.
+def energy_change(x_before, v_before, x, v, mass, gravity, ends, rest_length, stiffness,
+                  changed):
+    """The change (J) of kinetic + spring + gravitational energy from (x_before, v_before)
+    to (x, v), summed over the particles that changed and the springs at them only.
+
+    changed (N,) bool is scratch; it is left marking the particles that changed.
+    """
+    total = 0.0
+    for i in range(x.shape[0]):
+        changed[i] = (x[i, 0] != x_before[i, 0] or x[i, 1] != x_before[i, 1]
+                      or x[i, 2] != x_before[i, 2] or v[i, 0] != v_before[i, 0]
+                      or v[i, 1] != v_before[i, 1] or v[i, 2] != v_before[i, 2])
+        if not changed[i]:
+            continue
+        for d in range(3):
+            total += 0.5 * mass[i] * (v[i, d] * v[i, d] - v_before[i, d] * v_before[i, d])
+            total -= mass[i] * (x[i, d] - x_before[i, d]) * gravity[d]
+    for k in range(ends.shape[0]):
+        a = ends[k, 0]
+        b = ends[k, 1]
+        if not (changed[a] or changed[b]):
+            continue
+        after = math.sqrt((x[a, 0] - x[b, 0]) ** 2 + (x[a, 1] - x[b, 1]) ** 2
+                          + (x[a, 2] - x[b, 2]) ** 2) - rest_length[k]
+        before = math.sqrt((x_before[a, 0] - x_before[b, 0]) ** 2
+                           + (x_before[a, 1] - x_before[b, 1]) ** 2
+                           + (x_before[a, 2] - x_before[b, 2]) ** 2) - rest_length[k]
+        total += 0.5 * stiffness[k] * (after * after - before * before)
+    return total
+
+
+@njit(cache=True, nogil=True)
+def take_out_kinetic_energy(v, mass, chosen, excess):
+    """Removes up to ``excess`` J of kinetic energy from the particles ``chosen`` (N,) bool.
 
     Their velocities about their mass-weighted mean are scaled down, so their momentum is
     kept; where they have less relative kinetic energy than that, all of it goes.  Returns
@@ -497,12 +531,8 @@ def take_out_kinetic_energy(x_before, v_before, x, v, mass, pinned, excess):
     """
     total = 0.0
     p0 = p1 = p2 = 0.0
-    for i in range(x.shape[0]):
-        if pinned[i]:
-            continue
-        if (x[i, 0] != x_before[i, 0] or x[i, 1] != x_before[i, 1] or x[i, 2] != x_before[i, 2]
-                or v[i, 0] != v_before[i, 0] or v[i, 1] != v_before[i, 1]
-                or v[i, 2] != v_before[i, 2]):
+    for i in range(v.shape[0]):
+        if chosen[i]:
             total += mass[i]
             p0 += mass[i] * v[i, 0]
             p1 += mass[i] * v[i, 1]
@@ -513,23 +543,15 @@ def take_out_kinetic_energy(x_before, v_before, x, v, mass, pinned, excess):
     p1 /= total
     p2 /= total
     relative = 0.0
-    for i in range(x.shape[0]):
-        if pinned[i]:
-            continue
-        if (x[i, 0] != x_before[i, 0] or x[i, 1] != x_before[i, 1] or x[i, 2] != x_before[i, 2]
-                or v[i, 0] != v_before[i, 0] or v[i, 1] != v_before[i, 1]
-                or v[i, 2] != v_before[i, 2]):
+    for i in range(v.shape[0]):
+        if chosen[i]:
             relative += 0.5 * mass[i] * ((v[i, 0] - p0) ** 2 + (v[i, 1] - p1) ** 2
                                          + (v[i, 2] - p2) ** 2)
     if not relative > 0.0:
         return 0.0
     scale = math.sqrt(max(1.0 - excess / relative, 0.0))
-    for i in range(x.shape[0]):
-        if pinned[i]:
-            continue
-        if (x[i, 0] != x_before[i, 0] or x[i, 1] != x_before[i, 1] or x[i, 2] != x_before[i, 2]
-                or v[i, 0] != v_before[i, 0] or v[i, 1] != v_before[i, 1]
-                or v[i, 2] != v_before[i, 2]):
+    for i in range(v.shape[0]):
+        if chosen[i]:
             v[i, 0] = p0 + scale * (v[i, 0] - p0)
             v[i, 1] = p1 + scale * (v[i, 1] - p1)
             v[i, 2] = p2 + scale * (v[i, 2] - p2)
