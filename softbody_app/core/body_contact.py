@@ -56,9 +56,6 @@ MAX_ROUNDS = 10
 #: m, the gap the swept passes leave in front of a surface after an impact: far below the
 #: tolerance, and far above the rounding of the time of impact
 GAP = 1e-5
-#: a point that enters a face by less than this fraction of the tolerance over the step is
-#: left to the end-of-step impacts (resting contact sinks by one step of gravity a step)
-SHALLOW_FRACTION = 0.1
 #: swept passes (detect on the current end positions, answer every entry) before the
 #: impact zones take over
 MAX_SWEEPS = 8
@@ -204,8 +201,7 @@ class BodyContact:
         points, triangles, first, second = self._pairs
         return sweep(x0, v0, x, v, inv_mass, points, triangles, self.triangles, first, second,
                      self.edges, self.edge_sides, c.restitution, c.friction,
-                     c.restitution_threshold, dt, GAP, SHALLOW_FRACTION * c.tolerance, record,
-                     self._hits)
+                     c.restitution_threshold, dt, GAP, record, self._hits)
 
     def _sweep(self, x0, v0, x, v, dt, inv_mass, pinned):
         """No particle or edge crosses another body's surface over the step x0 -> x.

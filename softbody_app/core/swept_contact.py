@@ -414,14 +414,12 @@ def respond(v0, x, v, inv_mass, ids, coef, n0, n1, n2, restitution, mu, threshol
 
 @njit(cache=True, nogil=True)
 def sweep(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles, edge_first,
-          edge_second, edges, edge_sides, restitution, mu, threshold, dt, gap, shallow, record,
-          hits):
+          edge_second, edges, edge_sides, restitution, mu, threshold, dt, gap, record, hits):
     """One pass over the candidates on x0 -> x: each entry found is answered at once.
 
     pair_points, pair_triangles: the (point, triangle) candidates; edge_first, edge_second:
     the (edge, edge) candidates (rows of ``edges``, (E, 2)); edge_sides (E, 2): the
-    triangles at each edge (-1 for none).  A point that ends less than ``shallow`` (m) behind
-    the face it entered is left to the end-of-step impacts.  With ``record`` the hits are only listed, their
+    triangles at each edge (-1 for none).  With ``record`` the hits are only listed, their
     four particles in ``hits`` (H, 4), up to its length.  Returns the number of hits.
     """
     roots = np.empty(3)
@@ -440,14 +438,6 @@ def sweep(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles, edge_f
             continue
         t, n0, n1, n2, wa, wb, wc = point_triangle_impact(x0, x, p, a, b, c, gap, roots, buf)
         if t < 0.0:
-            continue
-        # a point that ends less than ``shallow`` behind the face is the end-of-step
-        # impacts' (they resolve every point inside at the next step's end)
-        depth = 0.0
-        for d in range(3):
-            nd = n0 if d == 0 else (n1 if d == 1 else n2)
-            depth -= nd * (x[p, d] - wa * x[a, d] - wb * x[b, d] - wc * x[c, d])
-        if depth < shallow:
             continue
         ids[0] = p
         ids[1] = a
