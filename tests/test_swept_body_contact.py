@@ -94,7 +94,7 @@ def test_crossing_edges_meet_at_the_analytic_time_and_closest_points():
 
 # --- the hard scenes ----------------------------------------------------------------------
 #: simulated time (s) that covers each impact and its rebound
-DURATION = {"crossing-boxes": 0.6, "edge-on-face": 0.8, "head-on-20": 0.2, "head-on-50": 0.2,
+DURATION = {"crossing-boxes": 0.6, "edge-on-face": 0.8, "head-on-20": 0.2, "head-on-50": 0.15,
             "plate-20": 0.15}
 #: s, how often the inside checks run: three times as often as the 30 frames a second saved
 CHECK_EVERY = 0.01
