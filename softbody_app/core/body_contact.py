@@ -28,6 +28,12 @@ move faces, so detection runs again after them, keeping the contacts found, unti
 finds no new one.  Per-pair constants: ``model.body_contact``.
 The broad phase (``body_broadphase``) gives the candidates; the derivation and measurements
 are in docs/contact.md ("Body on body").
+
+These impacts see only where a point ends the step.  After them the swept passes
+(``swept_contact``) follow every point and edge over the step and stop each entry into
+another body, the rigid impact zones (``impact_zones``) take what the passes leave, and the
+energy the moves added is taken back from the kinetic energy (``_keep_energy``), so contact
+never adds energy; docs/contact.md ("Swept body contact").
 """
 from __future__ import annotations
 
