@@ -36,10 +36,6 @@ def test_unit_interval_roots_finds_every_root_of_a_cubic(roots):
     np.testing.assert_allclose(out[:found], expected, atol=1e-12)
 
 
-def _segment(start, end):
-    return np.array(start, float), np.array(end, float)
-
-
 def test_point_meets_a_moving_triangle_at_the_analytic_time():
     """A point falls at 30 m/s onto a triangle rising at 10 m/s, 0.2 m apart: t = 0.2/40 s."""
     dt = 0.01
@@ -62,7 +58,6 @@ def test_point_meets_a_moving_triangle_at_the_analytic_time():
 
 
 def test_a_point_leaving_through_a_face_or_passing_beside_it_is_no_impact():
-    dt = 0.01
     x0 = np.array([[0.2, 0.2, -0.1], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     x1 = x0.copy()
     x1[0, 2] = 0.1  # from behind (inside) to in front: it leaves
@@ -72,7 +67,6 @@ def test_a_point_leaving_through_a_face_or_passing_beside_it_is_no_impact():
     assert point_triangle_impact(x0, x1, 0, 1, 2, 3, GAP, *scratch)[0] == -1.0
     x0[0], x1[0] = [0.2, 0.2, 0.1], [0.2, 0.2, -0.1]  # and the same entering: an impact
     assert point_triangle_impact(x0, x1, 0, 1, 2, 3, GAP, *scratch)[0] == pytest.approx(0.5)
-    del dt
 
 
 def test_crossing_edges_meet_at_the_analytic_time_and_closest_points():
