@@ -187,7 +187,9 @@ def test_free_particles_rebound_with_restitution(name, dt):
     if name == "implicit-euler":
         dt = 1e-3  # backward Euler's own free-fall error at 1/60 s (g dt per step) exceeds the 2 % asked here
     off = {f"springs.{t}.{c}": 0.0 for t in ("structural", "shear", "bending") for c in ("stiffness", "damping")}
-    scene = cube_scene(3, **{"body.center": [0.0, PLANE_HEIGHT + 3.0, 0.0], **off})
+    # nothing acts between them: no springs, and no self-contact of the lattice's surface
+    scene = cube_scene(3, **{"body.center": [0.0, PLANE_HEIGHT + 3.0, 0.0],
+                             "body_contact.self_contact": False, **off})
     sim = simulation(scene, name, dt)
     assert sim.model.num_springs == 0
     drop = sim.state.x[:, 1] - PLANE_HEIGHT                    # 1, 3 or 5 m

@@ -62,12 +62,14 @@ def test_coulomb_cap_cuts_a_change_to_the_cone():
 
 
 def _free_particles(count):
-    """``count`` free 1 kg particles (a lattice without springs) over the plane preset's plane."""
+    """``count`` free 1 kg particles (a lattice without springs, nor self-contact: nothing
+    acts between them) over the plane preset's plane."""
     from softbody_app.core import build_model, load_preset
     n = round(count ** (1 / 3))
     off = {f"springs.{t}.{c}": 0.0 for t in ("structural", "shear", "bending") for c in ("stiffness", "damping")}
     return build_model(load_preset("plane").with_values(
-        {"body.n": n, "body.size": 1.0, "body.rotation": 0.0, "body.center": [0.0, 0.0, 0.0], **off}))
+        {"body.n": n, "body.size": 1.0, "body.rotation": 0.0, "body.center": [0.0, 0.0, 0.0],
+         "body_contact.self_contact": False, **off}))
 
 
 @pytest.mark.parametrize("name, dt", [("explicit-euler", 1e-3), ("midpoint", 1e-3), ("rk4", 2e-3),

@@ -340,3 +340,22 @@ def test_coarse_level_preconditions_two_bodies_at_a_large_step():
     assert solver.counters["coarse_level_steps"] > 0
     assert top <= start and deepest < 0.5
     assert energies(model, state)["kinetic"] < 1e-5 * start
+
+
+@pytest.mark.parametrize("shape", ["collinear", "two-coincident", "point"])
+def test_closest_point_of_a_crushed_triangle_is_on_its_edges(shape):
+    """A triangle squashed flat (a body crushed onto the plane) has no area: its closest point
+    is the nearest of its edges' points, found without dividing by zero."""
+    from softbody_app.core.body_contact_terms import closest_weights
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=3)
+    b = {"collinear": a + np.array([1.0, 0.5, 0.0]), "two-coincident": a.copy(), "point": a.copy()}[shape]
+    c = {"collinear": a + np.array([2.0, 1.0, 0.0]), "two-coincident": a + np.array([0.3, -1.0, 0.2]),
+         "point": a.copy()}[shape]
+    for p in rng.normal(size=(50, 3)):
+        w = np.array(closest_weights(*p, *a, *b, *c))
+        assert np.all(w >= 0.0) and abs(w.sum() - 1.0) < 1e-12
+        q = w[0] * a + w[1] * b + w[2] * c
+        s = np.linspace(0.0, 1.0, 2001)[:, None]
+        brute = min(np.linalg.norm(u + s * (v - u) - p, axis=1).min() for u, v in ((a, b), (b, c), (c, a)))
+        assert np.linalg.norm(q - p) <= brute + 1e-9

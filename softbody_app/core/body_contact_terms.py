@@ -39,7 +39,9 @@ from numba import njit
 @njit(cache=True, nogil=True)
 def closest_weights(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
     """Barycentric weights (wa, wb, wc) of the point of triangle abc closest to p
-    (Ericson, Real-Time Collision Detection, 5.1.5): each >= 0, summing to 1."""
+    (Ericson, Real-Time Collision Detection, 5.1.5): each >= 0, summing to 1.  A triangle
+    squashed to a segment or a point (a body crushed flat) gets the closest point of its
+    edges instead of a division by zero."""
     ab0, ab1, ab2 = b0 - a0, b1 - a1, b2 - a2
     ac0, ac1, ac2 = c0 - a0, c1 - a1, c2 - a2
     ap0, ap1, ap2 = p0 - a0, p1 - a1, p2 - a2
@@ -53,7 +55,7 @@ def closest_weights(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
     if d3 >= 0.0 and d4 <= d3:
         return 0.0, 1.0, 0.0
     vc = d1 * d4 - d3 * d2
-    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0 and d1 - d3 > 0.0:
         v = d1 / (d1 - d3)
         return 1.0 - v, v, 0.0
     cp0, cp1, cp2 = p0 - c0, p1 - c1, p2 - c2
@@ -62,17 +64,44 @@ def closest_weights(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
     if d6 >= 0.0 and d5 <= d6:
         return 0.0, 0.0, 1.0
     vb = d5 * d2 - d1 * d6
-    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0 and d2 - d6 > 0.0:
         w = d2 / (d2 - d6)
         return 1.0 - w, 0.0, w
     va = d3 * d6 - d5 * d4
-    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0 and (d4 - d3) + (d5 - d6) > 0.0:
         w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
         return 0.0, 1.0 - w, w
-    denom = 1.0 / (va + vb + vc)
-    v = vb * denom
-    w = vc * denom
+    area = va + vb + vc
+    if not area > 0.0:
+        return _closest_on_edges(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2)
+    v = vb / area
+    w = vc / area
     return 1.0 - v - w, v, w
+
+
+@njit(cache=True, nogil=True)
+def _segment_parameter(p0, p1, p2, a0, a1, a2, b0, b1, b2):
+    """(s, squared distance) of the point a + s (b - a), s in [0, 1], closest to p."""
+    e0, e1, e2 = b0 - a0, b1 - a1, b2 - a2
+    length2 = e0 * e0 + e1 * e1 + e2 * e2
+    s = 0.0
+    if length2 > 0.0:
+        s = min(1.0, max(0.0, ((p0 - a0) * e0 + (p1 - a1) * e1 + (p2 - a2) * e2) / length2))
+    r0, r1, r2 = p0 - a0 - s * e0, p1 - a1 - s * e1, p2 - a2 - s * e2
+    return s, r0 * r0 + r1 * r1 + r2 * r2
+
+
+@njit(cache=True, nogil=True)
+def _closest_on_edges(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
+    """Weights of the closest point of a degenerate triangle's three edges to p."""
+    s, dab = _segment_parameter(p0, p1, p2, a0, a1, a2, b0, b1, b2)
+    t, dbc = _segment_parameter(p0, p1, p2, b0, b1, b2, c0, c1, c2)
+    u, dca = _segment_parameter(p0, p1, p2, c0, c1, c2, a0, a1, a2)
+    if dab <= dbc and dab <= dca:
+        return 1.0 - s, s, 0.0
+    if dbc <= dca:
+        return 0.0, 1.0 - t, t
+    return u, 0.0, 1.0 - u
 
 
 @njit(cache=True, nogil=True)
