@@ -13,7 +13,6 @@ import numpy as np
 
 from . import parallel
 from .body_contact import BodyContact, has_several_bodies
-from .body_contact_stages import BodyStageContact
 from .contact import constrain_accelerations, resolve_contacts
 from .model import State
 from .pins import Pins
@@ -67,8 +66,6 @@ class _ExplicitMethod:
         self.accel = Accelerations(model)
         #: body-on-body impacts (``body_contact``), only for a model of several bodies
         self.body_contact = BodyContact(model) if has_several_bodies(model) else None
-        #: body-on-body resting contact in every stage (``body_contact_stages``), likewise
-        self.body_stages = BodyStageContact(model) if has_several_bodies(model) else None
 
     # the user's hand: set by ``Simulation`` (grab, pin), read by the force evaluations
     @property
@@ -87,23 +84,11 @@ class _ExplicitMethod:
     def grab(self, grab) -> None:
         self.accel.grab = grab
 
-    def _begin(self, state: State, dt: float) -> None:
-        """Choose the step's body-contact rows (once a step, from its start)."""
-        if self.body_stages is not None:
-            pins = self.accel.pins
-            self.body_stages.begin_step(state.x, state.v, dt, pins.mask if pins else None)
-
     def _slope(self, x, v, x0, dt):
         """a(x, v) with the contact forces of the touching particles (m/s^2)."""
         a = self.accel(x, v)
         if self.model.colliders:
             constrain_accelerations(self.model, x, v, a, x0, dt)
-        if self.body_stages is not None and self.body_stages.rows:
-            self.body_stages.constrain(x, v, a, dt)
-            if self.model.colliders:
-                # a particle between a collider and a body (pressed down by the body above):
-                # the collider takes up what the body rows pushed into it
-                constrain_accelerations(self.model, x, v, a, x0, dt)
         return a
 
     def _finish(self, state: State, x, v, dt: float) -> State:
@@ -127,7 +112,6 @@ class ExplicitEuler(_ExplicitMethod):
     order = 1
 
     def step(self, state: State, dt: float) -> State:
-        self._begin(state, dt)
         a = self._slope(state.x, state.v, state.x, dt)
         return self._finish(state, parallel.axpy(state.x, dt, state.v), parallel.axpy(state.v, dt, a), dt)
 
@@ -139,7 +123,6 @@ class Midpoint(_ExplicitMethod):
     order = 2
 
     def step(self, state: State, dt: float) -> State:
-        self._begin(state, dt)
         half = 0.5 * dt
         x0 = state.x
         a0 = self._slope(x0, state.v, x0, dt)
@@ -155,7 +138,6 @@ class RK4(_ExplicitMethod):
     order = 4
 
     def step(self, state: State, dt: float) -> State:
-        self._begin(state, dt)
         h = dt
         x0, v0 = state.x, state.v
         k1x, k1v = v0, self._slope(x0, v0, x0, h)
