@@ -1,6 +1,8 @@
 """The hand in the window under Xvfb (pytest-qt, real mouse events on the 3D view): a drag
 pulls the grabbed particle toward the cursor, letting go throws it, a pin holds under
 gravity, a live K change keeps t, and the read-outs show what the simulation runs."""
+import time
+
 import numpy as np
 import pytest
 from PySide6.QtCore import QPoint, Qt
@@ -41,6 +43,31 @@ def resting_scene(**values):
     return scene.replace(camera=Camera())
 
 
+class WallClockMouse:
+    """Left-button mouse events on ``widget`` stamped by the wall clock, as a real mouse's
+    are: QTest stamps each event its ``delay`` after the one before, and a busy event loop
+    (software OpenGL here takes about 0.1 s a frame) must not make a slow drag look like a
+    flick to the hand, which times motion by the stamps."""
+
+    def __init__(self, widget, modifiers=Qt.ControlModifier):
+        self.widget, self.modifiers, self.last = widget, modifiers, None
+
+    def _delay(self) -> int:
+        now = time.perf_counter()
+        ms = 1 if self.last is None else max(1, round((now - self.last) * 1e3))
+        self.last = now
+        return ms
+
+    def press(self, point):
+        QTest.mousePress(self.widget, Qt.LeftButton, self.modifiers, point, self._delay())
+
+    def move(self, point):
+        QTest.mouseMove(self.widget, point, self._delay())
+
+    def release(self, point):
+        QTest.mouseRelease(self.widget, Qt.LeftButton, self.modifiers, point, self._delay())
+
+
 def widget_point(window, world) -> QPoint:
     """The widget pixel showing a world point."""
     widget = window.plotter.interactor
@@ -76,19 +103,19 @@ def run_for(qtbot, window, seconds):
 def test_ctrl_drag_pulls_the_particle_toward_the_cursor_and_release_throws_it(make_window, qtbot):
     window = make_window(resting_scene())
     widget = window.plotter.interactor
+    mouse = WallClockMouse(widget)
     particle = nearest_top_particle(window)
     start = window.session.state.x[particle].copy()
     press = widget_point(window, face_point(window, particle))
-    QTest.mousePress(widget, Qt.LeftButton, Qt.ControlModifier, press)
+    mouse.press(press)
     grabbed = window.session.sim.grabbed
     assert grabbed is not None  # picked through VTK: the particle under the cursor
     assert np.linalg.norm(window.session.state.x[grabbed] - start) < 1.0
     x0 = window.session.state.x[grabbed].copy()
     # drag 120 px up; the hand's target is on the camera-facing plane through the particle
     window.session.play()
-    # each move is stamped 25 ms after the one before, as a real mouse's would be
     for dy in range(10, 130, 10):
-        QTest.mouseMove(widget, press - QPoint(0, dy), 25)
+        mouse.move(press - QPoint(0, dy))
         qtbot.wait(25)
     qtbot.wait(400)
     spring = window.session.sim.grab_spring
@@ -102,19 +129,66 @@ def test_ctrl_drag_pulls_the_particle_toward_the_cursor_and_release_throws_it(ma
     assert target[1] - x0[1] > 0.5  # the cursor went up the screen: the hand went up
     now = window.session.state.x[grabbed]
     assert np.linalg.norm(now - target) < 0.3 * np.linalg.norm(x0 - target)  # pulled to the cursor
-    # a quick flick upward and let go: the particle leaves with the hand's velocity
-    for dy in range(160, 320, 40):
-        QTest.mouseMove(widget, press - QPoint(0, dy), 15)
+    # a quick flick upward and let go as it moves: the particle leaves with the hand's velocity
+    for dy in range(160, 280, 40):
+        mouse.move(press - QPoint(0, dy))
         qtbot.wait(15)
-    assert window.session.sim.grab_spring.velocity[1] > 0.5  # the mouse's, told to the core
-    QTest.mouseRelease(widget, Qt.LeftButton, Qt.ControlModifier, press - QPoint(0, 280))
+    mouse.move(press - QPoint(0, 280))
+    hand = window.session.sim.grab_spring.velocity
+    assert hand[1] > 0.5  # the mouse's, told to the core
+    mouse.release(press - QPoint(0, 280))
     assert window.session.sim.grabbed is not None  # released in motion: it follows through
-    # the hand follows through at the mouse's velocity for a few frames, then opens
+    # the hand follows through at the mouse's velocity for a few steps, then opens
     qtbot.waitUntil(lambda: window.session.sim.grabbed is None, timeout=5000)
     window.session.pause()
-    v = window.session.state.v[grabbed]
-    assert v[1] > 0.5  # thrown upward
+    release = window.session.sim.last_release
+    assert release.particle == grabbed
+    assert release.velocity[1] > 0.5 * hand[1]  # thrown upward, at about the hand's speed
     assert not window.view._hand_actors[0].GetVisibility()
+
+
+def test_a_stalled_event_loop_neither_carries_the_hand_past_the_cursor_nor_loses_the_throw(
+        make_window, qtbot):
+    """The event loop blocks for 0.2 s between the moves of a flick and again after the
+    release (a busy machine): the next frame steps up to 0.25 s at once.  The target stays
+    within one glide (one mouse interval, 15 ms at the flick's speed) of the cursor, and the
+    throw still leaves upward with the hand's velocity."""
+    import time
+    window = make_window(resting_scene())
+    widget = window.plotter.interactor
+    particle = nearest_top_particle(window)
+    press = widget_point(window, face_point(window, particle))
+    QTest.mousePress(widget, Qt.LeftButton, Qt.ControlModifier, press)
+    grabbed = window.session.sim.grabbed
+    x0 = window.session.state.x[grabbed].copy()
+    ratio = widget.devicePixelRatioF()
+
+    def cursor_point(dy):
+        at = press - QPoint(0, dy)
+        point = drag_point(window.plotter, at.x() * ratio, (widget.height() - at.y()) * ratio, x0)
+        return point + x0 - drag_point(window.plotter, press.x() * ratio,
+                                       (widget.height() - press.y()) * ratio, x0)
+
+    window.session.play()
+    qtbot.wait(100)
+    overshoot = 0.0
+    for dy in range(40, 280, 40):
+        QTest.mouseMove(widget, press - QPoint(0, dy), 15)
+        time.sleep(0.2)  # the stall: the next frame catches up on it
+        qtbot.wait(20)
+        spring = window.session.sim.grab_spring
+        overshoot = max(overshoot, float(np.linalg.norm(spring.position - cursor_point(dy))))
+    speed = float(np.linalg.norm(window.session.sim.grab_spring.velocity))
+    assert speed > 5.0  # 40 px per 15 ms: a flick
+    assert overshoot <= 1.01 * speed * 0.015 + 1e-9  # one glide past the cursor, no more
+    QTest.mouseMove(widget, press - QPoint(0, 280), 15)
+    QTest.mouseRelease(widget, Qt.LeftButton, Qt.ControlModifier, press - QPoint(0, 280))
+    assert window.session.sim.grabbed is not None  # released in motion: it follows through
+    time.sleep(0.2)
+    qtbot.waitUntil(lambda: window.session.sim.grabbed is None, timeout=5000)
+    window.session.pause()
+    # thrown upward: the core let go after the follow-through, not at the late frame's end
+    assert window.session.sim.last_release.velocity[1] > 0.5
 
 
 def test_a_release_after_the_mouse_rested_opens_the_hand_at_once(make_window, qtbot):
@@ -124,15 +198,18 @@ def test_a_release_after_the_mouse_rested_opens_the_hand_at_once(make_window, qt
     widget = window.plotter.interactor
     particle = nearest_top_particle(window)
     press = widget_point(window, face_point(window, particle))
-    QTest.mousePress(widget, Qt.LeftButton, Qt.ControlModifier, press)
+    mouse = WallClockMouse(widget)
+    mouse.press(press)
     assert window.session.sim.grabbed is not None
     window.session.play()
     for dy in range(10, 90, 10):
-        QTest.mouseMove(widget, press - QPoint(0, dy), 25)
+        mouse.move(press - QPoint(0, dy))
         qtbot.wait(25)
-    start = window.session.time
-    qtbot.waitUntil(lambda: window.session.time >= start + 0.3, timeout=20000)
-    QTest.mouseRelease(widget, Qt.LeftButton, Qt.ControlModifier, press - QPoint(0, 80), 300)
+    start, wall = window.session.time, time.perf_counter()
+    # rest for 0.3 s of simulated time and for several of the mouse's own intervals
+    qtbot.waitUntil(lambda: window.session.time >= start + 0.3 and time.perf_counter() > wall + 0.8,
+                    timeout=20000)
+    mouse.release(press - QPoint(0, 80))
     assert window.session.sim.grabbed is None  # no follow-through: the hand opened
     window.session.pause()
 

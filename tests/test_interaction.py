@@ -128,6 +128,59 @@ def test_release_keeps_the_velocity_the_hand_gave(resting_cube, name, dt):
     assert jump <= 1.5 * dt * np.linalg.norm(accel) + 1e-12
 
 
+@pytest.mark.parametrize("name, dt", INTEGRATORS)
+def test_the_hand_glides_only_for_its_horizon_then_holds(resting_cube, name, dt):
+    """A move with velocity w and glide g puts the hand at p + w min(t, g): a long stall
+    before the next move (the GUI stepping 0.25 s in one frame) leaves the target one glide
+    past the move, not w * 0.25 s, and the particle settles there, at rest with the hand."""
+    scene, rest = resting_cube
+    sim = _sim(scene, name, dt)
+    sim.reset(rest)
+    p = _top_centre()
+    w, glide = np.array([0.0, 30.0, 0.0]), 0.015  # a flick, one mouse interval
+    sim.grab(p, rest.x[p])
+    sim.move_grab(rest.x[p], velocity=w, glide=glide)
+    sim.advance(0.25)
+    spring = sim.grab_spring
+    np.testing.assert_allclose(spring.position, rest.x[p] + w * glide, atol=1e-12)
+    assert not spring.hand_velocity.any()  # the damper now pulls toward rest, not along w
+    # the particle is near the held target (within the 1000 kg body's sag), not 7.5 m up
+    assert np.linalg.norm(sim.state.x[p] - spring.position) < 0.3
+    with pytest.raises(ValueError, match="glide must be a number >= 0"):
+        sim.move_grab(rest.x[p], velocity=w, glide=-1.0)
+
+
+def test_a_scheduled_release_lets_go_at_the_step_nearest_its_time(resting_cube):
+    """release(after=s) holds on for s of simulated time and lets go inside one long advance
+    (a slow GUI frame), at the step nearest the time: the particle then flies freely."""
+    scene, rest = resting_cube
+    sim = _sim(scene, "explicit-euler", 1e-3)
+    sim.reset(rest)
+    p = _top_centre()
+    sim.grab(p, rest.x[p])
+    sim.move_grab(rest.x[p], velocity=[0.0, 5.0, 0.0], glide=0.05)  # still moving at 40 ms
+    sim.advance(0.01)
+    sim.release(after=0.0304)
+    assert sim.grabbed == p and sim.release_time == pytest.approx(0.0404 + rest.t)
+    released_at = None
+    for _ in range(100):  # 0.1 s in one go, as a frame that caught up would step
+        sim.step(1)
+        if released_at is None and sim.grabbed is None:
+            released_at = sim.state.t - rest.t
+    assert released_at == pytest.approx(0.041, abs=1e-9)  # the step starting at 40 ms
+    assert sim.release_time is None
+    release = sim.last_release  # recorded as the hand opened, not when the caller looked
+    assert release.particle == p and release.time == pytest.approx(0.040 + rest.t, abs=1e-9)
+    assert release.velocity[1] > 2.5  # on its way up with the 5 m/s hand, lagging the body
+    sim.grab(p, sim.state.x[p])
+    sim.release(after=1.0)
+    sim.grab(p, sim.state.x[p])  # a new grab cancels the old hand's pending release
+    sim.advance(1.1)
+    assert sim.grabbed == p
+    with pytest.raises(ValueError, match="after: must be a number >= 0"):
+        sim.release(after=-0.1)
+
+
 def test_release_jump_halves_with_the_step():
     """Continuity: the velocity change across the release step is O(h)."""
     jumps = []

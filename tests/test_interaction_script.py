@@ -24,12 +24,14 @@ def _hand_session():
     x = session.state.x
     session.grab(60, x[60])
     session.step_frame()
-    session.move_grab(x[60] + [0.0, 0.3, 0.0], velocity=[0.5, 1.0, 0.0])
+    session.move_grab(x[60] + [0.0, 0.3, 0.0], velocity=[0.5, 1.0, 0.0], glide=0.01)
     session.step_frame()
     session.toggle_pin(3)
     session.step_frame()
-    session.release()
+    session.release(after=0.01)  # a throw's follow-through: lets go inside the next frame
+    assert session.sim.grabbed is not None
     session.step_frame()
+    assert session.sim.grabbed is None
     return scene, session
 
 

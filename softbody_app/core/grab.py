@@ -4,7 +4,10 @@ to a target point that moves with the hand.
 ``Simulation.grab`` attaches it, ``move_grab`` moves the target (optionally giving the
 hand's velocity w, so that the target glides between the GUI's frames instead of
 jumping once per frame), ``release`` removes it and the particle keeps its velocity.
-With target position p(t) = p_set + w (t - t_set), particle x_p, velocity v_p:
+The glide lasts at most ``glide`` s past the move (the GUI passes one interval of the
+mouse's own events): then the hand holds still, so a stalled event loop that steps many
+frames before the next move cannot carry the target far past the cursor.
+With target position p(t) = p_set + w min(t - t_set, glide), particle x_p, velocity v_p:
 
   V(x) = k/2 |x_p - p|^2,  dV/dx_p = k (x_p - p),  d2V/dx_p^2 = k I,
   damper force -c (v_p - w)   (relative to the hand, so a steady drag has no lag).
@@ -33,6 +36,8 @@ below it.  What else was tried, and a drag's cost: docs/interaction.md.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 #: s: the step below which the default stiffness grows as 1/dt^2 (see the module docstring)
@@ -57,29 +62,45 @@ def default_grab_damping(stiffness: float, mass: float) -> float:
     return 2.0 * DAMPING_RATIO * float(np.sqrt(stiffness * mass))
 
 
+@dataclass(frozen=True)
+class Release:
+    """The hand opened: which particle, at what time (s), leaving at what velocity (3,) m/s."""
+
+    particle: int
+    time: float
+    velocity: np.ndarray
+
+
 class GrabSpring:
     """Particle ``particle`` pulled toward a target by stiffness k (N/m) and damper c (N s/m).
 
-    The target is at ``target`` (3,) m at time ``time`` s and moves at ``velocity`` (3,) m/s;
-    ``position`` is where it is at the time of the last ``advance_to``.
+    The target is at ``target`` (3,) m at time ``time`` s and moves at ``velocity`` (3,) m/s
+    for ``glide`` s (default: until the next move); ``position`` and ``hand_velocity`` are
+    where the hand is and how it moves at the time of the last ``advance_to``.
     """
 
     def __init__(self, particle: int, target, stiffness: float, damping: float,
-                 velocity=(0.0, 0.0, 0.0), time: float = 0.0):
+                 velocity=(0.0, 0.0, 0.0), time: float = 0.0, glide: float = np.inf):
         self.particle = int(particle)
         self.stiffness = float(stiffness)
         self.damping = float(damping)
-        self.move(target, velocity, time)
+        self.move(target, velocity, time, glide)
 
-    def move(self, target, velocity=(0.0, 0.0, 0.0), time: float = 0.0) -> None:
+    def move(self, target, velocity=(0.0, 0.0, 0.0), time: float = 0.0,
+             glide: float = np.inf) -> None:
         self.target = np.array(target, dtype=float).reshape(3)
         self.velocity = np.array(velocity, dtype=float).reshape(3)
         self.time = float(time)
+        self.glide = float(glide)
         self.position = self.target.copy()
+        self.hand_velocity = self.velocity.copy()
 
     def advance_to(self, t: float) -> None:
-        """Put the target where the hand is at time t (s)."""
-        self.position = self.target + self.velocity * (t - self.time)
+        """Put the target where the hand is at time t (s): gliding until ``glide`` s after
+        the move, then still."""
+        elapsed = min(max(t - self.time, 0.0), self.glide)
+        self.position = self.target + self.velocity * elapsed
+        self.hand_velocity = self.velocity if t - self.time < self.glide else np.zeros(3)
 
     # --- the term ----------------------------------------------------------------------
     def value(self, x) -> float:
@@ -97,7 +118,7 @@ class GrabSpring:
 
     def force(self, x, v) -> np.ndarray:
         """(3,) N on the particle: -dV/dx_p - c (v_p - w)."""
-        return -self.gradient(x) - self.damping * (v[self.particle] - self.velocity)
+        return -self.gradient(x) - self.damping * (v[self.particle] - self.hand_velocity)
 
     def add_force(self, x, v, force) -> None:
         """force (N, 3) += the spring and damper force, in place."""
@@ -106,12 +127,12 @@ class GrabSpring:
     # --- as a term of implicit Euler's incremental potential -----------------------------
     def incremental_value(self, x, x0, h) -> float:
         """h^2 V(x) + c h / 2 |dx_p - h w|^2 (kg m^2)."""
-        slip = x[self.particle] - x0[self.particle] - h * self.velocity
+        slip = x[self.particle] - x0[self.particle] - h * self.hand_velocity
         return h * h * self.value(x) + 0.5 * self.damping * h * float(slip @ slip)
 
     def add_incremental(self, x, x0, h, grad) -> float:
         """grad += the gradient of ``incremental_value`` in place; returns the value."""
-        slip = x[self.particle] - x0[self.particle] - h * self.velocity
+        slip = x[self.particle] - x0[self.particle] - h * self.hand_velocity
         grad[self.particle] += h * h * self.gradient(x) + self.damping * h * slip
         return h * h * self.value(x) + 0.5 * self.damping * h * float(slip @ slip)
 

@@ -8,6 +8,7 @@ A script is TOML with one ``[[event]]`` table per action, in time order::
     particle = 995          # grab, pin, unpin
     target = [0.0, 6.0, 0.0]  # m: grab, drag
     velocity = [0.0, 2.0, 0.0]  # m/s, optional (drag): the hand moves on at it
+    glide = 0.016           # s, optional (drag): for this long, then holds still
 
 ``softbody render --script FILE`` replays one (``Simulation.play``) and the GUI's
 File > Save interaction writes the one it recorded.  Each event applies at the step
@@ -27,7 +28,7 @@ _KEYS = {"grab": ("particle", "target"), "drag": ("target",), "release": (),
          "pin": ("particle",), "unpin": ("particle",)}
 #: a recorded script holds ~100 bytes per event; this is far more than any hand can record
 MAX_SCRIPT_BYTES = 16 * 2 ** 20
-_OPTIONAL = {"grab": ("stiffness",), "drag": ("velocity",)}
+_OPTIONAL = {"grab": ("stiffness",), "drag": ("velocity", "glide")}
 
 
 @dataclass(frozen=True)
@@ -38,10 +39,11 @@ class Event:
     target: tuple | None = None      #: m
     velocity: tuple | None = None    #: m/s (drag)
     stiffness: float | None = None   #: N/m (grab; default: the core's rule)
+    glide: float | None = None       #: s (drag; default: until the next move)
 
     def as_dict(self) -> dict:
         out = {"time": self.time, "action": self.action}
-        for key in ("particle", "target", "velocity", "stiffness"):
+        for key in ("particle", "target", "velocity", "stiffness", "glide"):
             value = getattr(self, key)
             if value is not None:
                 out[key] = list(value) if isinstance(value, tuple) else value
@@ -88,6 +90,8 @@ def event_from_dict(data, path: str, num_particles: int | None = None) -> Event:
     for key in ("target", "velocity"):
         if key in data:
             values[key] = _vector(f"{path}.{key}", data[key])
+    if "glide" in data:
+        values["glide"] = _number(f"{path}.glide", data["glide"], low=0.0)
     if "stiffness" in data:
         values["stiffness"] = _number(f"{path}.stiffness", data["stiffness"], low=0.0)
         if values["stiffness"] == 0.0:
@@ -157,7 +161,7 @@ def apply_event(sim, event: Event) -> None:
         sim.grab(event.particle, event.target, event.stiffness)
     elif event.action == "drag":
         if sim.grabbed is not None:  # a drag after a release (or before a grab) moves nothing
-            sim.move_grab(event.target, event.velocity or (0.0, 0.0, 0.0))
+            sim.move_grab(event.target, event.velocity or (0.0, 0.0, 0.0), event.glide)
     elif event.action == "release":
         sim.release()
     elif event.action == "pin":
@@ -198,5 +202,13 @@ class InteractionRecorder:
             clean["particle"] = int(clean["particle"])
         self.events.append(Event(float(time), action, **clean))
 
+    def drop_last(self, action: str) -> None:
+        """Forget the latest ``action`` event (a scheduled release that was replaced)."""
+        for i in range(len(self.events) - 1, -1, -1):
+            if self.events[i].action == action:
+                del self.events[i]
+                return
+
     def script(self) -> InteractionScript:
-        return InteractionScript(list(self.events))
+        # a scheduled release is recorded ahead of its time: time order, ties as recorded
+        return InteractionScript(sorted(self.events, key=lambda event: event.time))

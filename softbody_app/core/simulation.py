@@ -11,7 +11,7 @@ from .energy import energies
 from .adaptive import DEFAULT_RTOL, Dop853, DormandPrince, tolerances
 from .errors import SceneError, SimulationDiverged, StepNotConverged, StepSizeUnderflow
 from .explicit import RK4, ExplicitEuler, Midpoint
-from .grab import GrabSpring, default_grab_damping, default_grab_stiffness
+from .grab import GrabSpring, Release, default_grab_damping, default_grab_stiffness
 from .lattice import SPRING_TYPES
 from .model import State, _readonly, build_model
 from .pins import Pins
@@ -83,6 +83,8 @@ class Simulation:
         self.pins = Pins(model.num_particles, pinned)
         self.grab_spring: GrabSpring | None = None
         self._grab_rule = None  # (dt, integrator) of a default-stiffness grab
+        self.release_time = None  # s: when a scheduled release (``release(after=...)``) lets go
+        self.last_release: Release | None = None  # the particle's velocity as the hand opened
         #: simulated times (s) at which ``set_material`` changed the model (the energy plot marks them)
         self.material_changes: list = []
         self.player = None  # an interaction script being replayed (``play``)
@@ -179,6 +181,7 @@ class Simulation:
         if damping is None:
             damping = default_grab_damping(stiffness, self.model.mass[particle])
         damping = _check_number("damping", damping, low=0.0)
+        self.release_time = None  # a new grab replaces the old hand, follow-through and all
         self.grab_spring = GrabSpring(particle, self._point(target), stiffness, damping,
                                       time=self.state.t)
         self.integrator.grab = self.grab_spring
@@ -193,16 +196,33 @@ class Simulation:
         spring.damping = default_grab_damping(spring.stiffness, self.model.mass[spring.particle])
         self._grab_rule = (self.dt, self.integrator_name)
 
-    def move_grab(self, target, velocity=(0.0, 0.0, 0.0)) -> None:
-        """Move the hand to ``target`` (m) now, moving on at ``velocity`` (m/s) until the next
-        move (the GUI passes the mouse's velocity, so the target glides between frames and
-        the particle leaves with that velocity on release).  An error if nothing is grabbed."""
+    def move_grab(self, target, velocity=(0.0, 0.0, 0.0), glide: float | None = None) -> None:
+        """Move the hand to ``target`` (m) now, moving on at ``velocity`` (m/s) for ``glide``
+        s (None: until the next move), then holding still.  The GUI passes the mouse's
+        velocity and one interval of its events, so the target glides between frames, the
+        particle leaves with that velocity on release, and a stalled event loop cannot carry
+        the target past the cursor.  An error if nothing is grabbed."""
         if self.grab_spring is None:
             raise ValueError("move_grab: no particle is grabbed (call grab first)")
-        self.grab_spring.move(self._point(target), self._point(velocity, "velocity"), self.state.t)
+        if glide is None:
+            glide = np.inf
+        elif isinstance(glide, bool) or not isinstance(glide, (int, float)) or not glide >= 0.0:
+            raise ValueError(f"move_grab: glide must be a number >= 0 s or None (got {glide!r})")
+        self.grab_spring.move(self._point(target), self._point(velocity, "velocity"), self.state.t,
+                              float(glide))
 
-    def release(self) -> None:
-        """Let go: the spring goes, the particle keeps its velocity."""
+    def release(self, after: float = 0.0) -> None:
+        """Let go: the spring goes, the particle keeps its velocity.  With ``after`` > 0 s the
+        hand holds on for that much more simulated time (a throw's follow-through) and lets
+        go at the step nearest it, however many steps the caller takes at once."""
+        after = _check_number("after", after, low=0.0)
+        if after > 0.0 and self.grab_spring is not None:
+            self.release_time = self.state.t + after
+            return
+        self.release_time = None
+        if self.grab_spring is not None:
+            p = self.grab_spring.particle
+            self.last_release = Release(p, self.state.t, self.state.v[p].copy())
         self.grab_spring = None
         if hasattr(self, "integrator"):
             self.integrator.grab = None
@@ -333,6 +353,8 @@ class Simulation:
         """One step of dt s (for an adaptive integrator: exactly dt in error-controlled steps)."""
         if self.player is not None:
             self.player.apply_due(self)
+        if self.release_time is not None and self.state.t + 0.5 * dt >= self.release_time:
+            self.release()
         if self.grab_spring is not None:
             if self._grab_rule is not None and self._grab_rule != (self.dt, self.integrator_name):
                 self._follow_grab_rule()

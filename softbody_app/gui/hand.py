@@ -9,8 +9,9 @@ camera, and tells the core the mouse's velocity, so the target glides between fr
 and letting go throws the particle with it.
 
 Motion is timed by the events' own timestamps (when the user moved, not when a busy event
-loop got round to the event), and the glide stops after frames that brought no move, so a
-slow frame neither fakes a stop nor fakes a throw.
+loop got round to the event).  The target glides for at most one interval of the mouse's
+own moves past the last one (then holds), and returns to the cursor after frames that
+brought no move, so a slow frame neither fakes a stop nor carries the hand past the cursor.
 """
 from __future__ import annotations
 
@@ -54,7 +55,7 @@ class HandController(QObject):
         self._samples = collections.deque()  # (event time s, target m)
         self._gliding = False
         self._frames_since_move = 0
-        self._release_at = None      # simulated time at which a pending release lets go
+        self._throwing = None        # the particle of a release still following through
         self._press = None           # display point of a plain left press (a click selects)
         window.plotter.interactor.installEventFilter(self)
 
@@ -122,7 +123,7 @@ class HandController(QObject):
             return True
         elif kind == QEvent.MouseButtonRelease and self.grabbing and event.button() == Qt.LeftButton:
             moving = not self._held_still_before(self._event_time(event))
-            self._drag(event)
+            self._drag(event, glide=FOLLOW_THROUGH if moving else None)
             self.release(follow_through=moving)
             return True
         return False
@@ -162,7 +163,7 @@ class HandController(QObject):
         self._anchor = x
         self._offset = np.zeros(3)
         self._offset = x - self._target(event)
-        self._let_go()  # a pending release of an earlier grab
+        self._let_go()  # an earlier throw still following through ends now
         session.grab(particle, x)
         self.grabbing = True
         self._samples.clear()
@@ -173,47 +174,64 @@ class HandController(QObject):
         self.changed.emit(f"grabbed particle {particle}: drag to pull, release to throw")
         return True
 
-    def _drag(self, event) -> None:
+    def _drag(self, event, glide: float | None = None) -> None:
+        """Move the hand to the cursor; it glides on at the mouse's velocity for ``glide`` s
+        (default: the interval since the previous move, when the next move is due; the
+        velocity is measured over at least that interval, so the glide goes at most about
+        one move's length past the cursor)."""
         target = self._target(event)
         self._samples.append((self._event_time(event), target))
         velocity = self.velocity()
         self._gliding = bool(velocity.any())
         self._frames_since_move = 0
-        self.window.session.move_grab(target, velocity)
+        if glide is None:
+            interval = self._samples[-1][0] - self._samples[-2][0] if len(self._samples) > 1 else 0.0
+            glide = max(interval, 0.0)
+        self.window.session.move_grab(target, velocity, glide)
         self.window.hand_moved()
 
     def release(self, follow_through: bool = False) -> None:
         """Let go: the particle flies on with the velocity the hand gave it.  With
         ``follow_through`` (a button released while the mouse was moving) on a running
         simulation, the hand goes on at the mouse's velocity for FOLLOW_THROUGH of simulated
-        time first."""
+        time first: the core lets go at the step nearest that time, however long the
+        frames are."""
         if not self.grabbing:
             return
         self.grabbing = False
+        gliding, self._gliding = self._gliding, False
         session = self.window.session
-        if follow_through and session.running and self._gliding:
-            self._release_at = session.time + FOLLOW_THROUGH
+        if follow_through and session.running and gliding:
+            self._throwing = session.sim.grabbed
+            session.release(after=FOLLOW_THROUGH)
             return
         self._let_go()
 
     def _let_go(self) -> None:
+        """Open the hand now (also ends a throw's follow-through)."""
         session = self.window.session
         particle = session.sim.grabbed
-        self._release_at = None
-        self._gliding = False
+        self._throwing = None
         if particle is None:
             return
         session.release()
+        self._report_release(particle)
+
+    def _report_release(self, particle: int) -> None:
         self.window.hand_moved()
-        if particle is not None:
-            speed = float(np.linalg.norm(session.state.v[particle]))
-            self.changed.emit(f"released particle {particle} at {speed:.2f} m/s")
+        release = self.window.session.sim.last_release
+        speed = float(np.linalg.norm(release.velocity)) if release is not None else 0.0
+        self.changed.emit(f"released particle {particle} at {speed:.2f} m/s")
 
     def tick(self) -> None:
-        """Once per frame: a pending release lets go when its follow-through is over; a mouse
-        that stopped stops the hand's glide."""
-        if self._release_at is not None:
-            if self.window.session.time >= self._release_at or not self.window.session.running:
+        """Once per frame: report a throw whose follow-through is over (a paused run lets go
+        at once); a mouse that stopped stops the hand's glide."""
+        if self._throwing is not None:
+            session = self.window.session
+            if session.sim.grabbed is None:
+                particle, self._throwing = self._throwing, None
+                self._report_release(particle)
+            elif not session.running:
                 self._let_go()
             return
         if not (self.grabbing and self._gliding):

@@ -228,22 +228,29 @@ class Session:
     # --- the user's hand (the window turns mouse events into these) ------------------------
     def grab(self, particle: int, target) -> None:
         """Take hold of ``particle`` with the hand at ``target`` (m); see ``Simulation.grab``."""
+        if self.sim.release_time is not None:
+            self.release()  # a throw still following through lets go now
         self.sim.grab(particle, target)
         self.recorder.add(self.sim.time, "grab", particle=particle, target=target)
 
-    def move_grab(self, target, velocity=(0.0, 0.0, 0.0)) -> None:
-        """Move the hand to ``target`` (m), moving at ``velocity`` (m/s, the mouse's)."""
+    def move_grab(self, target, velocity=(0.0, 0.0, 0.0), glide: float | None = None) -> None:
+        """Move the hand to ``target`` (m), moving at ``velocity`` (m/s, the mouse's) for
+        ``glide`` s (None: until the next move); see ``Simulation.move_grab``."""
         if self.sim.grabbed is None:
             return
-        self.sim.move_grab(target, velocity)
-        self.recorder.add(self.sim.time, "drag", target=target, velocity=velocity)
+        self.sim.move_grab(target, velocity, glide)
+        self.recorder.add(self.sim.time, "drag", target=target, velocity=velocity, glide=glide)
 
-    def release(self) -> None:
-        """Let go (the particle keeps its velocity: a throw)."""
+    def release(self, after: float = 0.0) -> None:
+        """Let go (the particle keeps its velocity: a throw), ``after`` s of simulated time
+        from now (see ``Simulation.release``).  Recorded at the time it takes effect."""
         if self.sim.grabbed is None:
             return
-        self.sim.release()
-        self.recorder.add(self.sim.time, "release")
+        if self.sim.release_time is not None:
+            self.recorder.drop_last("release")  # scheduled, now replaced
+        self.sim.release(after)
+        when = self.sim.release_time if self.sim.release_time is not None else self.sim.time
+        self.recorder.add(when, "release")
 
     def toggle_pin(self, particle: int) -> bool:
         """Pin ``particle`` or unpin it if it was; True if it is pinned now.  The pins are
