@@ -219,11 +219,8 @@ def test_a_signal_closes_the_gui_cleanly(tmp_path, sig, code):
     # a screenshot due only after 60 s: the window is up and playing when the signal comes
     proc, lines, reader = start("gui", "--preset", "plane", "--n", "4", "--screenshot", str(out),
                                 "--quit-after", "60")
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and proc.poll() is None:
-        time.sleep(0.5)
-        if time.monotonic() > deadline - 52:   # about 8 s: imports, window, first frames
-            break
+    wait_for(lines, "window open, playing", proc, timeout=120)  # however slow the host
+    time.sleep(1.0)  # a few frames: the signal comes in the middle of stepping and drawing
     assert proc.poll() is None, "".join(lines)
     seconds = stop(proc, reader, sig)
     err = "".join(lines)
