@@ -17,6 +17,7 @@ from .contact import constrain_accelerations, resolve_contacts
 from .model import State
 from .pins import Pins
 from .spring_forces import internal_accelerations, internal_forces
+from . import surface_contact
 
 
 class Accelerations:
@@ -66,6 +67,8 @@ class _ExplicitMethod:
         self.accel = Accelerations(model)
         #: body-on-body impacts (``body_contact``), only for a model of several bodies
         self.body_contact = BodyContact(model) if has_several_bodies(model) else None
+        #: collider contact on the drawn surfaces of sphere and mesh bodies (None without one)
+        self.surface = surface_contact.for_model(model)
 
     # the user's hand: set by ``Simulation`` (grab, pin), read by the force evaluations
     @property
@@ -89,10 +92,15 @@ class _ExplicitMethod:
         a = self.accel(x, v)
         if self.model.colliders:
             constrain_accelerations(self.model, x, v, a, x0, dt)
+            if self.surface is not None:
+                self.surface.constrain(x, v, a, x0, dt)
+                self.accel.pins.zero_rows(a)  # a vertex force must not move a pinned particle
         return a
 
     def _finish(self, state: State, x, v, dt: float) -> State:
         resolve_contacts(self.model, state.x, state.v, x, v, dt)
+        if self.surface is not None:
+            self.surface.resolve(state.x, state.v, x, v, dt)
         if self.body_contact is not None:
             # colliders, then bodies, then colliders again for a particle that a body pushed
             # into one (a cube on a cube on the plane): a collider pass leaves a particle it
