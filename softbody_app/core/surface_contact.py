@@ -80,15 +80,17 @@ def _spread(cells, weights, inv_mass, effective_mass, j, d0, d1, d2, y):
 
 @njit(cache=True, nogil=True)
 def constrain_kernel(kind, p, cells, weights, inv_mass, effective_mass, x, v, a, x0, dt, mu, touch,
-                     sweeps, xv, x0v, vv, av):
+                     sweeps, xv, x0v, vv, av, backward):
     """Add the contact forces per mass of the touching vertices to ``a`` (m/s^2), in place.
     Returns the vertices that touched in the first sweep."""
     inv_dt = 1.0 / dt
     leaving = touch * inv_dt
     touching = 0
+    last = cells.shape[0] - 1
     for sweep in range(sweeps):
         pushed = False
-        for j in range(cells.shape[0]):
+        for jj in range(cells.shape[0]):
+            j = last - jj if (sweep % 2 == 1) != backward else jj
             _vertex(cells, weights, x, j, xv)
             _vertex(cells, weights, x0, j, x0v)
             phi, n0, n1, n2 = _geometry(kind, p, xv, x0v, 0)
@@ -120,15 +122,18 @@ def constrain_kernel(kind, p, cells, weights, inv_mass, effective_mass, x, v, a,
 
 @njit(cache=True, nogil=True)
 def impacts_kernel(kind, p, cells, weights, inv_mass, effective_mass, x0, v0, x, v, dt, restitution,
-                   mu, threshold, sweeps, before, velocity_before, moved, xv, x0v, vv):
+                   mu, threshold, sweeps, before, velocity_before, moved, xv, x0v, vv, backward):
     """Resolve the vertices that end the step inside the collider, in place on the particles'
     ``x`` and ``v``; each particle moved gets its state before the first move recorded in
     ``before``, ``velocity_before`` and is marked in ``moved``.  Returns the vertices resolved
     in the first sweep."""
     count = 0
+    last = cells.shape[0] - 1
     for sweep in range(sweeps):
         inside = False
-        for j in range(cells.shape[0]):
+        for jj in range(cells.shape[0]):
+            # alternate the order, so that no vertex is always the one to take the push
+            j = last - jj if (sweep % 2 == 1) != backward else jj
             _vertex(cells, weights, x, j, xv)
             _vertex(cells, weights, x0, j, x0v)
             phi, n0, n1, n2 = _geometry(kind, p, xv, x0v, 0)
@@ -185,6 +190,7 @@ class SurfaceContact:
         self._x0v = np.zeros((1, 3))
         self._vv = np.zeros((1, 3))
         self._av = np.zeros((1, 3))
+        self._backward = False  # sweep order of the next step, alternating
 
     @property
     def num_vertices(self) -> int:
@@ -203,7 +209,7 @@ class SurfaceContact:
             kind, parameters = collider.kernel
             touching += constrain_kernel(kind, parameters, self.cells, self.weights, self.inv_mass,
                                          self.effective_mass, x, v, a, x0, dt, m.contact.friction,
-                                         TOUCH_DISTANCE, SWEEPS, self._xv, self._x0v, self._vv, self._av)
+                                         TOUCH_DISTANCE, SWEEPS, self._xv, self._x0v, self._vv, self._av, self._backward)
         return touching
 
     def resolve(self, x0, v0, x, v, dt) -> int:
@@ -220,7 +226,8 @@ class SurfaceContact:
             count += impacts_kernel(kind, parameters, self.cells, self.weights, self.inv_mass,
                                     self.effective_mass, x0, v0, x, v, dt, c.restitution, c.friction,
                                     c.restitution_threshold, SWEEPS, before, velocity_before, moved,
-                                    self._xv, self._x0v, self._vv)
+                                    self._xv, self._x0v, self._vv, self._backward)
+        self._backward = not self._backward
         if count:
             work.remove(x0, v0, x, v)
         return count
