@@ -1,0 +1,105 @@
+"""Collider contact on the drawn surface of sphere and mesh bodies (``core.surface_contact``).
+
+The checks read the drawn vertices W x (the body's embedding, not the solver's collision
+vertices) and compare them with the plane analytically: its signed distance.  With contact
+on the lattice particles alone the sphere's drawn surface rested 0.39 m inside the plane and
+the gummy star's 0.18 m (docs/contact.md, "Contact on the drawn surface").
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import softbody_app.meshes  # noqa: F401  (installs the mesh reader for the star)
+from softbody_app.core import Simulation, build_model, load_preset, scene_from_dict
+from softbody_app.core import surface_contact
+from softbody_app.core.surface_contact import SurfaceContact, _spread
+
+#: m: the contact tolerance, the deepest a drawn vertex may lie inside the plane
+TOLERANCE = 0.01
+#: each integrator at its default dt
+DEFAULT_DT = (("explicit-euler", 1e-3), ("midpoint", 1e-3), ("rk4", 2e-3), ("implicit-euler", 1 / 60))
+
+
+def sphere_scene(integrator, dt):
+    """The jelly ball (r = 2 m, default spacing r / 4.5) just touching the plane y = -1."""
+    return scene_from_dict({
+        "bodies": [{"shape": "sphere", "radius": 2.0, "center": [0.0, 1.0, 0.0], "density": 15.625,
+                    "youngs_modulus": 32906.25, "damping_ratio": 0.54}],
+        "colliders": [{"type": "plane"}],
+        "solver": {"integrator": integrator, "dt": dt, "duration": 1.0}})
+
+
+def drawn_gaps(model, x) -> np.ndarray:
+    """Signed distances (m) of every drawn vertex to the first collider."""
+    points = np.concatenate([b.embedding.positions(x) for b in model.bodies if b.embedding is not None])
+    return model.colliders[0].signed_distance(points)
+
+
+def deepest_over_run(model, integrator, dt, duration, every=0.05):
+    sim = Simulation(model, integrator, dt)
+    deepest = 0.0
+    for _ in range(int(round(duration / every))):
+        sim.advance(every)
+        deepest = max(deepest, float(-drawn_gaps(model, sim.state.x).min()))
+    return deepest, sim
+
+
+def test_a_vertex_change_spreads_with_the_vertex_effective_mass():
+    model = build_model(sphere_scene("explicit-euler", 1e-3))
+    contact = SurfaceContact(model)
+    rng = np.random.default_rng(3)
+    for j in rng.choice(contact.num_vertices, 5, replace=False):
+        dv = rng.normal(size=3)
+        v = np.zeros((model.num_particles, 3))
+        _spread(contact.cells, contact.weights, contact.inv_mass, contact.effective_mass, j, *dv, v)
+        m_v = contact.effective_mass[j]
+        # the vertex moves by exactly dv, the particles take the impulse m_v dv in total and
+        # the kinetic energy of a particle of mass m_v at the vertex
+        assert np.allclose(contact.positions(v)[j], dv, atol=1e-12)
+        assert np.allclose((model.mass[:, None] * v).sum(axis=0), m_v * dv, atol=1e-12)
+        energy = 0.5 * float((model.mass * (v ** 2).sum(axis=1)).sum())
+        assert energy == pytest.approx(0.5 * m_v * float(dv @ dv), rel=1e-12)
+        w = contact.weights[j]
+        assert m_v == pytest.approx(1.0 / float((w ** 2 / model.mass[contact.cells[j]]).sum()), rel=1e-12)
+
+
+@pytest.mark.parametrize("integrator,dt", DEFAULT_DT)
+def test_resting_sphere_keeps_its_drawn_surface_out_of_the_plane(integrator, dt):
+    model = build_model(sphere_scene(integrator, dt))
+    deepest, sim = deepest_over_run(model, integrator, dt, 1.5)
+    assert deepest <= TOLERANCE
+    # it rests on its drawn surface: the lattice hull stays clear of the plane
+    assert model.colliders[0].signed_distance(sim.state.x).min() > 0.03
+    assert drawn_gaps(model, sim.state.x).min() < 1e-3  # and it does touch it
+
+
+def star_scene():
+    """The gummy-star preset, lowered so that its lowest drawn vertex starts 2 cm above the plane."""
+    scene = load_preset("gummy-star")
+    model = build_model(scene)
+    low = float(drawn_gaps(model, model.rest_positions).min())
+    body = dataclasses.replace(scene.bodies[0], center=(0.0, scene.bodies[0].center[1] - low + 0.02, 0.0))
+    return dataclasses.replace(scene, bodies=(body,))
+
+
+#: the star's lattice (K = 900 N/m on 0.12 kg particles) limits the explicit methods below
+#: their default dt whatever the contact (it diverges in free flight): each at a stable dt
+STAR_DT = (("implicit-euler", 1 / 60), ("explicit-euler", 5e-4), ("midpoint", 5e-4), ("rk4", 7e-4))
+
+
+@pytest.mark.parametrize("integrator,dt", STAR_DT)
+def test_gummy_star_rests_on_its_drawn_surface(integrator, dt):
+    model = build_model(star_scene())
+    deepest, sim = deepest_over_run(model, integrator, dt, 1.5)
+    assert deepest <= TOLERANCE
+    assert drawn_gaps(model, sim.state.x).min() < 1e-3
+
+
+def test_bodies_without_a_drawn_surface_have_no_collision_vertices():
+    cube = build_model(scene_from_dict({"colliders": [{"type": "plane"}]}))
+    assert all(b.embedding is None for b in cube.bodies)
+    assert surface_contact.for_model(cube) is None
+    assert Simulation(cube, "explicit-euler", 1e-3).integrator.surface is None
