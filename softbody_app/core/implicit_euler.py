@@ -28,7 +28,6 @@ from .pcg import NO_COARSE_LEVEL, NO_PAIRS, FilteredPCG
 from .pins import Pins
 from .scene import COARSE_LEVELS, COARSE_MIN_PARTICLES, COARSE_STIFFNESS_RATIO
 from .sparsity import hessian_matrix
-from . import surface_contact
 
 _ARMIJO = 1e-4             # sufficient-decrease constant of the line search
 _MAX_BACKTRACKS = 30
@@ -128,9 +127,6 @@ class ImplicitEuler:
         self._barrier = barrier
         self._colliders = ColliderBarrier(model) if (model.colliders and barrier) else None
         self._pairs = NO_PAIRS  # their Hessian terms at the last _assemble
-        # collider contact on the drawn surfaces of sphere and mesh bodies: impacts of their
-        # vertices at the end of each step (``surface_contact``; None without a drawn surface)
-        self.surface = surface_contact.for_model(model)
         self._x0 = None
         # the user's hand (``Simulation.grab``/``pin``): the grab spring is a term of E, pins
         # are filtered degrees of freedom like sticking contacts
@@ -253,9 +249,6 @@ class ImplicitEuler:
             self.counters["split_steps"] += 1
             self.counters["substeps"] += substeps
         self.last_step["substeps"] = substeps
-        if self.surface is not None:
-            self.last_step["surface_impacts"] = self.surface.resolve(state.x, state.v, new.x, new.v, dt)
-            self._pins.hold(new.x, new.v, state.x)
         self._last_output = State(new.x, new.v, state.t + dt)
         return self._last_output
 
