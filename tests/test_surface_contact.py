@@ -19,9 +19,8 @@ from softbody_app.core.surface_contact import SurfaceContact, _spread
 
 #: m: the contact tolerance, the deepest a drawn vertex may lie inside the plane
 TOLERANCE = 0.01
-#: each explicit integrator at its default dt (implicit Euler keeps contact on the lattice
-#: particles: docs/contact.md, "Contact on the drawn surface", what is left)
-DEFAULT_DT = (("explicit-euler", 1e-3), ("midpoint", 1e-3), ("rk4", 2e-3))
+#: each integrator at its default dt
+DEFAULT_DT = (("explicit-euler", 1e-3), ("midpoint", 1e-3), ("rk4", 2e-3), ("implicit-euler", 1 / 60))
 
 
 def sphere_scene(integrator, dt):
@@ -88,7 +87,7 @@ def star_scene():
 
 #: the star's lattice (K = 900 N/m on 0.12 kg particles) limits the explicit methods below
 #: their default dt whatever the contact (it diverges in free flight): each at a stable dt
-STAR_DT = (("explicit-euler", 5e-4), ("midpoint", 5e-4), ("rk4", 7e-4))
+STAR_DT = (("implicit-euler", 1 / 60), ("explicit-euler", 5e-4), ("midpoint", 5e-4), ("rk4", 7e-4))
 
 
 @pytest.mark.parametrize("integrator,dt", STAR_DT)

@@ -288,9 +288,10 @@ def friction_blocks(x, x0, ends, weights, normal, load, count, eps, blocks, offs
 
 @njit(cache=True, nogil=True)
 def add_pair_diagonal(ends, weights, blocks, count, diagonal):
-    """Each pair's share c_k^2 A of its vertices' diagonal blocks (the preconditioner's)."""
+    """Each pair's share c_k^2 A of its vertices' diagonal blocks (the preconditioner's); a
+    pair has as many particles as ``ends`` has columns (4, or 8 for a drawn vertex)."""
     for row in range(count):
-        for k in range(4):
+        for k in range(ends.shape[1]):
             v = ends[row, k]
             c2 = weights[row, k] * weights[row, k]
             for e in range(6):

@@ -28,6 +28,7 @@ from .pcg import NO_COARSE_LEVEL, NO_PAIRS, FilteredPCG
 from .pins import Pins
 from .scene import COARSE_LEVELS, COARSE_MIN_PARTICLES, COARSE_STIFFNESS_RATIO
 from .sparsity import hessian_matrix
+from . import surface_contact
 
 _ARMIJO = 1e-4             # sufficient-decrease constant of the line search
 _MAX_BACKTRACKS = 30
@@ -62,6 +63,16 @@ COLLIDER_CONTACTS = ("active-set", "barrier")
 # "auto" adds the coarse level to block Jacobi where a step's h^2 k / m exceeds
 # COARSE_STIFFNESS_RATIO on a body of at least COARSE_MIN_PARTICLES (both in ``scene``;
 # why those values: docs/implicit-solver.md, section 3)
+
+def _joined(four, eight):
+    """Pairs of four particles and pairs of eight (a drawn vertex's cell) as one list of
+    eight: the four-particle pairs padded with weight-0 columns."""
+    ends, weights, blocks = four
+    pad = np.zeros((len(ends), 4))
+    return (np.concatenate((np.concatenate((ends, ends), axis=1), eight[0])),
+            np.concatenate((np.concatenate((weights, pad), axis=1), eight[1])),
+            np.concatenate((blocks, eight[2])))
+
 
 class ImplicitEuler:
     """Backward Euler, order 1, unconditionally stable for the linearised springs.
@@ -127,6 +138,10 @@ class ImplicitEuler:
         self._barrier = barrier
         self._colliders = ColliderBarrier(model) if (model.colliders and barrier) else None
         self._pairs = NO_PAIRS  # their Hessian terms at the last _assemble
+        # collider contact on the drawn surfaces of sphere and mesh bodies: contact springs of
+        # their penetrating vertices, a term of E (``surface_contact``; None without one)
+        surface = surface_contact.for_model(model)
+        self.surface = None if surface is None else surface_contact.SurfacePenalty(model, surface)
         self._x0 = None
         # the user's hand (``Simulation.grab``/``pin``): the grab spring is a term of E, pins
         # are filtered degrees of freedom like sticking contacts
@@ -192,6 +207,8 @@ class ImplicitEuler:
             energy += self._bodies.add_energy(x, x0, grad)
         if self._colliders is not None:
             energy += self._colliders.add_energy(x, x0, grad)
+        if self.surface is not None:
+            energy += self.surface.add_energy(x, x0, grad)
         self._pins.zero_rows(grad)  # pinned: no degree of freedom, no residual
         return energy + dot(self.contacts.friction, x)
 
@@ -203,6 +220,8 @@ class ImplicitEuler:
             bodies += self._colliders.energy(x, x0)
             if not np.isfinite(bodies):
                 return bodies
+        if self.surface is not None:
+            bodies += self.surface.energy(x, x0)
         return (potential(x, x0, xhat, mass, ends, rest, k, d, self._u0, h)
                 + dot(self.contacts.friction, x) + grab + bodies)
 
@@ -218,6 +237,11 @@ class ImplicitEuler:
             if self._bodies is not None:
                 pairs = tuple(np.concatenate((a, b)) for a, b in zip(self._pairs, pairs))
             self._pairs = pairs
+        if self.surface is not None:
+            pairs = self.surface.pairs(self._diagonal)
+            if self._bodies is not None or self._colliders is not None:
+                pairs = _joined(self._pairs, pairs)
+            self._pairs = pairs
 
     def hessian(self, x, h, clamp=True):
         """The Hessian of E at x as a (3N, 3N) SciPy BSR matrix (the solver itself keeps it
@@ -225,7 +249,8 @@ class ImplicitEuler:
         filters their rows and columns)."""
         self._assemble(x, h, clamp)
         matrix = hessian_matrix(self.model.spring_ends, self._blocks, self._mass_diagonal(h))
-        if (self._bodies is not None or self._colliders is not None) and len(self._pairs[0]):
+        if (self._bodies is not None or self._colliders is not None or self.surface is not None) \
+                and len(self._pairs[0]):
             # body contact's pairs, as evaluated at the last E(x) (``_objective``)
             matrix = matrix + pair_matrix(*self._pairs, self.model.num_particles)
         return matrix

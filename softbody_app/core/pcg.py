@@ -151,9 +151,10 @@ def hessian_product_blocked(ends, blocks, mass, p, out, particles, springs, insi
 def pair_product(pair_ends, pair_weights, pair_blocks, p, out):
     """out += sum_P G_P^T A_P G_P p: contact pairs of four particles, G_P p = sum_k c_k p_k
     (``pair_weights`` c) and A_P their symmetric 3x3 block as 6 entries."""
+    width = pair_ends.shape[1]  # 4, or 8 for a drawn vertex (its lattice cell)
     for row in range(pair_ends.shape[0]):
         d0 = d1 = d2 = 0.0
-        for k in range(4):
+        for k in range(width):
             v = pair_ends[row, k]
             c = pair_weights[row, k]
             d0 += c * p[v, 0]
@@ -162,7 +163,7 @@ def pair_product(pair_ends, pair_weights, pair_blocks, p, out):
         f0 = pair_blocks[row, 0] * d0 + pair_blocks[row, 1] * d1 + pair_blocks[row, 2] * d2
         f1 = pair_blocks[row, 1] * d0 + pair_blocks[row, 3] * d1 + pair_blocks[row, 4] * d2
         f2 = pair_blocks[row, 2] * d0 + pair_blocks[row, 4] * d1 + pair_blocks[row, 5] * d2
-        for k in range(4):
+        for k in range(width):
             v = pair_ends[row, k]
             c = pair_weights[row, k]
             out[v, 0] += c * f0

@@ -255,3 +255,90 @@ def for_model(model) -> SurfaceContact | None:
     if contact is None:
         contact = _CACHE[model] = SurfaceContact(model)
     return contact
+
+
+# --- implicit Euler: the drawn vertices as a term of the incremental potential -------------
+
+#: dimensionless: a penetrating vertex adds PENALTY_RATIO * m_v * phi^2 / 2 to implicit Euler's
+#: incremental potential, a contact spring of h^2 k_v = PENALTY_RATIO m_v: stiff against the
+#: vertex's inertia over a step (a vertex carrying F sinks F h^2 / (PENALTY_RATIO m_v)), and
+#: within the range of stiffness ratios the Newton solve meets in springs
+PENALTY_RATIO = 1000.0
+
+
+@njit(cache=True, nogil=True)
+def penalty_terms(kinds, params, cells, weights, coefficient, x, x0, grad, want_grad,
+                  ends, pair_weights, blocks):
+    """sum over penetrating vertices of c_v phi_v^2 / 2 (kg m^2); with ``want_grad`` adds its
+    gradient c_v phi_v W^T n into grad and writes the Hessian pairs (ends (V, 8), weights,
+    blocks c_v n n^T) of the penetrating vertices.  Returns (energy, pairs)."""
+    energy = 0.0
+    count = 0
+    xv = np.empty((1, 3))
+    x0v = np.empty((1, 3))
+    for c in range(kinds.shape[0]):
+        for j in range(cells.shape[0]):
+            _vertex(cells, weights, x, j, xv)
+            _vertex(cells, weights, x0, j, x0v)
+            phi, n0, n1, n2 = _geometry(kinds[c], params[c], xv, x0v, 0)
+            if not phi < 0.0:
+                continue
+            k = coefficient[j]
+            energy += 0.5 * k * phi * phi
+            if not want_grad:
+                continue
+            s = k * phi
+            for m in range(cells.shape[1]):
+                i = cells[j, m]
+                w = weights[j, m]
+                grad[i, 0] += w * s * n0
+                grad[i, 1] += w * s * n1
+                grad[i, 2] += w * s * n2
+                ends[count, m] = i
+                pair_weights[count, m] = w
+            blocks[count, 0] = k * n0 * n0
+            blocks[count, 1] = k * n0 * n1
+            blocks[count, 2] = k * n0 * n2
+            blocks[count, 3] = k * n1 * n1
+            blocks[count, 4] = k * n1 * n2
+            blocks[count, 5] = k * n2 * n2
+            count += 1
+    return energy, count
+
+
+class SurfacePenalty:
+    """Implicit Euler's drawn-surface contact: the penetrating vertices' contact springs as a
+    term of E, its gradient spread by W^T and its Hessian as pairs of the vertices' 8
+    particles (``pcg.pair_product``), with buffers allocated once."""
+
+    def __init__(self, model, contact: SurfaceContact):
+        from .collider_barrier import _kernels
+
+        self.contact = contact
+        self.kinds, self.params = _kernels(model.colliders)
+        self.coefficient = PENALTY_RATIO * contact.effective_mass  # kg
+        rows = contact.num_vertices * len(model.colliders)
+        self.ends = np.zeros((rows, 8), dtype=np.int64)
+        self.weights = np.zeros((rows, 8))
+        self.blocks = np.zeros((rows, 6))
+        self.count = 0
+        self._scratch = np.zeros((model.num_particles, 3))
+
+    def add_energy(self, x, x0, grad) -> float:
+        c = self.contact
+        energy, self.count = penalty_terms(self.kinds, self.params, c.cells, c.weights, self.coefficient,
+                                           x, x0, grad, True, self.ends, self.weights, self.blocks)
+        return energy
+
+    def energy(self, x, x0) -> float:
+        c = self.contact
+        return penalty_terms(self.kinds, self.params, c.cells, c.weights, self.coefficient, x, x0,
+                             self._scratch, False, self.ends, self.weights, self.blocks)[0]
+
+    def pairs(self, diagonal):
+        """The Hessian pairs listed at the last ``add_energy``; their share into ``diagonal``."""
+        n = self.count
+        from .body_contact_terms import add_pair_diagonal
+
+        add_pair_diagonal(self.ends, self.weights, self.blocks, n, diagonal)
+        return self.ends[:n], self.weights[:n], self.blocks[:n]
