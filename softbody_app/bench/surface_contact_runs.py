@@ -4,8 +4,7 @@ Checks independent of the solver: the drawn vertices W x (each body's embedding)
 plane's signed distance, and the mass centre's height.  ``without`` runs the same integrator
 with contact on the lattice particles only (its ``surface`` contact removed), for comparison.
 
-``python -m softbody_app.bench.surface_contact_runs`` prints, per explicit integrator at its
-default dt: the deepest drawn vertex of a resting jelly ball (r = 2 m, default spacing r / 4.5)
+``python -m softbody_app.bench.surface_contact_runs`` prints, per integrator at its default dt: the deepest drawn vertex of a resting jelly ball (r = 2 m, default spacing r / 4.5)
 over 2 s, and for a ball first settled for 3 s, then set rolling at 2 m/s, the spread of its
 centre's height between 2 and 4 s of rolling (docs/contact.md, "Contact on the drawn surface").
 """
@@ -18,8 +17,8 @@ import numpy as np
 from ..core import Simulation, build_model, scene_from_dict
 from ..core.model import State
 
-#: the explicit integrators at their default dt (s)
-DEFAULT_DT = (("explicit-euler", 1e-3), ("midpoint", 1e-3), ("rk4", 2e-3))
+#: every integrator at its default dt (s)
+DEFAULT_DT = (("explicit-euler", 1e-3), ("midpoint", 1e-3), ("rk4", 2e-3), ("implicit-euler", 1 / 60))
 #: the reference jelly ball's material; FIRM is 30x stiffer (rk4 needs a shorter dt for it)
 JELLY = {"density": 15.625, "youngs_modulus": 32906.25, "damping_ratio": 0.54}
 FIRM = {"density": 15.625, "youngs_modulus": 1e6, "damping_ratio": 0.54}
@@ -83,15 +82,15 @@ def rolling(material, integrator, dt, surface=True, speed=2.0, settle=3.0, durat
 def main(argv=None) -> int:
     print("resting jelly ball, deepest drawn vertex below the plane over 2 s (m):")
     for name, dt in DEFAULT_DT:
-        print(f"  {name:15s} dt {dt * 1e3:g} ms   surface {resting(JELLY, name, dt):.4f}   "
+        print(f"  {name:15s} dt {dt * 1e3:.3g} ms   surface {resting(JELLY, name, dt):.4f}   "
               f"particles only {resting(JELLY, name, dt, surface=False):.4f}")
     print("rolling at 2 m/s, centre height spread over 2-4 s of rolling (radius 2 m):")
     runs = [(label, material, name, dt) for name, dt in DEFAULT_DT for label, material in (("jelly", JELLY),)]
-    runs.append(("firm", FIRM, "rk4", 5e-4))
+    runs += [("firm", FIRM, "rk4", 5e-4), ("firm", FIRM, "implicit-euler", 1 / 60)]
     for label, material, name, dt in runs:
         for surface in (True, False):
             height, spread, rolled, deepest = rolling(material, name, dt, surface)
-            print(f"  {label:5s} {name:15s} dt {dt * 1e3:g} ms {'surface' if surface else 'particles':9s} "
+            print(f"  {label:5s} {name:15s} dt {dt * 1e3:.3g} ms {'surface' if surface else 'particles':9s} "
                   f"rest height {height:.4f} m, spread {spread:.4f} m ({100 * spread / 2.0:.2f} % of r), "
                   f"rolled {rolled:.2f} m, deepest drawn vertex {deepest:.4f} m", flush=True)
     return 0

@@ -9,7 +9,9 @@ after a large step loads the springs above them.  A step whose solve does not co
 is retried in halved substeps.  The maths, and the measurements behind every constant
 below: docs/implicit-solver.md.  With ``collider_contact="barrier"`` collider contact is
 instead a barrier term of E (``collider_barrier``) and the step is one Newton loop
-(``_solve``); opt-in, measured in docs/implicit-contact.md, section 8.
+(``_solve``); opt-in, measured in docs/implicit-contact.md, section 8.  The drawn surface of
+sphere and mesh bodies meets the colliders through contact springs of its vertices in E
+(``surface_contact.SurfacePenalty``), in either mode.
 """
 from __future__ import annotations
 

@@ -15,18 +15,25 @@ weights (the transpose map, as SOFA maps a collision model onto its mechanical n
   same way, ``dx_{c_k} = w_k m_v dx / m_{c_k}``, the least mass-weighted move that moves the
   vertex by ``dx``.
 
-Two parts, mirroring the particle contact of ``contact``:
+For the explicit methods two parts, mirroring the particle contact of ``contact``:
 
 * ``constrain`` (every stage of the explicit methods): a vertex touching a collider and not
   leaving it gets the force that removes the inward part of its acceleration, with Coulomb
   friction up to the cone, as ``contact.constrain_accelerations`` does for a particle;
-* ``resolve`` (the end of every step, every integrator): a vertex that ends the step inside
+* ``resolve`` (the end of every step): a vertex that ends the step inside
   a collider gets the impulse of the contact law (``contact_law``: rebound of its start-of-
   step approach, Coulomb cap) and is lifted onto the surface; what energy the lift adds to
   the step is taken out of the velocities (``projection_work``).
 
-Neighbouring vertices share particles, so both run Gauss-Seidel sweeps over the vertices
-(each reads the particles as the vertices before it left them), a few at most; touching
+Implicit Euler instead adds a contact spring per penetrating vertex to its incremental
+potential (``SurfacePenalty``): ``c_v phi_v^2 / 2`` with ``c_v = PENALTY_RATIO m_v``, gradient
+``c_v phi_v W^T n``, Hessian ``c_v (W n)(W n)^T`` handed to PCG as a pair of the vertex's 8
+particles.  It has no friction and no restitution of its own (an implicit step damps the stiff
+spring's rebound); the lattice particles keep the active set's friction where they touch.
+
+Neighbouring vertices share particles, so the explicit parts run Gauss-Seidel sweeps over
+the vertices (each reads the particles as the vertices before it left them), a few at most,
+in alternating order so that no vertex always takes the push first; touching
 vertices are few, and a vertex that needs nothing costs one distance evaluation.
 
 Bodies without a drawn surface (cubes, boxes) have no collision vertices: their contact is
