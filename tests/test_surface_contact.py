@@ -104,3 +104,35 @@ def test_bodies_without_a_drawn_surface_have_no_collision_vertices():
     assert surface_contact.for_model(cube) is None
     assert Simulation(cube, "explicit-euler", 1e-3).integrator.surface is None
 
+
+
+def test_implicit_contact_springs_gradient_and_hessian_match_finite_differences():
+    from softbody_app.core.implicit_body_contacts import pair_matrix
+
+    model = build_model(sphere_scene("implicit-euler", 1 / 60))
+    penalty = surface_contact.SurfacePenalty(model, SurfaceContact(model))
+    rng = np.random.default_rng(7)
+    x = model.rest_positions - [0.0, 0.05, 0.0] + 1e-3 * rng.normal(size=model.rest_positions.shape)
+    x0 = x.copy()
+    grad = np.zeros_like(x)
+    energy = penalty.add_energy(x, x0, grad)
+    ends, weights, blocks = penalty.pairs(np.zeros((model.num_particles, 6)))
+    assert len(ends) > 5 and energy > 0.0  # some vertices are pressed in
+    # E = sum c_v phi_v^2 / 2 over the vertices below the plane y = -1
+    phi = drawn_gaps(model, x)
+    c = surface_contact.PENALTY_RATIO * SurfaceContact(model).effective_mass
+    assert energy == pytest.approx(0.5 * float((c * np.minimum(phi, 0.0) ** 2).sum()), rel=1e-12)
+    direction = rng.normal(size=x.shape)
+    eps = 1e-7  # no vertex crosses the plane within it: E is exactly quadratic there
+    up, down = np.zeros_like(x), np.zeros_like(x)
+    e_up = penalty.add_energy(x + eps * direction, x0, up)
+    e_down = penalty.add_energy(x - eps * direction, x0, down)
+    assert (e_up - e_down) / (2 * eps) == pytest.approx(float((grad * direction).sum()), rel=1e-6)
+    hessian_direction = pair_matrix(ends, weights, blocks, model.num_particles) @ direction.ravel()
+    assert np.allclose(hessian_direction, ((up - down) / (2 * eps)).ravel(), rtol=1e-5, atol=1e-6 * np.abs(hessian_direction).max())
+    # and the solver's matrix-free product of the 8-particle pairs is that matrix
+    from softbody_app.core.pcg import pair_product
+
+    product = np.zeros_like(x)
+    pair_product(ends, weights, blocks, direction, product)
+    assert np.allclose(product.ravel(), hessian_direction, rtol=1e-12, atol=1e-9 * np.abs(hessian_direction).max())

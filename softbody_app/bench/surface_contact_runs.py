@@ -53,8 +53,9 @@ def centre(model, x) -> np.ndarray:
 def resting(material, integrator, dt, surface=True, duration=2.0, every=0.05) -> float:
     model, sim = simulation(material, integrator, dt, surface)
     deepest = 0.0
-    for _ in range(int(round(duration / every))):
-        sim.advance(every)
+    steps = max(1, int(round(every / dt)))
+    for _ in range(int(round(duration / (steps * dt)))):
+        sim.step(steps)
         deepest = max(deepest, deepest_drawn(model, sim.state.x))
     return deepest
 
@@ -71,8 +72,9 @@ def rolling(material, integrator, dt, surface=True, speed=2.0, settle=3.0, durat
     omega = np.array([0.0, 0.0, -speed / height])
     sim.reset(State(x, np.array([speed, 0.0, 0.0]) + np.cross(omega, x - c), sim.state.t))
     heights, deepest = [], 0.0
-    for _ in range(int(round(duration / every))):
-        sim.advance(every)
+    steps = max(1, int(round(every / dt)))  # whole steps per sample, so the run is `duration`
+    for _ in range(int(round(duration / (steps * dt)))):
+        sim.step(steps)
         heights.append(float(model.colliders[0].signed_distance(centre(model, sim.state.x)[None])[0]))
         deepest = max(deepest, deepest_drawn(model, sim.state.x))
     late = np.asarray(heights[len(heights) // 2:])

@@ -49,6 +49,8 @@ import numpy as np
 from numba import njit
 
 from . import projection_work
+from .body_contact_terms import add_pair_diagonal
+from .collider_barrier import _kernels as collider_kernels
 from .collider_geometry import geometry as _geometry
 from .contact_law import coulomb_tangential, normal_velocity_after
 
@@ -319,10 +321,8 @@ class SurfacePenalty:
     particles (``pcg.pair_product``), with buffers allocated once."""
 
     def __init__(self, model, contact: SurfaceContact):
-        from .collider_barrier import _kernels
-
         self.contact = contact
-        self.kinds, self.params = _kernels(model.colliders)
+        self.kinds, self.params = collider_kernels(model.colliders)
         self.coefficient = PENALTY_RATIO * contact.effective_mass  # kg
         rows = contact.num_vertices * len(model.colliders)
         self.ends = np.zeros((rows, 8), dtype=np.int64)
@@ -345,7 +345,5 @@ class SurfacePenalty:
     def pairs(self, diagonal):
         """The Hessian pairs listed at the last ``add_energy``; their share into ``diagonal``."""
         n = self.count
-        from .body_contact_terms import add_pair_diagonal
-
         add_pair_diagonal(self.ends, self.weights, self.blocks, n, diagonal)
         return self.ends[:n], self.weights[:n], self.blocks[:n]
