@@ -276,6 +276,11 @@ class ImplicitEuler:
             self.counters["split_steps"] += 1
             self.counters["substeps"] += substeps
         self.last_step["substeps"] = substeps
+        if self.surface is not None:
+            # the drawn vertices' contact springs carry no friction in E: Coulomb on their
+            # impulse over the step, after the solve (it only takes kinetic energy out)
+            self.surface.apply_friction(state.x, new.x, new.v, dt)
+            self._pins.hold(new.x, new.v, state.x)
         self._last_output = State(new.x, new.v, state.t + dt)
         return self._last_output
 

@@ -28,8 +28,9 @@ For the explicit methods two parts, mirroring the particle contact of ``contact`
 Implicit Euler instead adds a contact spring per penetrating vertex to its incremental
 potential (``SurfacePenalty``): ``c_v phi_v^2 / 2`` with ``c_v = PENALTY_RATIO m_v``, gradient
 ``c_v phi_v W^T n``, Hessian ``c_v (W n)(W n)^T`` handed to PCG as a pair of the vertex's 8
-particles.  It has no friction and no restitution of its own (an implicit step damps the stiff
-spring's rebound); the lattice particles keep the active set's friction where they touch.
+particles.  Its Coulomb friction acts after the solve on the vertices' velocities (``friction_kernel``,
+capped by mu times the spring's impulse over the step); it has no restitution of its own (an
+implicit step damps the stiff spring's rebound).
 
 Neighbouring vertices share particles, so the explicit parts run Gauss-Seidel sweeps over
 the vertices (each reads the particles as the vertices before it left them), a few at most,
@@ -315,6 +316,44 @@ def penalty_terms(kinds, params, cells, weights, coefficient, x, x0, grad, want_
     return energy, count
 
 
+@njit(cache=True, nogil=True)
+def friction_kernel(kind, p, cells, weights, inv_mass, effective_mass, ratio, x0, x, v, h, mu, sweeps,
+                    xv, x0v, vv):
+    """Coulomb friction of the contact springs after an implicit step, in place on ``v``: each
+    penetrating vertex's tangential velocity loses at most mu times the spring's normal
+    impulse over the step, ``c_v |phi| / h`` (per effective mass ``ratio |phi| / h``); it only
+    takes kinetic energy out.  Returns the vertices that slid or stuck."""
+    count = 0
+    for sweep in range(sweeps):
+        changed = False
+        for j in range(cells.shape[0]):
+            _vertex(cells, weights, x, j, xv)
+            _vertex(cells, weights, x0, j, x0v)
+            phi, n0, n1, n2 = _geometry(kind, p, xv, x0v, 0)
+            if not phi < 0.0:
+                continue
+            _vertex(cells, weights, v, j, vv)
+            vn = vv[0, 0] * n0 + vv[0, 1] * n1 + vv[0, 2] * n2
+            t0 = vv[0, 0] - vn * n0
+            t1 = vv[0, 1] - vn * n1
+            t2 = vv[0, 2] - vn * n2
+            speed = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+            if not speed > 0.0:
+                continue
+            if sweep == 0:
+                count += 1
+            keep = 1.0 - coulomb_tangential(speed, ratio * -phi / h, mu)
+            if keep < 1.0:
+                changed = True
+                # velocities only: moving the positions back as well (as the explicit impacts
+                # do) made the next solve's springs push the star's arms out again
+                _spread(cells, weights, inv_mass, effective_mass, j, (keep - 1.0) * t0,
+                        (keep - 1.0) * t1, (keep - 1.0) * t2, v)
+        if not changed:
+            break
+    return count
+
+
 class SurfacePenalty:
     """Implicit Euler's drawn-surface contact: the penetrating vertices' contact springs as a
     term of E, its gradient spread by W^T and its Hessian as pairs of the vertices' 8
@@ -341,6 +380,19 @@ class SurfacePenalty:
         c = self.contact
         return penalty_terms(self.kinds, self.params, c.cells, c.weights, self.coefficient, x, x0,
                              self._scratch, False, self.ends, self.weights, self.blocks)[0]
+
+    def apply_friction(self, x0, x, v, h) -> int:
+        """Coulomb friction of the penetrating vertices' springs over a step of h from x0, in
+        place on the step's end x, v (``friction_kernel``); returns how many vertices."""
+        c = self.contact
+        mu = c.model.contact.friction
+        if not mu > 0.0:
+            return 0
+        count = 0
+        for kind, p in zip(self.kinds, self.params):
+            count += friction_kernel(int(kind), p, c.cells, c.weights, c.inv_mass, c.effective_mass,
+                                     PENALTY_RATIO, x0, x, v, h, mu, SWEEPS, c._xv, c._x0v, c._vv)
+        return count
 
     def pairs(self, diagonal):
         """The Hessian pairs listed at the last ``add_energy``; their share into ``diagonal``."""
