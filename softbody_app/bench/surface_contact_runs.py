@@ -6,7 +6,8 @@ with contact on the lattice particles only (its ``surface`` contact removed), fo
 
 ``python -m softbody_app.bench.surface_contact_runs`` prints, per integrator at its default dt: the deepest drawn vertex of a resting jelly ball (r = 2 m, default spacing r / 4.5)
 over 2 s, and for a ball first settled for 3 s, then set rolling at 2 m/s, the spread of its
-centre's height between 2 and 4 s of rolling (docs/contact.md, "Contact on the drawn surface").
+centre's height between 2 and 4 s of rolling; and how the gummy-star preset settles under
+implicit Euler (docs/contact.md, "Contact on the drawn surface").
 """
 from __future__ import annotations
 
@@ -81,6 +82,25 @@ def rolling(material, integrator, dt, surface=True, speed=2.0, settle=3.0, durat
     return height, float(np.ptp(late)), float(centre(model, sim.state.x)[0] - c[0]), deepest
 
 
+def star_settling(surface=True, duration=10.0):
+    """Kinetic energy (J) of the gummy-star preset (implicit Euler at 1/60 s) at every 2 s and
+    its deepest drawn vertex below the plane (m) over the run."""
+    from .. import meshes  # noqa: F401  (installs the mesh reader)
+    from ..core import load_preset
+
+    model = build_model(load_preset("gummy-star"))
+    sim = Simulation(model, "implicit-euler", 1 / 60)
+    if not surface:
+        sim.integrator.surface = None
+    energies, deepest = [], 0.0
+    for _ in range(int(round(duration / 0.5))):
+        sim.step(30)
+        deepest = max(deepest, deepest_drawn(model, sim.state.x))
+        if abs(sim.state.t / 2.0 - round(sim.state.t / 2.0)) < 1e-6:
+            energies.append(sim.energies()["kinetic"])
+    return energies, deepest
+
+
 def main(argv=None) -> int:
     print("resting jelly ball, deepest drawn vertex below the plane over 2 s (m):")
     for name, dt in DEFAULT_DT:
@@ -95,6 +115,11 @@ def main(argv=None) -> int:
             print(f"  {label:5s} {name:15s} dt {dt * 1e3:.3g} ms {'surface' if surface else 'particles':9s} "
                   f"rest height {height:.4f} m, spread {spread:.4f} m ({100 * spread / 2.0:.2f} % of r), "
                   f"rolled {rolled:.2f} m, deepest drawn vertex {deepest:.4f} m", flush=True)
+    print("gummy-star preset, implicit Euler at 1/60 s: kinetic energy at 2, 4, ... 10 s (J):")
+    for surface in (True, False):
+        energies, deepest = star_settling(surface)
+        print(f"  {'surface' if surface else 'particles':9s} " + " ".join(f"{e:.2g}" for e in energies)
+              + f"   deepest drawn vertex {deepest:.4f} m", flush=True)
     return 0
 
 
