@@ -149,8 +149,9 @@ def hessian_product_blocked(ends, blocks, mass, p, out, particles, springs, insi
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def pair_product(pair_ends, pair_weights, pair_blocks, p, out):
-    """out += sum_P G_P^T A_P G_P p: contact pairs of four particles, G_P p = sum_k c_k p_k
-    (``pair_weights`` c) and A_P their symmetric 3x3 block as 6 entries."""
+    """out += sum_P G_P^T A_P G_P p: contact pairs of four particles (eight for a drawn
+    vertex: its lattice cell), G_P p = sum_k c_k p_k (``pair_weights`` c) and A_P their
+    symmetric 3x3 block as 6 entries."""
     width = pair_ends.shape[1]  # 4, or 8 for a drawn vertex (its lattice cell)
     for row in range(pair_ends.shape[0]):
         d0 = d1 = d2 = 0.0
