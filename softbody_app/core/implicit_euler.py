@@ -9,7 +9,9 @@ after a large step loads the springs above them.  A step whose solve does not co
 is retried in halved substeps.  The maths, and the measurements behind every constant
 below: docs/implicit-solver.md.  With ``collider_contact="barrier"`` collider contact is
 instead a barrier term of E (``collider_barrier``) and the step is one Newton loop
-(``_solve``); opt-in, measured in docs/implicit-contact.md, section 8.
+(``_solve``); opt-in, measured in docs/implicit-contact.md, section 8.  The drawn surface of
+sphere and mesh bodies meets the colliders through contact springs of its vertices in E
+(``surface_contact.SurfacePenalty``), in either mode.
 """
 from __future__ import annotations
 
@@ -28,6 +30,7 @@ from .pcg import NO_COARSE_LEVEL, NO_PAIRS, FilteredPCG
 from .pins import Pins
 from .scene import COARSE_LEVELS, COARSE_MIN_PARTICLES, COARSE_STIFFNESS_RATIO
 from .sparsity import hessian_matrix
+from . import surface_contact
 
 _ARMIJO = 1e-4             # sufficient-decrease constant of the line search
 _MAX_BACKTRACKS = 30
@@ -62,6 +65,16 @@ COLLIDER_CONTACTS = ("active-set", "barrier")
 # "auto" adds the coarse level to block Jacobi where a step's h^2 k / m exceeds
 # COARSE_STIFFNESS_RATIO on a body of at least COARSE_MIN_PARTICLES (both in ``scene``;
 # why those values: docs/implicit-solver.md, section 3)
+
+def _joined(four, eight):
+    """Pairs of four particles and pairs of eight (a drawn vertex's cell) as one list of
+    eight: the four-particle pairs padded with weight-0 columns."""
+    ends, weights, blocks = four
+    pad = np.zeros((len(ends), 4))
+    return (np.concatenate((np.concatenate((ends, ends), axis=1), eight[0])),
+            np.concatenate((np.concatenate((weights, pad), axis=1), eight[1])),
+            np.concatenate((blocks, eight[2])))
+
 
 class ImplicitEuler:
     """Backward Euler, order 1, unconditionally stable for the linearised springs.
@@ -127,6 +140,10 @@ class ImplicitEuler:
         self._barrier = barrier
         self._colliders = ColliderBarrier(model) if (model.colliders and barrier) else None
         self._pairs = NO_PAIRS  # their Hessian terms at the last _assemble
+        # collider contact on the drawn surfaces of sphere and mesh bodies: contact springs of
+        # their penetrating vertices, a term of E (``surface_contact``; None without one)
+        surface = surface_contact.for_model(model)
+        self.surface = None if surface is None else surface_contact.SurfacePenalty(model, surface)
         self._x0 = None
         # the user's hand (``Simulation.grab``/``pin``): the grab spring is a term of E, pins
         # are filtered degrees of freedom like sticking contacts
@@ -192,6 +209,8 @@ class ImplicitEuler:
             energy += self._bodies.add_energy(x, x0, grad)
         if self._colliders is not None:
             energy += self._colliders.add_energy(x, x0, grad)
+        if self.surface is not None:
+            energy += self.surface.add_energy(x, x0, grad)
         self._pins.zero_rows(grad)  # pinned: no degree of freedom, no residual
         return energy + dot(self.contacts.friction, x)
 
@@ -203,6 +222,8 @@ class ImplicitEuler:
             bodies += self._colliders.energy(x, x0)
             if not np.isfinite(bodies):
                 return bodies
+        if self.surface is not None:
+            bodies += self.surface.energy(x, x0)
         return (potential(x, x0, xhat, mass, ends, rest, k, d, self._u0, h)
                 + dot(self.contacts.friction, x) + grab + bodies)
 
@@ -218,6 +239,11 @@ class ImplicitEuler:
             if self._bodies is not None:
                 pairs = tuple(np.concatenate((a, b)) for a, b in zip(self._pairs, pairs))
             self._pairs = pairs
+        if self.surface is not None:
+            pairs = self.surface.pairs(self._diagonal)
+            if self._bodies is not None or self._colliders is not None:
+                pairs = _joined(self._pairs, pairs)
+            self._pairs = pairs
 
     def hessian(self, x, h, clamp=True):
         """The Hessian of E at x as a (3N, 3N) SciPy BSR matrix (the solver itself keeps it
@@ -225,7 +251,8 @@ class ImplicitEuler:
         filters their rows and columns)."""
         self._assemble(x, h, clamp)
         matrix = hessian_matrix(self.model.spring_ends, self._blocks, self._mass_diagonal(h))
-        if (self._bodies is not None or self._colliders is not None) and len(self._pairs[0]):
+        if (self._bodies is not None or self._colliders is not None or self.surface is not None) \
+                and len(self._pairs[0]):
             # body contact's pairs, as evaluated at the last E(x) (``_objective``)
             matrix = matrix + pair_matrix(*self._pairs, self.model.num_particles)
         return matrix
@@ -249,6 +276,11 @@ class ImplicitEuler:
             self.counters["split_steps"] += 1
             self.counters["substeps"] += substeps
         self.last_step["substeps"] = substeps
+        if self.surface is not None:
+            # the drawn vertices' contact springs carry no friction in E: Coulomb on their
+            # impulse over the step, after the solve (it only takes kinetic energy out)
+            self.surface.apply_friction(state.x, new.x, new.v, dt)
+            self._pins.hold(new.x, new.v, state.x)
         self._last_output = State(new.x, new.v, state.t + dt)
         return self._last_output
 
