@@ -42,7 +42,7 @@ import numpy as np
 from .body_broadphase import BodyBroadPhase
 from .body_contact_kernels import resolve_pairs, vertex_normals
 from .impact_zones import merge, rigidify
-from .swept_contact import (edge_sides, energy_change, largest_move, sweep,
+from .swept_contact import (edge_sides, energy_change, largest_move, springs_at, sweep,
                             take_out_kinetic_energy)
 
 #: the passes stop when none moves a particle by more than this fraction of the tolerance,
@@ -109,6 +109,13 @@ class BodyContact:
         self._x_before = np.zeros((model.num_particles, 3))
         self._v_before = np.zeros((model.num_particles, 3))
         self._changed = np.zeros(model.num_particles, dtype=bool)
+        # the energy check visits only the springs at particles contact changed
+        self._spring_start, self._spring_of = springs_at(model.spring_ends, model.num_particles)
+        self._spring_marked = np.zeros(len(model.rest_length), dtype=bool)
+        self._at_changed = np.zeros(len(model.rest_length), dtype=np.int64)
+        # the serial of the swept pass that last moved each particle (``swept_contact.sweep``)
+        self._moved_in = np.full(model.num_particles, -1, dtype=np.int64)
+        self._serial = 0
         #: J, the kinetic energy the last step's contact gave back for the work of its moves
         self.work_removed = 0.0
         self._pairs = None
@@ -177,7 +184,8 @@ class BodyContact:
         m = self.model
         excess = energy_change(self._x_before, self._v_before, x, v, self.mass,
                                np.asarray(m.gravity, dtype=float), m.spring_ends, m.rest_length,
-                               m.spring_stiffness, self._changed)
+                               m.spring_stiffness, self._changed, self._spring_start,
+                               self._spring_of, self._spring_marked, self._at_changed)
         self.work_removed = 0.0
         if not excess > 0.0:
             return
@@ -191,12 +199,13 @@ class BodyContact:
             self.work_removed += take_out_kinetic_energy(v, self.mass, chosen,
                                                          excess - self.work_removed)
 
-    def _detect(self, x0, v0, x, v, dt, inv_mass, record):
+    def _detect(self, x0, v0, x, v, dt, inv_mass, record, since=-1):
         """One swept pass over x0 -> x (``swept_contact.sweep``); returns the entries found.
 
         The candidates listed with the tolerance as pad hold every pair within ``GAP`` as
         long as no end has moved by more than half the difference since: only then are they
-        listed again.
+        listed again.  since: the serial of the previous pass of the step, whose unmoved pairs
+        need no second test (-1, or a new listing: every pair is tested).
         """
         c = self.parameters
         if 2.0 * largest_move(x, self._x_listed) > c.tolerance - GAP:
@@ -204,10 +213,13 @@ class BodyContact:
             self._pairs = (points, triangles,
                            *self._edge_pairs.edge_candidates(x0, x, c.tolerance))
             np.copyto(self._x_listed, x)
+            since = -1
         points, triangles, first, second = self._pairs
+        self._serial += 1
         return sweep(x0, v0, x, v, inv_mass, points, triangles, self.triangles, first, second,
                      self.edges, self.edge_sides, c.restitution, c.friction,
-                     c.restitution_threshold, dt, GAP, record, self._hits)
+                     c.restitution_threshold, dt, GAP, record, self._hits, self._moved_in,
+                     self._serial, since)
 
     def _sweep(self, x0, v0, x, v, dt, inv_mass, pinned):
         """No particle or edge crosses another body's surface over the step x0 -> x.
@@ -218,8 +230,10 @@ class BodyContact:
         """
         self.entries = 0
         self.zone_particles = 0
+        since = -1  # the first pass of a step tests every pair
         for sweeps in range(1, MAX_SWEEPS + 1):
-            found = self._detect(x0, v0, x, v, dt, inv_mass, False)
+            found = self._detect(x0, v0, x, v, dt, inv_mass, False, since)
+            since = self._serial
             self.entries += found
             if found == 0:
                 self.sweeps = sweeps

@@ -60,6 +60,16 @@ def unit_interval_roots(c0, c1, c2, c3, roots):
     """
     if abs(c0) > abs(c1) + abs(c2) + abs(c3):
         return 0  # |f(t) - c0| <= |c1| + |c2| + |c3| on [0, 1]: no root (the common case)
+    # the cubic lies in the hull of its Bernstein coefficients on [0, 1]: all of one sign,
+    # by more than the rounding of the cubic's evaluation, and no bracket below can change sign
+    margin = 1e-12 * (abs(c0) + abs(c1) + abs(c2) + abs(c3))
+    b1 = c0 + c1 / 3.0
+    b2 = c0 + (2.0 * c1 + c2) / 3.0
+    b3 = c0 + c1 + c2 + c3
+    if c0 > margin and b1 > margin and b2 > margin and b3 > margin:
+        return 0
+    if c0 < -margin and b1 < -margin and b2 < -margin and b3 < -margin:
+        return 0
     breaks = np.empty(4)
     breaks[0] = 0.0
     count = 1
@@ -412,21 +422,54 @@ def respond(v0, x, v, inv_mass, ids, coef, n0, n1, n2, restitution, mu, threshol
     return normal
 
 
+@njit(inline="always")
+def _apart(y0, y1, i, j, k, l, first, margin):
+    """Whether the swept boxes over y0 -> y1 of particles i..l's first ``first`` and the rest
+    are more than ``margin`` apart along some axis: then no two points of the two features
+    come within ``margin`` of each other during the step (each moves inside its box)."""
+    for d in range(3):
+        p0 = y0[i, d]
+        p1 = y1[i, d]
+        lo_a = min(p0, p1)
+        hi_a = max(p0, p1)
+        if first == 2:
+            lo_a = min(lo_a, y0[j, d], y1[j, d])
+            hi_a = max(hi_a, y0[j, d], y1[j, d])
+            lo_b = min(y0[k, d], y1[k, d], y0[l, d], y1[l, d])
+            hi_b = max(y0[k, d], y1[k, d], y0[l, d], y1[l, d])
+        else:
+            lo_b = min(y0[j, d], y1[j, d], y0[k, d], y1[k, d], y0[l, d], y1[l, d])
+            hi_b = max(y0[j, d], y1[j, d], y0[k, d], y1[k, d], y0[l, d], y1[l, d])
+        if lo_a > hi_b + margin or lo_b > hi_a + margin:
+            return True
+    return False
+
+
 @njit(cache=True, nogil=True)
 def sweep(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles, edge_first,
-          edge_second, edges, edge_sides, restitution, mu, threshold, dt, gap, record, hits):
+          edge_second, edges, edge_sides, restitution, mu, threshold, dt, gap, record, hits,
+          changed, serial, since):
     """One pass over the candidates on x0 -> x: each entry found is answered at once.
 
     pair_points, pair_triangles: the (point, triangle) candidates; edge_first, edge_second:
     the (edge, edge) candidates (rows of ``edges``, (E, 2)); edge_sides (E, 2): the
     triangles at each edge (-1 for none).  With ``record`` the hits are only listed, their
     four particles in ``hits`` (H, 4), up to its length.  Returns the number of hits.
+
+    changed (N,) int64: the serial of the pass that last moved each particle; this pass,
+    ``serial``, writes it for the particles it answers.  A pair none of whose particles
+    (with the triangles at two edges, which orient their normal) has changed since the pass
+    ``since`` (since < 0: test every pair) is skipped: it was tested on these very end
+    positions and found no hit, and the test depends on nothing else.
     """
     roots = np.empty(3)
     buf = np.empty((4, 3))
     sides = np.empty((4, 3), dtype=np.int64)
     ids = np.empty(4, dtype=np.int64)
     coef = np.empty(4)
+    # a hit needs the features within ``gap`` at some time of the step; twice that covers
+    # the rounding of the positions along the step, so the filter never drops a hit
+    margin = 2.0 * gap
     count = 0
     for k in range(pair_points.shape[0]):
         p = pair_points[k]
@@ -435,6 +478,11 @@ def sweep(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles, edge_f
         b = triangles[tr, 1]
         c = triangles[tr, 2]
         if p == a or p == b or p == c:
+            continue
+        if since >= 0 and (changed[p] < since and changed[a] < since and changed[b] < since
+                           and changed[c] < since):
+            continue
+        if _apart(x0, x, p, a, b, c, 1, margin):
             continue
         t, n0, n1, n2, wa, wb, wc = point_triangle_impact(x0, x, p, a, b, c, gap, roots, buf)
         if t < 0.0:
@@ -453,6 +501,8 @@ def sweep(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles, edge_f
             coef[3] = -wc
             respond(v0, x, v, inv_mass, ids, coef, n0, n1, n2, restitution, mu, threshold, dt,
                     gap)
+            for i in range(4):
+                changed[ids[i]] = serial
         count += 1
     for k in range(edge_first.shape[0]):
         e = edge_first[k]
@@ -463,11 +513,19 @@ def sweep(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles, edge_f
         q2 = edges[f, 1]
         if p1 == q1 or p1 == q2 or p2 == q1 or p2 == q2:
             continue
+        if _apart(x0, x, p1, p2, q1, q2, 2, margin):
+            continue
+        fresh = since < 0
         for side in range(4):
             g = e if side < 2 else f
             tr = edge_sides[g, side % 2]
             for corner in range(3):
                 sides[side, corner] = triangles[tr, corner] if tr >= 0 else -1
+                if tr >= 0 and changed[sides[side, corner]] >= since:
+                    fresh = True
+        if not fresh and (changed[p1] < since and changed[p2] < since and changed[q1] < since
+                          and changed[q2] < since):
+            continue
         t, n0, n1, n2, s, r = edge_edge_impact(x0, x, p1, p2, q1, q2, sides, gap, roots, buf)
         if t < 0.0:
             continue
@@ -485,19 +543,25 @@ def sweep(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles, edge_f
             coef[3] = -r
             respond(v0, x, v, inv_mass, ids, coef, n0, n1, n2, restitution, mu, threshold, dt,
                     gap)
+            for i in range(4):
+                changed[ids[i]] = serial
         count += 1
     return count
 
 
 @njit(cache=True, nogil=True)
 def energy_change(x_before, v_before, x, v, mass, gravity, ends, rest_length, stiffness,
-                  changed):
+                  changed, spring_start, spring_of, spring_marked, at_changed):
     """The change (J) of kinetic + spring + gravitational energy from (x_before, v_before)
     to (x, v), summed over the particles that changed and the springs at them only.
 
     changed (N,) bool is scratch; it is left marking the particles that changed.
+    spring_start (N + 1,), spring_of: the springs at each particle (``springs_at``);
+    spring_marked (S,) bool (all False, and left so) and at_changed (S,) int64 are scratch.
+    The springs are summed in index order, as a pass over all of them would.
     """
     total = 0.0
+    listed = 0
     for i in range(x.shape[0]):
         changed[i] = (x[i, 0] != x_before[i, 0] or x[i, 1] != x_before[i, 1]
                       or x[i, 2] != x_before[i, 2] or v[i, 0] != v_before[i, 0]
@@ -507,11 +571,18 @@ def energy_change(x_before, v_before, x, v, mass, gravity, ends, rest_length, st
         for d in range(3):
             total += 0.5 * mass[i] * (v[i, d] * v[i, d] - v_before[i, d] * v_before[i, d])
             total -= mass[i] * (x[i, d] - x_before[i, d]) * gravity[d]
-    for k in range(ends.shape[0]):
+        for slot in range(spring_start[i], spring_start[i + 1]):
+            k = spring_of[slot]
+            if not spring_marked[k]:
+                spring_marked[k] = True
+                at_changed[listed] = k
+                listed += 1
+    springs = np.sort(at_changed[:listed])
+    for q in range(listed):
+        k = springs[q]
+        spring_marked[k] = False
         a = ends[k, 0]
         b = ends[k, 1]
-        if not (changed[a] or changed[b]):
-            continue
         after = math.sqrt((x[a, 0] - x[b, 0]) ** 2 + (x[a, 1] - x[b, 1]) ** 2
                           + (x[a, 2] - x[b, 2]) ** 2) - rest_length[k]
         before = math.sqrt((x_before[a, 0] - x_before[b, 0]) ** 2
@@ -519,6 +590,16 @@ def energy_change(x_before, v_before, x, v, mass, gravity, ends, rest_length, st
                            + (x_before[a, 2] - x_before[b, 2]) ** 2) - rest_length[k]
         total += 0.5 * stiffness[k] * (after * after - before * before)
     return total
+
+
+def springs_at(ends: np.ndarray, num_particles: int):
+    """(start (N + 1,), springs): the springs at particle i are springs[start[i]:start[i + 1]]."""
+    ends = np.asarray(ends, dtype=np.int64).reshape(-1, 2)
+    owner = ends.reshape(-1)
+    order = np.argsort(owner, kind="stable")
+    start = np.zeros(num_particles + 1, dtype=np.int64)
+    np.cumsum(np.bincount(owner, minlength=num_particles), out=start[1:])
+    return start, np.ascontiguousarray(order // 2, dtype=np.int64)
 
 
 @njit(cache=True, nogil=True)
