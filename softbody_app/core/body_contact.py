@@ -41,8 +41,9 @@ import numpy as np
 
 from .body_broadphase import BodyBroadPhase
 from .body_contact_kernels import resolve_pairs, vertex_normals
+from .body_pair_reuse import ReusedPairs
 from .impact_zones import merge, rigidify
-from .swept_contact import (edge_sides, energy_change, largest_move, springs_at, sweep,
+from .swept_contact import (edge_sides, energy_change, largest_move, sweep,
                             take_out_kinetic_energy)
 
 #: the passes stop when none moves a particle by more than this fraction of the tolerance,
@@ -65,6 +66,9 @@ GAP = 1e-5
 #: swept passes (detect on the current end positions, answer every entry) before the
 #: impact zones take over
 MAX_SWEEPS = 8
+#: the candidate pairs are listed again once a particle has moved this fraction of the
+#: tolerance from where the last listing ended (``body_pair_reuse``)
+REUSE_SLACK = 0.5
 #: rounds of impact zones; after ``ROTATING_ZONE_ROUNDS`` the zones only translate, which
 #: keeps their start configuration exactly
 MAX_ZONE_ROUNDS = 40
@@ -87,6 +91,9 @@ class BodyContact:
         # spacing inside their surface, so they are candidates only where a body is crushed;
         # these impulses push a point out of ANOTHER body, so same-body pairs stay out
         self.broad_phase = BodyBroadPhase(model, points=np.arange(model.num_particles), self_contact=False)
+        # the grids' pairs, listed with a wider pad and kept while the bodies move less than
+        # half the tolerance (a resting stack: hundreds of steps)
+        self._reused = ReusedPairs(self.broad_phase, REUSE_SLACK * self.parameters.tolerance)
         self.triangles = self.broad_phase.triangles
         self.inv_mass = 1.0 / np.asarray(model.mass, dtype=float)
         self._active = np.zeros(self.broad_phase.points.size * 4, dtype=np.int8)
@@ -97,7 +104,6 @@ class BodyContact:
         self._slot = np.full(model.num_particles, -1, dtype=np.int64)
         self.edges = np.ascontiguousarray(model.surface_edges, dtype=np.int64).reshape(-1, 2)
         self.edge_sides = edge_sides(self.triangles, self.edges, model.num_particles)
-        self._edge_pairs = self.broad_phase  # its edge-edge candidates
         self.mass = np.asarray(model.mass, dtype=float)
         self._parent = np.arange(model.num_particles, dtype=np.int64)
         self._in_zone = np.zeros(model.num_particles, dtype=bool)
@@ -109,10 +115,6 @@ class BodyContact:
         self._x_before = np.zeros((model.num_particles, 3))
         self._v_before = np.zeros((model.num_particles, 3))
         self._changed = np.zeros(model.num_particles, dtype=bool)
-        # the energy check visits only the springs at particles contact changed
-        self._spring_start, self._spring_of = springs_at(model.spring_ends, model.num_particles)
-        self._spring_marked = np.zeros(len(model.rest_length), dtype=bool)
-        self._at_changed = np.zeros(len(model.rest_length), dtype=np.int64)
         # the serial of the swept pass that last moved each particle (``swept_contact.sweep``)
         self._moved_in = np.full(model.num_particles, -1, dtype=np.int64)
         self._serial = 0
@@ -151,9 +153,9 @@ class BodyContact:
             inv_mass = np.where(pinned, 0.0, inv_mass)
         np.copyto(self._x_before, x)
         np.copyto(self._v_before, v)
-        points, triangles = self.broad_phase.candidates(x0, x, c.tolerance)
         # the swept passes reuse these candidates while the ends have moved little
-        self._pairs = (points, triangles, *self._edge_pairs.edge_candidates(x0, x, c.tolerance))
+        self._pairs = self._reused.pairs(x0, x, c.tolerance)
+        points, triangles = self._pairs[0], self._pairs[1]
         np.copyto(self._x_listed, x)
         self.candidates = points.size
         if points.size > self._active.size:
@@ -164,7 +166,7 @@ class BodyContact:
         if points.size == 0:
             self.contacts, self.passes, self.residual = 0, 0, 0.0
         else:
-            vertex_normals(x, self.triangles, self.broad_phase.near_triangles, self._normals)
+            vertex_normals(x, self.triangles, self._reused.near_triangles, self._normals)
             self.contacts, self.passes, self.residual = resolve_pairs(
                 x0, v0, x, v, inv_mass, points, triangles, self.triangles,
                 self.broad_phase.triangle_body, self._active, self._vertex, self._partner,
@@ -184,8 +186,7 @@ class BodyContact:
         m = self.model
         excess = energy_change(self._x_before, self._v_before, x, v, self.mass,
                                np.asarray(m.gravity, dtype=float), m.spring_ends, m.rest_length,
-                               m.spring_stiffness, self._changed, self._spring_start,
-                               self._spring_of, self._spring_marked, self._at_changed)
+                               m.spring_stiffness, self._changed)
         self.work_removed = 0.0
         if not excess > 0.0:
             return
@@ -209,9 +210,7 @@ class BodyContact:
         """
         c = self.parameters
         if 2.0 * largest_move(x, self._x_listed) > c.tolerance - GAP:
-            points, triangles = self.broad_phase.candidates(x0, x, c.tolerance)
-            self._pairs = (points, triangles,
-                           *self._edge_pairs.edge_candidates(x0, x, c.tolerance))
+            self._pairs = self._reused.pairs(x0, x, c.tolerance)
             np.copyto(self._x_listed, x)
             since = -1
         points, triangles, first, second = self._pairs

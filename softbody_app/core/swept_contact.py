@@ -551,17 +551,13 @@ def sweep(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles, edge_f
 
 @njit(cache=True, nogil=True)
 def energy_change(x_before, v_before, x, v, mass, gravity, ends, rest_length, stiffness,
-                  changed, spring_start, spring_of, spring_marked, at_changed):
+                  changed):
     """The change (J) of kinetic + spring + gravitational energy from (x_before, v_before)
     to (x, v), summed over the particles that changed and the springs at them only.
 
     changed (N,) bool is scratch; it is left marking the particles that changed.
-    spring_start (N + 1,), spring_of: the springs at each particle (``springs_at``);
-    spring_marked (S,) bool (all False, and left so) and at_changed (S,) int64 are scratch.
-    The springs are summed in index order, as a pass over all of them would.
     """
     total = 0.0
-    listed = 0
     for i in range(x.shape[0]):
         changed[i] = (x[i, 0] != x_before[i, 0] or x[i, 1] != x_before[i, 1]
                       or x[i, 2] != x_before[i, 2] or v[i, 0] != v_before[i, 0]
@@ -571,18 +567,11 @@ def energy_change(x_before, v_before, x, v, mass, gravity, ends, rest_length, st
         for d in range(3):
             total += 0.5 * mass[i] * (v[i, d] * v[i, d] - v_before[i, d] * v_before[i, d])
             total -= mass[i] * (x[i, d] - x_before[i, d]) * gravity[d]
-        for slot in range(spring_start[i], spring_start[i + 1]):
-            k = spring_of[slot]
-            if not spring_marked[k]:
-                spring_marked[k] = True
-                at_changed[listed] = k
-                listed += 1
-    springs = np.sort(at_changed[:listed])
-    for q in range(listed):
-        k = springs[q]
-        spring_marked[k] = False
+    for k in range(ends.shape[0]):
         a = ends[k, 0]
         b = ends[k, 1]
+        if not (changed[a] or changed[b]):
+            continue
         after = math.sqrt((x[a, 0] - x[b, 0]) ** 2 + (x[a, 1] - x[b, 1]) ** 2
                           + (x[a, 2] - x[b, 2]) ** 2) - rest_length[k]
         before = math.sqrt((x_before[a, 0] - x_before[b, 0]) ** 2
@@ -590,16 +579,6 @@ def energy_change(x_before, v_before, x, v, mass, gravity, ends, rest_length, st
                            + (x_before[a, 2] - x_before[b, 2]) ** 2) - rest_length[k]
         total += 0.5 * stiffness[k] * (after * after - before * before)
     return total
-
-
-def springs_at(ends: np.ndarray, num_particles: int):
-    """(start (N + 1,), springs): the springs at particle i are springs[start[i]:start[i + 1]]."""
-    ends = np.asarray(ends, dtype=np.int64).reshape(-1, 2)
-    owner = ends.reshape(-1)
-    order = np.argsort(owner, kind="stable")
-    start = np.zeros(num_particles + 1, dtype=np.int64)
-    np.cumsum(np.bincount(owner, minlength=num_particles), out=start[1:])
-    return start, np.ascontiguousarray(order // 2, dtype=np.int64)
 
 
 @njit(cache=True, nogil=True)
