@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .body_broadphase import _body_boxes, _edge_boxes, _near_other_body, _triangle_boxes
+from .body_broadphase import _body_boxes, _near_other_body
 from .swept_contact import largest_move
 
 #: the listing's pad over the asked one, in units of the slack: twice covers both boxes of
@@ -87,9 +87,45 @@ def _keep_edge_pairs(x0, x1, edges, first, second, count, boxes, near_mark, seri
 
 
 @njit(cache=True, nogil=True)
-def _mark(near, count, near_mark, serial):
+def _near_boxes(x0, x1, corners, listed, count, owner, body_boxes, pad, boxes, near, near_mark,
+                serial):
+    """``body_broadphase._triangle_boxes`` (``_edge_boxes`` for two corners) over the
+    features ``listed[:count]`` only, the same expressions: boxes[f] padded by ``pad``,
+    near[:n] the listed features near another body, in the listed order, marked
+    near_mark[f] = serial.  Returns n."""
+    n = 0
+    two = corners.shape[1] == 2
     for q in range(count):
-        near_mark[near[q]] = serial
+        t = listed[q]
+        a = corners[t, 0]
+        b = corners[t, 1]
+        if two:
+            lx = min(x0[a, 0], x1[a, 0], x0[b, 0], x1[b, 0]) - pad
+            ly = min(x0[a, 1], x1[a, 1], x0[b, 1], x1[b, 1]) - pad
+            lz = min(x0[a, 2], x1[a, 2], x0[b, 2], x1[b, 2]) - pad
+            hx = max(x0[a, 0], x1[a, 0], x0[b, 0], x1[b, 0]) + pad
+            hy = max(x0[a, 1], x1[a, 1], x0[b, 1], x1[b, 1]) + pad
+            hz = max(x0[a, 2], x1[a, 2], x0[b, 2], x1[b, 2]) + pad
+        else:
+            c = corners[t, 2]
+            lx = min(x0[a, 0], x1[a, 0], x0[b, 0], x1[b, 0], x0[c, 0], x1[c, 0]) - pad
+            ly = min(x0[a, 1], x1[a, 1], x0[b, 1], x1[b, 1], x0[c, 1], x1[c, 1]) - pad
+            lz = min(x0[a, 2], x1[a, 2], x0[b, 2], x1[b, 2], x0[c, 2], x1[c, 2]) - pad
+            hx = max(x0[a, 0], x1[a, 0], x0[b, 0], x1[b, 0], x0[c, 0], x1[c, 0]) + pad
+            hy = max(x0[a, 1], x1[a, 1], x0[b, 1], x1[b, 1], x0[c, 1], x1[c, 1]) + pad
+            hz = max(x0[a, 2], x1[a, 2], x0[b, 2], x1[b, 2], x0[c, 2], x1[c, 2]) + pad
+        boxes[t, 0] = lx
+        boxes[t, 1] = ly
+        boxes[t, 2] = lz
+        boxes[t, 3] = hx
+        boxes[t, 4] = hy
+        boxes[t, 5] = hz
+        if not _near_other_body(lx, ly, lz, hx, hy, hz, owner[t], body_boxes, 0.0):
+            continue
+        near[n] = t
+        near_mark[t] = serial
+        n += 1
+    return n
 
 
 class ReusedPairs:
@@ -131,6 +167,10 @@ class ReusedPairs:
         order = np.lexsort((triangles, points))
         edge_order = np.lexsort((second, first))
         self._listed = (points[order], triangles[order], first[edge_order], second[edge_order])
+        # what is near another body now is among what was near with the wider pad
+        bp = self.broad_phase
+        self._near_listed = bp._near[:bp._near_count].copy()
+        self._edge_near_listed = np.unique(np.concatenate([first, second]))
         self._x_listed = np.array(x1, dtype=float)
         self._pad_listed = pad
         self.listings += 1
@@ -150,22 +190,24 @@ class ReusedPairs:
         self._serial += 1
         serial = self._serial
         points, triangles, first, second = self._listed
-        # the boxes and "near another body" exactly as a fresh query computes them
+        # the boxes and "near another body" exactly as a fresh query computes them, for the
+        # features the listing found near (the others are not, by the same bound)
         _body_boxes(x0, x1, bp.points, bp.point_body, bp._body_boxes)
-        near, _cell = _triangle_boxes(x0, x1, bp.triangles, bp.triangle_body, bp._body_boxes,
-                                      pad, bp._boxes, bp._near, False)
+        near = _near_boxes(x0, x1, bp.triangles, self._near_listed, self._near_listed.size,
+                           bp.triangle_body, bp._body_boxes, pad, bp._boxes, bp._near,
+                           self._triangle_mark, serial)
         self._near_count = near
-        _mark(bp._near, near, self._triangle_mark, serial)
         kept = _keep_point_pairs(x0, x1, points, triangles, points.size, self._point_body_of,
                                  bp._body_boxes, pad, bp._boxes, self._triangle_mark, serial,
                                  *self._out)
         edge_kept = 0
         if bp.edges.shape[0] >= 2:
             _body_boxes(x0, x1, bp._edge_vertices, bp._edge_vertex_body, bp._edge_body_boxes)
-            edge_near, _cell = _edge_boxes(x0, x1, bp.edges, bp.edge_body, bp._edge_body_boxes,
-                                           pad, bp._edge_boxes, bp._edge_near, False)
+            edge_near = _near_boxes(x0, x1, bp.edges, self._edge_near_listed,
+                                    self._edge_near_listed.size, bp.edge_body,
+                                    bp._edge_body_boxes, pad, bp._edge_boxes, bp._edge_near,
+                                    self._edge_mark, serial)
             if edge_near >= 2:
-                _mark(bp._edge_near, edge_near, self._edge_mark, serial)
                 edge_kept = _keep_edge_pairs(x0, x1, bp.edges, first, second, first.size,
                                              bp._edge_boxes, self._edge_mark, serial,
                                              *self._edge_out)

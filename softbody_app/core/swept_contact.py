@@ -484,6 +484,9 @@ def sweep(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles, edge_f
             continue
         if _apart(x0, x, p, a, b, c, 1, margin):
             continue
+        c0, c1, c2, c3 = _coplanarity(x0, x, a, b, c, p)
+        if unit_interval_roots(c0, c1, c2, c3, roots) == 0:
+            continue
         t, n0, n1, n2, wa, wb, wc = point_triangle_impact(x0, x, p, a, b, c, gap, roots, buf)
         if t < 0.0:
             continue
@@ -513,19 +516,28 @@ def sweep(x0, v0, x, v, inv_mass, pair_points, pair_triangles, triangles, edge_f
         q2 = edges[f, 1]
         if p1 == q1 or p1 == q2 or p2 == q1 or p2 == q2:
             continue
+        if since >= 0 and (changed[p1] < since and changed[p2] < since and changed[q1] < since
+                           and changed[q2] < since):
+            # the ends unmoved: a moved vertex of the triangles at the edges still counts
+            moved = False
+            for side in range(4):
+                tr = edge_sides[e if side < 2 else f, side % 2]
+                if tr >= 0:
+                    for corner in range(3):
+                        moved = moved or changed[triangles[tr, corner]] >= since
+            if not moved:
+                continue
         if _apart(x0, x, p1, p2, q1, q2, 2, margin):
             continue
-        fresh = since < 0
+        # no coplanar moment, no hit: the test below starts with the same cubic
+        c0, c1, c2, c3 = _coplanarity(x0, x, p1, p2, q1, q2)
+        if unit_interval_roots(c0, c1, c2, c3, roots) == 0:
+            continue
         for side in range(4):
             g = e if side < 2 else f
             tr = edge_sides[g, side % 2]
             for corner in range(3):
                 sides[side, corner] = triangles[tr, corner] if tr >= 0 else -1
-                if tr >= 0 and changed[sides[side, corner]] >= since:
-                    fresh = True
-        if not fresh and (changed[p1] < since and changed[p2] < since and changed[q1] < since
-                          and changed[q2] < since):
-            continue
         t, n0, n1, n2, s, r = edge_edge_impact(x0, x, p1, p2, q1, q2, sides, gap, roots, buf)
         if t < 0.0:
             continue
