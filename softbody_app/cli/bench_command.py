@@ -18,8 +18,8 @@ def add_parser(subparsers):
         description="Work-precision diagrams against scipy.integrate.solve_ivp, stable dt by "
                     "bisection against the predicted limit, ms per step against body size, and the "
                     "per-step cost of every integrator on the default scene (perf), a "
-                    "36-point sweep on every core against one after another (sweep), two "
-                    "default cubes in contact against one (bodies), and NVIDIA Newton and Warp on "
+                    "36-point sweep on every core against one after another (sweep), bodies "
+                    "in contact against one body for every integrator (bodies), and NVIDIA Newton and Warp on "
                     "our lattice (peers, needs pip install '.[peers]'). "
                     "Writes report.md, perf.md, sweep.md, PNG plots and CSVs into --out.")
     parser.add_argument("--quick", action="store_true",
@@ -139,7 +139,7 @@ def _cache_problem(cache):
 _TIMED_SECTIONS = (
     ("perf", "timing every integrator on the default scene", "perf.md"),
     ("sweep", "a 36-point sweep on every core against one after another", "sweep.md"),
-    ("bodies", "timing two default cubes in contact against one", "bodies.md"),
+    ("bodies", "timing bodies in contact against one body, every integrator", "bodies.md"),
     ("peers", "our steps against NVIDIA Newton and Warp on the same lattice", "peers.md"),
     ("threads", "timing steps on one thread against every thread", "threads.md"),
 )
