@@ -1,8 +1,9 @@
 """Reused candidate pairs (core/body_pair_reuse.py) are exactly the grid's fresh answer.
 
 The listing is padded wider and kept while no particle moves more than the slack from where
-it ended; each call must still return exactly the pairs a fresh grid query returns, in
-(point, triangle) and (edge, edge) order, and the same triangles near another body.
+it ended; each call must still return exactly the pairs a fresh grid query returns (as
+sets: the order is the listing's grid order), each once, and the same triangles near
+another body.
 """
 import numpy as np
 import pytest
@@ -19,8 +20,17 @@ def _broad_phase(model):
     return BodyBroadPhase(model, points=np.arange(model.num_particles), self_contact=False)
 
 
+def _sorted(points, triangles, first, second):
+    order = np.lexsort((triangles, points))
+    edge_order = np.lexsort((second, first))
+    return points[order], triangles[order], first[edge_order], second[edge_order]
+
+
 def _assert_same(reused, fresh_phase, x0, x1):
-    got = [a.copy() for a in reused.pairs(x0, x1, TOLERANCE)]
+    raw = [a.copy() for a in reused.pairs(x0, x1, TOLERANCE)]
+    # each point's pairs consecutive (the narrow phase picks among them), each edge's too
+    assert np.all(np.diff(raw[0]) >= 0) and np.all(np.diff(raw[2]) >= 0)
+    got = _sorted(*raw)
     near = np.sort(reused.near_triangles)
     want = fresh_pairs(fresh_phase, x0, x1, TOLERANCE)
     for g, w in zip(got, want):

@@ -3,14 +3,17 @@
 ``ReusedPairs(broad_phase, slack)`` answers the questions of ``BodyBroadPhase.candidates``
 and ``edge_candidates`` (the pairs whose swept boxes over x0 -> x1 come within ``pad``)
 exactly, without building the hashed grids each time: the grids are queried with the pad
-widened by ``2.5 slack``, the answer kept in order of (point, triangle) and (edge, edge),
-and as long as every particle's start and end positions stay within ``slack`` (m, along
-each axis) of where the listing's ended, every pair the narrow question asks for is among
-the kept ones (each box has grown by at most ``slack`` on every side).  Each call then only
-recomputes the swept boxes and keeps the pairs that pass the same tests the grid query
-applies, in the kept order: the same pairs a fresh query returns, sorted.  A resting stack
-moves micrometres a step, so the grids are built every few hundred steps instead of twice
-a step.
+widened by ``2.5 slack`` and the answer kept, and as long as every particle's start and end
+positions stay within ``slack`` (m, along each axis) of where the listing's ended, every
+pair the narrow question asks for is among the kept ones (each box has grown by at most
+``slack`` on every side).  Each call then only recomputes the swept boxes of the features
+the listing found near another body and keeps the pairs that pass the same tests the grid
+query applies: the same pairs as a fresh query, in the listing's grid order (each point's
+pairs, and each edge's, consecutive and in the order of the cells that met them, as a
+fresh query gives them).  A resting stack moves micrometres a step, so the grids are built
+every few dozen to hundreds of steps instead of twice a step; a step that moves more than
+``FAST_STEP`` of the slack (a body in flight, an impact) gets an exact listing, which is a
+fresh query.
 """
 from __future__ import annotations
 
@@ -23,6 +26,10 @@ from .swept_contact import largest_move
 #: the listing's pad over the asked one, in units of the slack: twice covers both boxes of
 #: a pair growing by the slack; the half to spare covers rounding of the boxes' bounds
 WIDENING = 2.5
+#: a step whose largest move exceeds this fraction of the slack gets an exact listing, not a
+#: wide one: such motion would leave a wide listing within four steps, and its wider pad
+#: costs more than a fresh query
+FAST_STEP = 0.25
 
 
 @njit(cache=True, nogil=True)
@@ -129,18 +136,21 @@ def _near_boxes(x0, x1, corners, listed, count, owner, body_boxes, pad, boxes, n
 
 
 class ReusedPairs:
-    """Exact candidate pairs of ``broad_phase`` (a ``BodyBroadPhase`` without self-contact),
+    """The candidate pairs of ``broad_phase`` (a ``BodyBroadPhase`` without self-contact),
     from a listing with a wider pad that is kept while no particle moves by more than
     ``slack`` (m) from where it ended."""
 
     def __init__(self, broad_phase, slack: float):
         if broad_phase.self_contact:
             raise ValueError("self_contact: the reused pairs cover pairs of two bodies only")
+        if np.any(np.diff(broad_phase.points) <= 0):
+            raise ValueError("points: the reused pairs need the contact points in increasing order")
         self.broad_phase = broad_phase
         self.slack = float(slack)
         n = int(broad_phase.point_body.size)
         self._x_listed = None
         self._pad_listed = -1.0
+        self._slack_listed = 0.0
         bp = broad_phase
         self._point_body_of = np.full(int(bp.points.max(initial=-1)) + 1, -1, dtype=np.int64)
         self._point_body_of[bp.points] = bp.point_body
@@ -161,12 +171,13 @@ class ReusedPairs:
         return self.broad_phase._near[:self._near_count]
 
     def _list(self, x0, x1, pad):
-        wide = pad + WIDENING * self.slack
+        # a fast step would outrun a wide listing in a few steps: then list exactly what is
+        # asked (kept only for the same positions)
+        self._slack_listed = self.slack if largest_move(x0, x1) <= FAST_STEP * self.slack else 0.0
+        wide = pad + WIDENING * self._slack_listed
         points, triangles = self.broad_phase.candidates(x0, x1, wide)
         first, second = self.broad_phase.edge_candidates(x0, x1, wide)
-        order = np.lexsort((triangles, points))
-        edge_order = np.lexsort((second, first))
-        self._listed = (points[order], triangles[order], first[edge_order], second[edge_order])
+        self._listed = (points.copy(), triangles.copy(), first.copy(), second.copy())
         # what is near another body now is among what was near with the wider pad
         bp = self.broad_phase
         self._near_listed = bp._near[:bp._near_count].copy()
@@ -179,13 +190,14 @@ class ReusedPairs:
                 buffers[:] = [np.zeros(2 * size, dtype=np.int64) for _ in range(2)]
 
     def pairs(self, x0: np.ndarray, x1: np.ndarray, pad: float):
-        """(points, triangles, first, second): ``broad_phase.candidates(x0, x1, pad)`` and
-        ``edge_candidates(x0, x1, pad)`` sorted, as views of buffers the next call overwrites."""
+        """(points, triangles, first, second): the pairs of ``broad_phase.candidates(x0, x1,
+        pad)`` and ``edge_candidates(x0, x1, pad)``, as views of buffers the next call
+        overwrites."""
         bp = self.broad_phase
         x0, x1, pad = bp._check(x0, x1, pad)
         if (self._x_listed is None or pad != self._pad_listed
                 or max(largest_move(x0, self._x_listed), largest_move(x1, self._x_listed))
-                > self.slack):
+                > self._slack_listed):
             self._list(x0, x1, pad)
         self._serial += 1
         serial = self._serial
@@ -218,7 +230,7 @@ class ReusedPairs:
 
 
 def fresh_pairs(broad_phase, x0, x1, pad):
-    """The same four arrays from a fresh grid query, sorted (for comparison)."""
+    """The four arrays of a fresh grid query, each kind sorted (to compare sets)."""
     points, triangles = broad_phase.candidates(x0, x1, pad)
     order = np.lexsort((triangles, points))
     points, triangles = points[order].copy(), triangles[order].copy()
