@@ -219,7 +219,9 @@ def test_a_signal_closes_the_gui_cleanly(tmp_path, sig, code):
     # a screenshot due only after 60 s: the window is up and playing when the signal comes
     proc, lines, reader = start("gui", "--preset", "plane", "--n", "4", "--screenshot", str(out),
                                 "--quit-after", "60")
-    wait_for(lines, "window open, playing", proc, timeout=120)  # however slow the host
+    said = []  # stdout: the screenshot mode says when its window is up
+    threading.Thread(target=lambda: said.extend(iter(proc.stdout.readline, "")), daemon=True).start()
+    wait_for(said, "window open, playing", proc, timeout=120)  # however slow the host
     time.sleep(1.0)  # a few frames: the signal comes in the middle of stepping and drawing
     assert proc.poll() is None, "".join(lines)
     seconds = stop(proc, reader, sig)

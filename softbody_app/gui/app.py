@@ -59,7 +59,7 @@ def run_gui(scene, screenshot=None, quit_after=None, size=(1440, 900)) -> int:
         # once the event loop runs: a script (or a test) knows the window is up and playing
         QTimer.singleShot(0, lambda: print(
             f"softbody gui: window open, playing; screenshot in {quit_after or 0.0:g} s",
-            file=sys.stderr, flush=True))
+            flush=True))
         QTimer.singleShot(int(1000 * (quit_after or 0.0)), finish)
     try:
         app.exec()
