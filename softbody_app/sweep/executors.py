@@ -153,6 +153,11 @@ def _stop(pool: ProcessPoolExecutor) -> None:
             process.terminate()
     for process in processes:
         process.join(5)
+    # let the pool's manager thread see its workers gone and close its wake-up pipe now: at
+    # interpreter exit it would otherwise race the exit hook that writes to that pipe
+    manager = getattr(pool, "_executor_manager_thread", None)
+    if manager is not None:
+        manager.join(5)
 
 
 @contextlib.contextmanager
